@@ -1,0 +1,1 @@
+"""The per-drone companion process (``python -m companion``)."""

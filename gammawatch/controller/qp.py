@@ -1,0 +1,186 @@
+"""The prioritised CBF-QP of one drone (eq. 17), solved with PIQP.
+
+Decision ``x = (u_x, u_y, λ, μ, ν)``; minimise ``‖u‖² + λ² + μ² + ν²`` subject to
+
+* the task row (search ``(∂J/∂p_i)ᵀu + ξ_i ≥ ε_λ λ`` or surveillance, eq. 17b–c),
+* one avoidance row per neighbour within 2R (eq. 17d; ε_μ = 0 makes it hard),
+* the energy row (eq. 17e),
+* four geofence rows (hard), and the input box on u (hard).
+
+PIQP wants ``h_l ≤ G x ≤ h_u``; every row here is written ``G x ≤ h_u``. The problem is set
+up once with a fixed number of rows and only updated each step: rows that do not apply
+are ``0·x ≤ 1``. The simplified controller of the paper's simulation (eq. 18) is this same
+code with every row but the search one switched off, the slack removed and no box.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import piqp
+
+from ..errors import ConfigError
+
+_U, _LAMBDA, _MU, _NU = slice(0, 2), 2, 3, 4
+_NVAR = 5
+
+
+@dataclass(frozen=True, slots=True)
+class QpParams:
+    """Weights, limits and class-K gains of eq. 17 (defaults: the paper's Table 1)."""
+
+    eps_lambda: float = 0.05  # ε_λ: search / surveillance slack weight (soft)
+    eps_mu: float = 0.0  # ε_μ: avoidance slack weight (0: hard)
+    eps_nu: float = 0.01  # ε_ν: energy slack weight
+    u_max: float | None = 0.3  # box |u_x|, |u_y| ≤ u_max (m/s); None: unbounded
+    d_sur: float = 0.1
+    d_avd: float = 0.5
+    d_chg: float = 0.3
+    k_chg: float = 0.15
+    K_chg: float = 25.0  # drain rate of E per second (prior; companions estimate it online)
+    E_min: float = 1500.0
+    beta_sur: float = 1.0  # β₁ (1/s)
+    beta_avd: float = 1.0  # β₂ (1/s)
+    beta_chg: float = 1.0  # β₃ (1/s)
+    beta_fence: float = 1.0  # β₄ (1/s)
+    fence_margin: float = 0.05  # Q shrunk by this for the geofence rows (m)
+    max_neighbours: int = 8  # avoidance rows reserved; nearer neighbours come first
+    avoidance: bool = True
+    energy: bool = True
+    fence: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("eps_lambda", "eps_mu", "eps_nu"):
+            if not (getattr(self, name) >= 0):
+                raise ConfigError(f"controller.{name} must be ≥ 0, got {getattr(self, name)}")
+        if self.u_max is not None and not (self.u_max > 0 and math.isfinite(self.u_max)):
+            raise ConfigError(f"controller.u_max must be a positive speed, got {self.u_max}")
+        for name in ("d_sur", "d_avd", "d_chg", "k_chg", "K_chg"):
+            if not (getattr(self, name) > 0):
+                raise ConfigError(f"controller.{name} must be positive, got {getattr(self, name)}")
+        for name in ("beta_sur", "beta_avd", "beta_chg", "beta_fence"):
+            if not (getattr(self, name) > 0):
+                raise ConfigError(f"controller.{name} (class-K gain) must be positive")
+        if self.fence_margin < 0:
+            raise ConfigError(f"controller.fence_margin must be ≥ 0, got {self.fence_margin}")
+        if self.max_neighbours < 0:
+            raise ConfigError("controller.max_neighbours must be ≥ 0")
+
+    @classmethod
+    def simplified(cls) -> QpParams:
+        """Eq. 18: the search constraint alone, hard, ``u ∈ ℝ²``."""
+        return cls(
+            eps_lambda=0.0, u_max=None, avoidance=False, energy=False, fence=False, max_neighbours=0
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class TaskRow:
+    """``aᵀu + c ≥ ε_λ λ``: the search (eq. 17b) or surveillance (eq. 17c) constraint."""
+
+    a: np.ndarray
+    c: float
+
+
+@dataclass(frozen=True, slots=True)
+class QpInputs:
+    """What one step of the QP needs beyond the task row; each part optional."""
+
+    p: np.ndarray
+    neighbours: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    h_avd: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per neighbour, same order
+    pad: np.ndarray | None = None
+    h_chg: float | None = None
+    K_chg: float | None = None  # the online estimate; the prior from QpParams when None
+    fence: np.ndarray | None = None  # fence_distances(...), (west, east, south, north)
+
+
+@dataclass(frozen=True, slots=True)
+class QpSolution:
+    u: np.ndarray  # the velocity to fly (zero when the solver failed: brake)
+    slack_lambda: float
+    slack_mu: float
+    slack_nu: float
+    status: str  # PIQP's status name; "solved" when it succeeded
+    ok: bool
+    iterations: int
+
+
+class CbfQp:
+    """One drone's QP, set up once and updated every step (no hidden state beyond PIQP's)."""
+
+    def __init__(self, params: QpParams) -> None:
+        self.params = params
+        self.rows = 1 + params.max_neighbours + 1 + 4
+        self._G = np.zeros((self.rows, _NVAR), order="F")
+        self._h_u = np.ones(self.rows)
+        self._h_l = np.full(self.rows, -np.inf)
+        bound = np.inf if params.u_max is None else params.u_max
+        self._x_u = np.array([bound, bound, np.inf, np.inf, np.inf])
+        self._x_l = -self._x_u
+        if params.eps_lambda == 0.0:
+            # A hard task row: pin the unused slack so the problem stays strictly convex.
+            self._x_l[_LAMBDA] = self._x_u[_LAMBDA] = 0.0
+        self._solver = piqp.DenseSolver()
+        self._solver.settings.verbose = False
+        self._solver.setup(
+            2.0 * np.eye(_NVAR), np.zeros(_NVAR), None, None,
+            self._G, self._h_l, self._h_u, self._x_l, self._x_u,
+        )
+
+    def matrices(self, task: TaskRow, inputs: QpInputs) -> tuple[np.ndarray, np.ndarray]:
+        """``(G, h_u)`` of this step, in PIQP's form ``G x ≤ h_u``."""
+        prm = self.params
+        G = np.zeros((self.rows, _NVAR), order="F")
+        h = np.ones(self.rows)
+        # eq. 17b/c: aᵀu + c ≥ ε_λ λ  ⟺  −aᵀu + ε_λ λ ≤ c
+        G[0, _U] = -np.asarray(task.a, dtype=float)
+        G[0, _LAMBDA] = prm.eps_lambda
+        h[0] = task.c
+        if prm.avoidance and len(inputs.neighbours):
+            # eq. 15/17d for each neighbour: 2(p_i − p_j)ᵀu + β₂ h_avd ≥ ε_μ μ, nearest first
+            order = np.argsort(inputs.h_avd)[: prm.max_neighbours]
+            rows = 1 + np.arange(len(order))
+            G[rows, _U] = -2.0 * (inputs.p - inputs.neighbours[order])
+            G[rows, _MU] = prm.eps_mu
+            h[rows] = prm.beta_avd * inputs.h_avd[order]
+        r = 1 + prm.max_neighbours
+        if prm.energy and inputs.pad is not None and inputs.h_chg is not None:
+            # eq. 16/17e: −(K/k) êᵀu − K + β₃ h_chg ≥ ε_ν ν, ê the unit vector from the pad
+            K = prm.K_chg if inputs.K_chg is None else inputs.K_chg
+            e = inputs.p - inputs.pad
+            dist = float(np.linalg.norm(e))
+            e_hat = e / dist if dist > 1e-9 else np.zeros(2)
+            G[r, _U] = (K / prm.k_chg) * e_hat
+            G[r, _NU] = prm.eps_nu
+            h[r] = -K + prm.beta_chg * inputs.h_chg
+        if prm.fence and inputs.fence is not None:
+            # geofence: ±u_axis + β₄ (distance to the side) ≥ 0 for west, east, south, north
+            G[r + 1 : r + 5, _U] = [[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]]
+            h[r + 1 : r + 5] = prm.beta_fence * inputs.fence
+        return G, h
+
+    def solve(self, task: TaskRow, inputs: QpInputs) -> QpSolution:
+        G, h = self.matrices(task, inputs)
+        if not (np.all(np.isfinite(G)) and np.all(np.isfinite(h))):
+            return _brake("non_finite_input")
+        self._solver.update(G=G, h_u=h)
+        status = self._solver.solve()
+        info = self._solver.result.info
+        if status != piqp.PIQP_SOLVED:
+            return _brake(status.name.removeprefix("PIQP_").lower(), int(info.iter))
+        x = np.array(self._solver.result.x)
+        return QpSolution(
+            u=x[_U].copy(), slack_lambda=float(x[_LAMBDA]), slack_mu=float(x[_MU]),
+            slack_nu=float(x[_NU]), status="solved", ok=True, iterations=int(info.iter),
+        )
+
+
+def _brake(status: str, iterations: int = 0) -> QpSolution:
+    """A failed solve flies nothing: u = 0 (the vehicle brakes and hovers), reported."""
+    return QpSolution(
+        u=np.zeros(2), slack_lambda=math.nan, slack_mu=math.nan, slack_nu=math.nan,
+        status=status, ok=False, iterations=iterations,
+    )

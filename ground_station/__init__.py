@@ -1,0 +1,1 @@
+"""The ground-station service (``python -m ground_station``)."""

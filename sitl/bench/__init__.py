@@ -1,0 +1,23 @@
+"""``python -m sitl bench WHAT``: benchmarks that print figures and ratios measured in one run.
+
+Each benchmark is a module of this package offering ``add_arguments`` and ``run``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+BENCHMARKS: dict[str, tuple[str, str]] = {
+    "controller": ("sitl.bench.controller", "one companion step; PIQP against CVXOPT and SciPy"),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="benchmark", required=True, metavar="WHAT")
+    for name, (module, help_text) in BENCHMARKS.items():
+        importlib.import_module(module).add_arguments(sub.add_parser(name, help=help_text))
+
+
+def run(args: argparse.Namespace) -> int:
+    return int(importlib.import_module(BENCHMARKS[args.benchmark][0]).run(args) or 0)
