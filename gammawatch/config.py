@@ -1,0 +1,265 @@
+"""The typed deployment config: one TOML file per deployment, decoded into frozen Structs.
+
+``load(path)`` decodes and validates the whole file at start-up; an unknown key, a value
+of the wrong type or an inconsistent value raises ``ConfigError`` naming the key (for
+example ``... - at `$.field.res```). Every key has a default: ``Deployment()`` is the
+demo (the paper's Section 5 field, three drones, Table 1 controller), which
+``deploy/demo.toml`` spells out. Sections build the shared model's objects:
+``field.grid()`` → ``Field``, ``search.params()`` → ``SearchParams``, ``controller.qp()``
+→ ``QpParams``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from pathlib import Path
+from typing import Literal
+
+import msgspec
+
+from .controller import QpParams
+from .errors import ConfigError
+from .field import Field
+from .params import Rates, SearchParams
+from .protocol.keys import require_chunk
+
+_STRUCT = {"frozen": True, "forbid_unknown_fields": True, "kw_only": True}
+
+
+def _positive(section: str, **values: float) -> None:
+    for name, value in values.items():
+        if not (value > 0 and math.isfinite(value)):
+            raise ConfigError(f"{section}.{name} must be a positive number, got {value!r}")
+
+
+class Origin(msgspec.Struct, **_STRUCT):
+    """Geodetic position of the local frame's origin (WGS84; alt in metres)."""
+
+    lat: float = 35.6046
+    lon: float = 139.6837
+    alt: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (-90.0 <= self.lat <= 90.0 and -180.0 <= self.lon <= 180.0 and math.isfinite(self.alt)):
+            raise ConfigError(f"field.origin ({self.lat}, {self.lon}, {self.alt}) is not a geodetic position")
+
+
+class FieldSection(msgspec.Struct, **_STRUCT):
+    x_min: float = -2.0
+    x_max: float = 2.0
+    y_min: float = -2.0
+    y_max: float = 2.0
+    res: float = 0.02
+    origin: Origin = Origin()
+
+    def __post_init__(self) -> None:
+        self.grid()
+
+    def grid(self) -> Field:
+        return Field(self.x_min, self.x_max, self.y_min, self.y_max, self.res)
+
+
+class RatesSection(msgspec.Struct, **_STRUCT):
+    decay: float = 1.0
+    growth: float = 0.05
+
+
+class SearchSection(msgspec.Struct, **_STRUCT):
+    R: float = 0.6
+    b: float = -1.0
+    gamma: float = -4.0
+    k: float = 0.3
+    rates: RatesSection = RatesSection()
+
+    def __post_init__(self) -> None:
+        self.params()
+
+    def params(self) -> SearchParams:
+        rates = Rates(decay=self.rates.decay, growth=self.rates.growth)
+        return SearchParams(R=self.R, b=self.b, gamma=self.gamma, k=self.k, rates=rates)
+
+
+def _qp_fields() -> list[tuple[str, object, object]]:
+    """QpParams's fields as Struct fields, so the config follows the controller's parameters."""
+    hints = typing.get_type_hints(QpParams)
+    return [(f.name, hints[f.name], f.default) for f in dataclasses.fields(QpParams)]
+
+
+def _controller_post_init(self: msgspec.Struct) -> None:
+    qp = self.qp()
+    if not (self.E_max > qp.E_min):
+        raise ConfigError(f"controller.E_max ({self.E_max}) must exceed controller.E_min ({qp.E_min})")
+
+
+def _controller_qp(self: msgspec.Struct) -> QpParams:
+    return QpParams(**{name: getattr(self, name) for name, _, _ in _qp_fields()})
+
+
+# The controller section: every QpParams field (eq. 17's ε's, u_max, d's, gains, β's, fence
+# margin) plus E_max, the charge at which Algorithm 1 takes off again.
+ControllerSection = msgspec.defstruct(
+    "ControllerSection",
+    [*_qp_fields(), ("E_max", float, 4000.0)],
+    namespace={"__post_init__": _controller_post_init, "qp": _controller_qp},
+    module=__name__,
+    **_STRUCT,
+)
+
+
+class DroneSection(msgspec.Struct, **_STRUCT):
+    id: str
+    pad: tuple[float, float]  # charging pad in the field frame (m)
+    mavlink: str  # MAVSDK connection URL, e.g. "udpin://127.0.0.1:14540"
+    camera: str = "sim"  # "sim" or a device / stream URL
+
+    def __post_init__(self) -> None:
+        require_chunk("drones.id", self.id)
+        if "://" not in self.mavlink:
+            raise ConfigError(f"drones.mavlink of {self.id} must be a URL like udpin://host:port, got {self.mavlink!r}")
+
+
+DEFAULT_DRONES = (
+    DroneSection(id="d1", pad=(-1.0, 0.0), mavlink="udpin://127.0.0.1:14540"),
+    DroneSection(id="d2", pad=(1.0, 0.0), mavlink="udpin://127.0.0.1:14541"),
+    DroneSection(id="d3", pad=(1.0, 1.0), mavlink="udpin://127.0.0.1:14542"),
+)
+
+
+class TlsSection(msgspec.Struct, **_STRUCT):
+    """Paths handed to Zenoh's ``transport/link/tls``; each must exist when given."""
+
+    root_ca_certificate: str | None = None
+    listen_certificate: str | None = None
+    listen_private_key: str | None = None
+    connect_certificate: str | None = None
+    connect_private_key: str | None = None
+    enable_mtls: bool = False
+
+    def __post_init__(self) -> None:
+        _require_files("zenoh.tls", self)
+
+
+class AuthSection(msgspec.Struct, **_STRUCT):
+    """Zenoh user/password authentication; the password is read from a file, never the config."""
+
+    user: str | None = None
+    password_file: str | None = None
+    dictionary_file: str | None = None  # user:password lines, on the side that accepts links
+
+    def __post_init__(self) -> None:
+        _require_files("zenoh.auth", self, skip=("user",))
+        if (self.user is None) != (self.password_file is None):
+            raise ConfigError("zenoh.auth.user and zenoh.auth.password_file go together")
+
+
+def _require_files(section: str, struct: msgspec.Struct, skip: tuple[str, ...] = ()) -> None:
+    for name in struct.__struct_fields__:
+        value = getattr(struct, name)
+        if name not in skip and isinstance(value, str) and not Path(value).is_file():
+            raise ConfigError(f"{section}.{name}: no such file {value!r}")
+
+
+class ZenohSection(msgspec.Struct, **_STRUCT):
+    """The ground station listens on ``listen``; companions connect to ``listen + connect``."""
+
+    mode: Literal["peer", "client", "router"] = "peer"
+    companion_mode: Literal["peer", "client"] = "peer"  # "client" behind a router (SPEC §6)
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False  # on, Zenoh would look for peers on every interface
+    tls: TlsSection = TlsSection()
+    auth: AuthSection = AuthSection()
+
+    def __post_init__(self) -> None:
+        for name in ("listen", "connect"):
+            for endpoint in getattr(self, name):
+                if "/" not in endpoint:
+                    raise ConfigError(f"zenoh.{name}: {endpoint!r} is not an endpoint like tcp/127.0.0.1:7447")
+        if not self.listen and not self.connect:
+            raise ConfigError("zenoh.listen and zenoh.connect are both empty: nothing could reach the ground station")
+
+
+class GroundSection(msgspec.Struct, **_STRUCT):
+    integration_rate: float = 20.0  # Hz, φ steps
+    tile_cells: int = 32  # tile side in cells
+    tile_quant: Literal["u8", "u16"] = "u16"
+    local_rate: float = 20.0  # Hz, tiles near the drones
+    tile_margin: float = 0.3  # m of travel beyond a drone's footprint its tiles cover
+    full_map_rate: float = 0.5  # Hz, every tile, for the dashboard
+    snapshot_path: str = "var/demo/phi.snapshot"
+    snapshot_period: float = 0.5  # s; ≤ 1 so that a crash loses at most a second
+    record_path: str = "var/demo/mission.sqlite"
+    initial_phi: float = 0.0  # φ₀ of a fresh mission (the paper's simulation: 0)
+    max_age: float = 1.0  # s; older messages are dropped as stale
+    drone_timeout: float = 1.0  # s without a state and a drone no longer counts as airborne
+
+    def __post_init__(self) -> None:
+        _positive(
+            "ground", integration_rate=self.integration_rate, local_rate=self.local_rate,
+            full_map_rate=self.full_map_rate, snapshot_period=self.snapshot_period,
+            max_age=self.max_age, drone_timeout=self.drone_timeout,
+        )
+        if self.snapshot_period > 1.0:
+            raise ConfigError(f"ground.snapshot_period must be ≤ 1 s (a crash loses up to one period), got {self.snapshot_period}")
+        if not 1 <= self.tile_cells <= 1024:
+            raise ConfigError(f"ground.tile_cells must be in 1..1024, got {self.tile_cells}")
+        if not 0.0 <= self.initial_phi <= 1.0:
+            raise ConfigError(f"ground.initial_phi must be in [0, 1], got {self.initial_phi}")
+        if not (self.tile_margin >= 0):
+            raise ConfigError(f"ground.tile_margin must be ≥ 0, got {self.tile_margin}")
+
+
+class CompanionSection(msgspec.Struct, **_STRUCT):
+    control_rate: float = 20.0  # Hz
+    altitude: float = 1.2  # m above the pads
+    link_timeout: float = 1.0  # s without autopilot telemetry: brake
+    ground_timeout: float = 1.0  # s without globals: hover
+
+    def __post_init__(self) -> None:
+        _positive(
+            "companion", control_rate=self.control_rate, altitude=self.altitude,
+            link_timeout=self.link_timeout, ground_timeout=self.ground_timeout,
+        )
+
+
+class Deployment(msgspec.Struct, **_STRUCT):
+    mission: str = "demo"
+    field: FieldSection = FieldSection()
+    search: SearchSection = SearchSection()
+    controller: ControllerSection = ControllerSection()  # type: ignore[valid-type]
+    drones: tuple[DroneSection, ...] = DEFAULT_DRONES
+    zenoh: ZenohSection = ZenohSection()
+    ground: GroundSection = GroundSection()
+    companion: CompanionSection = CompanionSection()
+
+    def __post_init__(self) -> None:
+        require_chunk("mission", self.mission)
+        ids = [d.id for d in self.drones]
+        if len(set(ids)) != len(ids):
+            raise ConfigError(f"drones: ids must be unique, got {ids}")
+        grid = self.field.grid()
+        for d in self.drones:
+            if not grid.contains(d.pad):
+                raise ConfigError(f"drones.pad of {d.id} {d.pad} lies outside the field")
+
+
+def loads(text: str | bytes, source: str = "<config>") -> Deployment:
+    """Decode and validate a TOML deployment; ``ConfigError`` names the file and the key."""
+    try:
+        return msgspec.toml.decode(text, type=Deployment)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    except msgspec.DecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+
+
+def load(path: str | Path) -> Deployment:
+    path = Path(path)
+    try:
+        text = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"cannot read the config {path}: {exc.strerror}") from None
+    return loads(text, str(path))
+

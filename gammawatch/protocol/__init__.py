@@ -1,0 +1,27 @@
+"""The wire protocol of SPEC §4, the one module both the ground station and the companions import.
+
+* ``keys``: every key expression under ``pss/<mission>/`` (``Keys``), and their parser;
+* ``messages``: the versioned msgspec schemas (drone state, detection, custody, command,
+  globals, φ tiles and snapshot) and ``encode``;
+* ``codec``: φ quantised (u8 / u16), byte-shuffled and zlib-compressed;
+* ``tiling``: the field cut into tiles, and the tiles (keys) near a drone;
+* ``validation``: ``Validator`` (typed result or ``Dropped(reason)``), ``DropCounter``,
+  ``Inbox`` (validated Zenoh callbacks that never raise);
+* ``session``: Zenoh sessions built from the deployment config (explicit endpoints only).
+"""
+
+from .codec import CodecError, decode_phi, encode_phi
+from .keys import Keys, Kind
+from .messages import (
+    SCHEMA_VERSION, Certificate, Command, Custody, CustodyAction, Detection, DroneState,
+    FieldSpec, Fsm, Globals, Message, PhiBlock, Quant, SearchSpec, Snapshot, Tile, Verb, encode,
+)
+from .tiling import Tiling
+from .validation import DropCounter, DropReason, Dropped, Inbox, PhiPatch, Validator
+
+__all__ = [
+    "SCHEMA_VERSION", "Certificate", "CodecError", "Command", "Custody", "CustodyAction",
+    "Detection", "DropCounter", "DropReason", "DroneState", "Dropped", "FieldSpec", "Fsm",
+    "Globals", "Inbox", "Keys", "Kind", "Message", "PhiBlock", "PhiPatch", "Quant", "SearchSpec",
+    "Snapshot", "Tile", "Tiling", "Validator", "Verb", "decode_phi", "encode", "encode_phi",
+]

@@ -1,0 +1,51 @@
+"""The density tile codec: φ ∈ [0, 1] quantised to uint8 or uint16, byte-shuffled, zlib.
+
+Quantisation error is at most half a step: 1/510 for u8, 1/131070 for u16. The bytes of
+each uint16 are stored as two planes (all high bytes, then all low bytes) because
+neighbouring φ differ mostly in the low byte, which makes the high plane compress to
+almost nothing.
+"""
+
+from __future__ import annotations
+
+import zlib
+
+import numpy as np
+
+from .messages import Quant
+
+_DTYPE = {Quant.U8: np.dtype(np.uint8), Quant.U16: np.dtype(">u2")}
+_LEVELS = {Quant.U8: 255.0, Quant.U16: 65535.0}
+_ZLIB_LEVEL = 3  # past 3 the tiles shrink by a few per cent at twice the time
+
+
+class CodecError(ValueError):
+    """Tile data that does not decode to the announced shape."""
+
+
+def step(quant: Quant) -> float:
+    """The quantisation step; decoded φ is within half of it of the encoded φ."""
+    return 1.0 / _LEVELS[quant]
+
+
+def encode_phi(phi: np.ndarray, quant: Quant) -> bytes:
+    levels = _LEVELS[quant]
+    q = np.rint(np.clip(phi, 0.0, 1.0) * levels).astype(_DTYPE[quant])
+    planes = q.reshape(-1).view(np.uint8).reshape(-1, q.itemsize).T
+    return zlib.compress(np.ascontiguousarray(planes).tobytes(), _ZLIB_LEVEL)
+
+
+def decode_phi(data: bytes, shape: tuple[int, int], quant: Quant) -> np.ndarray:
+    """φ (float64, ``shape``) from ``encode_phi``'s bytes; never inflates past the expected size."""
+    dtype = _DTYPE[quant]
+    expected = shape[0] * shape[1] * dtype.itemsize
+    inflater = zlib.decompressobj()
+    try:
+        raw = inflater.decompress(data, expected)
+    except zlib.error as exc:
+        raise CodecError(f"not zlib data: {exc}") from None
+    if len(raw) != expected or inflater.unconsumed_tail or not inflater.eof:
+        raise CodecError(f"tile data does not inflate to {expected} bytes for shape {shape}")
+    planes = np.frombuffer(raw, dtype=np.uint8).reshape(dtype.itemsize, -1)
+    q = np.ascontiguousarray(planes.T).view(dtype).reshape(shape)
+    return q.astype(np.float64) / _LEVELS[quant]

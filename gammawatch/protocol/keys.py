@@ -1,0 +1,115 @@
+"""Every Zenoh key expression of the mission (SPEC §4), built and parsed in one place.
+
+Keys live under ``pss/<mission>/``. Ids that become key chunks (mission, drone, object,
+command verb) are restricted to ``[A-Za-z0-9_-]``: a ``/``, ``*`` or ``$`` in an id would
+change what a key expression matches.
+"""
+
+from __future__ import annotations
+
+import re
+from enum import Enum
+
+from ..errors import ConfigError
+
+ROOT = "pss"
+_CHUNK = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
+def valid_chunk(text: str) -> bool:
+    """Whether ``text`` may stand as one chunk of a key (an id, a mission name, a verb)."""
+    return isinstance(text, str) and _CHUNK.fullmatch(text) is not None
+
+
+def require_chunk(what: str, text: str) -> str:
+    if not valid_chunk(text):
+        raise ConfigError(f"{what} {text!r} must be 1-64 characters of [A-Za-z0-9_-]")
+    return text
+
+
+class Kind(str, Enum):
+    """What a key carries; the parsed arguments of each are listed beside it."""
+
+    TILE = "tile"  # (tx, ty)
+    GLOBALS = "globals"  # ()
+    SNAPSHOT = "snapshot"  # ()
+    STATE = "state"  # (drone id,)
+    DETECTION = "detection"  # (drone id,)
+    CUSTODY = "custody"  # (object id,)
+    COMMAND = "command"  # (verb,)
+
+
+class Keys:
+    """The keys of one mission: builders for publishers, wildcards for subscribers, a parser."""
+
+    def __init__(self, mission: str) -> None:
+        self.mission = require_chunk("mission name", mission)
+        self.prefix = f"{ROOT}/{mission}/"
+
+    # --- ground → all
+    def tile(self, tx: int, ty: int) -> str:
+        return f"{self.prefix}phi/tile/{tx}/{ty}"
+
+    @property
+    def tiles(self) -> str:
+        return f"{self.prefix}phi/tile/*/*"
+
+    @property
+    def globals(self) -> str:
+        return f"{self.prefix}globals"
+
+    @property
+    def snapshot(self) -> str:
+        return f"{self.prefix}phi/snapshot"
+
+    # --- companion → all
+    def state(self, drone: str) -> str:
+        return f"{self.prefix}drone/{require_chunk('drone id', drone)}/state"
+
+    @property
+    def states(self) -> str:
+        return f"{self.prefix}drone/*/state"
+
+    def detection(self, drone: str) -> str:
+        return f"{self.prefix}drone/{require_chunk('drone id', drone)}/detection"
+
+    @property
+    def detections(self) -> str:
+        return f"{self.prefix}drone/*/detection"
+
+    def custody(self, obj: str) -> str:
+        return f"{self.prefix}object/{require_chunk('object id', obj)}/custody"
+
+    @property
+    def custodies(self) -> str:
+        return f"{self.prefix}object/*/custody"
+
+    # --- dashboard → ground / companions
+    def command(self, verb: str) -> str:
+        return f"{self.prefix}cmd/{require_chunk('command verb', verb)}"
+
+    @property
+    def commands(self) -> str:
+        return f"{self.prefix}cmd/*"
+
+    def parse(self, key: str) -> tuple[Kind, tuple[str, ...]] | None:
+        """``(kind, args)`` of a concrete key of this mission, or None when it is none of ours."""
+        if not key.startswith(self.prefix):
+            return None
+        parts = key[len(self.prefix) :].split("/")
+        match parts:
+            case ["phi", "tile", tx, ty] if tx.isdigit() and ty.isdigit():
+                return Kind.TILE, (tx, ty)
+            case ["globals"]:
+                return Kind.GLOBALS, ()
+            case ["phi", "snapshot"]:
+                return Kind.SNAPSHOT, ()
+            case ["drone", drone, "state"] if valid_chunk(drone):
+                return Kind.STATE, (drone,)
+            case ["drone", drone, "detection"] if valid_chunk(drone):
+                return Kind.DETECTION, (drone,)
+            case ["object", obj, "custody"] if valid_chunk(obj):
+                return Kind.CUSTODY, (obj,)
+            case ["cmd", verb] if valid_chunk(verb):
+                return Kind.COMMAND, (verb,)
+        return None

@@ -1,0 +1,189 @@
+"""The typed, versioned payloads of SPEC §4 (msgspec Structs, encoded as msgpack).
+
+Every message starts with the schema version ``v``, the hash of the field it is about and
+the wall-clock time ``t`` (UNIX seconds) it was made, so that a receiver can refuse another
+mission's, another schema's or a stale message before it looks at anything else. Positions
+are in the field's local ENU frame (metres).
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+
+import msgspec
+
+SCHEMA_VERSION = 1
+
+
+class Message(msgspec.Struct, frozen=True, kw_only=True):
+    v: int = SCHEMA_VERSION
+    field: str  # Field.fingerprint() of the sender's field
+    t: float  # wall-clock time the message describes (s since the UNIX epoch)
+
+
+class Envelope(msgspec.Struct, frozen=True):
+    """Just the schema version: decoded first, so a future schema is refused as such."""
+
+    v: int
+
+
+# --- companion → all: drone/<id>/state
+
+
+class Fsm(str, Enum):
+    """Algorithm 1's states of a drone; only ``AIRBORNE`` drones cover ground and count in n."""
+
+    CHARGING = "charging"  # on its pad, E < E_max
+    TAKING_OFF = "taking_off"
+    AIRBORNE = "airborne"  # at mission altitude, searching or surveilling (Δ)
+    RETURNING = "returning"  # E low, flying to its pad; still airborne and covering
+    LANDING = "landing"
+    IDLE = "idle"  # on the ground, not charging (stopped, fault, end of mission)
+
+    @property
+    def covers(self) -> bool:
+        return self in (Fsm.AIRBORNE, Fsm.RETURNING)
+
+
+class Certificate(msgspec.Struct, frozen=True, kw_only=True):
+    """Which constraint of eq. 17 held and by how much (SPEC §3.3); None where it does not apply."""
+
+    h_J_share: float  # (∂J/∂p_i)ᵀu + ξ_i: this drone's share of ḣ_J + k h_J
+    h_avd: float | None = None  # min over neighbours of ‖p_i − p_j‖² − d_avd²
+    h_chg: float | None = None
+    h_sur: float | None = None
+    slack_lambda: float = 0.0
+    slack_mu: float = 0.0
+    slack_nu: float = 0.0
+    solver: str = "solved"  # PIQP's status, "solved" when it succeeded
+    solver_ok: bool = True
+
+
+class DroneState(Message, frozen=True, kw_only=True):
+    id: str
+    seq: int
+    pos: tuple[float, float]
+    alt: float
+    vel: tuple[float, float]
+    E: float  # battery energy, in the units of E_min / E_max
+    fsm: Fsm
+    delta: int  # Δ_i: 0 searching, 1 surveilling
+    cert: Certificate
+    loop_period: float  # measured period of the control loop (s)
+
+
+# --- companion → ground: drone/<id>/detection; claims and hand-overs: object/<oid>/custody
+
+
+class Detection(Message, frozen=True, kw_only=True):
+    drone: str
+    object: str
+    pos: tuple[float, float]
+    confidence: float
+
+
+class CustodyAction(str, Enum):
+    CLAIM = "claim"  # the first detecting drone takes the object
+    HANDOVER = "handover"  # the holder must charge: ``holder`` is the new one
+    RELEASE = "release"  # nobody holds it any more
+
+
+class Custody(Message, frozen=True, kw_only=True):
+    object: str
+    sender: str  # the drone that published this
+    holder: str | None  # None after a release
+    action: CustodyAction
+    pos: tuple[float, float]  # last known position of the object
+
+
+# --- dashboard → ground / companions: cmd/<verb>
+
+
+class Verb(str, Enum):
+    SET_GAMMA = "set_gamma"
+    PAUSE = "pause"
+    RESUME = "resume"
+    LAND = "land"  # one drone: ``drone``
+    RETURN_ALL = "return_all"
+
+
+class Command(Message, frozen=True, kw_only=True):
+    verb: Verb
+    operator: str
+    gamma: float | None = None  # SET_GAMMA
+    drone: str | None = None  # LAND
+
+
+# --- ground → all: globals
+
+
+class FieldSpec(msgspec.Struct, frozen=True, kw_only=True):
+    x_min: float
+    x_max: float
+    y_min: float
+    y_max: float
+    res: float
+    lat: float  # geodetic origin of the local frame
+    lon: float
+    alt: float
+    hash: str
+
+
+class SearchSpec(msgspec.Struct, frozen=True, kw_only=True):
+    R: float
+    b: float
+    gamma: float
+    k: float
+    decay: float
+    growth: float
+
+
+class Globals(Message, frozen=True, kw_only=True):
+    epoch: int  # bumped at every (re)start of the ground station
+    n: int  # airborne drones taking part in the partition
+    airborne: list[str]
+    phi_total: float  # ∫_Q φ
+    area: float  # |Q|
+    J: float
+    gamma: float  # the level in force (an operator may have changed it)
+    J_ub: float | None  # sweep bound for the live team (None with no drone airborne)
+    field_spec: FieldSpec
+    search: SearchSpec
+    tile_cells: int
+    paused: bool
+
+
+# --- ground → companions: phi/tile/<tx>/<ty>; phi/snapshot (queryable)
+
+
+class Quant(str, Enum):
+    U8 = "u8"
+    U16 = "u16"
+
+
+class PhiBlock(Message, frozen=True, kw_only=True):
+    """A rectangle of φ, cells ``[iy0, iy0 + ny) × [ix0, ix0 + nx)``, quantised and compressed."""
+
+    epoch: int
+    ix0: int
+    iy0: int
+    nx: int
+    ny: int
+    quant: Quant
+    data: bytes
+
+
+class Tile(PhiBlock, frozen=True, kw_only=True):
+    tx: int
+    ty: int
+
+
+class Snapshot(PhiBlock, frozen=True, kw_only=True):
+    """The whole map, answering ``phi/snapshot`` for late joiners."""
+
+
+_encoder = msgspec.msgpack.Encoder()
+
+
+def encode(message: Message) -> bytes:
+    return _encoder.encode(message)

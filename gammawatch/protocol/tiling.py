@@ -1,0 +1,74 @@
+"""The field cut into square tiles of ``cells × cells`` (the last row and column may be smaller).
+
+A companion needs φ only where its own cell integrals read it (``cells.cell_integrals``
+reads the cells within ``R`` of ``p_i`` and the bilinear stencil of its arc, all within
+``R + √2·res``), so it subscribes to the tiles that meet that disk; their number does not
+depend on the size of the field.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..field import Field, Window
+from .keys import Keys
+
+
+@dataclass(frozen=True, slots=True)
+class Tiling:
+    field: Field
+    cells: int  # tile side in cells
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.cells, int) and 1 <= self.cells <= 1024):
+            raise ConfigError(f"ground.tile_cells must be an integer in 1..1024, got {self.cells!r}")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Tiles along (y, x): ``(nty, ntx)``."""
+        return (math.ceil(self.field.ny / self.cells), math.ceil(self.field.nx / self.cells))
+
+    def contains(self, tx: int, ty: int) -> bool:
+        nty, ntx = self.shape
+        return 0 <= tx < ntx and 0 <= ty < nty
+
+    def window(self, tx: int, ty: int) -> Window:
+        """The cells of tile ``(tx, ty)``."""
+        c = self.cells
+        return Window(
+            tx * c, min((tx + 1) * c, self.field.nx), ty * c, min((ty + 1) * c, self.field.ny)
+        )
+
+    def all(self) -> list[tuple[int, int]]:
+        nty, ntx = self.shape
+        return [(tx, ty) for ty in range(nty) for tx in range(ntx)]
+
+    def near(self, p: np.ndarray, radius: float) -> list[tuple[int, int]]:
+        """Tiles whose rectangle meets the disk of ``radius`` around ``p`` (``(tx, ty)`` list)."""
+        f, side = self.field, self.cells * self.field.res
+        nty, ntx = self.shape
+        px, py = float(p[0]) - f.x_min, float(p[1]) - f.y_min
+        tx0, tx1 = max(0, math.floor((px - radius) / side)), min(ntx - 1, math.floor((px + radius) / side))
+        ty0, ty1 = max(0, math.floor((py - radius) / side)), min(nty - 1, math.floor((py + radius) / side))
+        if tx0 > tx1 or ty0 > ty1:
+            return []
+        tx = np.arange(tx0, tx1 + 1)
+        ty = np.arange(ty0, ty1 + 1)
+        # distance from p to each tile rectangle, per axis (zero when p is within its span)
+        gx = np.maximum(np.maximum(tx * side - px, px - (tx + 1) * side), 0.0)
+        gy = np.maximum(np.maximum(ty * side - py, py - (ty + 1) * side), 0.0)
+        hit = gy[:, None] ** 2 + gx[None, :] ** 2 <= radius * radius
+        iy, ix = np.nonzero(hit)
+        return [(int(tx[i]), int(ty[j])) for j, i in zip(iy, ix, strict=True)]
+
+    def local_radius(self, R: float, margin: float = 0.0) -> float:
+        """The disk a drone's own cell integrals read, widened by ``margin`` metres of travel."""
+        return R + math.sqrt(2.0) * self.field.res + margin
+
+    def keys_near(self, keys: Keys, p: np.ndarray, radius: float) -> list[str]:
+        """The tile keys a companion at ``p`` subscribes to (one subscriber per key)."""
+        return [keys.tile(tx, ty) for tx, ty in self.near(p, radius)]

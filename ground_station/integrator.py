@@ -1,0 +1,157 @@
+"""The density φ integrated at a cost that does not grow with the field (SPEC §3.1 [beyond]).
+
+An uncovered cell's φ is a closed-form function of time: ``1 − φ(t) = (1 − φ_c) e^(−δ_g (t − t_c))``
+from the time ``t_c`` it was last covered and ``φ_c`` then. With a common reference ``t₀``
+each uncovered cell keeps one number, ``w = (1 − φ_c) e^(δ_g (t_c − t₀))``, so that
+
+    φ(t) = 1 − w e^(−δ_g (t − t₀))   and   ∫_{Q∖C} φ = res² (N_u − e^(−δ_g (t − t₀)) Σ w).
+
+Covered cells keep φ itself and decay by ``e^(−δ_decay dt)``. A step therefore touches the
+cells under footprints and those entering or leaving coverage: O(n (R/res)²). ``Σ w``
+is a running sum updated on those transitions. ``w`` grows like ``e^(δ_g (t − t₀))``: before
+that could overflow, ``rebase`` moves ``t₀`` to now (one pass over the field, every
+``_REBASE_EXPONENT / δ_g`` seconds) and recomputes the sum, which also clears its rounding.
+
+The result equals ``gammawatch.density.step_phi`` iterated on the full grid with the
+coverage of each step's start (eq. 6 integrated exactly), to rounding.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from gammawatch.field import Field, Window
+from gammawatch.params import SearchParams
+
+# δ_g (t − t₀) at which to rebase: w stays below e^60 ≈ 1e26, far from float64's 1e308,
+# and a sum of millions of such terms is still exact to 1e-16 relative to its largest.
+_REBASE_EXPONENT = 60.0
+
+
+def footprints(field: Field, positions: np.ndarray, R: float) -> tuple[np.ndarray, np.ndarray]:
+    """Flat indices of the cells within ``R`` of each drone and their ``‖q − p_i‖²`` (repeats kept).
+
+    All drones at once on a square stencil of ``2⌈R/res⌉ + 3`` cells around each drone's
+    cell; the centres and distances are computed as ``density.nearest_sq_distance`` does,
+    so that the covered set is the same cell for cell.
+    """
+    p = np.asarray(positions, dtype=float).reshape(-1, 2)
+    half = math.ceil(R / field.res) + 1
+    offsets = np.arange(-half, half + 1)
+    cx = np.floor((p[:, 0] - field.x_min) / field.res).astype(np.intp)
+    cy = np.floor((p[:, 1] - field.y_min) / field.res).astype(np.intp)
+    ix = cx[:, None] + offsets  # (n, S)
+    iy = cy[:, None] + offsets
+    dx = field.x_min + (ix + 0.5) * field.res - p[:, :1]
+    dy = field.y_min + (iy + 0.5) * field.res - p[:, 1:]
+    d2 = dy[:, :, None] ** 2 + dx[:, None, :] ** 2  # (n, S, S), [drone, row, column]
+    inside = (
+        (d2 <= R * R)
+        & ((iy >= 0) & (iy < field.ny))[:, :, None]
+        & ((ix >= 0) & (ix < field.nx))[:, None, :]
+    )
+    flat = iy[:, :, None] * field.nx + ix[:, None, :]
+    return flat[inside], d2[inside]
+
+
+class DensityIntegrator:
+    """φ over Q at time ``t`` under the coverage ``C`` of the last ``cover`` call.
+
+    ``cover(positions)`` sets ``C`` at the current time; ``advance(t)`` integrates eq. 6 to
+    ``t`` with ``C`` held; ``J``, ``phi_total`` and ``phi_block`` read the current state.
+    """
+
+    def __init__(self, field: Field, search: SearchParams, phi0: float | np.ndarray, t: float) -> None:
+        self.field, self.search = field, search
+        self._growth, self._decay = search.rates.growth, search.rates.decay
+        size = field.nx * field.ny
+        phi = np.broadcast_to(np.asarray(phi0, dtype=float), field.shape).reshape(-1)
+        if not (np.all(np.isfinite(phi)) and phi.min() >= 0.0 and phi.max() <= 1.0):
+            raise ValueError("φ₀ must lie in [0, 1] everywhere")
+        self.t = self._t0 = float(t)
+        # state: φ on covered cells, w on uncovered ones (all uncovered to begin with)
+        self._state = 1.0 - phi
+        self._covered = np.zeros(size, dtype=bool)
+        self._cov_idx = np.zeros(0, dtype=np.intp)
+        self._cov_d2 = np.zeros(0)
+        self._w_sum = float(self._state.sum())
+        # scratch over the field, kept all-clear between calls so a step never sweeps it
+        self._d2_scratch = np.full(size, np.inf)
+        self._owner = np.zeros(size, dtype=np.intp)
+
+    # --- the step
+
+    def cover(self, positions: np.ndarray) -> None:
+        """Set ``C = ∪ B_i`` for the airborne drones at ``positions`` (``(n, 2)``) at time ``t``."""
+        flat, d2 = footprints(self.field, positions, self.search.R)
+        # one representative per cell (the last writer), and min_i ‖q − p_i‖² per cell
+        self._owner[flat] = np.arange(len(flat))
+        cells = flat[self._owner[flat] == np.arange(len(flat))]
+        np.minimum.at(self._d2_scratch, flat, d2)
+        cell_d2 = self._d2_scratch[cells]
+        self._d2_scratch[cells] = np.inf
+
+        scale = math.exp(self._growth * (self.t - self._t0))  # e^(δ_g (t − t₀))
+        was = self._covered[cells]
+        self._covered[self._cov_idx] = False  # now: covered ⟺ covered before and after
+        self._covered[cells] = True
+        leaving = self._cov_idx[~self._covered[self._cov_idx]]
+        entering = cells[~was]
+        # leaving coverage: φ → w = (1 − φ) e^(δ_g (t − t₀))
+        w_out = (1.0 - self._state[leaving]) * scale
+        self._state[leaving] = w_out
+        # entering coverage: w → φ = 1 − w e^(−δ_g (t − t₀))
+        w_in = self._state[entering]
+        self._state[entering] = 1.0 - w_in / scale
+        self._w_sum += float(w_out.sum()) - float(w_in.sum())
+        self._cov_idx, self._cov_d2 = cells, cell_d2
+
+    def advance(self, t: float) -> None:
+        """Integrate eq. 6 exactly from ``self.t`` to ``t`` with the coverage held."""
+        dt = t - self.t
+        if dt < 0:
+            raise ValueError(f"time runs forward: {t} < {self.t}")
+        self._state[self._cov_idx] *= math.exp(-self._decay * dt)
+        self.t = float(t)
+        if self._growth * (self.t - self._t0) > _REBASE_EXPONENT:
+            self.rebase()
+
+    def rebase(self) -> None:
+        """Move the reference time ``t₀`` to now (O(field), rare); recompute ``Σ w`` exactly."""
+        uncovered = ~self._covered
+        self._state[uncovered] *= math.exp(-self._growth * (self.t - self._t0))
+        self._t0 = self.t
+        self._w_sum = float(self._state[uncovered].sum())
+
+    # --- what it reads
+
+    @property
+    def n_covered(self) -> int:
+        return len(self._cov_idx)
+
+    def _uncovered_sum(self) -> float:
+        """``Σ_{Q∖C} φ`` over cells (not yet times res²)."""
+        n_uncovered = self._state.size - len(self._cov_idx)
+        return n_uncovered - self._w_sum * math.exp(-self._growth * (self.t - self._t0))
+
+    def phi_total(self) -> float:
+        """``∫_Q φ``."""
+        return (float(self._state[self._cov_idx].sum()) + self._uncovered_sum()) * self.field.cell_area
+
+    def J(self) -> float:
+        """``J = −∫_C d² φ + b ∫_{Q∖C} φ`` (eq. 5), from the footprint cells and the running sum."""
+        watched = float(np.dot(self._cov_d2, self._state[self._cov_idx]))
+        return (-watched + self.search.b * self._uncovered_sum()) * self.field.cell_area
+
+    def phi_block(self, window: Window) -> np.ndarray:
+        """φ over ``window`` (a new array)."""
+        state = self._state.reshape(self.field.shape)[window.slices]
+        covered = self._covered.reshape(self.field.shape)[window.slices]
+        unwatched = 1.0 - state * math.exp(-self._growth * (self.t - self._t0))
+        return np.where(covered, state, unwatched)
+
+    def phi(self) -> np.ndarray:
+        """φ over the whole field (O(field): for snapshots and the full map, not per step)."""
+        return self.phi_block(Window(0, self.field.nx, 0, self.field.ny))
