@@ -1,0 +1,37 @@
+"""The built-in multi-vehicle simulator: ArduCopter-like vehicles that MAVSDK flies like real ones.
+
+* ``server``: ``VehicleServer``, N vehicles on loopback TCP ports laid out like ArduPilot SITL
+  instances, run in real time (a thread) or lock step (the caller advances a clock);
+* ``vehicle``: one vehicle's state and flight rules (``VehicleConfig``);
+* ``mavlink_handler``: what a vehicle does with each message; ``telemetry``: what it reports;
+* ``streams``: message rates (nothing but HEARTBEAT until asked, as ArduPilot SITL);
+* ``ardupilot``: ArduCopter's modes, rules and quirks, in one place;
+* ``parameters``: the parameter table; ``battery``, ``dynamics``: the physics;
+* ``layout``: field, geodetic origin (pymap3d), pads, mission altitude;
+* ``link``: one vehicle's TCP endpoint; ``clock``: real-time and lock-step clocks;
+* ``rate``: ``RateLimiter`` / ``AsyncRateLimiter``, loop pacing with measured period and slack.
+"""
+
+from .battery import BatteryConfig
+from .clock import Clock, LockStepClock, RealTimeClock
+from .dynamics import DynamicsConfig
+from .layout import GeodeticOrigin, Layout, Pad
+from .rate import AsyncRateLimiter, RateLimiter
+from .server import ServerConfig, VehicleServer
+from .vehicle import VehicleConfig
+
+__all__ = [
+    "AsyncRateLimiter",
+    "BatteryConfig",
+    "Clock",
+    "DynamicsConfig",
+    "GeodeticOrigin",
+    "Layout",
+    "LockStepClock",
+    "Pad",
+    "RateLimiter",
+    "RealTimeClock",
+    "ServerConfig",
+    "VehicleConfig",
+    "VehicleServer",
+]

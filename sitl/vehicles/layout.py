@@ -1,0 +1,99 @@
+"""Where the simulated world is: the field, its geodetic origin, the drones' pads, the mission altitude.
+
+The simulator keeps every vehicle in the field's local ENU frame and reports geodetic positions
+converted with pymap3d from ``origin`` (SPEC §2: no hand-written earth maths).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import pymap3d
+
+from gammawatch.errors import ConfigError
+from gammawatch.field import Field
+
+DEFAULT_FIELD = Field(x_min=-2.0, x_max=2.0, y_min=-2.0, y_max=2.0, res=0.05)
+
+
+@dataclass(frozen=True, slots=True)
+class GeodeticOrigin:
+    """The geodetic point at the field's ENU origin (degrees, metres above the ellipsoid)."""
+
+    lat: float = 35.0
+    lon: float = 135.0
+    alt: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.lat) and -90.0 < self.lat < 90.0):
+            raise ConfigError(f"origin latitude must lie in (-90, 90) degrees, got {self.lat!r}")
+        if not (math.isfinite(self.lon) and -180.0 <= self.lon <= 180.0):
+            raise ConfigError(f"origin longitude must lie in [-180, 180] degrees, got {self.lon!r}")
+        if not math.isfinite(self.alt):
+            raise ConfigError(f"origin altitude must be finite, got {self.alt!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class Pad:
+    """A drone's charging pad, and the heading the drone rests at on it (degrees, 0 north)."""
+
+    x: float
+    y: float
+    yaw_deg: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Layout:
+    pads: tuple[Pad, ...]
+    field: Field = DEFAULT_FIELD
+    origin: GeodeticOrigin = GeodeticOrigin()
+    altitude: float = 1.2  # mission altitude above the pads (m)
+    pad_radius: float = 0.15  # a drone landed within this of its pad's centre charges
+
+    def __post_init__(self) -> None:
+        if not self.pads:
+            raise ConfigError("a layout needs at least one pad (one per drone)")
+        if not (math.isfinite(self.altitude) and self.altitude > 0):
+            raise ConfigError(f"mission altitude must be positive, got {self.altitude!r}")
+        if not (math.isfinite(self.pad_radius) and self.pad_radius > 0):
+            raise ConfigError(f"pad radius must be positive, got {self.pad_radius!r}")
+        f = self.field
+        for k, pad in enumerate(self.pads):
+            if not (f.x_min <= pad.x <= f.x_max and f.y_min <= pad.y <= f.y_max):
+                raise ConfigError(f"pad {k} at ({pad.x:g}, {pad.y:g}) lies outside the field")
+            for j, other in enumerate(self.pads[:k]):
+                if math.hypot(pad.x - other.x, pad.y - other.y) < 2 * self.pad_radius:
+                    raise ConfigError(f"pads {j} and {k} overlap (closer than twice the pad radius)")
+
+    @classmethod
+    def along_edge(
+        cls,
+        drones: int,
+        field: Field = DEFAULT_FIELD,
+        origin: GeodeticOrigin = GeodeticOrigin(),
+        altitude: float = 1.2,
+        margin: float = 0.4,
+    ) -> Layout:
+        """``drones`` pads evenly spaced along the field's southern edge, ``margin`` inside it."""
+        if drones < 1:
+            raise ConfigError(f"the number of drones must be >= 1, got {drones}")
+        x0, x1 = field.x_min + margin, field.x_max - margin
+        if x1 < x0:
+            raise ConfigError(f"the field is too narrow for pads {margin:g} m inside its edges")
+        step = (x1 - x0) / (drones - 1) if drones > 1 else 0.0
+        xs = [x0 + k * step for k in range(drones)] if drones > 1 else [(x0 + x1) / 2]
+        pads = tuple(Pad(x, field.y_min + margin) for x in xs)
+        return cls(pads=pads, field=field, origin=origin, altitude=altitude)
+
+    def geodetic(self, x: float, y: float, z: float) -> tuple[float, float, float]:
+        """(lat, lon, alt) of the local ENU point (x, y, z)."""
+        o = self.origin
+        lat, lon, alt = pymap3d.enu2geodetic(x, y, z, o.lat, o.lon, o.alt)
+        return float(lat), float(lon), float(alt)
+
+    def local(self, lat: float, lon: float, alt: float) -> tuple[float, float, float]:
+        """The local ENU point of a geodetic position (the inverse of ``geodetic``)."""
+        o = self.origin
+        x, y, z = pymap3d.geodetic2enu(lat, lon, alt, o.lat, o.lon, o.alt)
+        return float(x), float(y), float(z)

@@ -1,0 +1,309 @@
+"""One simulated ArduCopter: its state, the rules it flies by, and what it tells the GCS.
+
+``Vehicle`` knows nothing about sockets: the server hands it decoded messages
+(``mavlink_handler.handle``) and the current time (``update``), and collects what it has to send
+from ``outbox``.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gammawatch.errors import ConfigError
+
+from . import ardupilot
+from .ardupilot import Behaviour, CopterMode
+from .battery import Battery, BatteryConfig
+from .dynamics import Dynamics, DynamicsConfig
+from .layout import Layout
+from .parameters import Parameters
+from .streams import Streams
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleConfig:
+    dynamics: DynamicsConfig = DynamicsConfig()
+    battery: BatteryConfig = BatteryConfig()
+    ekf_settle_s: float = 2.0  # arming and GUIDED refused this long after start (SITL: ~40 s)
+    position_noise_m: float = 0.0  # std of the reported position; 0 reports the truth
+    params: tuple[tuple[str, float], ...] = ()  # overrides of ArduCopter's defaults
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.ekf_settle_s) and self.ekf_settle_s >= 0):
+            raise ConfigError(f"ekf_settle_s must be >= 0, got {self.ekf_settle_s!r}")
+        if not (math.isfinite(self.position_noise_m) and self.position_noise_m >= 0):
+            raise ConfigError(f"position_noise_m must be >= 0, got {self.position_noise_m!r}")
+        Parameters(dict(self.params))  # validates the overrides now, with a clear error
+
+
+# 1/s: how hard a hovering vehicle pulls back to its hold point, and a climbing one slows
+# towards its take-off altitude.
+HOLD_GAIN = 1.5
+
+
+class Phase(enum.IntEnum):
+    """Where the vehicle is, as EXTENDED_SYS_STATE.landed_state reports it."""
+
+    ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
+    IN_AIR = mavlink.MAV_LANDED_STATE_IN_AIR
+    TAKEOFF = mavlink.MAV_LANDED_STATE_TAKEOFF
+    LANDING = mavlink.MAV_LANDED_STATE_LANDING
+
+
+@dataclass(slots=True)
+class Counters:
+    """What went wrong on the link, for tests and the operator."""
+
+    bad_packets: int = 0  # bytes that did not parse (garbage, CRC errors)
+    wrong_target: int = 0  # well-formed, but addressed to another system
+    unknown_params: int = 0
+    rejected_params: int = 0  # known name, value out of range
+    unsupported_commands: int = 0
+    ignored_targets: int = 0  # setpoints outside GUIDED or in a frame we do not fly
+    dropped_clients: int = 0  # clients that stopped reading and were cut off
+    by_type: dict[str, int] = field(default_factory=dict)  # messages handled, by type
+
+
+class Vehicle:
+    def __init__(
+        self,
+        instance: int,
+        layout: Layout,
+        config: VehicleConfig,
+        now: float,
+        rng: np.random.Generator,
+    ) -> None:
+        self.instance = instance
+        self.layout = layout
+        self.config = config
+        self.pad = layout.pads[instance]
+        self.params = Parameters({"SYSID_THISMAV": instance + 1, **dict(config.params)})
+        # like ArduPilot, the system id is read once at boot
+        self.sysid = int(self.params["SYSID_THISMAV"])
+        self.rng = rng
+        self.boot_time = now
+        self.last_update = now
+        self.ekf_ready_at = now + config.ekf_settle_s
+        self.dynamics = Dynamics(config.dynamics, (self.pad.x, self.pad.y, 0.0), self.pad.yaw_deg)
+        self.battery = Battery(config.battery)
+        self.battery.set_capacity(self.params["BATT_CAPACITY"])
+        self.streams = Streams(now)
+        self.counters = Counters()
+        self.outbox: list[mavlink.MAVLink_message] = []
+        self.armed = False
+        self.mode = CopterMode.STABILIZE
+        self.phase = Phase.ON_GROUND
+        self.takeoff_altitude = 0.0
+        self.velocity_target = np.zeros(3)  # ENU m/s
+        self.yaw_target_deg: float | None = None
+        self.target_time = -math.inf
+        self.hold_point: np.ndarray | None = None
+        self.on_ground_since = now
+        self.last_gcs_heartbeat: float | None = None
+        self.gcs_failsafe = False
+        self.battery_failsafe_level = 0
+
+    # -- what the GCS can ask for ----------------------------------------------------------
+
+    @property
+    def home(self) -> tuple[float, float, float]:
+        return (self.pad.x, self.pad.y, 0.0)
+
+    @property
+    def airborne(self) -> bool:
+        return self.phase != Phase.ON_GROUND
+
+    def ekf_ready(self, now: float) -> bool:
+        return now >= self.ekf_ready_at
+
+    def status_text(self, text: str, severity: int = mavlink.MAV_SEVERITY_WARNING) -> None:
+        self.outbox.append(mavlink.MAVLink_statustext_message(severity, text.encode()[:50]))
+
+    def arm(self, now: float, force: bool) -> bool:
+        if self.armed:
+            return True
+        if not force:
+            if not self.ekf_ready(now):
+                self.status_text(ardupilot.NEED_POSITION)
+                return False
+            if not ardupilot.MODE_RULES[self.mode].allows_arming:
+                self.status_text(f"Arm: Mode not armable")
+                return False
+        self.armed = True
+        self.on_ground_since = now
+        return True
+
+    def disarm(self, force: bool) -> bool:
+        if self.airborne and not force:
+            return False
+        self.armed = False
+        if self.airborne:  # a forced disarm in the air: it falls (the sim lands it at once)
+            self.phase = Phase.ON_GROUND
+            self.dynamics.stop_on_ground()
+        return True
+
+    def set_mode(self, mode: int, now: float) -> bool:
+        try:
+            wanted = CopterMode(mode)
+        except ValueError:
+            return False
+        if ardupilot.MODE_RULES[wanted].requires_position and not self.ekf_ready(now):
+            self.status_text(ardupilot.MODE_NEEDS_POSITION.format(mode=wanted.name))
+            return False
+        self.mode = wanted
+        self.hold_point = None
+        behaviour = ardupilot.MODE_RULES[wanted].behaviour
+        if behaviour is Behaviour.LAND and self.airborne:
+            self.phase = Phase.LANDING
+        elif self.phase == Phase.LANDING:  # leaving LAND (or RTL's descent) stops the descent
+            self.phase = Phase.IN_AIR
+        return True
+
+    def takeoff(self, altitude: float) -> bool:
+        """MAV_CMD_NAV_TAKEOFF: only in GUIDED, armed, on the ground, to a positive altitude."""
+        if self.mode != CopterMode.GUIDED or not self.armed or self.airborne:
+            return False
+        if not (math.isfinite(altitude) and altitude > 0):
+            return False
+        self.takeoff_altitude = altitude
+        self.phase = Phase.TAKEOFF
+        return True
+
+    def set_velocity_target(self, enu: np.ndarray, yaw_deg: float | None, now: float) -> bool:
+        """A GUIDED velocity setpoint; ignored outside GUIDED and on the ground, as ArduCopter does."""
+        if self.mode != CopterMode.GUIDED or not self.armed or self.phase == Phase.ON_GROUND:
+            return False
+        if not np.all(np.isfinite(enu)):
+            return False
+        self.velocity_target = np.asarray(enu, dtype=float)
+        self.yaw_target_deg = yaw_deg
+        self.target_time = now
+        self.hold_point = None
+        if self.phase == Phase.TAKEOFF:  # a setpoint during take-off takes over, as in ArduCopter
+            self.phase = Phase.IN_AIR
+        return True
+
+    def battery_reset(self, percent: float) -> bool:
+        if not (math.isfinite(percent) and 0 <= percent <= 100):
+            return False
+        self.battery.reset(percent)
+        self.battery_failsafe_level = 0
+        return True
+
+    def gcs_heartbeat(self, sysid: int, now: float) -> None:
+        if sysid == int(self.params["SYSID_MYGCS"]):
+            self.last_gcs_heartbeat = now
+            self.gcs_failsafe = False
+
+    def param_changed(self, name: str) -> None:
+        if name == "BATT_CAPACITY":
+            self.battery.set_capacity(self.params["BATT_CAPACITY"])
+
+    # -- time passing ------------------------------------------------------------------------
+
+    def update(self, now: float) -> None:
+        dt = now - self.last_update
+        if dt > 0:
+            self._failsafes(now)
+            self._fly(now, dt)
+            self.battery.step(dt, self.airborne, self.armed, self._on_own_pad())
+            self._auto_disarm(now)
+            self.last_update = now
+
+    def _command(self, now: float) -> tuple[np.ndarray, float | None]:
+        """The velocity (ENU) and heading the autopilot asks the airframe for right now."""
+        if self.phase == Phase.ON_GROUND:
+            return np.zeros(3), None
+        if self.phase == Phase.TAKEOFF:
+            up = self.params["PILOT_SPEED_UP"] / 100.0
+            climb = min(up, HOLD_GAIN * (self.takeoff_altitude - self.dynamics.position[2]) + 0.1)
+            return np.array([0.0, 0.0, climb]), None
+        if self.phase == Phase.LANDING:
+            descent = self._hold()  # keeps the spot it lands on
+            descent[2] = -self.params["LAND_SPEED"] / 100.0
+            return descent, None
+        behaviour = ardupilot.MODE_RULES[self.mode].behaviour
+        if behaviour is Behaviour.VELOCITY:
+            if now - self.target_time <= self.params["GUID_TIMEOUT"]:
+                return self.velocity_target, self.yaw_target_deg
+            return self._hold(), None
+        if behaviour is Behaviour.RETURN:
+            offset = np.asarray(self.home[:2]) - self.dynamics.position[:2]
+            distance = float(np.linalg.norm(offset))
+            if distance < 0.05:
+                self.phase = Phase.LANDING
+                return self._hold(), None
+            speed = min(self.params["WPNAV_SPEED"] / 100.0, distance)  # slow down on arrival
+            return np.array([*(offset / distance * speed), 0.0]), None
+        return self._hold(), None
+
+    def _hold(self) -> np.ndarray:
+        if self.hold_point is None:
+            # hold where the vehicle comes to rest, so that a hover after braking does not pull back
+            lag = self.config.dynamics.time_constant_s
+            self.hold_point = self.dynamics.position + self.dynamics.velocity * lag
+        return HOLD_GAIN * (self.hold_point - self.dynamics.position)
+
+    def _fly(self, now: float, dt: float) -> None:
+        if self.phase == Phase.ON_GROUND:
+            self.dynamics.stop_on_ground()
+            return
+        command, yaw = self._command(now)
+        self.dynamics.step(dt, command, yaw)
+        z = self.dynamics.position[2]
+        if self.phase == Phase.TAKEOFF and z >= self.takeoff_altitude - 0.02:
+            self.phase = Phase.IN_AIR
+            self.target_time = -math.inf  # arrive and hover, whatever target came before
+            self.hold_point = np.array([*self.dynamics.position[:2], self.takeoff_altitude])
+        elif z <= 0.0 and command[2] <= 0.0 and self.phase != Phase.TAKEOFF:
+            self._touch_down(now)
+
+    def _touch_down(self, now: float) -> None:
+        self.phase = Phase.ON_GROUND
+        self.dynamics.stop_on_ground()
+        self.on_ground_since = now
+        if ardupilot.MODE_RULES[self.mode].behaviour in (Behaviour.LAND, Behaviour.RETURN):
+            self.armed = False  # ArduCopter disarms as soon as LAND (or RTL) touches down
+
+    def _auto_disarm(self, now: float) -> None:
+        delay = self.params["DISARM_DELAY"]
+        if self.armed and not self.airborne and delay > 0 and now - self.on_ground_since >= delay:
+            self.armed = False
+
+    def _on_own_pad(self) -> bool:
+        x, y, z = self.dynamics.position
+        return z <= 0.0 and math.hypot(x - self.pad.x, y - self.pad.y) <= self.layout.pad_radius
+
+    def _failsafes(self, now: float) -> None:
+        if not (self.armed and self.airborne):
+            return
+        gcs_action = int(self.params["FS_GCS_ENABLE"])
+        if (
+            gcs_action in ardupilot.GCS_FAILSAFE_MODE
+            and not self.gcs_failsafe
+            and self.last_gcs_heartbeat is not None
+            and now - self.last_gcs_heartbeat > self.params["FS_GCS_TIMEOUT"]
+        ):
+            self.gcs_failsafe = True
+            self.status_text("GCS Failsafe", mavlink.MAV_SEVERITY_CRITICAL)
+            self.set_mode(ardupilot.GCS_FAILSAFE_MODE[gcs_action], now)
+        remaining = self.battery.remaining_mah
+        for level, (limit, action) in enumerate(
+            (("BATT_LOW_MAH", "BATT_FS_LOW_ACT"), ("BATT_CRT_MAH", "BATT_FS_CRT_ACT")), start=1
+        ):
+            mah, act = self.params[limit], int(self.params[action])
+            if self.battery_failsafe_level < level and mah > 0 and remaining <= mah:
+                self.battery_failsafe_level = level
+                self.status_text(f"Battery 1 is {'low' if level == 1 else 'critical'}", mavlink.MAV_SEVERITY_CRITICAL)
+                if act in ardupilot.BATTERY_FAILSAFE_MODE:
+                    self.set_mode(ardupilot.BATTERY_FAILSAFE_MODE[act], now)
+
+    def pose(self) -> tuple[float, float, float, float]:
+        """(x, y, altitude, heading in degrees): what a camera on this drone needs."""
+        x, y, z = self.dynamics.position
+        return float(x), float(y), float(z), float(self.dynamics.yaw_deg)

@@ -1,0 +1,102 @@
+"""``python -m sitl vehicles``: N built-in simulated ArduCopters on loopback, until Ctrl-C.
+
+Also the home of the options every launcher shares (field, pads, origin, altitude), so that
+``swarm --autopilot builtin`` and ``swarm --autopilot ardupilot`` read them the same way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+from gammawatch.errors import ConfigError
+from gammawatch.field import Field
+
+from .vehicles import ardupilot
+from .vehicles.battery import BatteryConfig
+from .vehicles.layout import DEFAULT_FIELD, GeodeticOrigin, Layout
+from .vehicles.server import ServerConfig, VehicleServer
+from .vehicles.vehicle import VehicleConfig
+
+
+def _floats(text: str, count: int, what: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} must be {count} comma-separated numbers, got {text!r}") from None
+    if len(values) != count:
+        raise argparse.ArgumentTypeError(f"{what} must be {count} comma-separated numbers, got {text!r}")
+    return values
+
+
+def add_layout_arguments(parser: argparse.ArgumentParser) -> None:
+    f, o = DEFAULT_FIELD, GeodeticOrigin()
+    parser.add_argument("--drones", type=int, default=3, help="number of vehicles (default 3)")
+    parser.add_argument(
+        "--field",
+        type=lambda s: _floats(s, 4, "--field"),
+        default=(f.x_min, f.x_max, f.y_min, f.y_max),
+        metavar="XMIN,XMAX,YMIN,YMAX",
+        help="the field in local ENU metres (default %(default)s); pads go along its southern edge",
+    )
+    parser.add_argument(
+        "--origin",
+        type=lambda s: _floats(s, 3, "--origin"),
+        default=(o.lat, o.lon, o.alt),
+        metavar="LAT,LON,ALT",
+        help="geodetic point of the field's origin (default %(default)s)",
+    )
+    parser.add_argument("--altitude", type=float, default=1.2, help="mission altitude in m (default 1.2)")
+    parser.add_argument(
+        "--base-port",
+        type=int,
+        default=ardupilot.SITL_BASE_PORT,
+        help="vehicle k serves MAVLink on TCP 127.0.0.1:BASE+10k (default %(default)s, as SITL)",
+    )
+
+
+def layout_from_args(args: argparse.Namespace) -> Layout:
+    x_min, x_max, y_min, y_max = args.field
+    field = Field(x_min=x_min, x_max=x_max, y_min=y_min, y_max=y_max, res=DEFAULT_FIELD.res)
+    return Layout.along_edge(args.drones, field=field, origin=GeodeticOrigin(*args.origin), altitude=args.altitude)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_layout_arguments(parser)
+    add_builtin_arguments(parser)
+
+
+def add_builtin_arguments(parser: argparse.ArgumentParser) -> None:
+    b = BatteryConfig()
+    group = parser.add_argument_group("built-in simulator")
+    group.add_argument("--ekf-settle", type=float, default=2.0, help="seconds before arming is allowed (default 2)")
+    group.add_argument("--drain", type=float, default=b.drain_mah_per_s, help="mAh/s in flight (default %(default)s)")
+    group.add_argument("--charge", type=float, default=b.charge_mah_per_s, help="mAh/s on the pad (default %(default)s)")
+    group.add_argument("--tick-hz", type=float, default=100.0, help="simulation loop rate (default 100)")
+    group.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
+
+
+def serve_builtin(layout: Layout, args: argparse.Namespace) -> int:
+    """Run the built-in vehicles for ``layout`` in the foreground until SIGINT or SIGTERM."""
+    battery = BatteryConfig(drain_mah_per_s=args.drain, charge_mah_per_s=args.charge)
+    vehicle = VehicleConfig(battery=battery, ekf_settle_s=args.ekf_settle)
+    server = VehicleServer(layout, vehicle, ServerConfig(args.base_port, args.tick_hz, args.seed))
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with server:
+        for k, url in enumerate(server.urls):
+            pad = layout.pads[k]
+            print(f"vehicle {k} (sysid {k + 1}) pad ({pad.x:+.2f}, {pad.y:+.2f}): {url}", flush=True)
+        stop.wait()
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        return serve_builtin(layout_from_args(args), args)
+    except ConfigError as error:
+        print(f"sitl vehicles: {error}", file=sys.stderr)
+        return 2
