@@ -7,6 +7,7 @@ assembled from tiles; the simulation and the ground station hand in a view of th
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -17,7 +18,13 @@ from .field import Field, Window
 
 @dataclass(frozen=True, slots=True)
 class CellIntegrals:
-    """Integrals over ``S_i`` and its arc ``E_i`` for drone position ``p``."""
+    """Integrals over ``S_i`` and its arc ``E_i`` for drone position ``p``.
+
+    The arc is kept as samples (outward normal, φ just inside, on and just outside the
+    circle) because φ jumps across it: the footprint has cleaned the inside. ``edge`` is the
+    paper's integral with φ on the circle; the one-sided values give the directional
+    derivative of J (``certificate.dJ_dp_along``).
+    """
 
     p: np.ndarray  # p_i, shape (2,)
     mass: float  # ∫_{S_i} φ dq
@@ -25,6 +32,10 @@ class CellIntegrals:
     second: float  # ∫_{S_i} ‖q − p_i‖² φ dq
     area: float  # |S_i|
     edge: np.ndarray  # ∫_{E_i} (q − p_i)/‖q − p_i‖ φ ds, shape (2,)
+    arc_normals: np.ndarray  # (m, 2): (q − p_i)/R at the arc samples on E_i
+    arc_phi_in: np.ndarray  # (m,): φ of the cell one cell inside the circle
+    arc_phi_out: np.ndarray  # (m,): φ of the cell one cell outside the circle
+    ds: float  # arc length per sample
 
     @property
     def centroid(self) -> np.ndarray:
@@ -35,31 +46,20 @@ class CellIntegrals:
 
 
 def default_arc_samples(R: float, res: float) -> int:
-    """Samples on the circle ``‖q − p_i‖ = R``: spaced half a cell, at least 64."""
-    return max(64, math.ceil(4.0 * math.pi * R / res))
+    """Samples on the circle ``‖q − p_i‖ = R``: one per cell of arc length, at least 64.
 
-
-def near_neighbours(p: np.ndarray, others: np.ndarray, R: float) -> np.ndarray:
-    """Boolean mask of ``others`` within ``2R`` of ``p``: only they can share a border with ``S_i``."""
-    others = np.asarray(others, dtype=float).reshape(-1, 2)
-    return np.sum((others - p) ** 2, axis=1) <= (2.0 * R) ** 2
-
-
-def _owned(
-    along: np.ndarray, offsets: np.ndarray, neighbours_rel: np.ndarray, ties: np.ndarray
-) -> np.ndarray:
-    """Where ``q`` is nearer to ``p_i`` than to every neighbour.
-
-    ``‖q − p_i‖ ≤ ‖q − p_j‖  ⟺  (q − p_i)·a_j ≤ ‖a_j‖²/2`` with ``a_j = p_j − p_i``: each
-    neighbour cuts a half-plane. ``along(a)`` gives ``(q − p_i)·a`` at every point;
-    ``ties[j]`` hands the points exactly on the bisector to neighbour j.
+    φ is known only per cell, so finer sampling of the arc adds no information.
     """
-    mask = np.ones(offsets, dtype=bool)
-    for a, neighbour_wins in zip(neighbours_rel, ties, strict=True):
-        half = 0.5 * float(a @ a)
-        s = along(a)
-        mask &= (s < half) if neighbour_wins else (s <= half)
-    return mask
+    return max(64, math.ceil(2.0 * math.pi * R / res))
+
+
+@functools.lru_cache(maxsize=16)
+def unit_normals(m: int) -> np.ndarray:
+    """``(cos θ, sin θ)`` at ``m`` equally spaced angles, ``(m, 2)``, read-only and shared."""
+    theta = np.arange(m) * (2.0 * math.pi / m)
+    normals = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    normals.flags.writeable = False
+    return normals
 
 
 def cell_integrals(
@@ -73,61 +73,67 @@ def cell_integrals(
     ties: np.ndarray | None = None,
     arc_samples: int | None = None,
 ) -> CellIntegrals:
-    """Mass, first and second moments, area of ``S_i`` and the edge-arc integral over ``E_i``.
+    """Mass, first and second moments, area of ``S_i`` and the edge-arc samples of ``E_i``.
 
     ``neighbours`` are the positions (``(k, 2)``) of the other airborne drones the drone
     knows of; only those within 2R matter. ``ties[j]`` (default all False) says that
     cells equidistant from ``p`` and neighbour j are j's, so that a team's cells are a
     partition; pass ``id_j < id_i``.
+
+    Each neighbour j cuts a half-plane: ``‖q − p_i‖ ≤ ‖q − p_j‖ ⟺ (q − p_i)·a_j ≤ ‖a_j‖²/2``
+    with ``a_j = p_j − p_i``.
     """
     p = np.asarray(p, dtype=float)
     neighbours = np.asarray(neighbours, dtype=float).reshape(-1, 2)
     ties = np.zeros(len(neighbours), dtype=bool) if ties is None else np.asarray(ties, dtype=bool)
-    near = near_neighbours(p, neighbours, R)
-    rel, ties = neighbours[near] - p, ties[near]
+    rel = neighbours - p
+    half = 0.5 * (rel * rel).sum(axis=1)
+    near = half <= 2.0 * R * R  # ‖a_j‖ ≤ 2R: only these can share a border with S_i
+    rel, half, ties = rel[near], half[near], ties[near]
     A = field.cell_area
-    R2 = R * R
 
     dx = field.xs(window.ix0, window.ix1) - p[0]
     dy = field.ys(window.iy0, window.iy1) - p[1]
-    d2 = dy[:, None] ** 2 + dx[None, :] ** 2
-    inside = (d2 <= R2) & _owned(
-        lambda a: dy[:, None] * a[1] + dx[None, :] * a[0], d2.shape, rel, ties
-    )
-    w = np.where(inside, phi_window, 0.0)
-    mass = float(w.sum()) * A
-    first = np.array([w.sum(axis=0) @ dx, w.sum(axis=1) @ dy]) * A
-    second = float(np.vdot(w, d2)) * A
+    dx2, dy2 = dx * dx, dy * dy
+    inside = (dy2[:, None] + dx2[None, :]) <= R * R
+    for a, h, neighbour_wins in zip(rel, half, ties, strict=True):
+        along = dy[:, None] * a[1] + dx[None, :] * a[0]
+        inside &= (along < h) if neighbour_wins else (along <= h)
+    w = phi_window * inside
+    cols, rows = w.sum(axis=0), w.sum(axis=1)
+    mass = float(cols.sum()) * A
+    first = np.array([cols @ dx, rows @ dy]) * A
+    second = float(cols @ dx2 + rows @ dy2) * A
     area = float(np.count_nonzero(inside)) * A
 
     # The arc E_i: the circle of radius R inside Q and nearer to p_i than to any neighbour.
-    m = arc_samples or default_arc_samples(R, field.res)
-    theta = np.arange(m) * (2.0 * math.pi / m)
-    c, s = np.cos(theta), np.sin(theta)
-    qx, qy = p[0] + R * c, p[1] + R * s
-    on_arc = (
-        (qx >= field.x_min) & (qx <= field.x_max) & (qy >= field.y_min) & (qy <= field.y_max)
-    ) & _owned(lambda a: R * (c * a[0] + s * a[1]), theta.shape, rel, ties)
-    if window.shape[0] == 0 or window.shape[1] == 0 or not on_arc.any():
-        edge = np.zeros(2)
-    else:
-        phi_q = bilinear(field, window, phi_window, qx[on_arc], qy[on_arc])
-        ds = 2.0 * math.pi * R / m
-        edge = np.array([c[on_arc] @ phi_q, s[on_arc] @ phi_q]) * ds
-    return CellIntegrals(p=p, mass=mass, first=first, second=second, area=area, edge=edge)
+    normals = unit_normals(arc_samples or default_arc_samples(R, field.res))
+    on_arc = np.ones(len(normals), dtype=bool)
+    if not field.contains(p, margin=R):
+        on_arc &= field.contains(p + R * normals)
+    for a, h, neighbour_wins in zip(rel, half, ties, strict=True):
+        along = R * (normals @ a)
+        on_arc &= (along < h) if neighbour_wins else (along <= h)
+    normals = normals[on_arc]
+    # φ of the cells one cell inside and one cell outside the circle; their mean stands for
+    # φ on the circle, which falls between cells.
+    phi_in, phi_out = cell_values(
+        field, window, phi_window, p + np.multiply.outer([R - field.res, R + field.res], normals)
+    )
+    ds = 2.0 * math.pi * R / len(on_arc)
+    return CellIntegrals(
+        p=p, mass=mass, first=first, second=second, area=area,
+        edge=normals.T @ (0.5 * (phi_in + phi_out)) * ds,
+        arc_normals=normals, arc_phi_in=phi_in, arc_phi_out=phi_out, ds=ds,
+    )
 
 
-def bilinear(
-    field: Field, window: Window, phi_window: np.ndarray, x: np.ndarray, y: np.ndarray
-) -> np.ndarray:
-    """φ between cell centres, interpolated bilinearly; held constant beyond the outer centres."""
+def cell_values(field: Field, window: Window, phi_window: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """φ of the window cell holding each point ``q`` (``(..., 2)``); clamped to the window."""
     ny, nx = phi_window.shape
-    fx = np.clip((x - field.x_min) / field.res - 0.5 - window.ix0, 0.0, nx - 1)
-    fy = np.clip((y - field.y_min) / field.res - 0.5 - window.iy0, 0.0, ny - 1)
-    ix = np.minimum(fx.astype(np.intp), max(nx - 2, 0))
-    iy = np.minimum(fy.astype(np.intp), max(ny - 2, 0))
-    tx, ty = fx - ix, fy - iy
-    ix1, iy1 = np.minimum(ix + 1, nx - 1), np.minimum(iy + 1, ny - 1)
-    top = phi_window[iy, ix] * (1 - tx) + phi_window[iy, ix1] * tx
-    bottom = phi_window[iy1, ix] * (1 - tx) + phi_window[iy1, ix1] * tx
-    return top * (1 - ty) + bottom * ty
+    if ny == 0 or nx == 0:
+        return np.zeros(q.shape[:-1])
+    origin = np.array([field.x_min + window.ix0 * field.res, field.y_min + window.iy0 * field.res])
+    # floor, not truncation, so that points left of or below the window clamp to its edge
+    ix, iy = np.floor((q - origin) / field.res).astype(np.intp).T
+    return phi_window[np.minimum(np.maximum(iy, 0), ny - 1), np.minimum(np.maximum(ix, 0), nx - 1)].T

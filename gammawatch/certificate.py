@@ -29,6 +29,24 @@ def dJ_dp(cell: CellIntegrals, search: SearchParams) -> np.ndarray:
     return 2.0 * cell.first - (search.R**2 + search.b) * cell.edge
 
 
+def dJ_dp_along(cell: CellIntegrals, search: SearchParams, heading: np.ndarray) -> np.ndarray:
+    """A linear lower bound of the directional derivative of J, exact for ``u`` along ``heading``.
+
+    φ jumps across the footprint's edge (cleaned inside, grown outside), so J has a kink at
+    p_i: moving any way sweeps fresh ground into the footprint (gain ∝ φ just outside) and
+    lets clean ground out behind (loss ∝ φ just inside). The paper's ∂J/∂p_i averages the
+    two and vanishes when φ around the drone is radially symmetric, although J rises in every
+    direction; then eq. 18 has no solution. Taking φ outside on the half of the arc that
+    ``heading`` advances and φ inside on the other half gives ``aᵀu = D_u J`` along
+    ``heading`` and ``aᵀu ≤ D_u J`` for every ``u`` wherever φ_out ≥ φ_in (the footprint
+    cleans), so a constraint on ``aᵀu`` still certifies h_J. As res → 0 with a smooth φ it
+    tends to ``dJ_dp``.
+    """
+    ahead = cell.arc_normals @ np.asarray(heading, dtype=float) > 0.0
+    phi_side = np.where(ahead, cell.arc_phi_out, cell.arc_phi_in)
+    return 2.0 * cell.first - (search.R**2 + search.b) * (cell.arc_normals.T @ phi_side) * cell.ds
+
+
 def xi(
     cell: CellIntegrals, search: SearchParams, n: int, phi_total: float, area: float, gamma: float
 ) -> float:

@@ -92,12 +92,13 @@ class Field:
         return bool(inside) if inside.ndim == 0 else inside
 
     def window(self, p: np.ndarray, radius: float) -> Window:
-        """The cells whose centres can lie within ``radius`` of ``p``, plus one cell of margin.
+        """The cells whose centres can lie within ``radius`` of ``p``, plus two cells of margin.
 
-        The margin keeps the bilinear stencil of every point on the circle of that radius
-        inside the window, so the edge-arc integral never needs cells outside it.
+        The margin keeps the bilinear stencil of every point up to one cell outside the
+        circle of that radius inside the window, so the edge-arc integrals (which look at φ
+        just inside and just outside the arc) never need cells beyond it.
         """
-        reach = radius + self.res
+        reach = radius + 2.0 * self.res
         ix0 = max(0, math.floor((p[0] - reach - self.x_min) / self.res))
         ix1 = min(self.nx, math.ceil((p[0] + reach - self.x_min) / self.res))
         iy0 = max(0, math.floor((p[1] - reach - self.y_min) / self.res))

@@ -125,6 +125,10 @@ class CbfQp:
             self._x_l[_LAMBDA] = self._x_u[_LAMBDA] = 0.0
         self._solver = piqp.DenseSolver()
         self._solver.settings.verbose = False
+        # A drone far from its pad on a low battery needs an energy slack in the thousands;
+        # PIQP's default primal-infeasibility tolerance (1e-4) then calls a feasible problem
+        # infeasible. Feasibility of eq. 17 is structural (SPEC §3.3), so demand proof.
+        self._solver.settings.eps_primal_inf = 1e-12
         self._solver.setup(
             2.0 * np.eye(_NVAR), np.zeros(_NVAR), None, None,
             self._G, self._h_l, self._h_u, self._x_l, self._x_u,
@@ -166,7 +170,11 @@ class CbfQp:
         G, h = self.matrices(task, inputs)
         if not (np.all(np.isfinite(G)) and np.all(np.isfinite(h))):
             return _brake("non_finite_input")
-        self._solver.update(G=G, h_u=h)
+        # Rows differ by orders of magnitude (energy is in battery units per m/s): scale each
+        # to unit max-norm, which leaves the feasible set and the solution unchanged.
+        scale = np.abs(G).max(axis=1)
+        scale[scale == 0.0] = 1.0
+        self._solver.update(G=np.asfortranarray(G / scale[:, None]), h_u=h / scale)
         status = self._solver.solve()
         info = self._solver.result.info
         if status != piqp.PIQP_SOLVED:

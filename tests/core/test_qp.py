@@ -1,0 +1,147 @@
+"""The CBF-QP (eq. 17) on PIQP: KKT conditions, an independent solver, priorities, braking."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import quadprog
+from scipy.optimize import nnls
+
+from gammawatch.certificate import fence_distances, h_avd, h_chg
+from gammawatch.controller import CbfQp, QpInputs, QpParams, TaskRow
+from gammawatch.field import Field
+
+FIELD = Field(-2, 2, -2, 2, 0.02)
+
+
+def random_problem(rng: np.random.Generator, prm: QpParams) -> tuple[TaskRow, QpInputs]:
+    p = rng.uniform(-1.5, 1.5, size=2)
+    k = rng.integers(0, 4)
+    neighbours = p + rng.uniform(0.55, 1.2, size=(k, 1)) * np.stack(
+        [np.cos(a := rng.uniform(0, 2 * np.pi, size=k)), np.sin(a)], axis=1
+    )
+    pad = rng.uniform(-1.9, 1.9, size=2)
+    E = rng.uniform(prm.E_min, 4000.0)
+    inputs = QpInputs(
+        p=p,
+        neighbours=neighbours,
+        h_avd=h_avd(p, neighbours, prm.d_avd),
+        pad=pad,
+        h_chg=h_chg(p, pad, E, prm.E_min, prm.K_chg, prm.k_chg, prm.d_chg),
+        fence=fence_distances(p, FIELD, prm.fence_margin),
+    )
+    return TaskRow(a=rng.normal(size=2) * rng.uniform(0.01, 3), c=rng.normal() * 2), inputs
+
+
+def box_rows(prm: QpParams) -> tuple[np.ndarray, np.ndarray]:
+    """The input box as rows of G x ≤ h."""
+    G = np.zeros((4, 5))
+    G[0, 0], G[1, 0], G[2, 1], G[3, 1] = 1, -1, 1, -1
+    return G, np.full(4, prm.u_max)
+
+
+def kkt_residual(x: np.ndarray, G: np.ndarray, h: np.ndarray) -> float:
+    """Stationarity of min ‖x‖² s.t. G x ≤ h, relative to ‖2x‖.
+
+    ``2x + G_actᵀ z = 0`` with ``z ≥ 0`` on the active rows (rows scaled to unit norm, so
+    that one tolerance suits an energy row in battery units and a box row in m/s).
+    """
+    norm = np.linalg.norm(G, axis=1)
+    rows = norm > 0  # the unused rows 0·x ≤ 1
+    Gn, hn = G[rows] / norm[rows, None], h[rows] / norm[rows]
+    active = Gn @ x >= hn - 1e-7 * (1 + np.abs(x).max())
+    if not active.any():
+        return float(np.linalg.norm(2 * x))
+    _, residual = nnls(Gn[active].T, -2 * x)
+    return float(residual / (1 + np.linalg.norm(2 * x)))
+
+
+@pytest.mark.parametrize("seed", range(100))
+def test_solution_satisfies_kkt_and_matches_quadprog(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    prm = QpParams()
+    qp = CbfQp(prm)
+    task, inputs = random_problem(rng, prm)
+    sol = qp.solve(task, inputs)
+    assert sol.ok, sol.status
+    x = np.r_[sol.u, sol.slack_lambda, sol.slack_mu, sol.slack_nu]
+    G, h = qp.matrices(task, inputs)
+    Gb, hb = box_rows(prm)
+    G, h = np.vstack([G, Gb]), np.r_[h, hb]
+    assert np.all(G @ x <= h + 1e-7 * (1 + np.abs(h)))  # primal feasible, hard rows included
+    assert kkt_residual(x, G, h) < 1e-6
+    # quadprog: min ½xᵀ(2I)x s.t. −G x ≥ −h; μ has no row weight (ε_μ = 0) and stays 0
+    ref = quadprog.solve_qp(2 * np.eye(5) + 1e-12 * np.eye(5), np.zeros(5), -G.T, -h)[0]
+    assert x @ x == pytest.approx(ref @ ref, rel=1e-5, abs=1e-8)
+    np.testing.assert_allclose(sol.u, ref[:2], atol=1e-5)
+    # PIQP stops on a duality gap relative to the objective: beside an energy slack of 10⁴
+    # (a drone far from its pad on a low battery) the small slacks are loose by ~1e-3
+    np.testing.assert_allclose(x[2:], ref[2:], rtol=1e-5, atol=1e-3)
+
+
+def test_simplified_controller_is_the_minimal_norm_law() -> None:
+    """Eq. 18: u = max(0, −c) a/‖a‖², with no box and no slack."""
+    qp = CbfQp(QpParams.simplified())
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a, c = rng.normal(size=2) * 2, rng.normal() * 5
+        sol = qp.solve(TaskRow(a, c), QpInputs(p=np.zeros(2)))
+        np.testing.assert_allclose(sol.u, max(0.0, -c) * a / (a @ a), atol=1e-6)
+        assert sol.slack_lambda == 0.0
+
+
+def test_infeasible_hard_row_brakes_and_says_so() -> None:
+    qp = CbfQp(QpParams.simplified())
+    sol = qp.solve(TaskRow(np.zeros(2), -1.0), QpInputs(p=np.zeros(2)))
+    assert not sol.ok and "infeasible" in sol.status
+    assert np.array_equal(sol.u, np.zeros(2))
+    nan = qp.solve(TaskRow(np.array([np.nan, 0.0]), 1.0), QpInputs(p=np.zeros(2)))
+    assert not nan.ok and nan.status == "non_finite_input" and np.array_equal(nan.u, np.zeros(2))
+
+
+def test_avoidance_holds_and_the_search_slack_gives_way() -> None:
+    """Search wants to fly east at 0.3 m/s; a neighbour sits just east at d_avd + 1 cm."""
+    prm = QpParams(energy=False, fence=False)
+    qp = CbfQp(prm)
+    p = np.zeros(2)
+    task = TaskRow(a=np.array([1.0, 0.0]), c=-0.3)  # needs u_x ≥ 0.3
+    free = qp.solve(task, QpInputs(p=p))
+    neighbour = np.array([[prm.d_avd + 0.01, 0.0]])
+    hv = h_avd(p, neighbour, prm.d_avd)
+    blocked = qp.solve(task, QpInputs(p=p, neighbours=neighbour, h_avd=hv))
+    assert free.ok and blocked.ok
+    assert free.u[0] == pytest.approx(0.3, abs=1e-3) and abs(free.slack_lambda) < 0.1
+    # eq. 15: 2(p_i − p_j)ᵀu + β₂ h_avd ≥ 0 holds exactly (hard) ...
+    assert 2 * (p - neighbour[0]) @ blocked.u + prm.beta_avd * hv[0] >= -1e-7
+    assert blocked.u[0] <= prm.beta_avd * hv[0] / (2 * neighbour[0, 0]) + 1e-7
+    # ... so the search row is met only through its slack: ε_λ λ ≤ aᵀu + c < 0
+    assert blocked.slack_lambda < free.slack_lambda - 1.0
+    assert prm.eps_lambda * blocked.slack_lambda <= blocked.u[0] - 0.3 + 1e-7
+
+
+def test_energy_outranks_search() -> None:
+    """Low battery far from the pad: the drone heads home although search pulls away."""
+    prm = QpParams(fence=False)
+    qp = CbfQp(prm)
+    p, pad = np.array([1.0, 0.0]), np.array([-1.0, 0.0])
+    E = prm.E_min + (prm.K_chg / prm.k_chg) * (2.0 - prm.d_chg) + 1.0  # h_chg ≈ 1: nearly due
+    inputs = QpInputs(p=p, pad=pad, h_chg=h_chg(p, pad, E, prm.E_min, prm.K_chg, prm.k_chg, prm.d_chg))
+    sol = qp.solve(TaskRow(a=np.array([1.0, 0.0]), c=-0.2), inputs)  # search wants east
+    assert sol.ok and sol.u[0] < -0.1  # flies west, home
+
+
+def test_fence_keeps_the_drone_in() -> None:
+    prm = QpParams(energy=False)
+    qp = CbfQp(prm)
+    p = np.array([2.0 - prm.fence_margin - 0.01, 0.0])  # 1 cm inside the shrunk east side
+    sol = qp.solve(TaskRow(a=np.array([1.0, 0.0]), c=-0.3), QpInputs(p=p, fence=fence_distances(p, FIELD, prm.fence_margin)))
+    assert sol.ok and sol.u[0] <= prm.beta_fence * 0.01 + 1e-7
+
+
+def test_many_neighbours_keep_the_nearest_rows() -> None:
+    prm = QpParams(max_neighbours=2, energy=False, fence=False)
+    qp = CbfQp(prm)
+    p = np.zeros(2)
+    neighbours = np.array([[1.1, 0.0], [0.0, 0.51], [-0.6, 0.0], [0.0, -1.0]])
+    G, h = qp.matrices(TaskRow(np.zeros(2), 1.0), QpInputs(p=p, neighbours=neighbours, h_avd=h_avd(p, neighbours, prm.d_avd)))
+    np.testing.assert_allclose(G[1:3, :2], -2 * (p - neighbours[[1, 2]]))
