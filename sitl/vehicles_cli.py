@@ -11,12 +11,13 @@ import signal
 import sys
 import threading
 
+from gammawatch.config import Deployment, Origin, load
 from gammawatch.errors import ConfigError
 from gammawatch.field import Field
 
 from .vehicles import ardupilot
 from .vehicles.battery import BatteryConfig
-from .vehicles.layout import DEFAULT_FIELD, GeodeticOrigin, Layout
+from .vehicles.layout import DEFAULT_FIELD, Layout
 from .vehicles.server import ServerConfig, VehicleServer
 from .vehicles.vehicle import VehicleConfig
 
@@ -32,7 +33,13 @@ def _floats(text: str, count: int, what: str) -> tuple[float, ...]:
 
 
 def add_layout_arguments(parser: argparse.ArgumentParser) -> None:
-    f, o = DEFAULT_FIELD, GeodeticOrigin()
+    f, o = DEFAULT_FIELD, Origin()
+    parser.add_argument(
+        "--config",
+        metavar="TOML",
+        help="a deployment config: its field, origin, pads, altitude and each drone's MAVLink URL "
+        "(then --drones, --field, --origin, --altitude and --base-port are ignored)",
+    )
     parser.add_argument("--drones", type=int, default=3, help="number of vehicles (default 3)")
     parser.add_argument(
         "--field",
@@ -57,10 +64,18 @@ def add_layout_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def deployment_from_args(args: argparse.Namespace) -> Deployment | None:
+    return load(args.config) if args.config else None
+
+
 def layout_from_args(args: argparse.Namespace) -> Layout:
+    deployment = deployment_from_args(args)
+    if deployment is not None:
+        return Layout.from_deployment(deployment)
     x_min, x_max, y_min, y_max = args.field
     field = Field(x_min=x_min, x_max=x_max, y_min=y_min, y_max=y_max, res=DEFAULT_FIELD.res)
-    return Layout.along_edge(args.drones, field=field, origin=GeodeticOrigin(*args.origin), altitude=args.altitude)
+    origin = Origin(lat=args.origin[0], lon=args.origin[1], alt=args.origin[2])
+    return Layout.along_edge(args.drones, field=field, origin=origin, altitude=args.altitude)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -82,7 +97,9 @@ def serve_builtin(layout: Layout, args: argparse.Namespace) -> int:
     """Run the built-in vehicles for ``layout`` in the foreground until SIGINT or SIGTERM."""
     battery = BatteryConfig(drain_mah_per_s=args.drain, charge_mah_per_s=args.charge)
     vehicle = VehicleConfig(battery=battery, ekf_settle_s=args.ekf_settle)
-    server = VehicleServer(layout, vehicle, ServerConfig(args.base_port, args.tick_hz, args.seed))
+    deployment = deployment_from_args(args)
+    links = tuple(d.mavlink for d in deployment.drones) if deployment else ()
+    server = VehicleServer(layout, vehicle, ServerConfig(args.base_port, args.tick_hz, args.seed, links))
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

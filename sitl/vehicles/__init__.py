@@ -9,23 +9,21 @@
 * ``parameters``: the parameter table; ``battery``, ``dynamics``: the physics;
 * ``layout``: field, geodetic origin (pymap3d), pads, mission altitude;
 * ``link``: one vehicle's TCP endpoint; ``clock``: real-time and lock-step clocks;
-* ``rate``: ``RateLimiter`` / ``AsyncRateLimiter``, loop pacing with measured period and slack.
+* ``rate``: ``RateLimiter``, blocking loop pacing on any clock (measured period, slack).
 """
 
 from .battery import BatteryConfig
 from .clock import Clock, LockStepClock, RealTimeClock
 from .dynamics import DynamicsConfig
-from .layout import GeodeticOrigin, Layout, Pad
-from .rate import AsyncRateLimiter, RateLimiter
+from .layout import Layout, Pad
+from .rate import RateLimiter
 from .server import ServerConfig, VehicleServer
 from .vehicle import VehicleConfig
 
 __all__ = [
-    "AsyncRateLimiter",
     "BatteryConfig",
     "Clock",
     "DynamicsConfig",
-    "GeodeticOrigin",
     "Layout",
     "LockStepClock",
     "Pad",

@@ -11,27 +11,11 @@ from dataclasses import dataclass
 
 import pymap3d
 
+from gammawatch.config import Deployment, Origin
 from gammawatch.errors import ConfigError
 from gammawatch.field import Field
 
 DEFAULT_FIELD = Field(x_min=-2.0, x_max=2.0, y_min=-2.0, y_max=2.0, res=0.05)
-
-
-@dataclass(frozen=True, slots=True)
-class GeodeticOrigin:
-    """The geodetic point at the field's ENU origin (degrees, metres above the ellipsoid)."""
-
-    lat: float = 35.0
-    lon: float = 135.0
-    alt: float = 0.0
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.lat) and -90.0 < self.lat < 90.0):
-            raise ConfigError(f"origin latitude must lie in (-90, 90) degrees, got {self.lat!r}")
-        if not (math.isfinite(self.lon) and -180.0 <= self.lon <= 180.0):
-            raise ConfigError(f"origin longitude must lie in [-180, 180] degrees, got {self.lon!r}")
-        if not math.isfinite(self.alt):
-            raise ConfigError(f"origin altitude must be finite, got {self.alt!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,7 +31,7 @@ class Pad:
 class Layout:
     pads: tuple[Pad, ...]
     field: Field = DEFAULT_FIELD
-    origin: GeodeticOrigin = GeodeticOrigin()
+    origin: Origin = Origin()
     altitude: float = 1.2  # mission altitude above the pads (m)
     pad_radius: float = 0.15  # a drone landed within this of its pad's centre charges
 
@@ -71,7 +55,7 @@ class Layout:
         cls,
         drones: int,
         field: Field = DEFAULT_FIELD,
-        origin: GeodeticOrigin = GeodeticOrigin(),
+        origin: Origin = Origin(),
         altitude: float = 1.2,
         margin: float = 0.4,
     ) -> Layout:
@@ -85,6 +69,17 @@ class Layout:
         xs = [x0 + k * step for k in range(drones)] if drones > 1 else [(x0 + x1) / 2]
         pads = tuple(Pad(x, field.y_min + margin) for x in xs)
         return cls(pads=pads, field=field, origin=origin, altitude=altitude)
+
+    @classmethod
+    def from_deployment(cls, deployment: Deployment) -> Layout:
+        """The world a deployment config describes: its field, origin, drones' pads and altitude."""
+        pads = tuple(Pad(*drone.pad) for drone in deployment.drones)
+        return cls(
+            pads=pads,
+            field=deployment.field.grid(),
+            origin=deployment.field.origin,
+            altitude=deployment.companion.altitude,
+        )
 
     def geodetic(self, x: float, y: float, z: float) -> tuple[float, float, float]:
         """(lat, lon, alt) of the local ENU point (x, y, z)."""

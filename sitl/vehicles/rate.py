@@ -1,6 +1,7 @@
-"""Loop pacing: a rate limiter that keeps a loop at a fixed frequency and says how well it does.
+"""Loop pacing for a thread: a blocking rate limiter on an injectable clock.
 
-Modelled on upkie/loop-rate-limiters (``RateLimiter`` / ``AsyncRateLimiter``): ``period`` is the
+The asyncio twin is ``gammawatch.rate.AsyncRateLimiter``; this one is for the simulator's own
+thread, and runs on a ``LockStepClock`` too. Modelled on upkie/loop-rate-limiters: ``period`` is the
 target, ``measured_period`` the time between the last two ticks, ``slack`` how much time was left
 before the deadline at the last tick (negative: the loop overran). A loop that overruns by more
 than one period starts again from now rather than firing a burst of catch-up ticks.
@@ -8,13 +9,13 @@ than one period starts again from now rather than firing a burst of catch-up tic
 
 from __future__ import annotations
 
-import asyncio
-
 from .clock import Clock, RealTimeClock
 
 
-class _Ticks:
-    def __init__(self, frequency: float, clock: Clock | None) -> None:
+class RateLimiter:
+    """Call ``sleep()`` once per iteration of the loop."""
+
+    def __init__(self, frequency: float, clock: Clock | None = None) -> None:
         if not frequency > 0:
             raise ValueError(f"a rate limiter needs a positive frequency, got {frequency!r}")
         self.clock: Clock = clock or RealTimeClock()
@@ -42,34 +43,10 @@ class _Ticks:
         if self.next_tick < now:
             self.next_tick = now + self.period
 
-
-class RateLimiter(_Ticks):
-    """Blocking pacing for a thread's loop: call ``sleep()`` once per iteration."""
-
-    def __init__(self, frequency: float, clock: Clock | None = None) -> None:
-        super().__init__(frequency, clock)
-
     def sleep(self) -> None:
         self.slack = self.remaining()
         if self.slack < 0:
             self.overruns += 1
         else:
             self.clock.sleep_until(self.next_tick)
-        self._tick()
-
-
-class AsyncRateLimiter(_Ticks):
-    """The same pacing for an asyncio task: ``await limiter.sleep()`` once per iteration."""
-
-    def __init__(self, frequency: float) -> None:
-        # asyncio.sleep waits wall-clock time, so this one always runs on the wall clock.
-        super().__init__(frequency, RealTimeClock())
-
-    async def sleep(self) -> None:
-        self.slack = self.remaining()
-        if self.slack < 0:
-            self.overruns += 1
-            await asyncio.sleep(0)
-        else:
-            await asyncio.sleep(self.slack)
         self._tick()

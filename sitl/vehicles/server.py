@@ -1,7 +1,8 @@
 """Many simulated vehicles in one process: one loop that reads every endpoint, flies, and reports.
 
 Vehicle ``k`` (system id k+1) serves MAVLink on ``127.0.0.1:base_port + 10k`` (TCP), like
-ArduPilot SITL instance ``-I k``; ``base_port=0`` lets the OS pick free ports (tests).
+ArduPilot SITL instance ``-I k``; ``base_port=0`` lets the OS pick free ports (tests). ``links``
+gives each vehicle the companion's URL instead (``link.open_endpoint``).
 
 Two ways to run it:
 
@@ -22,7 +23,7 @@ from gammawatch.errors import ConfigError
 from . import ardupilot
 from .clock import Clock, LockStepClock, RealTimeClock
 from .layout import Layout
-from .link import TcpEndpoint
+from .link import Endpoint, open_endpoint
 from .mavlink_handler import handle
 from .rate import RateLimiter
 from .telemetry import BUILDERS
@@ -34,6 +35,7 @@ class ServerConfig:
     base_port: int = ardupilot.SITL_BASE_PORT  # 0: any free port for each vehicle
     tick_hz: float = 100.0  # loop rate; bounds the fastest stream
     seed: int = 0
+    links: tuple[str, ...] = ()  # one MAVSDK URL per vehicle; empty: TCP on base_port + 10k
 
     def __post_init__(self) -> None:
         if not (self.base_port == 0 or 1024 <= self.base_port <= 65535):
@@ -58,11 +60,12 @@ class VehicleServer:
         self.vehicles = [
             Vehicle(k, layout, vehicle, now, np.random.default_rng(streams[k])) for k in range(len(layout.pads))
         ]
-        self.endpoints: list[TcpEndpoint] = []
+        if server.links and len(server.links) != len(self.vehicles):
+            raise ConfigError(f"{len(server.links)} links given for {len(self.vehicles)} vehicles")
+        self.endpoints: list[Endpoint] = []
         try:
             for k, v in enumerate(self.vehicles):
-                port = ardupilot.sitl_port(k, server.base_port) if server.base_port else 0
-                self.endpoints.append(TcpEndpoint(port, v.sysid))
+                self.endpoints.append(open_endpoint(self._link(k), v.sysid))
         except OSError as error:
             self.close()
             raise ConfigError(f"cannot serve vehicle {len(self.endpoints)} on its port: {error}") from error
@@ -71,10 +74,16 @@ class VehicleServer:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
+    def _link(self, k: int) -> str:
+        if self.config.links:
+            return self.config.links[k]
+        port = ardupilot.sitl_port(k, self.config.base_port) if self.config.base_port else 0
+        return ardupilot.connection_url(port)
+
     @property
     def urls(self) -> list[str]:
         """The MAVSDK connection URL of each vehicle, in instance order."""
-        return [ardupilot.connection_url(e.port) for e in self.endpoints]
+        return [e.url for e in self.endpoints]
 
     def step(self) -> None:
         """One pass: read every link, act on it, move every vehicle to now, send what is due."""
