@@ -65,6 +65,12 @@ class RatesSection(msgspec.Struct, **_STRUCT):
     decay: float = 1.0
     growth: float = 0.05
 
+    def __post_init__(self) -> None:
+        self.rates()
+
+    def rates(self) -> Rates:
+        return Rates(decay=self.decay, growth=self.growth)
+
 
 class SearchSection(msgspec.Struct, **_STRUCT):
     R: float = 0.6
@@ -77,8 +83,7 @@ class SearchSection(msgspec.Struct, **_STRUCT):
         self.params()
 
     def params(self) -> SearchParams:
-        rates = Rates(decay=self.rates.decay, growth=self.rates.growth)
-        return SearchParams(R=self.R, b=self.b, gamma=self.gamma, k=self.k, rates=rates)
+        return SearchParams(R=self.R, b=self.b, gamma=self.gamma, k=self.k, rates=self.rates.rates())
 
 
 def _qp_fields() -> list[tuple[str, object, object]]:

@@ -1,9 +1,9 @@
-"""The density tile codec: φ ∈ [0, 1] quantised to uint8 or uint16, byte-shuffled, zlib.
+"""The density tile codec: φ ∈ [0, 1] quantised to uint8 or uint16, delta-coded, byte-shuffled, zlib.
 
-Quantisation error is at most half a step: 1/510 for u8, 1/131070 for u16. The bytes of
-each uint16 are stored as two planes (all high bytes, then all low bytes) because
-neighbouring φ differ mostly in the low byte, which makes the high plane compress to
-almost nothing.
+Quantisation error is at most half a step: 1/510 for u8, 1/131070 for u16. φ is smooth
+along a row, so each row is stored as differences to its left neighbour (modulo 2⁸ or 2¹⁶,
+PNG's "Sub" filter), and the bytes of each uint16 as two planes (all high bytes, then all
+low bytes): the small differences then leave the high plane almost all zero.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ def step(quant: Quant) -> float:
 def encode_phi(phi: np.ndarray, quant: Quant) -> bytes:
     levels = _LEVELS[quant]
     q = np.rint(np.clip(phi, 0.0, 1.0) * levels).astype(_DTYPE[quant])
+    q[:, 1:] -= q[:, :-1].copy()  # wraps modulo the dtype, undone by a wrapping cumsum
     planes = q.reshape(-1).view(np.uint8).reshape(-1, q.itemsize).T
     return zlib.compress(np.ascontiguousarray(planes).tobytes(), _ZLIB_LEVEL)
 
@@ -44,8 +45,8 @@ def decode_phi(data: bytes, shape: tuple[int, int], quant: Quant) -> np.ndarray:
         raw = inflater.decompress(data, expected)
     except zlib.error as exc:
         raise CodecError(f"not zlib data: {exc}") from None
-    if len(raw) != expected or inflater.unconsumed_tail or not inflater.eof:
+    if len(raw) != expected or inflater.unconsumed_tail or inflater.unused_data or not inflater.eof:
         raise CodecError(f"tile data does not inflate to {expected} bytes for shape {shape}")
     planes = np.frombuffer(raw, dtype=np.uint8).reshape(dtype.itemsize, -1)
-    q = np.ascontiguousarray(planes.T).view(dtype).reshape(shape)
+    q = np.cumsum(np.ascontiguousarray(planes.T).view(dtype).reshape(shape), axis=1, dtype=dtype)
     return q.astype(np.float64) / _LEVELS[quant]

@@ -1,0 +1,76 @@
+"""What the ground station puts on the wire: φ tiles, the snapshot reply and the globals.
+
+Tiles near drones go out at the control rate (the tiles meeting each airborne drone's
+``Tiling.local_radius``, the same disk a companion subscribes to), every tile at the low
+full-map rate. The bytes per second a companion receives depend on R/res and the tile
+size, not on the field.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+import zenoh
+
+from gammawatch.config import Deployment
+from gammawatch.protocol import (
+    FieldSpec, Globals, Keys, Quant, SearchSpec, Snapshot, Tile, Tiling, encode, encode_phi,
+)
+
+from .integrator import DensityIntegrator
+
+
+def field_spec(cfg: Deployment) -> FieldSpec:
+    f, o = cfg.field, cfg.field.origin
+    return FieldSpec(
+        x_min=f.x_min, x_max=f.x_max, y_min=f.y_min, y_max=f.y_max, res=f.res,
+        lat=o.lat, lon=o.lon, alt=o.alt, hash=f.grid().fingerprint(),
+    )
+
+
+def search_spec(cfg: Deployment, gamma: float) -> SearchSpec:
+    s = cfg.search
+    return SearchSpec(R=s.R, b=s.b, gamma=gamma, k=s.k, decay=s.rates.decay, growth=s.rates.growth)
+
+
+def tile_message(integ: DensityIntegrator, tiling: Tiling, tx: int, ty: int, epoch: int, quant: Quant) -> Tile:
+    w = tiling.window(tx, ty)
+    return Tile(
+        field=integ.field.fingerprint(), t=integ.t, epoch=epoch, tx=tx, ty=ty,
+        ix0=w.ix0, iy0=w.iy0, nx=w.shape[1], ny=w.shape[0], quant=quant,
+        data=encode_phi(integ.phi_block(w), quant),
+    )
+
+
+def snapshot_message(integ: DensityIntegrator, epoch: int, quant: Quant) -> Snapshot:
+    f = integ.field
+    return Snapshot(
+        field=f.fingerprint(), t=integ.t, epoch=epoch, ix0=0, iy0=0, nx=f.nx, ny=f.ny,
+        quant=quant, data=encode_phi(integ.phi(), quant),
+    )
+
+
+def local_tiles(tiling: Tiling, positions: np.ndarray, radius: float) -> set[tuple[int, int]]:
+    """Tiles meeting the disk of ``radius`` around any of ``positions``."""
+    return {tile for p in np.asarray(positions).reshape(-1, 2) for tile in tiling.near(p, radius)}
+
+
+class Publisher:
+    """Puts tiles and globals on the ground station's session; counts the bytes it sent."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, tiling: Tiling, quant: Quant) -> None:
+        self.session, self.keys, self.tiling, self.quant = session, keys, tiling, quant
+        self._globals = session.declare_publisher(keys.globals)
+        self.bytes_sent = 0
+
+    def tiles(self, integ: DensityIntegrator, tiles: Iterable[tuple[int, int]], epoch: int) -> None:
+        for tx, ty in tiles:
+            payload = encode(tile_message(integ, self.tiling, tx, ty, epoch, self.quant))
+            self.session.put(self.keys.tile(tx, ty), payload)
+            self.bytes_sent += len(payload)
+
+    def globals(self, message: Globals) -> None:
+        payload = encode(message)
+        self._globals.put(payload)
+        self.bytes_sent += len(payload)

@@ -1,0 +1,115 @@
+"""Stand-alone processes that talk to a ground station over real Zenoh, for the tests.
+
+``python agents.py ROLE --config FILE [options]``:
+
+* ``drones``: publish the states of drones flying circles (or hovering) at 20 Hz;
+* ``tiles``: subscribe to every φ tile, validate, keep a spread of samples, save them;
+* ``late``: join late, ``get`` the snapshot, save it;
+* ``hostile``: once the globals show the station is up, send a batch of bad messages.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import threading
+import time
+
+import numpy as np
+
+from gammawatch.config import load
+from gammawatch.protocol import (
+    Certificate, DroneState, Fsm, Inbox, Keys, Kind, Tiling, Validator, encode,
+)
+from gammawatch.protocol.session import companion_session
+
+
+def state(cfg, drone: str, seq: int, pos, t: float | None = None, fsm: Fsm = Fsm.AIRBORNE) -> DroneState:
+    return DroneState(
+        field=cfg.field.grid().fingerprint(), t=time.time() if t is None else t, id=drone, seq=seq,
+        pos=(float(pos[0]), float(pos[1])), alt=1.2, vel=(0.0, 0.0), E=3000.0, fsm=fsm, delta=0,
+        cert=Certificate(h_J_share=0.0), loop_period=0.05,
+    )
+
+
+def drones(cfg, args) -> None:
+    keys = Keys(cfg.mission)
+    ids = [d.id for d in cfg.drones]
+    pads = np.array([d.pad for d in cfg.drones], dtype=float)
+    with companion_session(cfg.zenoh) as session:
+        t0, seq = time.monotonic(), 0
+        while (elapsed := time.monotonic() - t0) < args.duration:
+            for i, drone in enumerate(ids):
+                angle = 0.0 if args.hover else 0.8 * elapsed + i
+                pos = pads[i] + 0.4 * np.array([math.cos(angle), math.sin(angle)])
+                session.put(keys.state(drone), encode(state(cfg, drone, seq, pos)))
+            seq += 1
+            time.sleep(0.05)
+
+
+def _inbox(cfg) -> Inbox:
+    keys = Keys(cfg.mission)
+    return Inbox(Validator(keys, Tiling(cfg.field.grid(), cfg.ground.tile_cells), max_age=cfg.ground.max_age))
+
+
+def tiles(cfg, args) -> None:
+    inbox, got, lock = _inbox(cfg), [], threading.Lock()
+
+    def keep(patch) -> None:
+        with lock:
+            got.append(patch)
+
+    with companion_session(cfg.zenoh) as session:
+        session.declare_subscriber(Keys(cfg.mission).tiles, inbox.callback(Kind.TILE, keep))
+        time.sleep(args.duration)
+    with lock:
+        picked = [got[i] for i in np.linspace(0, len(got) - 1, min(args.samples, len(got))).astype(int)]
+    np.savez(
+        args.out, t=[p.message.t for p in picked], tx=[p.message.tx for p in picked],
+        ty=[p.message.ty for p in picked], phi=np.array([p.phi for p in picked], dtype=object),
+        received=len(got), dropped=inbox.counter.dropped, allow_pickle=True,
+    )
+
+
+def late(cfg, args) -> None:
+    inbox = _inbox(cfg)
+    with companion_session(cfg.zenoh) as session:
+        for reply in session.get(Keys(cfg.mission).snapshot, timeout=5.0):
+            if reply.ok is not None:
+                patch = inbox.receive(Kind.SNAPSHOT, str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+                if patch is not None:
+                    np.savez(args.out, t=patch.message.t, epoch=patch.message.epoch, phi=patch.phi)
+                    return
+    sys.exit("no valid snapshot reply")
+
+
+def hostile(cfg, args) -> None:
+    from hostile import batch  # the bad messages, beside this file
+
+    keys = Keys(cfg.mission)
+    up = threading.Event()
+    with companion_session(cfg.zenoh) as session:
+        session.declare_subscriber(keys.globals, lambda sample: up.set())
+        if not up.wait(10.0):
+            sys.exit("the ground station never published its globals")
+        for key, payload, _reason in batch(cfg):
+            session.put(key, payload)
+        time.sleep(0.5)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("role", choices=["drones", "tiles", "late", "hostile"])
+    parser.add_argument("--config", required=True)
+    parser.add_argument("--duration", type=float, default=3.0)
+    parser.add_argument("--hover", action="store_true")
+    parser.add_argument("--samples", type=int, default=12)
+    parser.add_argument("--out")
+    args = parser.parse_args()
+    cfg = load(args.config)
+    globals()[args.role](cfg, args)
+
+
+if __name__ == "__main__":
+    main()

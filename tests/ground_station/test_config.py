@@ -1,0 +1,57 @@
+from pathlib import Path
+
+import pytest
+
+from gammawatch.config import Deployment, load, loads
+from gammawatch.controller import QpParams
+from gammawatch.errors import ConfigError
+
+DEMO = Path(__file__).parents[2] / "deploy" / "demo.toml"
+
+
+def test_the_demo_file_is_the_defaults():
+    assert load(DEMO) == Deployment()
+
+
+def test_defaults_build_the_shared_model():
+    cfg = Deployment()
+    assert cfg.field.grid().shape == (200, 200)
+    assert cfg.search.params().gamma == -4.0
+    assert cfg.controller.qp() == QpParams()
+    assert cfg.zenoh.listen == ("tcp/127.0.0.1:7447",) and not cfg.zenoh.multicast_scouting
+
+
+@pytest.mark.parametrize(
+    "text, names",
+    [
+        ("[field]\nres = 0.03", "field"),
+        ("[field]\nres = 'fine'", "$.field.res"),
+        ("[search]\nb = -0.1", "search.b"),
+        ("[search.rates]\ngrowth = -1.0", "$.search.rates"),
+        ("[controller]\nu_max = -1.0", "controller.u_max"),
+        ("[controller]\nE_max = 100.0", "controller.E_max"),
+        ("[controller]\nbeta = 1.0", "`beta`"),
+        ("[ground]\nsnapshot_period = 5.0", "ground.snapshot_period"),
+        ("[ground]\ntile_quant = 'u32'", "$.ground.tile_quant"),
+        ("[zenoh]\nmode = 'mesh'", "$.zenoh.mode"),
+        ("[zenoh]\nlisten = ['localhost']", "zenoh.listen"),
+        ("[zenoh.tls]\nroot_ca_certificate = '/no/such/ca.pem'", "zenoh.tls.root_ca_certificate"),
+        ("[zenoh.auth]\nuser = 'gs'", "zenoh.auth.user"),
+        ("mission = 'lab/1'", "mission"),
+        ("[[drones]]\nid = 'a'\npad = [0.0, 0.0]\nmavlink = 'udpin://127.0.0.1:1'\n"
+         "[[drones]]\nid = 'a'\npad = [1.0, 0.0]\nmavlink = 'udpin://127.0.0.1:2'", "unique"),
+        ("[[drones]]\nid = 'a'\npad = [7.0, 0.0]\nmavlink = 'udpin://127.0.0.1:1'", "outside the field"),
+        ("[[drones]]\nid = 'a'\npad = [0.0, 0.0]\nmavlink = '/dev/ttyUSB0'", "drones.mavlink"),
+        ("[companion]\ncontrol_rate = 0", "companion.control_rate"),
+        ("[field\nres = 1", "not valid TOML"),
+    ],
+)
+def test_errors_name_the_bad_key(text, names):
+    with pytest.raises(ConfigError) as error:
+        loads(text, "deploy/x.toml")
+    assert names in str(error.value) and "deploy/x.toml" in str(error.value)
+
+
+def test_a_missing_file_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load(tmp_path / "absent.toml")

@@ -1,0 +1,55 @@
+import math
+
+import numpy as np
+import pytest
+
+from gammawatch.errors import ConfigError
+from gammawatch.field import Field
+from gammawatch.protocol import Keys, Kind, Tiling
+
+
+def test_keys_build_and_parse():
+    keys = Keys("lab")
+    assert keys.state("d1") == "pss/lab/drone/d1/state"
+    assert keys.parse(keys.state("d1")) == (Kind.STATE, ("d1",))
+    assert keys.parse(keys.tile(3, 12)) == (Kind.TILE, ("3", "12"))
+    assert keys.parse(keys.globals) == (Kind.GLOBALS, ())
+    assert keys.parse(keys.snapshot) == (Kind.SNAPSHOT, ())
+    assert keys.parse(keys.custody("car")) == (Kind.CUSTODY, ("car",))
+    assert keys.parse(keys.command("pause")) == (Kind.COMMAND, ("pause",))
+    assert keys.parse("pss/other/globals") is None
+    assert keys.parse("pss/lab/phi/tile/-1/2") is None
+    with pytest.raises(ConfigError):
+        keys.state("d1/*")
+    with pytest.raises(ConfigError):
+        Keys("a b")
+
+
+def test_tiles_cover_the_window_a_companion_reads():
+    field = Field(-2.0, 2.0, -1.0, 1.6, 0.02)  # 200 × 130 cells: a ragged last tile row
+    tiling = Tiling(field, 32)
+    assert tiling.shape == (5, 7)
+    R = 0.6
+    rng = np.random.default_rng(3)
+    for p in rng.uniform([-2.3, -1.3], [2.3, 1.9], (40, 2)):
+        held = np.zeros(field.shape, dtype=bool)
+        for tx, ty in tiling.near(p, tiling.local_radius(R)):
+            held[tiling.window(tx, ty).slices] = True
+        # every cell centre within R, and every bilinear stencil cell of the arc, is held
+        xs, ys = field.xs(), field.ys()
+        d = np.sqrt((ys[:, None] - p[1]) ** 2 + (xs[None, :] - p[0]) ** 2)
+        needed = d <= R + math.sqrt(2) * field.res
+        assert held[needed].all()
+
+
+def test_local_tiles_do_not_grow_with_the_field():
+    counts = []
+    for side, res in ((4.0, 0.02), (1000.0, 0.02)):
+        tiling = Tiling(Field(0.0, side, 0.0, side, res), 32)
+        counts.append(len(tiling.keys_near(Keys("m"), np.array([1.3, 1.7]), tiling.local_radius(0.6))))
+    assert counts[0] == counts[1] <= 9
+
+
+def test_tiling_rejects_silly_sizes():
+    with pytest.raises(ConfigError):
+        Tiling(Field(0, 1, 0, 1, 0.1), 0)

@@ -1,0 +1,106 @@
+import math
+import time
+
+import numpy as np
+import pytest
+
+from gammawatch.config import Deployment
+from gammawatch.protocol import (
+    DropReason, Dropped, DroneState, Inbox, Keys, Kind, PhiPatch, Quant, Tile, Tiling, Validator,
+    encode, encode_phi,
+)
+from hostile import _state, batch
+
+CFG = Deployment()
+FIELD = CFG.field.grid()
+KEYS = Keys(CFG.mission)
+TILING = Tiling(FIELD, CFG.ground.tile_cells)
+
+
+def validator() -> Validator:
+    return Validator(KEYS, TILING, max_age=1.0)
+
+
+def _tile(**change) -> Tile:
+    """Tile (1, 2) of a uniform φ = 0.25, with ``change`` applied."""
+    w = TILING.window(1, 2)
+    fields = dict(
+        field=FIELD.fingerprint(), t=time.time(), epoch=1, tx=1, ty=2, ix0=w.ix0, iy0=w.iy0,
+        nx=w.shape[1], ny=w.shape[0], quant=Quant.U16, data=encode_phi(np.full(w.shape, 0.25), Quant.U16),
+    )
+    return Tile(**(fields | change))
+
+
+def test_a_good_state_passes():
+    m = validator().check(Kind.STATE, KEYS.state("d1"), encode(_state(CFG)))
+    assert isinstance(m, DroneState) and m.pos == (0.0, 0.0)
+
+
+@pytest.mark.parametrize("case", range(len(batch(CFG))))
+def test_each_hostile_message_is_dropped_for_its_reason(case):
+    key, payload, reason = batch(CFG)[case]
+    kind = KEYS.parse(key)[0]
+    result = validator().check(kind, key, payload)
+    assert isinstance(result, Dropped) and result.reason is reason, result
+
+
+def test_a_key_of_another_kind_or_mission_is_dropped():
+    payload = encode(_state(CFG))
+    assert validator().check(Kind.STATE, "pss/other/drone/d1/state", payload).reason is DropReason.KEY
+    assert validator().check(Kind.STATE, KEYS.detection("d1"), payload).reason is DropReason.KEY
+
+
+def test_a_good_tile_decodes_to_its_window():
+    patch = validator().check(Kind.TILE, KEYS.tile(1, 2), encode(_tile()))
+    assert isinstance(patch, PhiPatch)
+    assert patch.window == TILING.window(1, 2)
+    assert np.allclose(patch.phi, 0.25, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "key, tile, reason",
+    [
+        (KEYS.tile(1, 3), _tile(), DropReason.SENDER),
+        (KEYS.tile(1, 2), _tile(nx=64), DropReason.SIZE),
+        (KEYS.tile(99, 2), _tile(tx=99), DropReason.SIZE),
+        (KEYS.tile(1, 2), _tile(data=b"\0" * 100), DropReason.CODEC),
+        (KEYS.tile(1, 2), _tile(data=encode_phi(np.zeros((8, 8)), Quant.U16)), DropReason.CODEC),
+        (KEYS.tile(1, 2), _tile(data=b"\0" * 1_000_000), DropReason.SIZE),
+        (KEYS.tile(1, 2), _tile(t=math.nan), DropReason.NON_FINITE),
+    ],
+    ids=["moved", "shape", "outside", "garbage", "short", "huge", "nan"],
+)
+def test_bad_tiles_are_dropped(key, tile, reason):
+    result = validator().check(Kind.TILE, key, encode(tile))
+    assert isinstance(result, Dropped) and result.reason is reason, result
+
+
+class _Sample:
+    """What the callback reads of a zenoh.Sample: ``key_expr`` and ``payload.to_bytes()``."""
+
+    def __init__(self, key, payload):
+        self.key_expr = key
+        self.payload = type("ZBytes", (), {"to_bytes": lambda _: payload})()
+
+
+_sample = _Sample
+
+
+def test_the_inbox_counts_per_reason_and_never_raises():
+    inbox, handled = Inbox(validator()), []
+    on_state = inbox.callback(Kind.STATE, handled.append)
+    for key, payload, _ in batch(CFG):
+        on_state(_sample(key, payload))
+    on_state(_sample(KEYS.state("d1"), encode(_state(CFG))))
+    expected = {}
+    for key, _, reason in batch(CFG):
+        r = reason if KEYS.parse(key)[0] is Kind.STATE else DropReason.KEY
+        expected[r.value] = expected.get(r.value, 0) + 1
+    assert inbox.counter.as_dict() == {"accepted": 1} | expected
+    assert len(handled) == 1
+
+    def broken(_):
+        raise RuntimeError("bug in the handler")
+
+    inbox.callback(Kind.STATE, broken)(_sample(KEYS.state("d1"), encode(_state(CFG))))
+    assert inbox.counter[DropReason.HANDLER] == 1
