@@ -55,6 +55,9 @@ class VehicleServer:
         self.layout = layout
         self.config = server
         self.clock: Clock = clock or RealTimeClock()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
         now = self.clock.now()
         streams = np.random.SeedSequence(server.seed).spawn(len(layout.pads))
         self.vehicles = [
@@ -70,9 +73,6 @@ class VehicleServer:
             self.close()
             raise ConfigError(f"cannot serve vehicle {len(self.endpoints)} on its port: {error}") from error
         self.limiter = RateLimiter(server.tick_hz, self.clock)
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
 
     def _link(self, k: int) -> str:
         if self.config.links:

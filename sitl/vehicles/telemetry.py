@@ -32,6 +32,10 @@ _SENSORS = (
 _UNKNOWN_U16 = 0xFFFF
 
 
+def _centiamps(amps: float) -> int:
+    return max(-32767, min(32767, round(amps * 100)))  # int16 fields; fast demo charging overflows
+
+
 def _ms(v: Vehicle, now: float) -> int:
     return int((now - v.boot_time) * 1000) & 0xFFFFFFFF
 
@@ -102,7 +106,7 @@ def sys_status(v: Vehicle, now: float) -> mavlink.MAVLink_message:
     b = v.battery
     return mavlink.MAVLink_sys_status_message(
         _SENSORS, _SENSORS, healthy, 100,
-        round(b.voltage * 1000), round(b.current_a * 100), b.percent,
+        round(b.voltage * 1000), _centiamps(b.current_a), b.percent,
         0, 0, 0, 0, 0, 0,
     )
 
@@ -116,7 +120,7 @@ def battery_status(v: Vehicle, now: float) -> mavlink.MAVLink_message:
         mavlink.MAV_BATTERY_TYPE_LIPO,
         0x7FFF,  # temperature unknown
         cells,
-        round(b.current_a * 100),
+        _centiamps(b.current_a),
         round(b.consumed_mah),
         round(b.consumed_mah * b.voltage * 36 / 1000),  # hJ
         b.percent,
