@@ -1,0 +1,100 @@
+"""Processes for the over-Zenoh tests: a ground station and agents, all on 127.0.0.1.
+
+Ports come from the kernel (bind port 0), every process listens or connects on explicit
+loopback endpoints, and multicast scouting stays off (the config default).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).parent
+PROTOCOL_TESTS = HERE.parent / "protocol"
+sys.path.insert(0, str(PROTOCOL_TESTS))  # hostile.py
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def write_config(directory: Path, mission: str, **ground: object) -> Path:
+    """A deployment on a fresh loopback port, its files in ``directory``; ``ground`` overrides."""
+    settings = {
+        "snapshot_path": str(directory / "phi.snapshot"),
+        "record_path": str(directory / "mission.sqlite"),
+    } | ground
+    lines = [
+        f'mission = "{mission}"',
+        "[zenoh]",
+        f'listen = ["tcp/127.0.0.1:{free_port()}"]',
+        "[ground]",
+        *(f"{k} = {v!r}" if not isinstance(v, str) else f'{k} = "{v}"' for k, v in settings.items()),
+    ]
+    path = directory / "deploy.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _env() -> dict[str, str]:
+    return os.environ | {"PYTHONPATH": os.pathsep.join([str(PROTOCOL_TESTS), os.environ.get("PYTHONPATH", "")])}
+
+
+class GroundProcess:
+    """``python -m ground_station`` in a subprocess; ``stop`` (SIGTERM) or ``kill`` (SIGKILL)."""
+
+    def __init__(self, config: Path, port: int) -> None:
+        self.log = open(config.parent / f"ground-{time.monotonic_ns()}.log", "wb")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "ground_station", "--config", str(config)],
+            stdout=self.log, stderr=subprocess.STDOUT, env=_env(),
+        )
+        deadline = time.monotonic() + 15.0
+        while time.monotonic() < deadline:
+            assert self.proc.poll() is None, Path(self.log.name).read_text()
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                return
+            except OSError:
+                time.sleep(0.05)
+        raise TimeoutError("the ground station never listened")
+
+    def stop(self) -> int:
+        self.proc.send_signal(signal.SIGTERM)
+        return self._wait()
+
+    def kill(self) -> int:
+        self.proc.kill()
+        return self._wait()
+
+    def _wait(self) -> int:
+        try:
+            return self.proc.wait(timeout=15.0)
+        finally:
+            self.log.close()
+
+
+def port_of(config: Path) -> int:
+    from gammawatch.config import load
+
+    return int(load(config).zenoh.listen[0].rsplit(":", 1)[1])
+
+
+def agent(role: str, config: Path, **options: object) -> subprocess.Popen:
+    args = [sys.executable, str(HERE / "agents.py"), role, "--config", str(config)]
+    for name, value in options.items():
+        flag = "--" + name.replace("_", "-")
+        args += [flag] if value is True else [flag, str(value)]
+    return subprocess.Popen(args, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def finish(proc: subprocess.Popen, timeout: float = 20.0) -> None:
+    out, _ = proc.communicate(timeout=timeout)
+    assert proc.returncode == 0, out.decode()
