@@ -93,10 +93,10 @@ def add_builtin_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
 
 
-def serve_builtin(layout: Layout, args: argparse.Namespace) -> int:
-    """Run the built-in vehicles for ``layout`` in the foreground until SIGINT or SIGTERM."""
+def serve_builtin(layout: Layout, args: argparse.Namespace, params: tuple[tuple[str, float], ...] = ()) -> int:
+    """Run the built-in vehicles for ``layout`` (ArduCopter parameters ``params``) until SIGINT/SIGTERM."""
     battery = BatteryConfig(drain_mah_per_s=args.drain, charge_mah_per_s=args.charge)
-    vehicle = VehicleConfig(battery=battery, ekf_settle_s=args.ekf_settle)
+    vehicle = VehicleConfig(battery=battery, ekf_settle_s=args.ekf_settle, params=params)
     deployment = deployment_from_args(args)
     links = tuple(d.mavlink for d in deployment.drones) if deployment else ()
     server = VehicleServer(layout, vehicle, ServerConfig(args.base_port, args.tick_hz, args.seed, links))

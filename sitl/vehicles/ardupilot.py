@@ -102,6 +102,12 @@ GCS_FAILSAFE_MODE = {
 }
 BATTERY_FAILSAFE_MODE = {1: CopterMode.LAND, 2: CopterMode.RTL, 3: CopterMode.RTL, 4: CopterMode.RTL}
 
+# SITL's own simulation parameters the launcher sets beside the mission's: the simulated pack must
+# match BATT_CAPACITY, and SERIAL1 carries MAVLink for the pad charger.
+def sitl_params(capacity_mah: float) -> dict[str, float]:
+    return {"SIM_BATT_CAP_AH": capacity_mah / 1000.0, "SERIAL1_PROTOCOL": 2}
+
+
 # SITL instance k serves MAVLink on TCP 5760 + 10k (SERIAL0) and 5762 + 10k (SERIAL1).
 SITL_BASE_PORT = 5760
 SITL_PORT_STRIDE = 10

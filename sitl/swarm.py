@@ -1,0 +1,207 @@
+"""``python -m sitl swarm --autopilot ardupilot|builtin --drones N``: a team of simulated copters.
+
+Both autopilots get the same layout (homes on the drones' pads), the same mission parameters and
+the same connection scheme: vehicle ``k`` is ``tcpout://127.0.0.1:5760+10k`` for MAVSDK.
+
+``ardupilot`` runs one ArduCopter SITL process per drone (``-I k``, its own working directory, a
+parameter file with SYSID_THISMAV = k+1) and a pad charger per drone on SITL's SERIAL1
+(TCP 5762+10k), because SITL's battery never charges by itself. ArduPilot SITL binds every
+interface: on a shared network run the whole thing inside ``unshare -n`` (as the tests do).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+from gammawatch.errors import ConfigError
+
+from .vehicles import ardupilot
+from .vehicles.charger import ChargerConfig, PadCharger
+from .vehicles.layout import Layout
+from .vehicles_cli import add_builtin_arguments, add_layout_arguments, layout_from_args, serve_builtin
+
+# What gammawatch's mission sets on every vehicle, whichever the autopilot: a companion that dies
+# leaves its drone hovering within a second; the autopilot's own battery failsafe only lands as
+# a last resort, since Algorithm 1 brings drones home; the companions are not GCSs.
+MISSION_PARAMS: dict[str, float] = {
+    "GUID_TIMEOUT": 1.0,
+    "BATT_MONITOR": 4,
+    "BATT_CAPACITY": 5000,
+    "BATT_LOW_MAH": 0,
+    "BATT_FS_LOW_ACT": 0,
+    "BATT_CRT_MAH": 250,
+    "BATT_FS_CRT_ACT": 1,
+    "FS_GCS_ENABLE": 0,
+}
+
+NOT_FOUND = """\
+ArduCopter SITL was not found: set ARDUPILOT_SITL to the arducopter binary, or put it on PATH.
+To build one (Linux, ~10 min):
+  git clone --recurse-submodules https://github.com/ArduPilot/ardupilot.git
+  cd ardupilot && Tools/environment_install/install-prereqs-ubuntu.sh -y && . ~/.profile
+  ./waf configure --board sitl && ./waf copter
+The binary is build/sitl/bin/arducopter; the swarm also reads
+Tools/autotest/default_params/copter.parm next to it when it is there.
+Or run the built-in simulator instead: python -m sitl swarm --autopilot builtin"""
+
+
+class SitlNotFound(RuntimeError):
+    pass
+
+
+def find_arducopter() -> Path:
+    """The ArduCopter SITL binary: $ARDUPILOT_SITL, else ``arducopter`` on PATH."""
+    candidate = os.environ.get("ARDUPILOT_SITL") or shutil.which("arducopter")
+    if candidate and Path(candidate).is_file() and os.access(candidate, os.X_OK):
+        return Path(candidate).resolve()
+    raise SitlNotFound(NOT_FOUND)
+
+
+def copter_defaults(binary: Path) -> list[Path]:
+    """ArduPilot's SITL defaults for a quad, when the binary sits in an ArduPilot checkout."""
+    for parent in binary.parents:
+        parm = parent / "Tools" / "autotest" / "default_params" / "copter.parm"
+        if parm.is_file():
+            return [parm]
+    return []
+
+
+class ArduPilotSwarm:
+    """N ArduCopter SITL instances with their pads; ``with`` it, or ``start()`` and ``stop()``."""
+
+    def __init__(
+        self,
+        layout: Layout,
+        binary: Path,
+        workdir: Path,
+        model: str = "quad",
+        speedup: float = 1.0,
+        charger: ChargerConfig = ChargerConfig(),
+    ) -> None:
+        if not speedup > 0:
+            raise ConfigError(f"speedup must be positive, got {speedup}")
+        self.layout = layout
+        self.binary = binary
+        self.workdir = workdir
+        self.model = model
+        self.speedup = speedup
+        self.charger = charger
+        self.processes: list[subprocess.Popen] = []
+        self.chargers: list[PadCharger] = []
+
+    @property
+    def urls(self) -> list[str]:
+        return [ardupilot.connection_url(ardupilot.sitl_port(k)) for k in range(len(self.layout.pads))]
+
+    def _param_file(self, k: int) -> Path:
+        params = {**MISSION_PARAMS, **ardupilot.sitl_params(MISSION_PARAMS["BATT_CAPACITY"]), "SYSID_THISMAV": k + 1}
+        path = self.workdir / str(k) / "gammawatch.parm"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("".join(f"{name} {value:g}\n" for name, value in params.items()))
+        return path
+
+    def command(self, k: int) -> list[str]:
+        pad = self.layout.pads[k]
+        lat, lon, alt = self.layout.geodetic(pad.x, pad.y, 0.0)
+        defaults = [*copter_defaults(self.binary), self._param_file(k)]
+        return [
+            str(self.binary),
+            "-I", str(k),
+            "--model", self.model,
+            "--speedup", f"{self.speedup:g}",
+            "--home", f"{lat:.8f},{lon:.8f},{alt:.3f},{pad.yaw_deg:g}",
+            "--defaults", ",".join(str(p) for p in defaults),
+            "--serial1", "tcp:2",
+            "-w",  # wipe the stored parameters, so the defaults above are what it flies with
+        ]
+
+    def start(self) -> ArduPilotSwarm:
+        try:
+            for k in range(len(self.layout.pads)):
+                command = self.command(k)
+                directory = self.workdir / str(k)
+                with (directory / "arducopter.log").open("wb") as log:
+                    self.processes.append(
+                        subprocess.Popen(command, cwd=directory, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                    )
+                device = f"tcp:127.0.0.1:{ardupilot.sitl_port(k, offset=ardupilot.SITL_SERIAL1_OFFSET)}"
+                self.chargers.append(PadCharger(device, k, self.layout, self.charger).start())
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def failed(self) -> list[int]:
+        """Instances whose process has ended."""
+        return [k for k, p in enumerate(self.processes) if p.poll() is not None]
+
+    def stop(self) -> None:
+        for charger in self.chargers:
+            charger.stop()
+        for process in self.processes:
+            if process.poll() is None:
+                process.terminate()
+        for process in self.processes:
+            try:
+                process.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+        self.processes.clear()
+        self.chargers.clear()
+
+    def __enter__(self) -> ArduPilotSwarm:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--autopilot", choices=("builtin", "ardupilot"), default="builtin")
+    add_layout_arguments(parser)
+    add_builtin_arguments(parser)
+    group = parser.add_argument_group("ArduPilot SITL")
+    group.add_argument("--workdir", type=Path, help="one sub-directory per instance (default: a fresh temporary one)")
+    group.add_argument("--model", default="quad", help="SITL frame model (default quad)")
+    group.add_argument("--speedup", type=float, default=1.0, help="SITL speed-up (default 1)")
+    group.add_argument("--pad-charge", type=float, default=1.0, help="%%/s charged on the pad (default 1)")
+
+
+def _serve_ardupilot(layout: Layout, args: argparse.Namespace) -> int:
+    binary = find_arducopter()
+    workdir = args.workdir or Path(tempfile.mkdtemp(prefix="gammawatch-sitl-"))
+    swarm = ArduPilotSwarm(layout, binary, workdir, args.model, args.speedup, ChargerConfig(percent_per_s=args.pad_charge))
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"ArduCopter SITL {binary}, working directories under {workdir}", flush=True)
+    print("note: SITL listens on every interface; run inside `unshare -n` on a shared network", flush=True)
+    with swarm:
+        for k, url in enumerate(swarm.urls):
+            pad = layout.pads[k]
+            print(f"vehicle {k} (sysid {k + 1}) pad ({pad.x:+.2f}, {pad.y:+.2f}): {url}", flush=True)
+        while not stop.wait(0.5):
+            if dead := swarm.failed():
+                print(f"sitl swarm: instance(s) {dead} exited; see {workdir}/<k>/arducopter.log", file=sys.stderr)
+                return 1
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        layout = layout_from_args(args)
+        if args.autopilot == "builtin":
+            return serve_builtin(layout, args, tuple(MISSION_PARAMS.items()))
+        return _serve_ardupilot(layout, args)
+    except (ConfigError, SitlNotFound) as error:
+        print(f"sitl swarm: {error}", file=sys.stderr)
+        return 2

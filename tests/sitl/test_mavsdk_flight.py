@@ -1,0 +1,60 @@
+"""The real MAVSDK 4.1 flies the built-in simulator, and ArduPilot SITL when it is installed."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sitl.swarm import MISSION_PARAMS, SitlNotFound, find_arducopter
+from sitl.vehicles import Layout, ServerConfig, VehicleConfig, VehicleServer
+
+from .mavsdk_mission import Report, _check, fly_mission
+
+MISSION = Path(__file__).with_name("mavsdk_mission.py")
+
+
+def _in_own_network_namespace(autopilot: str, timeout: float) -> Report:
+    """Run the mission script where nothing but its own loopback exists (SITL binds every interface)."""
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        pytest.skip("needs unshare and ip to give SITL a network namespace of its own")
+    script = 'ip link set lo up && exec "$0" "$@"'
+    command = ["unshare", "--net", "--", "sh", "-c", script, sys.executable, str(MISSION), "--autopilot", autopilot]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
+    if done.returncode != 0 and "Operation not permitted" in done.stderr:
+        pytest.skip(f"no network namespace here: {done.stderr.strip()}")
+    assert done.returncode == 0, done.stdout + done.stderr
+    return Report(**json.loads(done.stdout.strip().splitlines()[-1]))
+
+
+@pytest.mark.timeout(60)
+async def test_mavsdk_flies_the_builtin_simulator() -> None:
+    vehicle = VehicleConfig(ekf_settle_s=3.0, params=tuple(MISSION_PARAMS.items()))
+    with VehicleServer(Layout.along_edge(2), vehicle, ServerConfig(base_port=0)) as server:
+        report = await fly_mission(server.urls[1])
+        assert server.vehicles[1].counters.unsupported_commands == 0
+        assert server.vehicles[1].counters.bad_packets == 0
+        assert not server.vehicles[0].armed  # the other vehicle was left alone
+    _check(report)
+    assert report.arm_attempts > 1  # refused while "the EKF settled", as SITL refuses
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(90)
+def test_the_network_namespace_harness_flies_the_builtin_simulator_on_sitl_ports() -> None:
+    _check(_in_own_network_namespace("builtin", timeout=80))
+
+
+@pytest.mark.ardupilot
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_mavsdk_flies_ardupilot_sitl() -> None:
+    try:
+        find_arducopter()
+    except SitlNotFound as missing:
+        pytest.skip(str(missing).splitlines()[0])
+    _check(_in_own_network_namespace("ardupilot", timeout=380))

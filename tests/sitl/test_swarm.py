@@ -1,0 +1,96 @@
+"""The swarm launcher: its CLI on the built-in simulator, the ArduPilot command lines and process
+lifetime (with a stand-in executable: SITL itself is not installed here), and the pad charger."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pymap3d
+import pytest
+
+from sitl.swarm import MISSION_PARAMS, ArduPilotSwarm, SitlNotFound, find_arducopter
+from sitl.vehicles import BatteryConfig, Layout, ServerConfig, VehicleConfig, VehicleServer
+from sitl.vehicles.charger import ChargerConfig, PadCharger
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def test_builtin_swarm_prints_every_url_and_stops_on_sigterm() -> None:
+    command = [sys.executable, "-m", "sitl", "swarm", "--autopilot", "builtin", "--drones", "3", "--base-port", "0"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines = [process.stdout.readline() for _ in range(3)]
+    process.send_signal(signal.SIGTERM)
+    assert process.wait(timeout=10) == 0
+    for k, line in enumerate(lines):
+        assert line.startswith(f"vehicle {k} (sysid {k + 1})") and "tcpout://127.0.0.1:" in line
+
+
+def test_ardupilot_swarm_without_sitl_says_how_to_get_it(monkeypatch, tmp_path: Path) -> None:
+    env = {**os.environ, "ARDUPILOT_SITL": str(tmp_path / "missing"), "PATH": str(tmp_path)}
+    done = subprocess.run(
+        [sys.executable, "-m", "sitl", "swarm", "--autopilot", "ardupilot"], env=env, capture_output=True, text=True, timeout=30
+    )
+    assert done.returncode == 2
+    assert "ARDUPILOT_SITL" in done.stderr and "./waf copter" in done.stderr
+    monkeypatch.setenv("ARDUPILOT_SITL", str(tmp_path / "missing"))
+    monkeypatch.setenv("PATH", str(tmp_path))
+    with pytest.raises(SitlNotFound):
+        find_arducopter()
+
+
+def _stand_in(tmp_path: Path) -> Path:
+    """An executable that stays up like SITL does, and records how it was started."""
+    binary = tmp_path / "arducopter"
+    binary.write_text('#!/bin/sh\necho "$@" > args.txt\nexec sleep 60\n')
+    binary.chmod(0o755)
+    return binary
+
+
+def test_each_instance_gets_its_number_home_and_parameters(tmp_path: Path) -> None:
+    layout = Layout.along_edge(2)
+    swarm = ArduPilotSwarm(layout, _stand_in(tmp_path), tmp_path / "work")
+    for k in range(2):
+        args = swarm.command(k)
+        assert args[args.index("-I") + 1] == str(k) and args[args.index("--model") + 1] == "quad"
+        lat, lon, alt, yaw = map(float, args[args.index("--home") + 1].split(","))
+        o = layout.origin
+        x, y, _ = pymap3d.geodetic2enu(lat, lon, alt, o.lat, o.lon, o.alt)
+        assert (x, y) == pytest.approx((layout.pads[k].x, layout.pads[k].y), abs=1e-3)
+        parm = Path(args[args.index("--defaults") + 1].split(",")[-1]).read_text().splitlines()
+        assert f"SYSID_THISMAV {k + 1}" in parm
+        assert f"GUID_TIMEOUT {MISSION_PARAMS['GUID_TIMEOUT']:g}" in parm
+        assert "SIM_BATT_CAP_AH 5" in parm
+    assert swarm.urls == ["tcpout://127.0.0.1:5760", "tcpout://127.0.0.1:5770"]
+
+
+def test_the_swarm_stops_every_instance_it_started(tmp_path: Path) -> None:
+    swarm = ArduPilotSwarm(Layout.along_edge(3), _stand_in(tmp_path), tmp_path / "work")
+    with swarm:
+        processes = list(swarm.processes)
+        deadline = time.monotonic() + 10
+        while not all((tmp_path / "work" / str(k) / "args.txt").exists() for k in range(3)):
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        assert swarm.failed() == []
+    assert all(p.poll() is not None for p in processes)
+    assert "-I 2" in (tmp_path / "work" / "2" / "args.txt").read_text()
+
+
+def test_pad_charger_raises_the_battery_of_a_vehicle_on_its_pad() -> None:
+    battery = BatteryConfig(initial_mah=2500, charge_mah_per_s=0, idle_mah_per_s=0)  # no charging of its own
+    vehicle = VehicleConfig(battery=battery, ekf_settle_s=0.0)
+    layout = Layout.along_edge(1)
+    with VehicleServer(layout, vehicle, ServerConfig(base_port=0)) as server:
+        charger = PadCharger(f"tcp:127.0.0.1:{server.endpoints[0].port}", 0, layout, ChargerConfig(percent_per_s=10, update_hz=10))
+        charger.start()
+        deadline = time.monotonic() + 10
+        while server.vehicles[0].battery.percent < 70 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        charger.stop()
+        assert server.vehicles[0].battery.percent >= 70
+        assert charger.resets_sent > 0
