@@ -167,7 +167,10 @@ class CbfQp:
         return G, h
 
     def solve(self, task: TaskRow, inputs: QpInputs) -> QpSolution:
-        G, h = self.matrices(task, inputs)
+        return self.solve_matrices(*self.matrices(task, inputs))
+
+    def solve_matrices(self, G: np.ndarray, h: np.ndarray) -> QpSolution:
+        """Solve with this step's ``G x ≤ h`` (from ``matrices``); brake on any failure."""
         if not (np.all(np.isfinite(G)) and np.all(np.isfinite(h))):
             return _brake("non_finite_input")
         # Rows differ by orders of magnitude (energy is in battery units per m/s): scale each
