@@ -1,0 +1,287 @@
+"""A simulated downward camera: what a nadir pinhole camera on a drone sees of the field.
+
+The ground is a procedural texture (seeded) with objects on it at known field positions: ArUco
+markers (DICT_4X4_50) and car-like boxes. The camera looks straight down from the drone's pose
+``(x, y, altitude, heading)`` (a gimbal keeps it level): image right is the drone's right,
+image up its nose. Over flat ground a nadir pinhole is an affine map, so a frame is one
+``cv2.warpAffine`` of the texture, and ``pixel_to_ground`` inverts it exactly.
+
+``SimulatedCamera`` opens like any camera source (``read() -> (ok, frame)``, ``isOpened``,
+``get``, ``release``, as ``cv2.VideoCapture``) and delivers frames at the camera rate.
+Pixel coordinates follow OpenCV: pixel (u, v) is centred on integer u, v.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from gammawatch.errors import ConfigError
+from gammawatch.field import Field
+
+from .vehicles.clock import Clock, RealTimeClock
+from .vehicles.layout import DEFAULT_FIELD
+from .vehicles.rate import RateLimiter
+
+Pose = tuple[float, float, float, float]  # x, y (ENU m), altitude (m), heading (deg, 0 north, clockwise)
+ARUCO_DICTIONARY = cv2.aruco.DICT_4X4_50
+
+
+@dataclass(frozen=True, slots=True)
+class CameraConfig:
+    """Intrinsics from the footprint: ``footprint_w × footprint_h`` metres seen at ``at_altitude``."""
+
+    width: int = 720
+    height: int = 480
+    footprint_w: float = 1.8  # the paper's footprint at its 1.2 m altitude
+    footprint_h: float = 1.2
+    at_altitude: float = 1.2
+    fps: float = 15.0
+
+    def __post_init__(self) -> None:
+        if self.width < 16 or self.height < 16:
+            raise ConfigError(f"camera size {self.width}×{self.height} is too small")
+        for name in ("footprint_w", "footprint_h", "at_altitude", "fps"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ConfigError(f"camera.{name} must be positive, got {getattr(self, name)!r}")
+
+    @property
+    def fx(self) -> float:
+        return self.width * self.at_altitude / self.footprint_w
+
+    @property
+    def fy(self) -> float:
+        return self.height * self.at_altitude / self.footprint_h
+
+    @property
+    def cx(self) -> float:
+        return (self.width - 1) / 2.0
+
+    @property
+    def cy(self) -> float:
+        return (self.height - 1) / 2.0
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """The intrinsic matrix K, for cv2.solvePnP and friends."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True, slots=True)
+class GroundObject:
+    """Something on the ground: an ArUco marker (``size`` its side) or a car (``size`` its length)."""
+
+    x: float
+    y: float
+    kind: Literal["aruco", "car"] = "aruco"
+    size: float = 0.2
+    yaw_deg: float = 0.0  # the marker's top edge, or the car's nose, from north clockwise
+    marker_id: int = 0
+    colour: tuple[int, int, int] = (40, 40, 200)  # BGR of a car's body
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("aruco", "car"):
+            raise ConfigError(f"ground object kind must be 'aruco' or 'car', got {self.kind!r}")
+        if not (math.isfinite(self.size) and self.size > 0):
+            raise ConfigError(f"ground object size must be positive, got {self.size!r}")
+        if self.kind == "aruco" and not 0 <= self.marker_id < 50:
+            raise ConfigError(f"DICT_4X4_50 has markers 0..49, got {self.marker_id}")
+
+    def corners(self) -> np.ndarray:
+        """Ground corners (4×2): top-left, top-right, bottom-right, bottom-left, as ArUco orders them."""
+        along = self.size / 2  # towards the marker's top, or the car's nose
+        across = self.size / 2 if self.kind == "aruco" else self.size / 4  # a car is twice as long as wide
+        up, right = _axes(self.yaw_deg)
+        c = np.array([self.x, self.y])
+        return np.array(
+            [c - across * right + along * up, c + across * right + along * up,
+             c + across * right - along * up, c - across * right - along * up]
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class SceneConfig:
+    field: Field = DEFAULT_FIELD
+    objects: tuple[GroundObject, ...] = (GroundObject(0.5, 0.5),)
+    px_per_m: float = 400.0  # the default camera sees 400 px/m at 1.2 m: no blur from the texture
+    margin: float = 1.0  # ground drawn beyond the field, so a drone at the edge sees ground
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.px_per_m) and 20 <= self.px_per_m <= 2000):
+            raise ConfigError(f"scene.px_per_m must lie in 20..2000, got {self.px_per_m!r}")
+        if not (math.isfinite(self.margin) and self.margin >= 0):
+            raise ConfigError(f"scene.margin must be >= 0, got {self.margin!r}")
+
+
+def _axes(heading_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Unit vectors (ENU) of "forward" and "right" for a heading (0 north, clockwise)."""
+    h = math.radians(heading_deg)
+    return np.array([math.sin(h), math.cos(h)]), np.array([math.cos(h), -math.sin(h)])
+
+
+class Scene:
+    """The ground texture with its objects, and the map from field metres to texture pixels."""
+
+    def __init__(self, config: SceneConfig = SceneConfig()) -> None:
+        self.config = config
+        f, m = config.field, config.margin
+        self.x0, self.y1 = f.x_min - m, f.y_max + m
+        width = round((f.x_max - f.x_min + 2 * m) * config.px_per_m)
+        height = round((f.y_max - f.y_min + 2 * m) * config.px_per_m)
+        self.texture = self._ground(width, height, np.random.default_rng(config.seed))
+        for obj in config.objects:
+            self._draw(obj)
+
+    def to_texture(self, points: np.ndarray) -> np.ndarray:
+        """Field points (N×2, metres) to texture pixel coordinates (N×2: column, row)."""
+        p = np.atleast_2d(points)
+        s = self.config.px_per_m
+        return np.stack([(p[:, 0] - self.x0) * s - 0.5, (self.y1 - p[:, 1]) * s - 0.5], axis=1)
+
+    @staticmethod
+    def _ground(width: int, height: int, rng: np.random.Generator) -> np.ndarray:
+        # grass-like: coarse light and dark patches, a little colour, fine grain; all seeded
+        coarse = rng.standard_normal((max(2, height // 40), max(2, width // 40), 3), dtype=np.float32)
+        patches = cv2.resize(coarse, (width, height), interpolation=cv2.INTER_CUBIC)
+        grain = rng.standard_normal((height, width, 1), dtype=np.float32)
+        base = np.array([70, 120, 85], dtype=np.float32)  # BGR
+        ground = base + 18.0 * patches[..., :1] + 5.0 * patches + 8.0 * grain
+        return np.clip(ground, 0, 255).astype(np.uint8)
+
+    def _draw(self, obj: GroundObject) -> None:
+        if obj.kind == "aruco":
+            self._paste_marker(obj)
+        else:
+            self._draw_car(obj)
+
+    def _fill(self, ground_corners: np.ndarray, colour: tuple[int, int, int]) -> None:
+        pts = np.round(self.to_texture(ground_corners) * 16).astype(np.int32)
+        cv2.fillConvexPoly(self.texture, pts, colour, lineType=cv2.LINE_AA, shift=4)
+
+    def _paste_marker(self, obj: GroundObject) -> None:
+        # a white quiet zone of one cell around the marker, as printed markers have
+        quiet = GroundObject(obj.x, obj.y, size=obj.size * 8 / 6, yaw_deg=obj.yaw_deg)
+        self._fill(quiet.corners(), (255, 255, 255))
+        cells = 6  # 4×4 bits and the black border
+        side = cells * 32
+        marker = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(ARUCO_DICTIONARY), obj.marker_id, side)
+        src = np.array([[-0.5, -0.5], [side - 0.5, -0.5], [side - 0.5, side - 0.5], [-0.5, side - 0.5]], np.float32)
+        dst = self.to_texture(obj.corners()).astype(np.float32)
+        h, w = self.texture.shape[:2]
+        warp = cv2.getPerspectiveTransform(src, dst)
+        image = cv2.warpPerspective(cv2.cvtColor(marker, cv2.COLOR_GRAY2BGR), warp, (w, h), flags=cv2.INTER_AREA)
+        mask = cv2.warpPerspective(np.full((side, side), 255, np.uint8), warp, (w, h), flags=cv2.INTER_AREA)
+        alpha = mask[..., None].astype(np.float32) / 255.0
+        self.texture[:] = (alpha * image + (1 - alpha) * self.texture).astype(np.uint8)
+
+    def _draw_car(self, obj: GroundObject) -> None:
+        self._fill(obj.corners(), obj.colour)
+        cabin = GroundObject(obj.x, obj.y, kind="car", size=obj.size * 0.45, yaw_deg=obj.yaw_deg)
+        self._fill(cabin.corners(), (40, 40, 40))
+
+
+class CameraModel:
+    """The nadir pinhole's geometry: ground ↔ pixel at a pose."""
+
+    def __init__(self, config: CameraConfig = CameraConfig()) -> None:
+        self.config = config
+
+    def _check(self, pose: Pose) -> None:
+        if not (math.isfinite(pose[2]) and pose[2] > 0.05):
+            raise ValueError(f"a nadir camera needs the drone above the ground, altitude {pose[2]!r}")
+
+    def pixel_to_ground(self, u: np.ndarray | float, v: np.ndarray | float, pose: Pose) -> np.ndarray:
+        """The field point (…×2, metres) that pixel (u, v) shows from ``pose``."""
+        self._check(pose)
+        c = self.config
+        x, y, altitude, heading = pose
+        forward, right = _axes(heading)
+        a = altitude * (np.asarray(u, float) - c.cx) / c.fx
+        b = -altitude * (np.asarray(v, float) - c.cy) / c.fy
+        return np.stack([x + a * right[0] + b * forward[0], y + a * right[1] + b * forward[1]], axis=-1)
+
+    def ground_to_pixel(self, points: np.ndarray, pose: Pose) -> np.ndarray:
+        """Where field points (N×2, metres) appear in the image from ``pose`` (N×2: u, v)."""
+        self._check(pose)
+        c = self.config
+        x, y, altitude, heading = pose
+        forward, right = _axes(heading)
+        d = np.atleast_2d(points) - np.array([x, y])
+        u = c.cx + c.fx * (d @ right) / altitude
+        v = c.cy - c.fy * (d @ forward) / altitude
+        return np.stack([u, v], axis=1)
+
+    def footprint(self, pose: Pose) -> np.ndarray:
+        """The ground corners (4×2) the frame covers."""
+        c = self.config
+        u = np.array([-0.5, c.width - 0.5, c.width - 0.5, -0.5])
+        v = np.array([-0.5, -0.5, c.height - 0.5, c.height - 0.5])
+        return self.pixel_to_ground(u, v, pose)
+
+    def render(self, scene: Scene, pose: Pose) -> np.ndarray:
+        """The frame (BGR) seen from ``pose``: the texture warped by the pixel → texture affine map."""
+        c = self.config
+        image = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+        ground = self.pixel_to_ground(image[:, 0], image[:, 1], pose)
+        texture = scene.to_texture(ground)
+        affine = cv2.getAffineTransform(image.astype(np.float32), texture.astype(np.float32))
+        return cv2.warpAffine(
+            scene.texture, affine, (c.width, c.height),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT, borderValue=(128, 128, 128),
+        )
+
+
+class SimulatedCamera:
+    """A camera source on a simulated drone: ``read()`` returns the next frame at the camera rate.
+
+    ``pose`` is called for every frame (e.g. ``server.vehicles[k].pose``); it returns None when
+    the pose is unknown, and then ``read()`` fails like a camera with no frame.
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        pose: Callable[[], Pose | None],
+        config: CameraConfig = CameraConfig(),
+        clock: Clock | None = None,
+    ) -> None:
+        self.scene = scene
+        self.model = CameraModel(config)
+        self._pose = pose
+        self._limiter = RateLimiter(config.fps, clock or RealTimeClock())
+        self._open = True
+        self.last_pose: Pose | None = None
+
+    def isOpened(self) -> bool:  # noqa: N802 - the cv2.VideoCapture spelling
+        return self._open
+
+    def read(self) -> tuple[bool, np.ndarray | None]:
+        if not self._open:
+            return False, None
+        self._limiter.sleep()
+        pose = self._pose()
+        if pose is None or not pose[2] > 0.05:  # on the ground the camera sees nothing useful
+            return False, None
+        self.last_pose = pose
+        return True, self.model.render(self.scene, pose)
+
+    def get(self, prop: int) -> float:
+        c = self.model.config
+        return {cv2.CAP_PROP_FPS: c.fps, cv2.CAP_PROP_FRAME_WIDTH: c.width, cv2.CAP_PROP_FRAME_HEIGHT: c.height}.get(
+            prop, 0.0
+        )
+
+    def pixel_to_ground(self, u: float, v: float) -> np.ndarray:
+        """Where pixel (u, v) of the last frame lies in the field."""
+        if self.last_pose is None:
+            raise RuntimeError("no frame read yet")
+        return self.model.pixel_to_ground(u, v, self.last_pose)
+
+    def release(self) -> None:
+        self._open = False
