@@ -31,29 +31,43 @@ _REBASE_EXPONENT = 60.0
 
 
 def footprints(field: Field, positions: np.ndarray, R: float) -> tuple[np.ndarray, np.ndarray]:
-    """Flat indices of the cells within ``R`` of each drone and their ``‖q − p_i‖²`` (repeats kept).
+    """``C = ∪ B_i`` as flat cell indices (each once) and ``d(q)² = min_i ‖q − p_i‖²`` on them.
 
-    All drones at once on a square stencil of ``2⌈R/res⌉ + 3`` cells around each drone's
-    cell; the centres and distances are computed as ``density.nearest_sq_distance`` does,
-    so that the covered set is the same cell for cell.
+    All drones at once, on a square stencil of ``2⌈R/res⌉ + 3`` cells around each drone's
+    cell. A cell is listed by the drone nearest to it (the lower index on a tie), so the
+    lists of the drones are disjoint without a pass over the field; only drones within 2R
+    of each other can share a cell, so only those pairs are compared. Centres and distances
+    are computed as ``density.nearest_sq_distance`` does: the set is the reference's cell
+    for cell.
     """
     p = np.asarray(positions, dtype=float).reshape(-1, 2)
     half = math.ceil(R / field.res) + 1
     offsets = np.arange(-half, half + 1)
-    cx = np.floor((p[:, 0] - field.x_min) / field.res).astype(np.intp)
-    cy = np.floor((p[:, 1] - field.y_min) / field.res).astype(np.intp)
-    ix = cx[:, None] + offsets  # (n, S)
-    iy = cy[:, None] + offsets
-    dx = field.x_min + (ix + 0.5) * field.res - p[:, :1]
-    dy = field.y_min + (iy + 0.5) * field.res - p[:, 1:]
-    d2 = dy[:, :, None] ** 2 + dx[:, None, :] ** 2  # (n, S, S), [drone, row, column]
-    inside = (
+    ix = np.floor((p[:, 0] - field.x_min) / field.res).astype(np.intp)[:, None] + offsets  # (n, S)
+    iy = np.floor((p[:, 1] - field.y_min) / field.res).astype(np.intp)[:, None] + offsets
+    cx = field.x_min + (ix + 0.5) * field.res  # cell centres
+    cy = field.y_min + (iy + 0.5) * field.res
+
+    def sq_distance(rows: np.ndarray, of: np.ndarray) -> np.ndarray:
+        """``‖q − p_of‖²`` on the stencils of drones ``rows``: ``(len, S, S)``, [drone, row, column]."""
+        return (cy[rows] - p[of, 1:])[:, :, None] ** 2 + (cx[rows] - p[of, :1])[:, None, :] ** 2
+
+    everyone = np.arange(len(p))
+    d2 = sq_distance(everyone, everyone)
+    mine = (
         (d2 <= R * R)
         & ((iy >= 0) & (iy < field.ny))[:, :, None]
         & ((ix >= 0) & (ix < field.nx))[:, None, :]
     )
+    gap = p[:, None, :] - p[None, :, :]
+    i, j = np.nonzero((np.einsum("ijk,ijk->ij", gap, gap) <= 4.0 * R * R) & (everyone[:, None] != everyone))
+    if len(i):
+        other = sq_distance(i, j)
+        lost = (other < d2[i]) | ((other == d2[i]) & (j < i)[:, None, None])
+        starts = np.flatnonzero(np.r_[True, i[1:] != i[:-1]])  # i is sorted: one run per drone
+        mine[i[starts]] &= ~np.logical_or.reduceat(lost, starts, axis=0)
     flat = iy[:, :, None] * field.nx + ix[:, None, :]
-    return flat[inside], d2[inside]
+    return flat[mine], d2[mine]
 
 
 class DensityIntegrator:
@@ -77,26 +91,17 @@ class DensityIntegrator:
         self._cov_idx = np.zeros(0, dtype=np.intp)
         self._cov_d2 = np.zeros(0)
         self._w_sum = float(self._state.sum())
-        # scratch over the field, kept all-clear between calls so a step never sweeps it
-        self._d2_scratch = np.full(size, np.inf)
-        self._owner = np.zeros(size, dtype=np.intp)
 
     # --- the step
 
     def cover(self, positions: np.ndarray) -> None:
         """Set ``C = ∪ B_i`` for the airborne drones at ``positions`` (``(n, 2)``) at time ``t``."""
-        flat, d2 = footprints(self.field, positions, self.search.R)
-        # one representative per cell (the last writer), and min_i ‖q − p_i‖² per cell
-        self._owner[flat] = np.arange(len(flat))
-        cells = flat[self._owner[flat] == np.arange(len(flat))]
-        np.minimum.at(self._d2_scratch, flat, d2)
-        cell_d2 = self._d2_scratch[cells]
-        self._d2_scratch[cells] = np.inf
+        cells, cell_d2 = footprints(self.field, positions, self.search.R)
 
         scale = math.exp(self._growth * (self.t - self._t0))  # e^(δ_g (t − t₀))
         was = self._covered[cells]
-        self._covered[self._cov_idx] = False  # now: covered ⟺ covered before and after
-        self._covered[cells] = True
+        self._covered[self._cov_idx] = False
+        self._covered[cells] = True  # the new C; old cells now unmarked are leaving it
         leaving = self._cov_idx[~self._covered[self._cov_idx]]
         entering = cells[~was]
         # leaving coverage: φ → w = (1 − φ) e^(δ_g (t − t₀))
@@ -142,7 +147,8 @@ class DensityIntegrator:
 
     def J(self) -> float:
         """``J = −∫_C d² φ + b ∫_{Q∖C} φ`` (eq. 5), from the footprint cells and the running sum."""
-        watched = float(np.dot(self._cov_d2, self._state[self._cov_idx]))
+        # multiply-and-sum rather than BLAS's dot: its threads cost more than they save here
+        watched = float(np.sum(self._cov_d2 * self._state[self._cov_idx]))
         return (-watched + self.search.b * self._uncovered_sum()) * self.field.cell_area
 
     def phi_block(self, window: Window) -> np.ndarray:

@@ -10,6 +10,8 @@ import importlib
 
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "controller": ("sitl.bench.controller", "one companion step; PIQP against CVXOPT and SciPy"),
+    "vehicles": ("sitl.bench.vehicles", "N built-in vehicles at real time: message rates expected against measured"),
+    "ground": ("sitl.bench.ground", "ground-station step against field and team size, beside a naive full grid"),
 }
 
 

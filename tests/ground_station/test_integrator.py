@@ -46,11 +46,14 @@ def test_agrees_with_the_full_grid_reference(res, monkeypatch):
 
 def test_covered_set_is_the_reference_one_cell_for_cell():
     field = Field(0.0, 3.0, 0.0, 2.0, 0.02)
-    p = np.array([[0.01, 0.01], [1.5, 1.0], [1.51, 1.02], [3.2, 0.5], [9.0, 9.0]])
-    flat, _ = footprints(field, p, 0.6)
+    # overlapping footprints, two drones at one place, one off the edge, one far outside
+    p = np.array([[0.01, 0.01], [1.5, 1.0], [1.51, 1.02], [1.5, 1.0], [1.9, 1.3], [3.2, 0.5], [9.0, 9.0]])
+    flat, d2 = footprints(field, p, 0.6)
+    assert len(np.unique(flat)) == len(flat)
     mask = np.zeros(field.nx * field.ny, dtype=bool)
     mask[flat] = True
     assert np.array_equal(mask.reshape(field.shape), covered_mask(field, p, 0.6))
+    assert np.array_equal(d2, nearest_sq_distance(field, p).reshape(-1)[flat])
 
 
 def test_phi_block_is_a_window_of_phi():
