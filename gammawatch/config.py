@@ -61,56 +61,50 @@ class FieldSection(msgspec.Struct, **_STRUCT):
         return Field(self.x_min, self.x_max, self.y_min, self.y_max, self.res)
 
 
-class RatesSection(msgspec.Struct, **_STRUCT):
-    decay: float = 1.0
-    growth: float = 0.05
+def _section(model: type, build: str, *, nested: dict[str, type] | None = None,
+             extra: tuple[tuple[str, type, object], ...] = (), check=None) -> type:
+    """A config section with the fields and defaults of the dataclass ``model``, plus ``extra``.
 
-    def __post_init__(self) -> None:
-        self.rates()
+    The model stays the one source of its defaults and checks: the section's ``build``
+    method makes the model (``nested`` fields from their own sections), and decoding runs
+    it, so a bad value fails at start-up with the model's message and the key's path.
+    """
+    nested = nested or {}
+    hints = typing.get_type_hints(model)
+    names = [f.name for f in dataclasses.fields(model)]
+    fields = [
+        (f.name, nested[f.name], nested[f.name]()) if f.name in nested else (f.name, hints[f.name], f.default)
+        for f in dataclasses.fields(model)
+    ]
 
-    def rates(self) -> Rates:
-        return Rates(decay=self.decay, growth=self.growth)
+    def make(self: msgspec.Struct) -> object:
+        return model(**{
+            name: getattr(getattr(self, name), nested[name].build_name)() if name in nested else getattr(self, name)
+            for name in names
+        })
 
+    def post_init(self: msgspec.Struct) -> None:
+        built = make(self)
+        if check is not None:
+            check(self, built)
 
-class SearchSection(msgspec.Struct, **_STRUCT):
-    R: float = 0.6
-    b: float = -1.0
-    gamma: float = -4.0
-    k: float = 0.3
-    rates: RatesSection = RatesSection()
-
-    def __post_init__(self) -> None:
-        self.params()
-
-    def params(self) -> SearchParams:
-        return SearchParams(R=self.R, b=self.b, gamma=self.gamma, k=self.k, rates=self.rates.rates())
-
-
-def _qp_fields() -> list[tuple[str, object, object]]:
-    """QpParams's fields as Struct fields, so the config follows the controller's parameters."""
-    hints = typing.get_type_hints(QpParams)
-    return [(f.name, hints[f.name], f.default) for f in dataclasses.fields(QpParams)]
-
-
-def _controller_post_init(self: msgspec.Struct) -> None:
-    qp = self.qp()
-    if not (self.E_max > qp.E_min):
-        raise ConfigError(f"controller.E_max ({self.E_max}) must exceed controller.E_min ({qp.E_min})")
+    return msgspec.defstruct(
+        model.__name__ + "Section", [*fields, *extra],
+        namespace={"__post_init__": post_init, build: make, "build_name": build},
+        module=__name__, **_STRUCT,
+    )
 
 
-def _controller_qp(self: msgspec.Struct) -> QpParams:
-    return QpParams(**{name: getattr(self, name) for name, _, _ in _qp_fields()})
+def _check_charge(section: msgspec.Struct, qp: QpParams) -> None:
+    if not (section.E_max > qp.E_min):
+        raise ConfigError(f"controller.E_max ({section.E_max}) must exceed controller.E_min ({qp.E_min})")
 
 
-# The controller section: every QpParams field (eq. 17's ε's, u_max, d's, gains, β's, fence
-# margin) plus E_max, the charge at which Algorithm 1 takes off again.
-ControllerSection = msgspec.defstruct(
-    "ControllerSection",
-    [*_qp_fields(), ("E_max", float, 4000.0)],
-    namespace={"__post_init__": _controller_post_init, "qp": _controller_qp},
-    module=__name__,
-    **_STRUCT,
-)
+RatesSection = _section(Rates, "rates")  # .rates() → Rates
+SearchSection = _section(SearchParams, "params", nested={"rates": RatesSection})  # .params() → SearchParams
+# Every QpParams field (eq. 17's ε's, u_max, the d's, gains, β's, fence margin), plus E_max,
+# the charge at which Algorithm 1 takes off again. .qp() → QpParams
+ControllerSection = _section(QpParams, "qp", extra=(("E_max", float, 4000.0),), check=_check_charge)
 
 
 class DroneSection(msgspec.Struct, **_STRUCT):
@@ -232,7 +226,7 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
 class Deployment(msgspec.Struct, **_STRUCT):
     mission: str = "demo"
     field: FieldSection = FieldSection()
-    search: SearchSection = SearchSection()
+    search: SearchSection = SearchSection()  # type: ignore[valid-type]
     controller: ControllerSection = ControllerSection()  # type: ignore[valid-type]
     drones: tuple[DroneSection, ...] = DEFAULT_DRONES
     zenoh: ZenohSection = ZenohSection()
