@@ -1,5 +1,8 @@
 """Everything needed to run gammawatch with no hardware (``python -m sitl --help``).
 
 * ``paper``: the paper's Section 5 simulation, in-process and deterministic;
+* ``vehicles`` (``sitl.vehicles``): the built-in multi-vehicle ArduCopter-like MAVLink simulator;
+  ``swarm``: N copters on ArduPilot SITL or the built-in simulator, same ports and parameters;
+  ``camera``: a simulated downward camera over a textured ground with markers and cars;
 * ``bench``: benchmarks that print measured figures side by side.
 """
