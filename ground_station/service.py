@@ -74,7 +74,6 @@ class GroundStation:
         self._latest: dict[str, tuple[DroneState, float]] = {}
         self._commands: deque[Command] = deque()
         self.integ, self.epoch = self._start_or_resume()
-        self.globals: Globals | None = None
         self.positions = np.zeros((0, 2))  # the coverage of the last tick
         self._full_cursor = 0
 
@@ -164,13 +163,12 @@ class GroundStation:
         J, phi_total, J_ub = self.integ.J(), self.integ.phi_total(), self.J_ub(len(ids))
         self._apply_commands(now, J_ub)
         self.record.tick(self.integ.t, self.epoch, ids, positions, J, self.gamma, J_ub, phi_total)
-        self.globals = Globals(
+        return Globals(
             field=self.field.fingerprint(), t=self.integ.t, epoch=self.epoch, n=len(ids),
             airborne=ids, phi_total=phi_total, area=self.field.area, J=J, gamma=self.gamma,
             J_ub=J_ub, field_spec=field_spec(self.cfg), search=search_spec(self.cfg, self.gamma),
             tile_cells=self.tiling.cells, paused=self.paused,
         )
-        return self.globals
 
     def local_tiles(self) -> set[tuple[int, int]]:
         radius = self.tiling.local_radius(self.search.R, self.cfg.ground.tile_margin)
@@ -224,15 +222,17 @@ class GroundStation:
             if writing is not None:
                 await writing
             snapshot.write(g.snapshot_path, self.snapshot_now())
-            self.record.event(self.clock(), self.epoch, "stopped", json.dumps({"drops": self.inbox.counter.as_dict()}))
+            totals = {"drops": self.inbox.counter.as_dict(), "bytes_sent": publisher.bytes_sent}
+            self.record.event(self.clock(), self.epoch, "stopped", json.dumps(totals))
             self.record.close()
             for sub in subscribers:
                 sub.undeclare()
             queries.undeclare()
             session.close()
-            _log.info("stopped; messages %s", self.inbox.counter.as_dict())
+            _log.info("stopped; %s", totals)
 
     def _answer(self, queries) -> None:
+        """Reply to every pending ``phi/snapshot`` query with the map as it is now."""
         payload = None
         while (query := queries.try_recv()) is not None:
             payload = payload or encode(snapshot_message(self.integ, self.epoch, self.quant))

@@ -19,18 +19,9 @@ import time
 import numpy as np
 
 from gammawatch.config import load
-from gammawatch.protocol import (
-    Certificate, DroneState, Fsm, Inbox, Keys, Kind, Tiling, Validator, encode,
-)
+from gammawatch.protocol import Inbox, Keys, Kind, Tiling, Validator, encode
 from gammawatch.protocol.session import companion_session
-
-
-def state(cfg, drone: str, seq: int, pos, t: float | None = None, fsm: Fsm = Fsm.AIRBORNE) -> DroneState:
-    return DroneState(
-        field=cfg.field.grid().fingerprint(), t=time.time() if t is None else t, id=drone, seq=seq,
-        pos=(float(pos[0]), float(pos[1])), alt=1.2, vel=(0.0, 0.0), E=3000.0, fsm=fsm, delta=0,
-        cert=Certificate(h_J_share=0.0), loop_period=0.05,
-    )
+from hostile import batch, drone_state
 
 
 def drones(cfg, args) -> None:
@@ -43,7 +34,8 @@ def drones(cfg, args) -> None:
             for i, drone in enumerate(ids):
                 angle = 0.0 if args.hover else 0.8 * elapsed + i
                 pos = pads[i] + 0.4 * np.array([math.cos(angle), math.sin(angle)])
-                session.put(keys.state(drone), encode(state(cfg, drone, seq, pos)))
+                message = drone_state(cfg, id=drone, seq=seq, pos=(float(pos[0]), float(pos[1])))
+                session.put(keys.state(drone), encode(message))
             seq += 1
             time.sleep(0.05)
 
@@ -85,8 +77,6 @@ def late(cfg, args) -> None:
 
 
 def hostile(cfg, args) -> None:
-    from hostile import batch  # the bad messages, beside this file
-
     keys = Keys(cfg.mission)
     up = threading.Event()
     with companion_session(cfg.zenoh) as session:

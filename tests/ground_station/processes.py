@@ -48,7 +48,7 @@ def _env() -> dict[str, str]:
 
 
 class GroundProcess:
-    """``python -m ground_station`` in a subprocess; ``stop`` (SIGTERM) or ``kill`` (SIGKILL)."""
+    """``python -m ground_station`` in a subprocess; ``stop`` (SIGTERM, SIGINT) or ``kill`` (SIGKILL)."""
 
     def __init__(self, config: Path, port: int) -> None:
         self.log = open(config.parent / f"ground-{time.monotonic_ns()}.log", "wb")
@@ -66,8 +66,8 @@ class GroundProcess:
                 time.sleep(0.05)
         raise TimeoutError("the ground station never listened")
 
-    def stop(self) -> int:
-        self.proc.send_signal(signal.SIGTERM)
+    def stop(self, sig: signal.Signals = signal.SIGTERM) -> int:
+        self.proc.send_signal(sig)
         return self._wait()
 
     def kill(self) -> int:

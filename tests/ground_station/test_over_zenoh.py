@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import asyncio
 import collections
 import json
+import signal
 import sqlite3
 import time
 
@@ -12,12 +14,14 @@ import pytest
 from processes import GroundProcess, agent, finish, port_of, write_config
 
 from gammawatch.config import load
-from gammawatch.protocol import Quant, Tiling
+from gammawatch.protocol import Globals, Inbox, Keys, Kind, Quant, Tiling, Validator, encode
 from gammawatch.protocol.codec import step
+from gammawatch.protocol.session import companion_session
 from ground_station import snapshot
 from ground_station.record import MissionRecord
 from ground_station.replay import replay
-from hostile import batch
+from ground_station.service import GroundStation
+from hostile import batch, drone_state
 
 PHI0 = 0.5  # φ₀ where covering (decay) and not covering (growth) both show
 QUANT = step(Quant.U16) / 2 + 1e-9
@@ -129,7 +133,7 @@ def test_hostile_messages_are_counted_and_change_nothing(tmp_path, ground):
     config = write_config(tmp_path, "hostile", initial_phi=PHI0)
     gs = ground(config)
     finish(agent("hostile", config))
-    assert gs.stop() == 0  # it survived every one of them
+    assert gs.stop(signal.SIGINT) == 0  # it survived every one of them, and stops on Ctrl-C
 
     expected = collections.Counter(reason.value for _, _, reason in batch(load(config)))
     drops = json.loads(_rows(config, "SELECT text FROM event WHERE kind = 'stopped'")[0][0])["drops"]
@@ -142,3 +146,25 @@ def test_hostile_messages_are_counted_and_change_nothing(tmp_path, ground):
     ref = _reference(config, final.t)
     assert np.ptp(ref) == 0.0  # nobody covered anything: φ regrew uniformly
     assert np.abs(final.phi - ref).max() <= FLOAT32
+
+
+@pytest.mark.timeout(30)
+async def test_in_process_it_serves_and_stops_on_its_event(tmp_path):
+    cfg = load(write_config(tmp_path, "inproc", initial_phi=PHI0))
+    keys, stop = Keys(cfg.mission), asyncio.Event()
+    service = asyncio.create_task(GroundStation(cfg).run(stop))
+    await asyncio.sleep(0.2)
+    inbox = Inbox(Validator(keys, Tiling(cfg.field.grid(), cfg.ground.tile_cells)))
+    heard: list[Globals] = []
+    with companion_session(cfg.zenoh) as session:
+        session.declare_subscriber(keys.globals, inbox.callback(Kind.GLOBALS, heard.append))
+        for seq in range(10):
+            session.put(keys.state("d2"), encode(drone_state(cfg, id="d2", seq=seq, pos=(1.0, 0.5))))
+            await asyncio.sleep(0.05)
+        replies = await asyncio.to_thread(lambda: list(session.get(keys.snapshot, timeout=3.0)))
+    stop.set()
+    await asyncio.wait_for(service, 5.0)
+    assert heard[-1].airborne == ["d2"] and heard[-1].J_ub is not None and heard[-1].epoch == 1
+    patch = inbox.receive(Kind.SNAPSHOT, str(replies[0].ok.key_expr), replies[0].ok.payload.to_bytes())
+    x, y = np.searchsorted(cfg.field.grid().xs(), 1.0), np.searchsorted(cfg.field.grid().ys(), 0.5)
+    assert patch.phi[y, x] < PHI0 < patch.phi[0, 0]  # watched under d2, regrown in the corner

@@ -1,4 +1,4 @@
-"""A batch of bad messages, one defect each, with the drop reason each must get.
+"""Drone states for the tests, and a batch of bad messages with the drop reason each must get.
 
 Each would move φ if it were accepted: the states put an airborne drone inside Q.
 """
@@ -14,7 +14,8 @@ from gammawatch.protocol import (
 )
 
 
-def _state(cfg, **change) -> DroneState:
+def drone_state(cfg, **change) -> DroneState:
+    """A good state of an airborne d1 at the origin, now, with ``change`` applied."""
     fields = dict(
         field=cfg.field.grid().fingerprint(), t=time.time(), id="d1", seq=1, pos=(0.0, 0.0),
         alt=1.2, vel=(0.0, 0.0), E=3000.0, fsm=Fsm.AIRBORNE, delta=0,
@@ -28,15 +29,15 @@ def batch(cfg) -> list[tuple[str, bytes, DropReason]]:
     d1 = keys.state("d1")
     huge = msgspec.msgpack.encode({"v": 1, "pos": [0.5] * 100_000})
     return [
-        (d1, encode(_state(cfg, v=2)), DropReason.SCHEMA),
-        (d1, encode(_state(cfg, pos=(float("nan"), 0.0))), DropReason.NON_FINITE),
-        (d1, encode(_state(cfg, cert=Certificate(h_J_share=float("inf")))), DropReason.NON_FINITE),
+        (d1, encode(drone_state(cfg, v=2)), DropReason.SCHEMA),
+        (d1, encode(drone_state(cfg, pos=(float("nan"), 0.0))), DropReason.NON_FINITE),
+        (d1, encode(drone_state(cfg, cert=Certificate(h_J_share=float("inf")))), DropReason.NON_FINITE),
         (d1, huge, DropReason.SIZE),
-        (d1, encode(_state(cfg, field="0123456789abcdef")), DropReason.FIELD),
-        (d1, encode(_state(cfg, t=now - 30.0)), DropReason.STALE),
-        (d1, encode(_state(cfg, t=now + 30.0)), DropReason.FUTURE),
-        (d1, encode(_state(cfg, id="d2")), DropReason.SENDER),
-        (d1, encode(_state(cfg, pos=(50.0, 0.0))), DropReason.OUTSIDE),
+        (d1, encode(drone_state(cfg, field="0123456789abcdef")), DropReason.FIELD),
+        (d1, encode(drone_state(cfg, t=now - 30.0)), DropReason.STALE),
+        (d1, encode(drone_state(cfg, t=now + 30.0)), DropReason.FUTURE),
+        (d1, encode(drone_state(cfg, id="d2")), DropReason.SENDER),
+        (d1, encode(drone_state(cfg, pos=(50.0, 0.0))), DropReason.OUTSIDE),
         (d1, b"\xc1 not msgpack", DropReason.MALFORMED),
         (d1, msgspec.msgpack.encode({"v": 1, "field": "x", "t": now}), DropReason.MALFORMED),
         (d1, msgspec.msgpack.encode([1, 2, 3]), DropReason.MALFORMED),

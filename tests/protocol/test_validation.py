@@ -9,7 +9,7 @@ from gammawatch.protocol import (
     DropReason, Dropped, DroneState, Inbox, Keys, Kind, PhiPatch, Quant, Tile, Tiling, Validator,
     encode, encode_phi,
 )
-from hostile import _state, batch
+from hostile import batch, drone_state
 
 CFG = Deployment()
 FIELD = CFG.field.grid()
@@ -32,7 +32,7 @@ def _tile(**change) -> Tile:
 
 
 def test_a_good_state_passes():
-    m = validator().check(Kind.STATE, KEYS.state("d1"), encode(_state(CFG)))
+    m = validator().check(Kind.STATE, KEYS.state("d1"), encode(drone_state(CFG)))
     assert isinstance(m, DroneState) and m.pos == (0.0, 0.0)
 
 
@@ -45,7 +45,7 @@ def test_each_hostile_message_is_dropped_for_its_reason(case):
 
 
 def test_a_key_of_another_kind_or_mission_is_dropped():
-    payload = encode(_state(CFG))
+    payload = encode(drone_state(CFG))
     assert validator().check(Kind.STATE, "pss/other/drone/d1/state", payload).reason is DropReason.KEY
     assert validator().check(Kind.STATE, KEYS.detection("d1"), payload).reason is DropReason.KEY
 
@@ -58,20 +58,20 @@ def test_a_good_tile_decodes_to_its_window():
 
 
 @pytest.mark.parametrize(
-    "key, tile, reason",
+    "key, change, reason",
     [
-        (KEYS.tile(1, 3), _tile(), DropReason.SENDER),
-        (KEYS.tile(1, 2), _tile(nx=64), DropReason.SIZE),
-        (KEYS.tile(99, 2), _tile(tx=99), DropReason.SIZE),
-        (KEYS.tile(1, 2), _tile(data=b"\0" * 100), DropReason.CODEC),
-        (KEYS.tile(1, 2), _tile(data=encode_phi(np.zeros((8, 8)), Quant.U16)), DropReason.CODEC),
-        (KEYS.tile(1, 2), _tile(data=b"\0" * 1_000_000), DropReason.SIZE),
-        (KEYS.tile(1, 2), _tile(t=math.nan), DropReason.NON_FINITE),
+        (KEYS.tile(1, 3), {}, DropReason.SENDER),
+        (KEYS.tile(1, 2), {"nx": 64}, DropReason.SIZE),
+        (KEYS.tile(99, 2), {"tx": 99}, DropReason.SIZE),
+        (KEYS.tile(1, 2), {"data": b"\0" * 100}, DropReason.CODEC),
+        (KEYS.tile(1, 2), {"data": encode_phi(np.zeros((8, 8)), Quant.U16)}, DropReason.CODEC),
+        (KEYS.tile(1, 2), {"data": b"\0" * 1_000_000}, DropReason.SIZE),
+        (KEYS.tile(1, 2), {"t": math.nan}, DropReason.NON_FINITE),
     ],
     ids=["moved", "shape", "outside", "garbage", "short", "huge", "nan"],
 )
-def test_bad_tiles_are_dropped(key, tile, reason):
-    result = validator().check(Kind.TILE, key, encode(tile))
+def test_bad_tiles_are_dropped(key, change, reason):
+    result = validator().check(Kind.TILE, key, encode(_tile(**change)))
     assert isinstance(result, Dropped) and result.reason is reason, result
 
 
@@ -91,7 +91,7 @@ def test_the_inbox_counts_per_reason_and_never_raises():
     on_state = inbox.callback(Kind.STATE, handled.append)
     for key, payload, _ in batch(CFG):
         on_state(_sample(key, payload))
-    on_state(_sample(KEYS.state("d1"), encode(_state(CFG))))
+    on_state(_sample(KEYS.state("d1"), encode(drone_state(CFG))))
     expected = {}
     for key, _, reason in batch(CFG):
         r = reason if KEYS.parse(key)[0] is Kind.STATE else DropReason.KEY
@@ -102,5 +102,5 @@ def test_the_inbox_counts_per_reason_and_never_raises():
     def broken(_):
         raise RuntimeError("bug in the handler")
 
-    inbox.callback(Kind.STATE, broken)(_sample(KEYS.state("d1"), encode(_state(CFG))))
+    inbox.callback(Kind.STATE, broken)(_sample(KEYS.state("d1"), encode(drone_state(CFG))))
     assert inbox.counter[DropReason.HANDLER] == 1
