@@ -1,7 +1,9 @@
 """``python -m sitl swarm --autopilot ardupilot|builtin --drones N``: a team of simulated copters.
 
 Both autopilots get the same layout (homes on the drones' pads), the same mission parameters and
-the same connection scheme: vehicle ``k`` is ``tcpout://127.0.0.1:5760+10k`` for MAVSDK.
+the same connection scheme: vehicle ``k`` is ``tcpout://127.0.0.1:5760+10k`` for MAVSDK, or with
+``--config`` the URL its drone has in the deployment (``udpin://`` makes SITL's SERIAL0 a UDP
+client of that port, ``--serial0 udpclient:127.0.0.1:P``).
 
 ``ardupilot`` runs one ArduCopter SITL process per drone (``-I k``, its own working directory, a
 parameter file with SYSID_THISMAV = k+1) and a pad charger per drone on SITL's SERIAL1
@@ -20,13 +22,20 @@ import sys
 import tempfile
 import threading
 from pathlib import Path
+from urllib.parse import urlsplit
 
 from gammawatch.errors import ConfigError
 
 from .vehicles import ardupilot
 from .vehicles.charger import ChargerConfig, PadCharger
 from .vehicles.layout import Layout
-from .vehicles_cli import add_builtin_arguments, add_layout_arguments, layout_from_args, serve_builtin
+from .vehicles_cli import (
+    add_builtin_arguments,
+    add_layout_arguments,
+    deployment_from_args,
+    layout_from_args,
+    serve_builtin,
+)
 
 # What gammawatch's mission sets on every vehicle, whichever the autopilot: a companion that dies
 # leaves its drone hovering within a second; the autopilot's own battery failsafe only lands as
@@ -85,9 +94,14 @@ class ArduPilotSwarm:
         model: str = "quad",
         speedup: float = 1.0,
         charger: ChargerConfig = ChargerConfig(),
+        links: tuple[str, ...] = (),
     ) -> None:
         if not speedup > 0:
             raise ConfigError(f"speedup must be positive, got {speedup}")
+        if links and len(links) != len(layout.pads):
+            raise ConfigError(f"{len(links)} links given for {len(layout.pads)} drones")
+        self.links = links or tuple(ardupilot.connection_url(ardupilot.sitl_port(k)) for k in range(len(layout.pads)))
+        self._serial0 = [self._serial0_device(k, url) for k, url in enumerate(self.links)]
         self.layout = layout
         self.binary = binary
         self.workdir = workdir
@@ -99,7 +113,22 @@ class ArduPilotSwarm:
 
     @property
     def urls(self) -> list[str]:
-        return [ardupilot.connection_url(ardupilot.sitl_port(k)) for k in range(len(self.layout.pads))]
+        return list(self.links)
+
+    @staticmethod
+    def _serial0_device(k: int, url: str) -> str | None:
+        """SITL's --serial0 for a companion URL: None keeps SITL's own TCP 5760+10k."""
+        parts = urlsplit(url)
+        if parts.hostname != "127.0.0.1":
+            raise ConfigError(f"drone {k}: {url!r}: SITL links stay on 127.0.0.1")
+        if parts.scheme == "tcpout" and parts.port == ardupilot.sitl_port(k):
+            return None
+        if parts.scheme == "udpin":  # the companion listens: SITL sends to it
+            return f"udpclient:127.0.0.1:{parts.port}"
+        raise ConfigError(
+            f"drone {k}: {url!r}: SITL instance {k} serves tcpout://127.0.0.1:{ardupilot.sitl_port(k)} "
+            "or sends to a udpin:// URL"
+        )
 
     def _param_file(self, k: int) -> Path:
         params = {**MISSION_PARAMS, **ardupilot.sitl_params(MISSION_PARAMS["BATT_CAPACITY"]), "SYSID_THISMAV": k + 1}
@@ -119,8 +148,8 @@ class ArduPilotSwarm:
             "--speedup", f"{self.speedup:g}",
             "--home", f"{lat:.8f},{lon:.8f},{alt:.3f},{pad.yaw_deg:g}",
             "--defaults", ",".join(str(p) for p in defaults),
-            "--serial1", "tcp:2",
             "-w",  # wipe the stored parameters, so the defaults above are what it flies with
+            *(["--serial0", self._serial0[k]] if self._serial0[k] else []),
         ]
 
     def start(self) -> ArduPilotSwarm:
@@ -177,9 +206,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _serve_ardupilot(layout: Layout, args: argparse.Namespace) -> int:
+    if args.base_port != ardupilot.SITL_BASE_PORT:
+        raise ConfigError(f"SITL instance k serves TCP {ardupilot.SITL_BASE_PORT}+10k: --base-port is for the built-in one")
     binary = find_arducopter()
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="gammawatch-sitl-"))
-    swarm = ArduPilotSwarm(layout, binary, workdir, args.model, args.speedup, ChargerConfig(percent_per_s=args.pad_charge))
+    deployment = deployment_from_args(args)
+    links = tuple(d.mavlink for d in deployment.drones) if deployment else ()
+    charger = ChargerConfig(percent_per_s=args.pad_charge)
+    swarm = ArduPilotSwarm(layout, binary, workdir, args.model, args.speedup, charger, links)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

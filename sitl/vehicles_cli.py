@@ -107,7 +107,10 @@ def serve_builtin(layout: Layout, args: argparse.Namespace, params: tuple[tuple[
         for k, url in enumerate(server.urls):
             pad = layout.pads[k]
             print(f"vehicle {k} (sysid {k + 1}) pad ({pad.x:+.2f}, {pad.y:+.2f}): {url}", flush=True)
-        stop.wait()
+        while not stop.wait(0.5):
+            if not server.running:  # its traceback is on stderr already
+                print("sitl vehicles: the simulation loop died", file=sys.stderr)
+                return 1
     return 0
 
 

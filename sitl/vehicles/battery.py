@@ -11,7 +11,7 @@ from gammawatch.errors import ConfigError
 class BatteryConfig:
     capacity_mah: float = 5000.0
     initial_mah: float = 4500.0
-    drain_mah_per_s: float = 10.0  # while armed and flying
+    drain_mah_per_s: float = 25.0  # while flying: the paper's K_chg, 100 s from E_max to E_min
     idle_mah_per_s: float = 0.5  # armed on the ground
     charge_mah_per_s: float = 50.0  # landed on its own pad
     cells: int = 4  # voltage: 4.2 V per cell full, 3.5 V empty, linear in charge

@@ -113,6 +113,11 @@ class VehicleServer:
             self.step()
             self.limiter.sleep()
 
+    @property
+    def running(self) -> bool:
+        """The real-time loop is up (False once stopped, or if it died of an error)."""
+        return self._thread is not None and self._thread.is_alive()
+
     def start(self) -> VehicleServer:
         if self._thread is None:
             self._thread = threading.Thread(target=self.run, name="sitl-vehicles", daemon=True)

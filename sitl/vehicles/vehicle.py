@@ -132,7 +132,7 @@ class Vehicle:
                 self.status_text(ardupilot.NEED_POSITION)
                 return False
             if not ardupilot.MODE_RULES[self.mode].allows_arming:
-                self.status_text(f"Arm: Mode not armable")
+                self.status_text("Arm: Mode not armable")
                 return False
         self.armed = True
         self.on_ground_since = now

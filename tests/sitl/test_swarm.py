@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -12,7 +13,9 @@ from pathlib import Path
 
 import pymap3d
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gammawatch.errors import ConfigError
 from sitl.swarm import MISSION_PARAMS, ArduPilotSwarm, SitlNotFound, find_arducopter
 from sitl.vehicles import BatteryConfig, Layout, ServerConfig, VehicleConfig, VehicleServer
 from sitl.vehicles.charger import ChargerConfig, PadCharger
@@ -94,3 +97,38 @@ def test_pad_charger_raises_the_battery_of_a_vehicle_on_its_pad() -> None:
         charger.stop()
         assert server.vehicles[0].battery.percent >= 70
         assert charger.resets_sent > 0
+
+
+def test_udpin_links_make_sitl_send_to_the_companion_and_others_are_refused(tmp_path: Path) -> None:
+    layout = Layout.along_edge(2)
+    links = ("udpin://127.0.0.1:14540", "tcpout://127.0.0.1:5770")
+    swarm = ArduPilotSwarm(layout, _stand_in(tmp_path), tmp_path / "work", links=links)
+    assert swarm.command(0)[-2:] == ["--serial0", "udpclient:127.0.0.1:14540"]
+    assert "--serial0" not in swarm.command(1)  # SITL's own port for instance 1
+    for bad in (("tcpout://127.0.0.1:5760", "tcpout://127.0.0.1:5760"), ("udpin://0.0.0.0:1", "udpin://127.0.0.1:2")):
+        with pytest.raises(ConfigError):
+            ArduPilotSwarm(layout, _stand_in(tmp_path), tmp_path, links=bad)
+
+
+def test_vehicles_serve_the_links_of_a_deployment_config(tmp_path: Path) -> None:
+    companions = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    for s in companions:
+        s.bind(("127.0.0.1", 0))
+        s.settimeout(10)
+    drones = "".join(
+        f'[[drones]]\nid = "d{k}"\npad = [{k - 0.5}, 0.0]\nmavlink = "udpin://127.0.0.1:{s.getsockname()[1]}"\n\n'
+        for k, s in enumerate(companions)
+    )
+    config = tmp_path / "deploy.toml"
+    config.write_text(drones)
+    process = subprocess.Popen([sys.executable, "-m", "sitl", "vehicles", "--config", str(config)], stdout=subprocess.PIPE, text=True)
+    try:
+        for k, s in enumerate(companions):
+            assert f"udpin://127.0.0.1:{s.getsockname()[1]}" in process.stdout.readline()
+            [hb] = mavlink.MAVLink(None).parse_buffer(s.recv(1024))
+            assert hb.get_type() == "HEARTBEAT" and hb.get_srcSystem() == k + 1
+    finally:
+        process.terminate()
+        process.wait(timeout=10)
+        for s in companions:
+            s.close()
