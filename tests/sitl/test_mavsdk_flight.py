@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import shutil
 import subprocess
@@ -31,30 +32,36 @@ def _in_own_network_namespace(autopilot: str, timeout: float) -> Report:
     return Report(**json.loads(done.stdout.strip().splitlines()[-1]))
 
 
-@pytest.mark.timeout(60)
-async def test_mavsdk_flies_the_builtin_simulator() -> None:
-    vehicle = VehicleConfig(ekf_settle_s=3.0, params=tuple(MISSION_PARAMS.items()))
-    with VehicleServer(Layout.along_edge(2), vehicle, ServerConfig(base_port=0)) as server:
-        report = await fly_mission(server.urls[1])
-        assert server.vehicles[1].counters.unsupported_commands == 0
-        assert server.vehicles[1].counters.bad_packets == 0
-        assert not server.vehicles[0].armed  # the other vehicle was left alone
+def _ardupilot_report() -> Report:
+    try:
+        find_arducopter()
+    except SitlNotFound as missing:
+        pytest.skip(str(missing).splitlines()[0])
+    return _in_own_network_namespace("ardupilot", timeout=380)
+
+
+@pytest.mark.parametrize(
+    "autopilot",
+    [
+        pytest.param("builtin", marks=pytest.mark.timeout(60)),
+        pytest.param("ardupilot", marks=(pytest.mark.ardupilot, pytest.mark.slow, pytest.mark.timeout(400))),
+    ],
+)
+async def test_mavsdk_arms_takes_off_flies_velocity_setpoints_and_lands(autopilot: str) -> None:
+    if autopilot == "ardupilot":
+        report = await asyncio.to_thread(_ardupilot_report)
+    else:
+        vehicle = VehicleConfig(ekf_settle_s=3.0, params=tuple(MISSION_PARAMS.items()))
+        with VehicleServer(Layout.along_edge(2), vehicle, ServerConfig(base_port=0)) as server:
+            report = await fly_mission(server.urls[1])
+            assert server.vehicles[1].counters.unsupported_commands == 0
+            assert server.vehicles[1].counters.bad_packets == 0
+            assert not server.vehicles[0].armed  # the other vehicle was left alone
+        assert report.arm_attempts > 1  # refused while "the EKF settled", as SITL refuses
     _check(report)
-    assert report.arm_attempts > 1  # refused while "the EKF settled", as SITL refuses
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(90)
 def test_the_network_namespace_harness_flies_the_builtin_simulator_on_sitl_ports() -> None:
     _check(_in_own_network_namespace("builtin", timeout=80))
-
-
-@pytest.mark.ardupilot
-@pytest.mark.slow
-@pytest.mark.timeout(400)
-def test_mavsdk_flies_ardupilot_sitl() -> None:
-    try:
-        find_arducopter()
-    except SitlNotFound as missing:
-        pytest.skip(str(missing).splitlines()[0])
-    _check(_in_own_network_namespace("ardupilot", timeout=380))
