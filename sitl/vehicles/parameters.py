@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from gammawatch.errors import ConfigError
+
 _INT = {mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_INT32}
 
 
@@ -53,7 +55,7 @@ class Parameters:
             if not self.set(name, value):
                 spec = _BY_NAME.get(name)
                 bounds = f" (range {spec.low:g}..{spec.high:g})" if spec else " (unknown parameter)"
-                raise ValueError(f"parameter {name} = {value!r} is not allowed{bounds}")
+                raise ConfigError(f"parameter {name} = {value!r} is not allowed{bounds}")
 
     def __getitem__(self, name: str) -> float:
         return self._values[name]

@@ -89,16 +89,35 @@ def local_position_ned(v: Vehicle, now: float) -> mavlink.MAVLink_message:
     return mavlink.MAVLink_local_position_ned_message(_ms(v, now), y, x, -z, vn, ve, -vu)
 
 
-def attitude(v: Vehicle, now: float) -> mavlink.MAVLink_message:
-    # tilt that produces the horizontal acceleration, in the body frame of the current heading
+def _euler(v: Vehicle) -> tuple[float, float, float]:
+    """Roll, pitch, yaw (rad, NED): the tilt that produces the horizontal acceleration."""
     ae, an, _ = v.dynamics.acceleration
     yaw = math.radians(v.dynamics.yaw_deg)
     forward = an * math.cos(yaw) + ae * math.sin(yaw)
     right = -an * math.sin(yaw) + ae * math.cos(yaw)
-    pitch = -math.atan2(forward, GRAVITY)
-    roll = math.atan2(right, GRAVITY)
-    yaw_ned = (yaw + math.pi) % (2 * math.pi) - math.pi
-    return mavlink.MAVLink_attitude_message(_ms(v, now), roll, pitch, yaw_ned, 0.0, 0.0, 0.0)
+    return math.atan2(right, GRAVITY), -math.atan2(forward, GRAVITY), (yaw + math.pi) % (2 * math.pi) - math.pi
+
+
+def attitude(v: Vehicle, now: float) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_attitude_message(_ms(v, now), *_euler(v), 0.0, 0.0, 0.0)
+
+
+def attitude_quaternion(v: Vehicle, now: float) -> mavlink.MAVLink_message:
+    roll, pitch, yaw = _euler(v)
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+    return mavlink.MAVLink_attitude_quaternion_message(_ms(v, now), *q, 0.0, 0.0, 0.0)
+
+
+def vfr_hud(v: Vehicle, now: float) -> mavlink.MAVLink_message:
+    ve, vn, vu = v.dynamics.velocity
+    speed = math.hypot(ve, vn)
+    throttle = 0 if not v.airborne else 50
+    return mavlink.MAVLink_vfr_hud_message(
+        speed, speed, round(v.dynamics.yaw_deg) % 360, throttle, v.layout.origin.alt + v.dynamics.position[2], vu
+    )
 
 
 def sys_status(v: Vehicle, now: float) -> mavlink.MAVLink_message:
@@ -184,6 +203,8 @@ BUILDERS: dict[int, Callable[[Vehicle, float], mavlink.MAVLink_message]] = {
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: global_position_int,
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: local_position_ned,
     mavlink.MAVLINK_MSG_ID_ATTITUDE: attitude,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: attitude_quaternion,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: vfr_hud,
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: sys_status,
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: battery_status,
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: extended_sys_state,

@@ -82,7 +82,9 @@ class Vehicle:
         self.layout = layout
         self.config = config
         self.pad = layout.pads[instance]
-        self.params = Parameters({"SYSID_THISMAV": instance + 1, **dict(config.params)})
+        # the pack's capacity is BATT_CAPACITY's default; an override of the parameter wins
+        own = {"SYSID_THISMAV": instance + 1, "BATT_CAPACITY": config.battery.capacity_mah}
+        self.params = Parameters({**own, **dict(config.params)})
         # like ArduPilot, the system id is read once at boot
         self.sysid = int(self.params["SYSID_THISMAV"])
         self.rng = rng

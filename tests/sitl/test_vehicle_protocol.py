@@ -7,8 +7,9 @@ import math
 import pymap3d
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from pymavlink.quaternion import Quaternion
 
-from sitl.vehicles import VehicleConfig
+from sitl.vehicles import VehicleConfig, telemetry
 from sitl.vehicles.ardupilot import CAPABILITIES, CopterMode
 from sitl.vehicles.parameters import SPECS
 from sitl.vehicles.streams import USUAL_RATES_HZ
@@ -203,11 +204,24 @@ def test_takeoff_climbs_and_reports_its_position_everywhere(link: Link) -> None:
 
 
 def test_velocity_targets_fly_and_hover_after_guid_timeout(link: Link) -> None:
+    link.stream(mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink.MAVLINK_MSG_ID_VFR_HUD, hz=10)
     fly(link)
     start = link.server.vehicles[0].dynamics.position.copy()
-    for _ in range(20):  # 2 s of 0.5 m/s north, 0.25 m/s east, at 10 Hz
+    velocity_ned(link, 0.5, 0.25)
+    got = link.run(0.1)
+    # accelerating north-east at heading north: nose down, rolled right, in both forms
+    att, quat = of_type(got, "ATTITUDE")[-1], of_type(got, "ATTITUDE_QUATERNION")[-1]
+    assert att.pitch < -0.01 and att.roll > 0.005
+    roll, pitch, _ = Quaternion([quat.q1, quat.q2, quat.q3, quat.q4]).euler
+    assert pitch < -0.01 and roll > 0.005
+    v = link.server.vehicles[0]  # and, built at the same instant, the two forms agree
+    att, quat = telemetry.attitude(v, 0.0), telemetry.attitude_quaternion(v, 0.0)
+    euler = Quaternion([quat.q1, quat.q2, quat.q3, quat.q4]).euler
+    assert list(euler) == pytest.approx([att.roll, att.pitch, att.yaw], abs=1e-6)
+    for _ in range(19):  # 2 s of 0.5 m/s north, 0.25 m/s east, at 10 Hz
         velocity_ned(link, 0.5, 0.25)
-        link.run(0.1)
+        got = link.run(0.1)
+    assert of_type(got, "VFR_HUD")[-1].groundspeed == pytest.approx(math.hypot(0.5, 0.25), abs=0.02)
     moved = link.server.vehicles[0].dynamics.position - start
     # first-order lag (0.3 s) eats about tau * v of the distance
     assert moved[1] == pytest.approx(0.5 * (2.0 - 0.3), abs=0.08)
