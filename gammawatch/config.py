@@ -164,7 +164,9 @@ class ZenohSection(msgspec.Struct, **_STRUCT):
     """The ground station listens on ``listen``; companions connect to ``listen + connect``."""
 
     mode: Literal["peer", "client", "router"] = "peer"
-    companion_mode: Literal["peer", "client"] = "peer"  # "client" behind a router (SPEC §6)
+    # Companions are clients of the ground station (or of a router): it routes their states to
+    # each other. As peers that listen nowhere they would reach the station but not each other.
+    companion_mode: Literal["peer", "client"] = "client"
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     connect: tuple[str, ...] = ()
     multicast_scouting: bool = False  # on, Zenoh would look for peers on every interface

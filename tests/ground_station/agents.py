@@ -59,8 +59,8 @@ def tiles(cfg, args) -> None:
         picked = [got[i] for i in np.linspace(0, len(got) - 1, min(args.samples, len(got))).astype(int)]
     np.savez(
         args.out, t=[p.message.t for p in picked], tx=[p.message.tx for p in picked],
-        ty=[p.message.ty for p in picked], phi=np.array([p.phi for p in picked], dtype=object),
-        received=len(got), dropped=inbox.counter.dropped, allow_pickle=True,
+        ty=[p.message.ty for p in picked], received=len(got), dropped=inbox.counter.dropped,
+        **{f"phi{k}": p.phi for k, p in enumerate(picked)},  # edge tiles are smaller
     )
 
 

@@ -59,7 +59,7 @@ def flight(tmp_path_factory):
     finally:
         if gs.proc.poll() is None:
             gs.kill()
-    return config, np.load(d / "tiles.npz", allow_pickle=True), np.load(d / "late.npz")
+    return config, np.load(d / "tiles.npz"), np.load(d / "late.npz")
 
 
 @pytest.mark.timeout(60)
@@ -69,7 +69,8 @@ def test_tiles_agree_with_the_reference_phi(flight):
     cfg = load(config)
     tiling = Tiling(cfg.field.grid(), cfg.ground.tile_cells)
     moved = 0
-    for t, tx, ty, phi in zip(tiles["t"], tiles["tx"], tiles["ty"], tiles["phi"], strict=True):
+    for k, (t, tx, ty) in enumerate(zip(tiles["t"], tiles["tx"], tiles["ty"], strict=True)):
+        phi = tiles[f"phi{k}"]
         ref = _reference(config, t)[tiling.window(tx, ty).slices]
         assert np.abs(phi - ref).max() <= QUANT
         moved += np.ptp(ref) > 0.05  # a footprint passed over this tile
@@ -156,8 +157,10 @@ async def test_in_process_it_serves_and_stops_on_its_event(tmp_path):
     await asyncio.sleep(0.2)
     inbox = Inbox(Validator(keys, Tiling(cfg.field.grid(), cfg.ground.tile_cells)))
     heard: list[Globals] = []
-    with companion_session(cfg.zenoh) as session:
+    neighbour: list[object] = []
+    with companion_session(cfg.zenoh) as session, companion_session(cfg.zenoh) as other:
         session.declare_subscriber(keys.globals, inbox.callback(Kind.GLOBALS, heard.append))
+        other.declare_subscriber(keys.states, inbox.callback(Kind.STATE, neighbour.append))
         for seq in range(10):
             session.put(keys.state("d2"), encode(drone_state(cfg, id="d2", seq=seq, pos=(1.0, 0.5))))
             await asyncio.sleep(0.05)
@@ -165,6 +168,7 @@ async def test_in_process_it_serves_and_stops_on_its_event(tmp_path):
     stop.set()
     await asyncio.wait_for(service, 5.0)
     assert heard[-1].airborne == ["d2"] and heard[-1].J_ub is not None and heard[-1].epoch == 1
+    assert len(neighbour) >= 5  # companions hear each other through the station
     patch = inbox.receive(Kind.SNAPSHOT, str(replies[0].ok.key_expr), replies[0].ok.payload.to_bytes())
     x, y = np.searchsorted(cfg.field.grid().xs(), 1.0), np.searchsorted(cfg.field.grid().ys(), 0.5)
     assert patch.phi[y, x] < PHI0 < patch.phi[0, 0]  # watched under d2, regrown in the corner
