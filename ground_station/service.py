@@ -144,7 +144,10 @@ class GroundStation:
         with self._lock:
             commands, self._commands = list(self._commands), deque()
         for c in commands:
-            if c.verb is Verb.SET_GAMMA and c.gamma is not None and c.gamma < 0:
+            if c.verb is Verb.SET_GAMMA and (c.gamma is None or c.gamma >= 0):
+                _log.warning("refused γ = %s from %s: γ must be negative", c.gamma, c.operator)
+                self.record.event(now, self.epoch, "refused", f"γ = {c.gamma} by {c.operator}")
+            elif c.verb is Verb.SET_GAMMA:
                 self.gamma = c.gamma
                 warn = J_ub is not None and c.gamma > J_ub
                 text = f"γ = {c.gamma:g} by {c.operator}" + (f", above J_ub = {J_ub:.3g}: cannot be held" if warn else "")
@@ -153,6 +156,7 @@ class GroundStation:
             elif c.verb in (Verb.PAUSE, Verb.RESUME):
                 self.paused = c.verb is Verb.PAUSE
                 self.record.event(now, self.epoch, c.verb.value, f"by {c.operator}")
+            # LAND and RETURN_ALL are the companions' to carry out; the record has them
 
     def step(self, now: float) -> Globals:
         """One integration tick at wall-clock time ``now``; returns the globals to publish."""

@@ -1,0 +1,48 @@
+"""The service's tick without a network: states and commands handed in as callbacks would."""
+
+import time
+
+import numpy as np
+from processes import write_config
+
+from gammawatch.config import load
+from gammawatch.protocol import Command, Fsm, Verb
+from ground_station.service import GroundStation
+from hostile import drone_state
+
+
+def _station(tmp_path) -> GroundStation:
+    return GroundStation(load(write_config(tmp_path, "unit", initial_phi=0.5)))
+
+
+def _command(gs, **fields) -> Command:
+    return Command(field=gs.field.fingerprint(), t=time.time(), operator="op", **fields)
+
+
+def test_only_airborne_fresh_drones_cover(tmp_path):
+    gs = _station(tmp_path)
+    cfg = gs.cfg
+    gs.on_state(drone_state(cfg, id="d1", pos=(-1.0, 0.0)))
+    gs.on_state(drone_state(cfg, id="d2", pos=(1.0, 0.0), fsm=Fsm.CHARGING))
+    g = gs.step(time.time())
+    assert (g.n, g.airborne) == (1, ["d1"]) and g.J_ub is not None and g.J < 0.0
+    later = gs.step(time.time() + cfg.ground.drone_timeout + 0.1)  # d1 went silent
+    assert later.n == 0 and later.J_ub is None
+    assert later.phi_total == gs.integ.phi_total()
+    gs.record.close()
+
+
+def test_operator_commands_change_gamma_and_pause(tmp_path):
+    gs = _station(tmp_path)
+    gs.on_state(drone_state(gs.cfg, id="d1"))
+    gs.on_command(_command(gs, verb=Verb.SET_GAMMA, gamma=-0.001))  # above J_ub: taken, warned
+    gs.on_command(_command(gs, verb=Verb.SET_GAMMA, gamma=2.0))  # not a level: refused
+    gs.on_command(_command(gs, verb=Verb.PAUSE))
+    g = gs.step(time.time())
+    assert g.gamma == -0.001 and g.search.gamma == -0.001 and g.paused
+    gs.record.flush()
+    events = {row["kind"]: row["text"] for row in gs.record.rows("event")}
+    assert "cannot be held" in events["gamma"] and "2.0" in events["refused"] and "pause" in events
+    assert len(gs.record.rows("command")) == 3
+    assert np.frombuffer(gs.record.rows("tick")[-1]["positions"]).tolist() == [0.0, 0.0]
+    gs.record.close()
