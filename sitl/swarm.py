@@ -14,6 +14,7 @@ interface: on a shared network run the whole thing inside ``unshare -n`` (as the
 from __future__ import annotations
 
 import argparse
+import ctypes
 import os
 import shutil
 import signal
@@ -62,6 +63,15 @@ Tools/autotest/default_params/copter.parm next to it when it is there.
 Or run the built-in simulator instead: python -m sitl swarm --autopilot builtin"""
 
 
+_LIBC = ctypes.CDLL(None, use_errno=True)
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM it when the launcher dies, even of SIGKILL (Linux)."""
+    _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 class SitlNotFound(RuntimeError):
     pass
 
@@ -84,7 +94,11 @@ def copter_defaults(binary: Path) -> list[Path]:
 
 
 class ArduPilotSwarm:
-    """N ArduCopter SITL instances with their pads; ``with`` it, or ``start()`` and ``stop()``."""
+    """N ArduCopter SITL instances with their pads; ``with`` it, or ``start()`` and ``stop()``.
+
+    The instances also end when the thread that started them dies (PR_SET_PDEATHSIG), so
+    start the swarm from a thread that lives as long as it, such as the main one.
+    """
 
     def __init__(
         self,
@@ -98,6 +112,8 @@ class ArduPilotSwarm:
     ) -> None:
         if not speedup > 0:
             raise ConfigError(f"speedup must be positive, got {speedup}")
+        if model not in ardupilot.SITL_FRAMES:
+            raise ConfigError(f"SITL model {model!r}: the swarm flies one of {sorted(ardupilot.SITL_FRAMES)}")
         if links and len(links) != len(layout.pads):
             raise ConfigError(f"{len(links)} links given for {len(layout.pads)} drones")
         self.links = links or tuple(ardupilot.connection_url(ardupilot.sitl_port(k)) for k in range(len(layout.pads)))
@@ -131,7 +147,8 @@ class ArduPilotSwarm:
         )
 
     def _param_file(self, k: int) -> Path:
-        params = {**MISSION_PARAMS, **ardupilot.sitl_params(MISSION_PARAMS["BATT_CAPACITY"]), "SYSID_THISMAV": k + 1}
+        sitl = ardupilot.sitl_params(MISSION_PARAMS["BATT_CAPACITY"], self.model)
+        params = {**MISSION_PARAMS, **sitl, "SYSID_THISMAV": k + 1}
         path = self.workdir / str(k) / "gammawatch.parm"
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text("".join(f"{name} {value:g}\n" for name, value in params.items()))
@@ -159,7 +176,10 @@ class ArduPilotSwarm:
                 directory = self.workdir / str(k)
                 with (directory / "arducopter.log").open("wb") as log:
                     self.processes.append(
-                        subprocess.Popen(command, cwd=directory, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                        subprocess.Popen(
+                            command, cwd=directory, stdout=log, stderr=subprocess.STDOUT,
+                            start_new_session=True, preexec_fn=_die_with_parent,
+                        )
                     )
                 device = f"tcp:127.0.0.1:{ardupilot.sitl_port(k, offset=ardupilot.SITL_SERIAL1_OFFSET)}"
                 self.chargers.append(PadCharger(device, k, self.layout, self.charger).start())
@@ -200,7 +220,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_builtin_arguments(parser)
     group = parser.add_argument_group("ArduPilot SITL")
     group.add_argument("--workdir", type=Path, help="one sub-directory per instance (default: a fresh temporary one)")
-    group.add_argument("--model", default="quad", help="SITL frame model (default quad)")
+    group.add_argument("--model", default="quad", choices=sorted(ardupilot.SITL_FRAMES), help="SITL frame model (default quad)")
     group.add_argument("--speedup", type=float, default=1.0, help="SITL speed-up (default 1)")
     group.add_argument("--pad-charge", type=float, default=1.0, help="%%/s charged on the pad (default 1)")
 
@@ -218,6 +238,8 @@ def _serve_ardupilot(layout: Layout, args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     print(f"ArduCopter SITL {binary}, working directories under {workdir}", flush=True)
+    if not copter_defaults(binary):
+        print("note: ArduPilot's copter.parm is not next to the binary: SITL runs on its built-in defaults", flush=True)
     print("note: SITL listens on every interface; run inside `unshare -n` on a shared network", flush=True)
     with swarm:
         for k, url in enumerate(swarm.urls):

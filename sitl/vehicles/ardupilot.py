@@ -102,10 +102,21 @@ GCS_FAILSAFE_MODE = {
 }
 BATTERY_FAILSAFE_MODE = {1: CopterMode.LAND, 2: CopterMode.RTL, 3: CopterMode.RTL, 4: CopterMode.RTL}
 
-# SITL's own simulation parameters the launcher sets beside the mission's: the simulated pack must
-# match BATT_CAPACITY, and SERIAL1 carries MAVLink for the pad charger.
-def sitl_params(capacity_mah: float) -> dict[str, float]:
-    return {"SIM_BATT_CAP_AH": capacity_mah / 1000.0, "SERIAL1_PROTOCOL": 2}
+# SITL's frame for each --model the launcher offers: FRAME_CLASS 1 (quad), FRAME_TYPE 1 (X) or 0 (+).
+SITL_FRAMES: dict[str, tuple[int, int]] = {"quad": (1, 1), "+": (1, 0), "x": (1, 1)}
+
+
+def sitl_params(capacity_mah: float, model: str) -> dict[str, float]:
+    """What SITL needs beside the mission's parameters: the frame of its model (in case
+    ArduPilot's copter.parm is not at hand), a simulated pack matching BATT_CAPACITY, and
+    MAVLink on SERIAL1 for the pad charger."""
+    frame_class, frame_type = SITL_FRAMES[model]
+    return {
+        "FRAME_CLASS": frame_class,
+        "FRAME_TYPE": frame_type,
+        "SIM_BATT_CAP_AH": capacity_mah / 1000.0,
+        "SERIAL1_PROTOCOL": 2,
+    }
 
 
 # SITL instance k serves MAVLink on TCP 5760 + 10k (SERIAL0) and 5762 + 10k (SERIAL1).

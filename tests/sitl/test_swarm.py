@@ -132,3 +132,28 @@ def test_vehicles_serve_the_links_of_a_deployment_config(tmp_path: Path) -> None
         process.wait(timeout=10)
         for s in companions:
             s.close()
+
+
+def _running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_instances_end_when_the_launcher_is_killed(tmp_path: Path) -> None:
+    script = (
+        "import sys, time; from pathlib import Path\n"
+        "from sitl.swarm import ArduPilotSwarm; from sitl.vehicles import Layout\n"
+        f"swarm = ArduPilotSwarm(Layout.along_edge(2), Path({str(_stand_in(tmp_path))!r}), Path({str(tmp_path / 'w')!r})).start()\n"
+        "print(*[p.pid for p in swarm.processes], flush=True); time.sleep(60)\n"
+    )
+    launcher = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    pids = [int(pid) for pid in launcher.stdout.readline().split()]
+    assert len(pids) == 2
+    launcher.kill()  # no chance to clean up
+    launcher.wait()
+    deadline = time.monotonic() + 10
+    while any(_running(pid) for pid in pids):
+        assert time.monotonic() < deadline, "an instance outlived its launcher"
+        time.sleep(0.05)
