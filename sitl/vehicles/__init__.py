@@ -8,11 +8,13 @@
 * ``ardupilot``: ArduCopter's modes, rules and quirks, in one place;
 * ``parameters``: the parameter table; ``battery``, ``dynamics``: the physics;
 * ``layout``: field, geodetic origin (pymap3d), pads, mission altitude;
-* ``link``: one vehicle's TCP endpoint; ``clock``: real-time and lock-step clocks;
+* ``link``: one vehicle's endpoint (TCP like SITL, or UDP); ``clock``: real-time and lock-step clocks;
+* ``charger``: ``PadCharger``, charging on the pad over MAVLink (BATTERY_RESET) for ArduPilot SITL;
 * ``rate``: ``RateLimiter``, blocking loop pacing on any clock (measured period, slack).
 """
 
 from .battery import BatteryConfig
+from .charger import ChargerConfig, PadCharger
 from .clock import Clock, LockStepClock, RealTimeClock
 from .dynamics import DynamicsConfig
 from .layout import Layout, Pad
@@ -22,11 +24,13 @@ from .vehicle import VehicleConfig
 
 __all__ = [
     "BatteryConfig",
+    "ChargerConfig",
     "Clock",
     "DynamicsConfig",
     "Layout",
     "LockStepClock",
     "Pad",
+    "PadCharger",
     "RateLimiter",
     "RealTimeClock",
     "ServerConfig",

@@ -1,4 +1,5 @@
-"""Helpers for the sitl tests: a lock-step vehicle server and a raw pymavlink link to it."""
+"""Helpers for the sitl tests: a lock-step vehicle server, a raw pymavlink link to it, and the
+few moves (mode, take-off, velocity) most tests make."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl.vehicles import Layout, LockStepClock, ServerConfig, VehicleConfig, VehicleServer
+from sitl.vehicles.ardupilot import CopterMode
 
 DT = 0.01  # lock-step tick (the server's default 100 Hz)
 
@@ -64,6 +66,36 @@ class Link:
 
     def close(self) -> None:
         self.sock.close()
+
+
+ACCEPTED, FAILED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_FAILED
+CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+VELOCITY_ONLY = 0x0DC7
+
+
+def set_mode(link: Link, mode: CopterMode) -> int:
+    return link.ack(mavlink.MAV_CMD_DO_SET_MODE, CUSTOM, int(mode))
+
+
+def take_off(link: Link, altitude: float = 1.2) -> None:
+    """Settle, GUIDED, arm, take off."""
+    link.run(0.5)
+    assert set_mode(link, CopterMode.GUIDED) == ACCEPTED
+    assert link.ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    assert link.ack(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude) == ACCEPTED
+
+
+def fly(link: Link, altitude: float = 1.2) -> None:
+    """Take off and wait until the vehicle hovers at ``altitude``."""
+    take_off(link, altitude)
+    link.run(4.0)
+    assert link.server.vehicles[0].dynamics.position[2] == pytest.approx(altitude, abs=0.03)
+
+
+def velocity_ned(link: Link, north: float, east: float, down: float = 0.0) -> None:
+    link.mav.set_position_target_local_ned_send(
+        0, link.target, 1, mavlink.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY, 0, 0, 0, north, east, down, 0, 0, 0, 0, 0
+    )
 
 
 def of_type(messages: list[mavlink.MAVLink_message], kind: str) -> list[mavlink.MAVLink_message]:

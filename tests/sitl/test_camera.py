@@ -10,6 +10,8 @@ from gammawatch.errors import ConfigError
 from sitl.camera import CameraConfig, CameraModel, GroundObject, Scene, SceneConfig, SimulatedCamera
 from sitl.vehicles import LockStepClock
 
+from .conftest import Link, fly
+
 pytestmark = pytest.mark.timeout(60)
 
 MARKER = GroundObject(0.3, -0.2, size=0.2, yaw_deg=20.0, marker_id=7)
@@ -99,3 +101,21 @@ def test_scenes_are_reproducible_for_a_seed() -> None:
 def test_bad_camera_configuration_is_a_clear_error(make) -> None:
     with pytest.raises(ConfigError):
         make()
+
+
+def test_a_camera_on_a_simulated_drone_sees_the_marker_under_it(make_server) -> None:
+    server = make_server()
+    pad = server.layout.pads[0]
+    marker = GroundObject(pad.x + 0.3, pad.y + 0.2, size=0.2, marker_id=3)
+    scene = Scene(SceneConfig(objects=(marker,), px_per_m=200.0, margin=0.5))
+    camera = SimulatedCamera(scene, server.vehicles[0].pose, clock=server.clock)
+    assert camera.read() == (False, None)  # on its pad: nothing to see
+    link = Link(server)
+    fly(link)
+    ok, frame = camera.read()
+    assert ok
+    detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
+    corners, ids, _ = detector.detectMarkers(frame)
+    assert ids.ravel().tolist() == [3]
+    assert camera.pixel_to_ground(*corners[0][0].mean(axis=0)) == pytest.approx([marker.x, marker.y], abs=0.01)
+    link.close()

@@ -23,8 +23,7 @@ from sitl.vehicles import (
 from sitl.vehicles.ardupilot import CopterMode
 from sitl.vehicles.dynamics import Dynamics
 
-from .conftest import Link, of_type
-from .test_vehicle_protocol import ACCEPTED, fly, set_mode, take_off, velocity_ned
+from .conftest import ACCEPTED, Link, fly, of_type, set_mode, take_off, velocity_ned
 
 pytestmark = pytest.mark.timeout(60)
 
