@@ -18,6 +18,7 @@ coverage of each step's start (eq. 6 integrated exactly), to rounding.
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -126,9 +127,15 @@ class DensityIntegrator:
     def rebase(self) -> None:
         """Move the reference time ``t₀`` to now (O(field), rare); recompute ``Σ w`` exactly."""
         uncovered = ~self._covered
-        self._state[uncovered] *= math.exp(-self._growth * (self.t - self._t0))
+        np.multiply(self._state, math.exp(-self._growth * (self.t - self._t0)), out=self._state, where=uncovered)
         self._t0 = self.t
-        self._w_sum = float(self._state[uncovered].sum())
+        self._w_sum = float(np.sum(self._state, where=uncovered))
+
+    def copy(self) -> DensityIntegrator:
+        """An independent copy (a memcpy of the state: cheaper than materialising φ)."""
+        twin = copy.copy(self)
+        twin._state, twin._covered = self._state.copy(), self._covered.copy()
+        return twin
 
     # --- what it reads
 

@@ -186,8 +186,9 @@ class GroundStation:
         self._full_cursor = (self._full_cursor + per_tick) % len(tiles)
         return share
 
-    def snapshot_now(self) -> snapshot.PhiSnapshot:
-        return snapshot.PhiSnapshot(t=self.integ.t, epoch=self.epoch, field_hash=self.field.fingerprint(), phi=self.integ.phi())
+    def _write_snapshot(self, integ: DensityIntegrator) -> None:
+        snap = snapshot.PhiSnapshot(t=integ.t, epoch=self.epoch, field_hash=self.field.fingerprint(), phi=integ.phi())
+        snapshot.write(self.cfg.ground.snapshot_path, snap)
 
     # --- the service
 
@@ -218,14 +219,13 @@ class GroundStation:
                 self._answer(queries)
                 self.record.flush()  # before the snapshot: the record never lags what φ holds
                 if snap_due.due(now) and (writing is None or writing.done()):
-                    writing = asyncio.ensure_future(
-                        asyncio.to_thread(snapshot.write, g.snapshot_path, self.snapshot_now())
-                    )
+                    # φ is materialised (O(field)) in the writer thread, from a copy of the state
+                    writing = asyncio.ensure_future(asyncio.to_thread(self._write_snapshot, self.integ.copy()))
                 await limiter.sleep()
         finally:
             if writing is not None:
                 await writing
-            snapshot.write(g.snapshot_path, self.snapshot_now())
+            self._write_snapshot(self.integ)
             totals = {"drops": self.inbox.counter.as_dict(), "bytes_sent": publisher.bytes_sent}
             self.record.event(self.clock(), self.epoch, "stopped", json.dumps(totals))
             self.record.close()

@@ -82,3 +82,14 @@ def test_time_runs_forward_and_phi0_is_checked():
         integ.advance(4.0)
     with pytest.raises(ValueError):
         DensityIntegrator(field, SearchParams(), 1.5, 0.0)
+
+
+def test_a_copy_is_independent():
+    field = Field(0.0, 2.0, 0.0, 2.0, 0.05)
+    integ = DensityIntegrator(field, SearchParams(), 0.5, 0.0)
+    integ.cover(np.array([[1.0, 1.0]]))
+    twin = integ.copy()
+    integ.advance(1.0)
+    assert twin.t == 0.0 and np.all(twin.phi() == 0.5)
+    twin.advance(1.0)
+    assert np.array_equal(twin.phi(), integ.phi())
