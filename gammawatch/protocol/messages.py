@@ -36,13 +36,16 @@ class Fsm(str, Enum):
     CHARGING = "charging"  # on its pad, E < E_max
     TAKING_OFF = "taking_off"
     AIRBORNE = "airborne"  # at mission altitude, searching or surveilling (Δ)
-    RETURNING = "returning"  # E low, flying to its pad; still airborne and covering
+    RETURNING = "returning"  # E low or no ground station, flying to its pad; still covering
+    HOLDING = "holding"  # no ground station: hovering, waiting for it before going home
     LANDING = "landing"
+    OVERRIDDEN = "overridden"  # a pilot or the autopilot's failsafe flies it: not commanded
+    LINK_LOST = "link_lost"  # no MAVLink telemetry (also while first connecting)
     IDLE = "idle"  # on the ground, not charging (stopped, fault, end of mission)
 
     @property
     def covers(self) -> bool:
-        return self in (Fsm.AIRBORNE, Fsm.RETURNING)
+        return self in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING)
 
 
 class Certificate(msgspec.Struct, frozen=True, kw_only=True):
@@ -70,6 +73,11 @@ class DroneState(Message, frozen=True, kw_only=True):
     delta: int  # Δ_i: 0 searching, 1 surveilling
     cert: Certificate
     loop_period: float  # measured period of the control loop (s)
+    # this drone's terms of ḣ_J + k h_J, which the ground station sums over the airborne team
+    # so that every drone can take its share of ξ (controller.team_share)
+    xi: float = 0.0  # ξ_i as the paper splits it (1/n of the global terms)
+    a2: float = 0.0  # ‖∂J/∂p_i‖²
+    dropped: int = 0  # messages this companion dropped as invalid, since it started
 
 
 # --- companion → ground: drone/<id>/detection; claims and hand-overs: object/<oid>/custody
@@ -151,6 +159,9 @@ class Globals(Message, frozen=True, kw_only=True):
     search: SearchSpec
     tile_cells: int
     paused: bool
+    # Σ ξ_j and Σ ‖∂J/∂p_j‖² over the airborne team's latest states (controller.team_share)
+    sum_xi: float | None = None
+    sum_a2: float | None = None
 
 
 # --- ground → companions: phi/tile/<tx>/<ty>; phi/snapshot (queryable)

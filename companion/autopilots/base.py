@@ -1,0 +1,19 @@
+"""What the companion needs to know about an autopilot, as data."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from mavsdk.asyncio.plugins.telemetry import FlightMode
+
+
+@dataclass(frozen=True, slots=True)
+class Quirks:
+    name: str
+    # the modes MAVSDK reports while the vehicle follows our velocity setpoints
+    commanded_modes: frozenset[FlightMode]
+    # arming and take-off are refused until the autopilot's estimator has a position;
+    # retry for this long rather than gating on health flags the autopilot may never set
+    takeoff_retry_s: float
+    # whether the health flags (global position, home) are trustworthy gates for arming
+    health_gates_arming: bool

@@ -1,0 +1,18 @@
+"""PX4, as MAVSDK 4 sees it.
+
+* Offboard is PX4's own OFFBOARD mode; PX4 leaves it (to its failsafe) when setpoints stop
+  for 0.5 s, so the companion keeps streaming them at the control rate.
+* Take-off is AUTO.TAKEOFF (``action.takeoff``), then offboard once airborne.
+* Its health flags are reliable: arming waits for them.
+"""
+
+from mavsdk.asyncio.plugins.telemetry import FlightMode
+
+from .base import Quirks
+
+PX4 = Quirks(
+    name="px4",
+    commanded_modes=frozenset({FlightMode.OFFBOARD}),
+    takeoff_retry_s=30.0,
+    health_gates_arming=True,
+)

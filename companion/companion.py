@@ -1,0 +1,216 @@
+"""One drone's companion: the fixed-rate loop that ties the autopilot, Zenoh and the QP together.
+
+Each tick (default 20 Hz, on absolute deadlines): read the vehicle's latest telemetry,
+advance Algorithm 1 (``mission``), fly what the state asks for — the QP of eq. 17 while
+searching, the way home while returning, zero while holding, nothing while someone else
+flies — and publish this drone's state. Zenoh callbacks run on other threads and only
+validate and store; the loop never waits on the network.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from gammawatch.config import Deployment
+from gammawatch.controller import CbfQp
+from gammawatch.protocol import (
+    Certificate, DroneState, Fsm, Globals, Inbox, Keys, Kind, PhiPatch, Tiling, Validator, encode,
+)
+from gammawatch.protocol.session import companion_session
+from gammawatch.rate import AsyncRateLimiter
+
+from .control import Situation, Team, control_step
+from .energy import DrainEstimator, energy
+from .link import Link
+from .local_phi import LocalPhi
+from .mission import Command, Rules, Seen, State, advance
+from .neighbours import Neighbours
+
+_log = logging.getLogger("companion")
+
+# Certifying γ + 0.2: the discrete-time margin the paper simulation measured (docs).
+CERTIFY_MARGIN = 0.2
+ALTITUDE_GAIN = 1.0  # 1/s: climb rate per metre of altitude error
+MAX_CLIMB = 0.5  # m/s
+
+
+class Companion:
+    def __init__(self, cfg: Deployment, drone_id: str, *, wall: Callable[[], float] = time.time) -> None:
+        drones = {d.id: d for d in cfg.drones}
+        if drone_id not in drones:
+            raise KeyError(f"drone {drone_id!r} is not in the config (drones: {', '.join(drones)})")
+        self.cfg, self.me, self.wall = cfg, drones[drone_id], wall
+        self.field = cfg.field.grid()
+        self.search = cfg.search.params()
+        self.qp = CbfQp(cfg.controller.qp())
+        self.keys = Keys(cfg.mission)
+        self.tiling = Tiling(self.field, cfg.ground.tile_cells)
+        self.inbox = Inbox(Validator(self.keys, self.tiling, max_age=cfg.ground.max_age, clock=wall))
+        self.local = LocalPhi(self.tiling)
+        self.neighbours = Neighbours(drone_id, self.search.R, cfg.ground.drone_timeout)
+        self.pad = np.array(self.me.pad, dtype=float)
+        prm = cfg.controller
+        self.rules = Rules(
+            E_min=prm.E_min, E_max=prm.E_max, d_chg=prm.d_chg, altitude=cfg.companion.altitude,
+            ground_timeout=cfg.companion.ground_timeout,
+        )
+        self.drain = DrainEstimator(prm.K_chg)
+        self.state = State()
+        self.globals: Globals | None = None
+        self.globals_heard = -math.inf  # monotonic
+        self.seq = 0
+        self.last_step = None
+        self._busy: asyncio.Task | None = None  # a one-shot command in flight (take-off can take long)
+        self._tile_subs: dict[tuple[int, int], object] = {}
+
+    # --- Zenoh callbacks (other threads)
+
+    def on_globals(self, g: Globals) -> None:
+        if self.globals is None or (g.epoch, g.t) >= (self.globals.epoch, self.globals.t):
+            self.globals, self.globals_heard = g, time.monotonic()
+
+    def on_state(self, s: DroneState) -> None:
+        self.neighbours.put(s, time.monotonic())
+
+    def on_tile(self, patch: PhiPatch) -> None:
+        self.local.put(patch)
+
+    # --- the loop
+
+    async def run(self, stop: asyncio.Event) -> None:
+        session = companion_session(self.cfg.zenoh)
+        subs = [
+            session.declare_subscriber(self.keys.globals, self.inbox.callback(Kind.GLOBALS, self.on_globals)),
+            session.declare_subscriber(self.keys.states, self.inbox.callback(Kind.STATE, self.on_state)),
+        ]
+        publisher = session.declare_publisher(self.keys.state(self.me.id))
+        try:
+            async with Link.open(self.me.mavlink, self.cfg.field.origin) as link:
+                limiter = AsyncRateLimiter(self.cfg.companion.control_rate, f"{self.me.id} control")
+                while not stop.is_set():
+                    await self.tick(link, session, publisher, limiter)
+                    await limiter.sleep()
+                await self.land_before_exit(link)
+        finally:
+            for sub in [*subs, *self._tile_subs.values()]:
+                sub.undeclare()
+            publisher.undeclare()
+            session.close()
+            _log.info("%s stopped; messages %s", self.me.id, self.inbox.counter.as_dict())
+
+    async def tick(self, link: Link, session, publisher, limiter: AsyncRateLimiter) -> None:
+        now, wall = time.monotonic(), self.wall()
+        v = link.state
+        E = energy(v.battery_percent, self.cfg.companion.E_full)
+        K_chg = self.drain.update(now, E, flying=v.in_air and self.state.fsm.covers)
+        p = v.p if np.all(np.isfinite(v.p)) else self.pad
+        seen = Seen(
+            t=now, link_ok=link.fresh(self.cfg.companion.link_timeout), on_ground=v.on_ground,
+            armed=v.armed, commanded=link.commanded(), alt=v.alt, E=E,
+            pad_distance=float(np.linalg.norm(p - self.pad)), ground_age=now - self.globals_heard,
+        )
+        before = self.state.fsm
+        self.state, command = advance(self.state, seen, self.rules)
+        if self.state.fsm is not before:
+            _log.info("%s: %s → %s (%s)", self.me.id, before.value, self.state.fsm.value, self.state.reason)
+        if command is not None:
+            self.start(command, link)
+        u = self.velocity(p, E, K_chg, now)
+        if u is not None and link.commanded() and self._busy is None:
+            climb = float(np.clip(ALTITUDE_GAIN * (self.rules.altitude - v.alt), -MAX_CLIMB, MAX_CLIMB)) if math.isfinite(v.alt) else 0.0
+            await link.fly(u, climb)
+        self.follow_tiles(session, p)
+        self.publish(publisher, wall, p, v, E, limiter)
+
+    def velocity(self, p: np.ndarray, E: float, K_chg: float, now: float) -> np.ndarray | None:
+        """What to fly this tick; None when the companion must not command the vehicle."""
+        f = self.state.fsm
+        if f is Fsm.HOLDING:
+            return np.zeros(2)
+        if f not in (Fsm.AIRBORNE, Fsm.RETURNING):
+            self.last_step = None
+            return None
+        g = self.globals
+        near = self.neighbours.near(p, now)
+        phi = self.local.window(p, self.search.R, self.wall(), 2.0 * self.cfg.ground.max_age)
+        if f is Fsm.AIRBORNE and (phi is None or g is None):
+            return np.zeros(2)  # tiles not in yet (just took off, or moved fast): hover
+        team = Team(
+            n=g.n if g else 1, phi_total=g.phi_total if g else 0.0, gamma=g.gamma if g else self.search.gamma,
+            sum_xi=g.sum_xi if g else None, sum_a2=g.sum_a2 if g else None,
+        )
+        situation = Situation(
+            p=p, E=E, K_chg=K_chg, pad=self.pad, avoid=near.positions[near.flying],
+            cut=near.positions[near.covering], ties=near.ties[near.covering], phi=phi,
+            target=self.pad if f is Fsm.RETURNING else None,
+            previous_xi=self.last_step.xi if self.last_step else 0.0,
+            previous_a2=self.last_step.a2 if self.last_step else 0.0,
+        )
+        self.last_step = control_step(
+            self.qp, self.field, self.search, team, situation, CERTIFY_MARGIN, returning=f is Fsm.RETURNING,
+        )
+        return self.last_step.solution.u
+
+    def start(self, command: Command, link: Link) -> None:
+        if self._busy is not None:
+            return
+
+        async def run() -> None:
+            try:
+                if command is Command.TAKE_OFF:
+                    await link.take_off(self.rules.altitude)
+                elif command is Command.START_OFFBOARD:
+                    await link.start_offboard()
+                elif command is Command.LAND:
+                    await link.land()
+            except Exception as exc:
+                _log.error("%s: %s failed: %s", self.me.id, command.value, exc)
+            finally:
+                self._busy = None
+
+        self._busy = asyncio.create_task(run())
+
+    def follow_tiles(self, session, p: np.ndarray) -> None:
+        """Subscribe to the tiles meeting the disk around the drone; drop the others."""
+        radius = self.tiling.local_radius(self.search.R, self.cfg.ground.tile_margin)
+        wanted = set(self.tiling.near(p, radius))
+        for tile in set(self._tile_subs) - wanted:
+            self._tile_subs.pop(tile).undeclare()
+        for tx, ty in wanted - set(self._tile_subs):
+            self._tile_subs[(tx, ty)] = session.declare_subscriber(
+                self.keys.tile(tx, ty), self.inbox.callback(Kind.TILE, self.on_tile)
+            )
+        self.local.keep_only(wanted)
+
+    def publish(self, publisher, wall: float, p: np.ndarray, v, E: float, limiter: AsyncRateLimiter) -> None:
+        step = self.last_step
+        cert = step.certificate if step is not None else Certificate(h_J_share=0.0)
+        self.seq += 1
+        state = DroneState(
+            field=self.field.fingerprint(), t=wall, id=self.me.id, seq=self.seq,
+            pos=(float(p[0]), float(p[1])), alt=float(v.alt) if math.isfinite(v.alt) else 0.0,
+            vel=(float(v.vel[0]), float(v.vel[1])), E=float(E) if math.isfinite(E) else 0.0,
+            fsm=self.state.fsm, delta=0, cert=cert, loop_period=limiter.measured_period,
+            xi=step.xi if step else 0.0, a2=step.a2 if step else 0.0,
+        )
+        publisher.put(encode(state))
+
+    async def land_before_exit(self, link: Link, timeout: float = 30.0) -> None:
+        """Leave the vehicle safe: on its pad if we were flying it, untouched otherwise."""
+        if self._busy is not None:
+            await asyncio.gather(self._busy, return_exceptions=True)
+        if self.state.fsm in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING, Fsm.TAKING_OFF) and link.state.in_air:
+            _log.info("%s: landing before exit", self.me.id)
+            try:
+                await link.land()
+                deadline = time.monotonic() + timeout
+                while link.state.armed and time.monotonic() < deadline:
+                    await asyncio.sleep(0.2)
+            except Exception as exc:
+                _log.error("%s: landing before exit failed: %s", self.me.id, exc)

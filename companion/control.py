@@ -1,0 +1,109 @@
+"""One control step of a drone: its cell, its rows of eq. 17, the QP, the certificate values.
+
+A pure function of what the companion knows at that instant (its own pose and battery, the
+neighbours it hears within 2R, φ around it, the ground station's globals), so that it can
+be tested without a vehicle or a network and behaves the same in the simulation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gammawatch.cells import cell_integrals
+from gammawatch.certificate import fence_distances, h_avd, h_chg, h_sur
+from gammawatch.controller import CbfQp, QpInputs, QpParams, QpSolution, TaskRow
+from gammawatch.controller import search_row, surveillance_row, team_share
+from gammawatch.field import Field, Window
+from gammawatch.params import SearchParams
+from gammawatch.protocol import Certificate
+
+
+@dataclass(frozen=True, slots=True)
+class Team:
+    """The globals a drone's search row needs (broadcast by the ground station)."""
+
+    n: int  # airborne drones in the partition
+    phi_total: float  # ∫_Q φ
+    gamma: float  # the level in force
+    sum_xi: float | None = None  # Σ_j ξ_j over the airborne team (for team_share), if known
+    sum_a2: float | None = None  # Σ_j ‖∂J/∂p_j‖²
+
+
+@dataclass(frozen=True, slots=True)
+class Situation:
+    """Everything about this drone and its surroundings at one instant."""
+
+    p: np.ndarray  # own position in the field frame (2,)
+    E: float  # battery, in the units of E_min
+    K_chg: float  # drain rate estimate (E per second)
+    pad: np.ndarray
+    avoid: np.ndarray  # (k, 2): the flying drones within 2R (eq. 15, one row each)
+    cut: np.ndarray  # (m, 2): the covering drones within 2R (they cut the Voronoi cell)
+    ties: np.ndarray  # (m,) bool: their id < own id, so cells equidistant to both are theirs
+    phi: tuple[Window, np.ndarray] | None  # φ around p (LocalPhi.window); None without tiles
+    target: np.ndarray | None = None  # p_o while surveilling (Δ = 1), the pad while returning
+    previous_xi: float = 0.0  # what this drone contributed to the team sums last step
+    previous_a2: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Step:
+    solution: QpSolution
+    certificate: Certificate
+    xi: float  # this drone's ξ_i (paper split), for the team sums
+    a2: float  # ‖∂J/∂p_i‖², for the team sums
+
+
+def control_step(
+    qp: CbfQp, field: Field, search: SearchParams, team: Team, s: Situation, margin: float,
+    *, returning: bool = False,
+) -> Step:
+    """The velocity to fly now (eq. 17) and what each constraint says about it."""
+    prm: QpParams = qp.params
+    row: TaskRow | None = None
+    xi = a2 = 0.0
+    if s.phi is not None:
+        search = SearchParams(R=search.R, b=search.b, gamma=team.gamma, k=search.k, rates=search.rates)
+        cell = cell_integrals(field, *s.phi, s.p, s.cut, search.R, ties=s.ties)
+        row = search_row(cell, search, max(team.n, 1), team.phi_total, field.area, margin)
+        xi, a2 = row.c, float(row.a @ row.a)
+        if team.sum_xi is not None and team.sum_a2 is not None:
+            # the broadcast sums hold last step's own terms: swap in this step's
+            row = team_share(row, team.sum_xi - s.previous_xi + xi, team.sum_a2 - s.previous_a2 + a2)
+    task = row
+    hs = None
+    if s.target is not None:
+        # surveillance of p_o (eq. 14), or the way home: the same row with the pad as target
+        radius = prm.d_chg / 2 if returning else prm.d_sur
+        task = surveillance_row(s.p, s.target, radius, prm.beta_sur)
+        hs = h_sur(s.p, s.target, radius)
+    if task is None:
+        raise ValueError("nothing to do: no φ around the drone and no target")
+    hv = h_avd(s.p, s.avoid, prm.d_avd)
+    hc = h_chg(s.p, s.pad, s.E, prm.E_min, s.K_chg, prm.k_chg, prm.d_chg)
+    sol = qp.solve(
+        task,
+        QpInputs(
+            p=s.p, neighbours=s.avoid, h_avd=hv, pad=s.pad, h_chg=hc, K_chg=s.K_chg,
+            fence=fence_distances(s.p, field, prm.fence_margin),
+        ),
+    )
+    cert = Certificate(
+        h_J_share=float(row.a @ sol.u + row.c) if row is not None else 0.0,
+        h_avd=float(hv.min()) if len(hv) else None,
+        h_chg=float(hc),
+        h_sur=hs,
+        slack_lambda=_finite_or_zero(sol.slack_lambda),
+        slack_mu=_finite_or_zero(sol.slack_mu),
+        slack_nu=_finite_or_zero(sol.slack_nu),
+        solver=sol.status,
+        solver_ok=sol.ok,
+    )
+    return Step(solution=sol, certificate=cert, xi=xi, a2=a2)
+
+
+def _finite_or_zero(x: float) -> float:
+    """Slacks are NaN after a failed solve; the wire carries finite numbers only."""
+    return x if np.isfinite(x) else 0.0

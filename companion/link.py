@@ -1,0 +1,204 @@
+"""The companion's MAVLink link to its autopilot, through MAVSDK 4 (native binding, asyncio).
+
+``Link`` keeps a ``VehicleState`` fresh from MAVSDK's telemetry streams (the one-shot
+getters return NaN until data arrives), converts positions to the field's local ENU frame
+with pymap3d, and offers the few commands Algorithm 1 needs. Autopilot differences come
+from ``autopilots``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pymap3d
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityNedYaw
+from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+
+from gammawatch.config import Origin
+
+from .autopilots import Quirks, for_autopilot
+
+_log = logging.getLogger(__name__)
+
+# Telemetry rates asked of the autopilot (Hz); ArduPilot streams nothing until asked.
+POSITION_HZ, VELOCITY_HZ, BATTERY_HZ, LANDED_HZ = 20.0, 20.0, 2.0, 5.0
+
+
+@dataclass(slots=True)
+class VehicleState:
+    """The latest telemetry; ``heard`` is the monotonic time of the last position."""
+
+    p: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))  # field frame (m)
+    alt: float = math.nan  # above home (m)
+    vel: np.ndarray = field(default_factory=lambda: np.zeros(2))  # ENU (m/s)
+    battery_percent: float = math.nan
+    landed: LandedState = LandedState.UNKNOWN
+    armed: bool = False
+    mode: FlightMode = FlightMode.UNKNOWN
+    heard: float = -math.inf
+
+    @property
+    def on_ground(self) -> bool:
+        return self.landed == LandedState.ON_GROUND
+
+    @property
+    def in_air(self) -> bool:
+        return self.landed in (LandedState.IN_AIR, LandedState.TAKING_OFF, LandedState.LANDING)
+
+
+class Link:
+    """One autopilot over one MAVSDK connection. Use ``async with Link.open(...)``."""
+
+    def __init__(self, mavsdk: Mavsdk, system, quirks: Quirks, origin: Origin, clock: Callable[[], float]) -> None:
+        self._mavsdk, self._system, self.quirks, self._origin, self._clock = mavsdk, system, quirks, origin, clock
+        self.telemetry, self.action, self.offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+        self.state = VehicleState()
+        self._tasks: list[asyncio.Task] = []
+
+    @classmethod
+    @contextlib.asynccontextmanager
+    async def open(
+        cls, url: str, origin: Origin, *, timeout: float = 30.0, clock: Callable[[], float] = time.monotonic,
+    ) -> AsyncIterator[Link]:
+        """Connect to the first autopilot on ``url`` (udpin://, udpout://, tcpout://, serial://)."""
+        config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(url)
+            system = await mavsdk.first_autopilot(timeout_s=timeout)
+            if system is None:
+                raise ConnectionError(f"no autopilot answered on {url} within {timeout:g} s")
+            quirks = for_autopilot(await system.autopilot_type())
+            link = cls(mavsdk, system, quirks, origin, clock)
+            _log.info("connected to %s on %s", quirks.name, url)
+            await link.request_telemetry()
+            link._start_streams()
+            try:
+                yield link
+            finally:
+                for task in link._tasks:
+                    task.cancel()
+                await asyncio.gather(*link._tasks, return_exceptions=True)
+
+    async def request_telemetry(self) -> None:
+        """Ask for the streams the companion reads (again after a reconnection)."""
+        t = self.telemetry
+        for call, hz in (
+            (t.set_rate_position, POSITION_HZ), (t.set_rate_velocity_ned, VELOCITY_HZ),
+            (t.set_rate_battery, BATTERY_HZ), (t.set_rate_landed_state, LANDED_HZ),
+        ):
+            try:
+                await call(hz)
+            except Exception as exc:  # an autopilot that refuses a rate still flies
+                _log.warning("telemetry rate refused: %s", exc)
+
+    # --- telemetry
+
+    def _start_streams(self) -> None:
+        t, s = self.telemetry, self.state
+
+        def position(pos) -> None:
+            e, n, _ = pymap3d.geodetic2enu(
+                pos.latitude_deg, pos.longitude_deg, pos.absolute_altitude_m,
+                self._origin.lat, self._origin.lon, self._origin.alt,
+            )
+            s.p = np.array([e, n], dtype=float)
+            s.alt = float(pos.relative_altitude_m)
+            s.heard = self._clock()
+
+        def velocity(v) -> None:
+            s.vel = np.array([v.east_m_s, v.north_m_s], dtype=float)
+
+        def battery(b) -> None:
+            s.battery_percent = float(b.remaining_percent)
+
+        def landed(x) -> None:
+            s.landed = x
+
+        def armed(x) -> None:
+            s.armed = bool(x)
+
+        def mode(x) -> None:
+            s.mode = x
+
+        streams = (
+            (t.subscribe_position, position), (t.subscribe_velocity_ned, velocity),
+            (t.subscribe_battery, battery), (t.subscribe_landed_state, landed),
+            (t.subscribe_armed, armed), (t.subscribe_flight_mode, mode),
+        )
+        self._tasks = [asyncio.create_task(self._follow(sub, on)) for sub, on in streams]
+        self._tasks.append(asyncio.create_task(self._watch_connection()))
+
+    async def _follow(self, subscribe, on) -> None:
+        while True:
+            try:
+                async for item in subscribe():
+                    on(item)
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:  # a stream that broke is resubscribed, never fatal
+                _log.warning("telemetry stream %s failed: %s", subscribe.__name__, exc)
+                await asyncio.sleep(0.5)
+
+    async def _watch_connection(self) -> None:
+        was = True
+        async for connected in self._system.is_connected_state():
+            if connected and not was:
+                _log.warning("MAVLink link back: asking for telemetry again")
+                await self.request_telemetry()
+            elif was and not connected:
+                _log.error("MAVLink link lost")
+            was = connected
+
+    def fresh(self, timeout: float) -> bool:
+        return self._clock() - self.state.heard <= timeout
+
+    # --- commands
+
+    async def take_off(self, altitude: float) -> None:
+        """Arm and take off to ``altitude``, retrying while the autopilot is not ready."""
+        await self.action.set_takeoff_altitude(altitude)
+        deadline = self._clock() + self.quirks.takeoff_retry_s
+        if self.quirks.health_gates_arming:
+            async for health in self.telemetry.subscribe_health():
+                if health.is_global_position_ok and health.is_home_position_ok:
+                    break
+                if self._clock() > deadline:
+                    raise TimeoutError("the autopilot never reported a global position and home")
+        for step in (self.action.arm, self.action.takeoff):
+            while True:
+                try:
+                    await step()
+                    break
+                except ActionError as exc:
+                    if self._clock() > deadline:
+                        raise
+                    _log.info("%s refused (%s), retrying", step.__name__, exc)
+                    await asyncio.sleep(1.0)
+
+    async def start_offboard(self, yaw_deg: float = 0.0) -> None:
+        """Hover setpoint first: offboard.start() refuses to run without one."""
+        await self.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, yaw_deg))
+        await self.offboard.start()
+
+    async def fly(self, u: np.ndarray, climb: float, yaw_deg: float = 0.0) -> None:
+        """Velocity setpoint: ``u`` east/north in the field frame, ``climb`` up (m/s)."""
+        try:
+            await self.offboard.set_velocity_ned(VelocityNedYaw(float(u[1]), float(u[0]), -float(climb), yaw_deg))
+        except OffboardError as exc:
+            _log.warning("setpoint refused: %s", exc)
+
+    async def land(self) -> None:
+        await self.action.land()
+
+    def commanded(self) -> bool:
+        """Whether the vehicle is in the mode that follows our setpoints."""
+        return self.state.mode in self.quirks.commanded_modes

@@ -1,0 +1,124 @@
+"""Algorithm 1 with the failsafes around it, as a pure transition function.
+
+``advance(state, seen, rules)`` takes what the companion saw this tick and returns the next
+state and the one-shot command to send (take off, start offboard, land), if any. What to
+fly while in a state is the caller's: the QP while searching, the way home while returning,
+zero while holding, nothing at all while someone else flies the vehicle.
+
+Failsafes (issue 5): no ground station (globals or tiles) for ``ground_timeout`` → hover,
+then after ``hold_timeout`` return to the pad and land; the vehicle left the commanded mode
+(a pilot or the autopilot's own failsafe took over) → stop commanding and report it, never
+fight it; MAVLink silent for ``link_timeout`` → report, and pick up again when it is back.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, replace
+
+from gammawatch.protocol import Fsm
+
+
+class Command(enum.Enum):
+    TAKE_OFF = "take_off"
+    START_OFFBOARD = "start_offboard"
+    LAND = "land"
+
+
+@dataclass(frozen=True, slots=True)
+class Rules:
+    E_min: float
+    E_max: float
+    d_chg: float
+    altitude: float
+    ground_timeout: float
+    hold_timeout: float = 5.0  # hovering this long without the ground station: go home
+    override_grace: float = 1.0  # a mode change shorter than this is MAVSDK catching up
+    altitude_tolerance: float = 0.1
+
+
+@dataclass(frozen=True, slots=True)
+class Seen:
+    """One tick's observations."""
+
+    t: float  # monotonic
+    link_ok: bool
+    on_ground: bool
+    armed: bool
+    commanded: bool  # in the mode that follows our setpoints
+    alt: float
+    E: float
+    pad_distance: float
+    ground_age: float  # seconds since the last globals and local tiles
+
+
+@dataclass(frozen=True, slots=True)
+class State:
+    """A companion starts as LINK_LOST: it learns on the first telemetry what the vehicle does.
+
+    IDLE (after someone else landed the vehicle) is left only by an operator's command.
+    """
+
+    fsm: Fsm = Fsm.LINK_LOST
+    since: float = 0.0  # when this state was entered
+    not_commanded_since: float | None = None  # first tick out of the commanded mode
+    reason: str = "connecting"
+
+    def to(self, fsm: Fsm, t: float, reason: str) -> State:
+        return State(fsm=fsm, since=t, reason=reason)
+
+
+def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Command | None]:
+    t, f = seen.t, state.fsm
+    if not seen.link_ok:
+        return (state if f is Fsm.LINK_LOST else state.to(Fsm.LINK_LOST, t, "no MAVLink telemetry")), None
+    if f is Fsm.LINK_LOST:
+        # pick up from what the vehicle is doing now
+        if seen.on_ground:
+            return state.to(Fsm.CHARGING, t, "MAVLink back, on the ground"), None
+        return state.to(Fsm.HOLDING if seen.commanded else Fsm.OVERRIDDEN, t, "MAVLink back, in the air"), None
+
+    flying_ours = f in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING)
+    if flying_ours:
+        if seen.commanded:
+            state = replace(state, not_commanded_since=None)
+        elif state.not_commanded_since is None:
+            state = replace(state, not_commanded_since=t)
+        elif t - state.not_commanded_since >= rules.override_grace:
+            return state.to(Fsm.OVERRIDDEN, t, "the vehicle left the commanded mode: not fighting it"), None
+
+    ground_ok = seen.ground_age <= rules.ground_timeout
+    match f:
+        case Fsm.CHARGING:
+            if not seen.on_ground:
+                return state.to(Fsm.OVERRIDDEN, t, "airborne without our take-off"), None
+            if seen.E >= rules.E_max and ground_ok:
+                return state.to(Fsm.TAKING_OFF, t, f"charged (E = {seen.E:.0f})"), Command.TAKE_OFF
+        case Fsm.TAKING_OFF:
+            if seen.alt >= rules.altitude - rules.altitude_tolerance:
+                return state.to(Fsm.AIRBORNE, t, "at mission altitude"), Command.START_OFFBOARD
+        case Fsm.AIRBORNE:
+            if seen.E <= rules.E_min and seen.pad_distance <= rules.d_chg:
+                return state.to(Fsm.LANDING, t, f"E = {seen.E:.0f} ≤ E_min over the pad"), Command.LAND
+            if not ground_ok:
+                return state.to(Fsm.HOLDING, t, f"no ground station for {seen.ground_age:.1f} s"), None
+            if seen.E <= rules.E_min:
+                return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ E_min away from the pad"), None
+        case Fsm.RETURNING:
+            # low battery or no ground station: either way the pad is where this ends
+            if seen.pad_distance <= rules.d_chg:
+                return state.to(Fsm.LANDING, t, "over the pad"), Command.LAND
+        case Fsm.HOLDING:
+            if ground_ok:
+                return state.to(Fsm.AIRBORNE, t, "ground station back"), None
+            if t - state.since >= rules.hold_timeout:
+                return state.to(Fsm.RETURNING, t, "no ground station: going home"), None
+        case Fsm.LANDING:
+            if seen.on_ground and not seen.armed:
+                return state.to(Fsm.CHARGING, t, "landed"), None
+        case Fsm.OVERRIDDEN:
+            if seen.on_ground and not seen.armed:
+                return state.to(Fsm.IDLE, t, "landed by another: waiting for the operator"), None
+            if seen.commanded and not seen.on_ground:
+                return state.to(Fsm.HOLDING, t, "command handed back"), None
+    return state, None

@@ -1,0 +1,180 @@
+"""``python -m sitl demo``: the whole system on this machine, one process per part.
+
+A ground station, N simulated vehicles (built-in, or ArduPilot SITL with ``--autopilot
+ardupilot``) and N companions run as separate processes talking real Zenoh and real
+MAVLink on loopback, from one deployment file written to the work directory. The demo
+prints the team's state every few seconds, runs until Ctrl-C or ``--duration``, lands the
+drones, stops everything and reports the mission figures, read back from the ground
+station's mission record.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import msgspec
+
+from gammawatch.config import CompanionSection, ControllerSection, Deployment, DroneSection, GroundSection, ZenohSection
+from gammawatch.errors import ConfigError
+
+from .mission_figures import figures_from_record, status_line
+from .vehicles.layout import DEFAULT_FIELD, Layout
+
+# mAh of the simulated pack (sitl.swarm.MISSION_PARAMS), and E at 100 % (the paper's E_max)
+PACK_MAH = 5000.0
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def demo_deployment(drones: int, workdir: Path, speed: float, base: Deployment | None = None) -> Deployment:
+    """The demo's deployment: defaults, free loopback ports, pads along the southern edge.
+
+    ``speed`` scales the battery: K_chg (and so the simulated drain and charge) ``speed``
+    times the paper's, so that a charging cycle fits in a short run.
+    """
+    base = base or Deployment()
+    layout = Layout.along_edge(drones, field=base.field.grid() if base else DEFAULT_FIELD)
+    ctrl = msgspec.structs.replace(base.controller, K_chg=base.controller.K_chg * speed)
+    return msgspec.structs.replace(
+        base,
+        controller=ctrl,
+        drones=tuple(
+            DroneSection(id=f"d{k + 1}", pad=(pad.x, pad.y), mavlink=f"udpin://127.0.0.1:{free_port(socket.SOCK_DGRAM)}")
+            for k, pad in enumerate(layout.pads)
+        ),
+        zenoh=msgspec.structs.replace(base.zenoh, listen=(f"tcp/127.0.0.1:{free_port()}",)),
+        ground=msgspec.structs.replace(
+            base.ground, snapshot_path=str(workdir / "phi.snapshot"), record_path=str(workdir / "mission.sqlite"),
+        ),
+    )
+
+
+@dataclass
+class Team:
+    """The processes of one demo; stops them in the safe order."""
+
+    workdir: Path
+    processes: dict[str, subprocess.Popen] = field(default_factory=dict)
+
+    def start(self, name: str, *args: str) -> None:
+        log = (self.workdir / f"{name}.log").open("wb")
+        self.processes[name] = subprocess.Popen(
+            [sys.executable, *args], stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+        )
+
+    def dead(self) -> list[str]:
+        return [name for name, p in self.processes.items() if p.poll() is not None]
+
+    def stop(self, names: list[str], timeout: float) -> None:
+        for name in names:
+            p = self.processes.get(name)
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        for name in names:
+            p = self.processes.get(name)
+            if p is None:
+                continue
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                print(f"  {name} did not stop in {timeout:g} s: killed", flush=True)
+                p.kill()
+                p.wait()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--drones", type=int, default=3, help="team size (default 3)")
+    parser.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C)")
+    parser.add_argument("--autopilot", choices=("builtin", "ardupilot"), default="builtin")
+    parser.add_argument("--config", type=Path, help="a deployment to start from (its ports and pads are replaced)")
+    parser.add_argument(
+        "--battery-speed", type=float, default=1.0,
+        help="drain and charge this many times faster than the paper's K_chg (default 1)",
+    )
+    parser.add_argument("--workdir", type=Path, help="logs, config and mission record (default: a new temporary one)")
+    parser.add_argument("--json", type=Path, help="write the mission figures as JSON here")
+    parser.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        if args.drones < 1:
+            raise ConfigError(f"--drones must be at least 1, got {args.drones}")
+        if args.duration is not None and not args.duration > 0:
+            raise ConfigError(f"--duration must be positive, got {args.duration}")
+        if not args.battery_speed > 0:
+            raise ConfigError(f"--battery-speed must be positive, got {args.battery_speed}")
+        workdir = args.workdir or Path(tempfile.mkdtemp(prefix="gammawatch-demo-"))
+        workdir.mkdir(parents=True, exist_ok=True)
+        base = None
+        if args.config is not None:
+            from gammawatch.config import load
+
+            base = load(args.config)
+        cfg = demo_deployment(args.drones, workdir, args.battery_speed, base)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    config_path = workdir / "demo.toml"
+    config_path.write_bytes(msgspec.toml.encode(cfg))
+    # the simulated pack drains K_chg per second in units of E (E_full = 100 %)
+    pct_per_e = 100.0 / cfg.companion.E_full
+    drain = cfg.controller.K_chg * pct_per_e / 100.0 * PACK_MAH
+    team = Team(workdir)
+    print(f"gammawatch demo: {args.drones} drones ({args.autopilot}), work directory {workdir}", flush=True)
+    stop = False
+
+    def on_signal(*_: object) -> None:
+        nonlocal stop
+        stop = True
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
+    companions = [f"companion-{d.id}" for d in cfg.drones]
+    started = time.monotonic()
+    try:
+        team.start("ground_station", "-m", "ground_station", "--config", str(config_path))
+        team.start(
+            "vehicles", "-m", "sitl", "swarm", "--autopilot", args.autopilot, "--config", str(config_path),
+            "--drain", f"{drain:g}", "--charge", f"{2 * drain:g}", "--workdir", str(workdir / "sitl"),
+        )
+        for d, name in zip(cfg.drones, companions, strict=True):
+            team.start(name, "-m", "companion", "--config", str(config_path), "--drone", d.id)
+        print(f"  config {config_path}; logs {workdir}/*.log; mission record {cfg.ground.record_path}", flush=True)
+        print("  Ctrl-C lands the drones and stops everything", flush=True)
+        next_status = started + args.status_every
+        while not stop:
+            now = time.monotonic()
+            if args.duration is not None and now - started >= args.duration:
+                break
+            if dead := team.dead():
+                print(f"  stopped early: {', '.join(dead)} exited (see its log)", flush=True)
+                break
+            if now >= next_status:
+                print(f"  {now - started:6.0f} s  {status_line(cfg)}", flush=True)
+                next_status += args.status_every
+            time.sleep(0.2)
+    finally:
+        print("shutting down: companions land their drones first", flush=True)
+        team.stop(companions, timeout=45.0)
+        team.stop(["vehicles", "ground_station"], timeout=15.0)
+    figures = figures_from_record(cfg, time.monotonic() - started)
+    print(json.dumps(figures, indent=2))
+    if args.json is not None:
+        args.json.write_text(json.dumps(figures, indent=2) + "\n")
+    return 0 if not team.dead() or all(p.returncode in (0, -signal.SIGTERM) for p in team.processes.values()) else 1
