@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -160,10 +161,14 @@ class DensityIntegrator:
 
     def phi_block(self, window: Window) -> np.ndarray:
         """φ over ``window`` (a new array)."""
-        state = self._state.reshape(self.field.shape)[window.slices]
-        covered = self._covered.reshape(self.field.shape)[window.slices]
-        unwatched = 1.0 - state * math.exp(-self._growth * (self.t - self._t0))
-        return np.where(covered, state, unwatched)
+        return self.phi_stack([window])[0]
+
+    def phi_stack(self, windows: Sequence[Window]) -> np.ndarray:
+        """φ over windows of one shape, as a ``(k, ny, nx)`` stack (a tick's tiles in one pass)."""
+        state2d, covered2d = self._state.reshape(self.field.shape), self._covered.reshape(self.field.shape)
+        state = np.stack([state2d[w.slices] for w in windows])
+        covered = np.stack([covered2d[w.slices] for w in windows])
+        return np.where(covered, state, 1.0 - state * math.exp(-self._growth * (self.t - self._t0)))
 
     def phi(self) -> np.ndarray:
         """φ over the whole field (O(field): for snapshots and the full map, not per step)."""

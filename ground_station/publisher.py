@@ -14,9 +14,11 @@ import numpy as np
 import zenoh
 
 from gammawatch.config import Deployment
+from gammawatch.field import Window
 from gammawatch.protocol import (
     FieldSpec, Globals, Keys, Quant, SearchSpec, Snapshot, Tile, Tiling, encode, encode_phi,
 )
+from gammawatch.protocol.codec import encode_phi_stack
 
 from .integrator import DensityIntegrator
 
@@ -34,13 +36,25 @@ def search_spec(cfg: Deployment, gamma: float) -> SearchSpec:
     return SearchSpec(R=s.R, b=s.b, gamma=gamma, k=s.k, decay=s.rates.decay, growth=s.rates.growth)
 
 
-def tile_message(integ: DensityIntegrator, tiling: Tiling, tx: int, ty: int, epoch: int, quant: Quant) -> Tile:
-    w = tiling.window(tx, ty)
-    return Tile(
-        field=integ.field.fingerprint(), t=integ.t, epoch=epoch, tx=tx, ty=ty,
-        ix0=w.ix0, iy0=w.iy0, nx=w.shape[1], ny=w.shape[0], quant=quant,
-        data=encode_phi(integ.phi_block(w), quant),
-    )
+def tile_messages(
+    integ: DensityIntegrator, tiling: Tiling, tiles: Iterable[tuple[int, int]], epoch: int, quant: Quant
+) -> list[Tile]:
+    """The tiles ``(tx, ty)`` of the current φ; those of one shape are quantised together."""
+    by_shape: dict[tuple[int, int], list[tuple[int, int, Window]]] = {}
+    for tx, ty in tiles:
+        w = tiling.window(tx, ty)
+        by_shape.setdefault(w.shape, []).append((tx, ty, w))
+    messages = []
+    for group in by_shape.values():
+        datas = encode_phi_stack(integ.phi_stack([w for _, _, w in group]), quant)
+        messages += [
+            Tile(
+                field=integ.field.fingerprint(), t=integ.t, epoch=epoch, tx=tx, ty=ty,
+                ix0=w.ix0, iy0=w.iy0, nx=w.shape[1], ny=w.shape[0], quant=quant, data=data,
+            )
+            for (tx, ty, w), data in zip(group, datas, strict=True)
+        ]
+    return messages
 
 
 def snapshot_message(integ: DensityIntegrator, epoch: int, quant: Quant) -> Snapshot:
@@ -65,9 +79,9 @@ class Publisher:
         self.bytes_sent = 0
 
     def tiles(self, integ: DensityIntegrator, tiles: Iterable[tuple[int, int]], epoch: int) -> None:
-        for tx, ty in tiles:
-            payload = encode(tile_message(integ, self.tiling, tx, ty, epoch, self.quant))
-            self.session.put(self.keys.tile(tx, ty), payload)
+        for tile in tile_messages(integ, self.tiling, tiles, epoch, self.quant):
+            payload = encode(tile)
+            self.session.put(self.keys.tile(tile.tx, tile.ty), payload)
             self.bytes_sent += len(payload)
 
     def globals(self, message: Globals) -> None:

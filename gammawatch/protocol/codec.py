@@ -29,11 +29,20 @@ def step(quant: Quant) -> float:
 
 
 def encode_phi(phi: np.ndarray, quant: Quant) -> bytes:
-    levels = _LEVELS[quant]
-    q = np.rint(np.clip(phi, 0.0, 1.0) * levels).astype(_DTYPE[quant])
-    q[:, 1:] -= q[:, :-1].copy()  # wraps modulo the dtype, undone by a wrapping cumsum
-    planes = q.reshape(-1).view(np.uint8).reshape(-1, q.itemsize).T
-    return zlib.compress(np.ascontiguousarray(planes).tobytes(), _ZLIB_LEVEL)
+    return encode_phi_stack(phi[None], quant)[0]
+
+
+def encode_phi_stack(phi: np.ndarray, quant: Quant) -> list[bytes]:
+    """``encode_phi`` of each block of a ``(k, ny, nx)`` stack, quantised all at once.
+
+    A tick's tiles go through here together: on 32 × 32 tiles, the numpy calls of one
+    tile at a time cost more than their arithmetic.
+    """
+    q = np.rint(np.clip(phi, 0.0, 1.0) * _LEVELS[quant]).astype(_DTYPE[quant])
+    q[:, :, 1:] -= q[:, :, :-1].copy()  # wraps modulo the dtype, undone by a wrapping cumsum
+    k = len(q)
+    planes = np.ascontiguousarray(q.reshape(k, -1).view(np.uint8).reshape(k, -1, q.itemsize).transpose(0, 2, 1))
+    return [zlib.compress(block.tobytes(), _ZLIB_LEVEL) for block in planes]
 
 
 def decode_phi(data: bytes, shape: tuple[int, int], quant: Quant) -> np.ndarray:

@@ -28,7 +28,7 @@ from gammawatch.field import Field
 from gammawatch.params import SearchParams
 from gammawatch.protocol import Quant, Tiling, encode
 from ground_station.integrator import DensityIntegrator
-from ground_station.publisher import tile_message
+from ground_station.publisher import tile_messages
 
 from .report import print_rows, write_json
 
@@ -96,8 +96,8 @@ def ours(case: Case, steps: int, warmup: int = 20) -> tuple[float, float]:
         integ.J(), integ.phi_total()
         times.append(time.perf_counter() - start)
         if k >= warmup and k % 10 == 0:
-            tiles = tiling.near(p[0], radius)
-            tile_bytes.append(sum(len(encode(tile_message(integ, tiling, tx, ty, 1, Quant.U16))) for tx, ty in tiles))
+            tiles = tile_messages(integ, tiling, tiling.near(p[0], radius), 1, Quant.U16)
+            tile_bytes.append(sum(len(encode(tile)) for tile in tiles))
     # the local tiles at the control rate, and once more each round of the full map
     per_s = float(np.mean(tile_bytes)) * (LOCAL_RATE + FULL_MAP_RATE)
     return 1e3 * float(np.median(times[warmup:])), per_s
