@@ -40,9 +40,11 @@ from .vehicles_cli import (
 
 # What gammawatch's mission sets on every vehicle, whichever the autopilot: a companion that dies
 # leaves its drone hovering within a second; the autopilot's own battery failsafe only lands as
-# a last resort, since Algorithm 1 brings drones home; the companions are not GCSs.
+# a last resort, since Algorithm 1 brings drones home; the companions are not GCSs; an RTL
+# stays at the mission altitude instead of climbing to ArduCopter's 15 m over a 4 m field.
 MISSION_PARAMS: dict[str, float] = {
     "GUID_TIMEOUT": 1.0,
+    "RTL_ALT": 0,
     "BATT_MONITOR": 4,
     "BATT_CAPACITY": 5000,
     "BATT_LOW_MAH": 0,

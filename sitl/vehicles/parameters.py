@@ -33,6 +33,7 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("DISARM_DELAY", mavlink.MAV_PARAM_TYPE_INT8, 10, 0, 127),
     ParamSpec("LAND_SPEED", mavlink.MAV_PARAM_TYPE_INT16, 50, 30, 200),  # cm/s
     ParamSpec("WPNAV_SPEED", mavlink.MAV_PARAM_TYPE_REAL32, 100, 10, 2000),  # cm/s (RTL)
+    ParamSpec("RTL_ALT", mavlink.MAV_PARAM_TYPE_INT32, 1500, 0, 300000),  # cm; 0: return at the current one
     ParamSpec("PILOT_SPEED_UP", mavlink.MAV_PARAM_TYPE_INT16, 100, 50, 500),  # cm/s (take-off)
     ParamSpec("BATT_MONITOR", mavlink.MAV_PARAM_TYPE_INT8, 4, 0, 30),
     ParamSpec("BATT_CAPACITY", mavlink.MAV_PARAM_TYPE_INT32, 5000, 0, 1e6),  # mAh

@@ -222,9 +222,7 @@ class Vehicle:
         if self.phase == Phase.ON_GROUND:
             return np.zeros(3), None
         if self.phase == Phase.TAKEOFF:
-            up = self.params["PILOT_SPEED_UP"] / 100.0
-            climb = min(up, HOLD_GAIN * (self.takeoff_altitude - self.dynamics.position[2]) + 0.1)
-            return np.array([0.0, 0.0, climb]), None
+            return np.array([0.0, 0.0, self._climb_to(self.takeoff_altitude)]), None
         if self.phase == Phase.LANDING:
             descent = self._hold()  # keeps the spot it lands on
             descent[2] = -self.params["LAND_SPEED"] / 100.0
@@ -235,6 +233,13 @@ class Vehicle:
                 return self.velocity_target, self.yaw_target_deg
             return self._hold(), None
         if behaviour is Behaviour.RETURN:
+            # like ArduCopter: climb to RTL_ALT first (if set and higher), then fly home level
+            rtl_altitude = self.params["RTL_ALT"] / 100.0
+            if self.dynamics.position[2] < rtl_altitude - 0.05:
+                climb = self._hold()
+                climb[2] = self._climb_to(rtl_altitude)
+                return climb, None
+            self.hold_point = None  # on the way home: the next hold is wherever it then is
             offset = np.asarray(self.home[:2]) - self.dynamics.position[:2]
             distance = float(np.linalg.norm(offset))
             if distance < 0.05:
@@ -243,6 +248,11 @@ class Vehicle:
             speed = min(self.params["WPNAV_SPEED"] / 100.0, distance)  # slow down on arrival
             return np.array([*(offset / distance * speed), 0.0]), None
         return self._hold(), None
+
+    def _climb_to(self, altitude: float) -> float:
+        """Climb rate towards ``altitude``: PILOT_SPEED_UP, slowing on arrival (no overshoot)."""
+        up = self.params["PILOT_SPEED_UP"] / 100.0
+        return min(up, HOLD_GAIN * (altitude - self.dynamics.position[2]) + 0.1)
 
     def _hold(self) -> np.ndarray:
         if self.hold_point is None:

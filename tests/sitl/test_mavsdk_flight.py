@@ -5,11 +5,14 @@ from __future__ import annotations
 import asyncio
 import json
 import shutil
+import socket
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.param import ParamAsync
 
 from sitl.swarm import MISSION_PARAMS, SitlNotFound, find_arducopter
 from sitl.vehicles import Layout, ServerConfig, VehicleConfig, VehicleServer
@@ -65,3 +68,24 @@ async def test_mavsdk_arms_takes_off_flies_velocity_setpoints_and_lands(autopilo
 @pytest.mark.timeout(90)
 def test_the_network_namespace_harness_flies_the_builtin_simulator_on_sitl_ports() -> None:
     _check(_in_own_network_namespace("builtin", timeout=80))
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+@pytest.mark.timeout(30)
+async def test_mavsdk_reads_parameters_over_a_udpin_link() -> None:
+    url = f"udpin://127.0.0.1:{_free_udp_port()}"  # the deployment config's scheme: MAVSDK listens
+    with VehicleServer(Layout.along_edge(3), VehicleConfig(), ServerConfig(links=("tcpout://127.0.0.1:0", url, "tcpout://127.0.0.1:0"))):
+        config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(url)
+            system = await mavsdk.first_autopilot(timeout_s=10.0)
+            assert system is not None and await system.get_system_id() == 2
+            params = ParamAsync(system)
+            assert await params.get_param_int("SYSID_THISMAV") == 2
+            await params.set_param_float("GUID_TIMEOUT", 0.5)
+            assert await params.get_param_float("GUID_TIMEOUT") == 0.5

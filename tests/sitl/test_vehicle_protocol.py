@@ -276,14 +276,19 @@ def test_brake_stops_and_holds_after_offboard_stop(link: Link) -> None:
     assert vehicle.counters.ignored_targets == 1
 
 
-def test_rtl_returns_home_lands_and_disarms(link: Link) -> None:
+def test_rtl_climbs_to_rtl_alt_returns_home_lands_and_disarms(link: Link) -> None:
+    link.mav.param_set_send(link.target, 1, b"RTL_ALT", 200, mavlink.MAV_PARAM_TYPE_INT32)
     fly(link)
     for _ in range(15):
         velocity_ned(link, 1.0, 0.5)
         link.run(0.1)
     assert link.ack(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH) == ACCEPTED
-    link.run(8.0)
     vehicle = link.server.vehicles[0]
+    away = vehicle.dynamics.position[:2].copy()
+    link.run(1.5)
+    assert vehicle.dynamics.position[2] > 1.8  # climbing to 2 m first, where it was
+    assert vehicle.dynamics.position[:2] == pytest.approx(away, abs=0.35)  # braked, not homeward
+    link.run(9.0)
     pad = link.server.layout.pads[0]
     assert vehicle.pose()[:3] == pytest.approx((pad.x, pad.y, 0.0), abs=0.06)
     assert not vehicle.armed
