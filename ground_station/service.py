@@ -65,7 +65,9 @@ class GroundStation:
         self.u_max = cfg.controller.qp().u_max
         self.keys = Keys(cfg.mission)
         self.tiling = Tiling(self.field, cfg.ground.tile_cells)
-        self.inbox = Inbox(Validator(self.keys, self.tiling, max_age=cfg.ground.max_age, clock=clock))
+        self.inbox = Inbox(Validator(
+            self.keys, self.tiling, max_age=cfg.ground.max_age, drones=[d.id for d in cfg.drones], clock=clock,
+        ))
         self.quant = Quant(cfg.ground.tile_quant)
         self.record = MissionRecord(cfg.ground.record_path)
         self.gamma = self.search.gamma

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -54,7 +55,7 @@ def read(path: str | Path, field_hash: str, shape: tuple[int, int]) -> PhiSnapsh
         with np.load(path) as npz:
             meta = json.loads(npz["meta"].tobytes().decode())
             phi = npz["phi"].astype(np.float64)
-    except (OSError, ValueError, KeyError) as exc:
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
         raise SnapshotError(f"{path}: unreadable snapshot ({exc})") from None
     if meta["field"] != field_hash or phi.shape != shape:
         raise SnapshotError(f"{path} is a snapshot of another field ({meta['field']}, {phi.shape})")

@@ -1,7 +1,8 @@
 """Validation of every received message: a typed result, or a reason to drop it.
 
 The checks run cheapest first — key, size, schema version, types, field hash, finite
-numbers, positions inside Q, age, sender id against the key, tile shape and data — and
+numbers, positions inside Q, age, sender id against the key, a drone the deployment
+lists, tile shape and data — and
 the first that fails names the ``DropReason``. ``Inbox`` wraps a ``Validator`` for Zenoh
 callbacks: it counts drops per reason and never lets an exception out of a callback.
 """
@@ -53,6 +54,7 @@ class DropReason(str, Enum):
     STALE = "stale"  # older than the maximum age
     FUTURE = "future"  # from further ahead than clock skew explains
     SENDER = "sender"  # the id in the payload is not the one in the key
+    UNKNOWN = "unknown"  # a drone the deployment does not list
     CODEC = "codec"  # tile data that does not decode
     HANDLER = "handler"  # accepted, but the receiving code failed on it (a bug: logged)
 
@@ -78,6 +80,7 @@ class _Spec:
     max_bytes: int
     sender: Callable[[Any, tuple[str, ...]], bool]  # does the payload's id match the key's?
     positions: Callable[[Any], Iterable[tuple[float, float]]]
+    drones: Callable[[Any], Iterable[str]] = lambda m: ()  # the drone ids it speaks for
 
 
 def _no_positions(_: Any) -> tuple[()]:
@@ -108,18 +111,28 @@ class Validator:
         tiling: Tiling,
         *,
         max_age: float = 1.0,
+        drones: Iterable[str] | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
+        """``drones``: the ids the deployment lists; messages from others are dropped (None: any)."""
         self.keys, self.tiling, self.field = keys, tiling, tiling.field
+        self.drones = None if drones is None else frozenset(drones)
         self.field_hash = self.field.fingerprint()
         self.max_age = max_age
         self._clock = clock
         tile_cells = tiling.cells * tiling.cells
         block = lambda cells: _BLOCK_OVERHEAD + int(cells * 2 * _ZLIB_WORST) + 64  # noqa: E731
         self._specs: dict[Kind, _Spec] = {
-            Kind.STATE: _Spec(DroneState, _SMALL_MESSAGE, lambda m, a: m.id == a[0], lambda m: (m.pos,)),
-            Kind.DETECTION: _Spec(Detection, _SMALL_MESSAGE, lambda m, a: m.drone == a[0], lambda m: (m.pos,)),
-            Kind.CUSTODY: _Spec(Custody, _SMALL_MESSAGE, lambda m, a: m.object == a[0], lambda m: (m.pos,)),
+            Kind.STATE: _Spec(
+                DroneState, _SMALL_MESSAGE, lambda m, a: m.id == a[0], lambda m: (m.pos,), lambda m: (m.id,),
+            ),
+            Kind.DETECTION: _Spec(
+                Detection, _SMALL_MESSAGE, lambda m, a: m.drone == a[0], lambda m: (m.pos,), lambda m: (m.drone,),
+            ),
+            Kind.CUSTODY: _Spec(
+                Custody, _SMALL_MESSAGE, lambda m, a: m.object == a[0], lambda m: (m.pos,),
+                lambda m: (m.sender,) if m.holder is None else (m.sender, m.holder),
+            ),
             Kind.COMMAND: _Spec(Command, _SMALL_MESSAGE, lambda m, a: m.verb.value == a[0], _no_positions),
             Kind.GLOBALS: _Spec(Globals, _GLOBALS_BYTES, lambda m, a: True, _no_positions),
             Kind.TILE: _Spec(Tile, block(tile_cells), _same_tile, _no_positions),
@@ -160,6 +173,8 @@ class Validator:
             return Dropped(DropReason.FUTURE, f"{-age:.3f} s ahead")
         if not spec.sender(message, parsed[1]):
             return Dropped(DropReason.SENDER, f"key {key}")
+        if self.drones is not None and not self.drones.issuperset(spec.drones(message)):
+            return Dropped(DropReason.UNKNOWN, ", ".join(spec.drones(message)))
         if isinstance(message, PhiBlock):
             return self._patch(message)
         return message

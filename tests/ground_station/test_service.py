@@ -46,3 +46,17 @@ def test_operator_commands_change_gamma_and_pause(tmp_path):
     assert len(gs.record.rows("command")) == 3
     assert np.frombuffer(gs.record.rows("tick")[-1]["positions"]).tolist() == [0.0, 0.0]
     gs.record.close()
+
+
+def test_an_unusable_snapshot_is_logged_and_the_mission_starts_afresh(tmp_path):
+    gs = _station(tmp_path)
+    gs.step(time.time())
+    gs._write_snapshot(gs.integ)
+    gs.record.close()
+    with open(gs.cfg.ground.snapshot_path, "r+b") as f:
+        f.truncate(100)
+    again = _station(tmp_path)
+    assert again.epoch == 2 and np.all(again.integ.phi() == 0.5)
+    kinds = [row["kind"] for row in again.record.rows("event")]
+    assert kinds == ["started", "snapshot_unusable", "started"]
+    again.record.close()

@@ -38,6 +38,7 @@ def batch(cfg) -> list[tuple[str, bytes, DropReason]]:
         (d1, encode(drone_state(cfg, t=now + 30.0)), DropReason.FUTURE),
         (d1, encode(drone_state(cfg, id="d2")), DropReason.SENDER),
         (d1, encode(drone_state(cfg, pos=(50.0, 0.0))), DropReason.OUTSIDE),
+        (keys.state("d99"), encode(drone_state(cfg, id="d99")), DropReason.UNKNOWN),
         (d1, b"\xc1 not msgpack", DropReason.MALFORMED),
         (d1, msgspec.msgpack.encode({"v": 1, "field": "x", "t": now}), DropReason.MALFORMED),
         (d1, msgspec.msgpack.encode([1, 2, 3]), DropReason.MALFORMED),

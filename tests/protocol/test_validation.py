@@ -18,7 +18,7 @@ TILING = Tiling(FIELD, CFG.ground.tile_cells)
 
 
 def validator() -> Validator:
-    return Validator(KEYS, TILING, max_age=1.0)
+    return Validator(KEYS, TILING, max_age=1.0, drones=[d.id for d in CFG.drones])
 
 
 def _tile(**change) -> Tile:
