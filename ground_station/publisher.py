@@ -17,8 +17,8 @@ from gammawatch.config import Deployment
 from gammawatch.field import Window
 from gammawatch.protocol import (
     FieldSpec, Globals, Keys, Quant, SearchSpec, Snapshot, Tile, Tiling, encode, encode_phi,
+    encode_phi_stack,
 )
-from gammawatch.protocol.codec import encode_phi_stack
 
 from .integrator import DensityIntegrator
 
@@ -44,12 +44,12 @@ def tile_messages(
     for tx, ty in tiles:
         w = tiling.window(tx, ty)
         by_shape.setdefault(w.shape, []).append((tx, ty, w))
-    messages = []
+    messages, field_hash = [], integ.field.fingerprint()
     for group in by_shape.values():
         datas = encode_phi_stack(integ.phi_stack([w for _, _, w in group]), quant)
         messages += [
             Tile(
-                field=integ.field.fingerprint(), t=integ.t, epoch=epoch, tx=tx, ty=ty,
+                field=field_hash, t=integ.t, epoch=epoch, tx=tx, ty=ty,
                 ix0=w.ix0, iy0=w.iy0, nx=w.shape[1], ny=w.shape[0], quant=quant, data=data,
             )
             for (tx, ty, w), data in zip(group, datas, strict=True)

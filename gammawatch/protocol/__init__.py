@@ -3,14 +3,20 @@
 * ``keys``: every key expression under ``pss/<mission>/`` (``Keys``), and their parser;
 * ``messages``: the versioned msgspec schemas (drone state, detection, custody, command,
   globals, φ tiles and snapshot) and ``encode``;
-* ``codec``: φ quantised (u8 / u16), byte-shuffled and zlib-compressed;
+* ``codec``: φ quantised (u8 / u16), delta-coded, byte-shuffled and zlib-compressed;
 * ``tiling``: the field cut into tiles, and the tiles (keys) near a drone;
 * ``validation``: ``Validator`` (typed result or ``Dropped(reason)``), ``DropCounter``,
   ``Inbox`` (validated Zenoh callbacks that never raise);
 * ``session``: Zenoh sessions built from the deployment config (explicit endpoints only).
+
+A companion: ``Inbox(Validator(keys, tiling, max_age=..., drones=...))``; ``get`` the
+``keys.snapshot`` once and ``inbox.receive(Kind.SNAPSHOT, ...)`` it; then subscribe with
+``inbox.callback(Kind.TILE, ...)`` to each of ``tiling.keys_near(keys, p_i,
+tiling.local_radius(R, ground.tile_margin))``, re-declaring when that list changes; each
+``PhiPatch`` goes into its local map at ``patch.window.slices`` (newest epoch and t first).
 """
 
-from .codec import CodecError, decode_phi, encode_phi
+from .codec import CodecError, decode_phi, encode_phi, encode_phi_stack
 from .keys import Keys, Kind
 from .messages import (
     SCHEMA_VERSION, Certificate, Command, Custody, CustodyAction, Detection, DroneState,
@@ -24,4 +30,5 @@ __all__ = [
     "Detection", "DropCounter", "DropReason", "DroneState", "Dropped", "FieldSpec", "Fsm",
     "Globals", "Inbox", "Keys", "Kind", "Message", "PhiBlock", "PhiPatch", "Quant", "SearchSpec",
     "Snapshot", "Tile", "Tiling", "Validator", "Verb", "decode_phi", "encode", "encode_phi",
+    "encode_phi_stack",
 ]
