@@ -91,6 +91,11 @@ def _same_tile(m: Tile, args: tuple[str, ...]) -> bool:
     return (m.tx, m.ty) == (int(args[0]), int(args[1]))
 
 
+def _block_bytes(cells: int) -> int:
+    """The largest honest encoding of a φ block: u16 data zlib could not shrink, and the header."""
+    return _BLOCK_OVERHEAD + int(cells * 2 * _ZLIB_WORST) + 64
+
+
 def _finite(value: Any) -> bool:
     """Every float in a message, nested structs and sequences included, is finite."""
     if isinstance(value, float):
@@ -120,8 +125,6 @@ class Validator:
         self.field_hash = self.field.fingerprint()
         self.max_age = max_age
         self._clock = clock
-        tile_cells = tiling.cells * tiling.cells
-        block = lambda cells: _BLOCK_OVERHEAD + int(cells * 2 * _ZLIB_WORST) + 64  # noqa: E731
         self._specs: dict[Kind, _Spec] = {
             Kind.STATE: _Spec(
                 DroneState, _SMALL_MESSAGE, lambda m, a: m.id == a[0], lambda m: (m.pos,), lambda m: (m.id,),
@@ -135,8 +138,8 @@ class Validator:
             ),
             Kind.COMMAND: _Spec(Command, _SMALL_MESSAGE, lambda m, a: m.verb.value == a[0], _no_positions),
             Kind.GLOBALS: _Spec(Globals, _GLOBALS_BYTES, lambda m, a: True, _no_positions),
-            Kind.TILE: _Spec(Tile, block(tile_cells), _same_tile, _no_positions),
-            Kind.SNAPSHOT: _Spec(Snapshot, block(self.field.nx * self.field.ny), lambda m, a: True, _no_positions),
+            Kind.TILE: _Spec(Tile, _block_bytes(tiling.cells**2), _same_tile, _no_positions),
+            Kind.SNAPSHOT: _Spec(Snapshot, _block_bytes(self.field.nx * self.field.ny), lambda m, a: True, _no_positions),
         }
         self._decoders = {kind: msgspec.msgpack.Decoder(spec.type) for kind, spec in self._specs.items()}
         self._envelope = msgspec.msgpack.Decoder(Envelope)
