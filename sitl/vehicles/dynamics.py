@@ -29,7 +29,7 @@ class DynamicsConfig:
                 raise ConfigError(f"dynamics.{name} must be a positive number, got {value!r}")
 
 
-def _clip_norm(vector: np.ndarray, limit: float) -> np.ndarray:
+def clip_norm(vector: np.ndarray, limit: float) -> np.ndarray:
     norm = float(np.linalg.norm(vector))
     return vector if norm <= limit else vector * (limit / norm)
 
@@ -46,12 +46,12 @@ class Dynamics:
         """Advance ``dt`` seconds towards ``velocity_command`` (ENU, m/s), clipped to the limits."""
         c = self.config
         command = np.empty(3)
-        command[:2] = _clip_norm(np.asarray(velocity_command[:2], dtype=float), c.max_speed_xy)
+        command[:2] = clip_norm(np.asarray(velocity_command[:2], dtype=float), c.max_speed_xy)
         command[2] = min(c.max_speed_z, max(-c.max_speed_z, float(velocity_command[2])))
         # exact discretisation of the first-order response, then the acceleration limit
         blend = 1.0 - math.exp(-dt / c.time_constant_s)
         wanted = (command - self.velocity) * blend
-        self.acceleration = _clip_norm(wanted, c.max_accel * dt) / dt if dt > 0 else np.zeros(3)
+        self.acceleration = clip_norm(wanted, c.max_accel * dt) / dt if dt > 0 else np.zeros(3)
         self.velocity = self.velocity + self.acceleration * dt
         self.position = self.position + self.velocity * dt
         if self.position[2] <= 0.0:  # the ground stops a descent

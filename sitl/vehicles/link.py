@@ -12,13 +12,17 @@ Sockets are non-blocking: ``poll`` never waits. Only 127.0.0.1 is ever bound or 
 
 from __future__ import annotations
 
+import logging
 import socket
+import struct
 from dataclasses import dataclass, field
 from urllib.parse import urlsplit
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gammawatch.errors import ConfigError
+
+_log = logging.getLogger(__name__)
 
 LOOPBACK = "127.0.0.1"
 # A client that lets this much pile up unread is cut off rather than let the simulator's memory grow.
@@ -40,6 +44,7 @@ class _Endpoint:
     def __init__(self, sysid: int) -> None:
         self._encoder = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
         self.bad_packets = 0
+        self.encode_errors = 0
         self.dropped_clients = 0
         self.bytes_sent = 0
 
@@ -53,7 +58,12 @@ class _Endpoint:
     def _encode(self, messages: list[mavlink.MAVLink_message]) -> bytes:
         data = bytearray()
         for msg in messages:
-            data += msg.pack(self._encoder)
+            try:
+                data += msg.pack(self._encoder)
+            except struct.error:  # a field out of its range: a simulator bug, never a reason to stop
+                self.encode_errors += 1
+                _log.exception("cannot encode %s", msg.get_type())
+                continue
             self._encoder.seq = (self._encoder.seq + 1) % 256
         return bytes(data)
 

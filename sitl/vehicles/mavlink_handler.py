@@ -6,6 +6,7 @@ MAV_RESULT_UNSUPPORTED for the ones ArduCopter-as-simulated does not know.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable
 
@@ -21,13 +22,15 @@ from .vehicle import Vehicle
 _IGNORE_POSITION = 0b111
 _IGNORE_VELOCITY = 0b111 << 3
 _IGNORE_YAW = 1 << 10
-_VELOCITY_FRAMES_NED = {mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED}
-_VELOCITY_FRAMES_BODY = {mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED}
-_VELOCITY_FRAMES_GLOBAL = {
+_FRAMES_NED = {mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED}
+_FRAMES_BODY = {mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED}
+_FRAMES_GLOBAL = {
     mavlink.MAV_FRAME_GLOBAL_INT,
     mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
     mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
 }
+
+_log = logging.getLogger(__name__)
 
 Command = Callable[[Vehicle, list[float], float], int]
 
@@ -41,8 +44,13 @@ def handle(v: Vehicle, msg: mavlink.MAVLink_message, now: float) -> None:
         return
     v.counters.by_type[kind] = v.counters.by_type.get(kind, 0) + 1
     handler = _HANDLERS.get(kind)
-    if handler is not None:
+    if handler is None:
+        return
+    try:
         handler(v, msg, now)
+    except (ValueError, OverflowError, ArithmeticError):  # well-formed, but values no vehicle can use
+        v.counters.rejected_messages += 1
+        _log.warning("vehicle %d: %s rejected", v.sysid, kind, exc_info=True)
 
 
 def _heartbeat(v: Vehicle, msg: mavlink.MAVLink_message, now: float) -> None:
@@ -109,6 +117,8 @@ def _set_message_interval(v: Vehicle, p: list[float], now: float) -> int:
 
 def _get_message_interval(v: Vehicle, p: list[float], now: float) -> int:
     msg_id = round(p[0])
+    if msg_id not in mavlink.mavlink_map:
+        return mavlink.MAV_RESULT_FAILED
     v.outbox.append(mavlink.MAVLink_message_interval_message(msg_id, v.streams.interval_us(msg_id)))
     return mavlink.MAV_RESULT_ACCEPTED
 
@@ -155,19 +165,45 @@ def _set_mode(v: Vehicle, msg: mavlink.MAVLink_message, now: float) -> None:
 
 
 def _position_target(v: Vehicle, msg: mavlink.MAVLink_message, now: float) -> None:
-    mask = msg.type_mask
-    frame = msg.coordinate_frame
-    velocity_only = mask & _IGNORE_POSITION == _IGNORE_POSITION and not mask & _IGNORE_VELOCITY
-    if not velocity_only or frame not in _VELOCITY_FRAMES_NED | _VELOCITY_FRAMES_BODY | _VELOCITY_FRAMES_GLOBAL:
+    """SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT: a position (if its bits are set), else a velocity."""
+    mask, frame = msg.type_mask, msg.coordinate_frame
+    uses_position = not mask & _IGNORE_POSITION
+    uses_velocity = not mask & _IGNORE_VELOCITY
+    frames = _FRAMES_GLOBAL if msg.get_type() == "SET_POSITION_TARGET_GLOBAL_INT" else _FRAMES_NED | _FRAMES_BODY
+    if frame not in frames or not (uses_position or uses_velocity):
         v.counters.ignored_targets += 1
         return
-    north, east, down = msg.vx, msg.vy, msg.vz
-    if frame in _VELOCITY_FRAMES_BODY:  # forward/right/down at the current heading
-        yaw = math.radians(v.dynamics.yaw_deg)
-        north, east = north * math.cos(yaw) - east * math.sin(yaw), north * math.sin(yaw) + east * math.cos(yaw)
     yaw_deg = None if mask & _IGNORE_YAW else math.degrees(msg.yaw)
-    if not v.set_velocity_target(np.array([east, north, -down]), yaw_deg, now):
+    if uses_position:
+        accepted = v.set_position_target(_target_point(v, msg), yaw_deg, now)
+    else:
+        north, east = _to_north_east(v, frame, msg.vx, msg.vy)
+        accepted = v.set_velocity_target(np.array([east, north, -msg.vz]), yaw_deg, now)
+    if not accepted:
         v.counters.ignored_targets += 1
+
+
+def _to_north_east(v: Vehicle, frame: int, x: float, y: float) -> tuple[float, float]:
+    """A horizontal vector of ``frame`` as (north, east): body frames are forward/right at the heading."""
+    if frame not in _FRAMES_BODY:
+        return x, y
+    yaw = math.radians(v.dynamics.yaw_deg)
+    return x * math.cos(yaw) - y * math.sin(yaw), x * math.sin(yaw) + y * math.cos(yaw)
+
+
+def _target_point(v: Vehicle, msg: mavlink.MAVLink_message) -> np.ndarray:
+    """The field (ENU) point a position target means, by its frame."""
+    frame = msg.coordinate_frame
+    if frame in _FRAMES_GLOBAL:
+        x, y, z = v.layout.local(msg.lat_int / 1e7, msg.lon_int / 1e7, msg.alt)
+        if frame != mavlink.MAV_FRAME_GLOBAL_INT:  # relative to home (flat ground: terrain too)
+            z = msg.alt
+        return np.array([x, y, z])
+    north, east = _to_north_east(v, frame, msg.x, msg.y)
+    offset = np.array([east, north, -msg.z])
+    if frame == mavlink.MAV_FRAME_LOCAL_NED:  # from the EKF origin, which is home
+        return np.asarray(v.home) + offset
+    return v.dynamics.position + offset  # the OFFSET and BODY frames: from where it is
 
 
 def _param_request_read(v: Vehicle, msg: mavlink.MAVLink_message, now: float) -> None:

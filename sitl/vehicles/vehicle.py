@@ -19,7 +19,7 @@ from gammawatch.errors import ConfigError
 from . import ardupilot
 from .ardupilot import Behaviour, CopterMode
 from .battery import Battery, BatteryConfig
-from .dynamics import Dynamics, DynamicsConfig
+from .dynamics import Dynamics, DynamicsConfig, clip_norm
 from .layout import Layout
 from .parameters import Parameters
 from .streams import Streams
@@ -65,6 +65,7 @@ class Counters:
     rejected_params: int = 0  # known name, value out of range
     unsupported_commands: int = 0
     ignored_targets: int = 0  # setpoints outside GUIDED or in a frame we do not fly
+    rejected_messages: int = 0  # values no vehicle can use (NaN modes, huge numbers)
     dropped_clients: int = 0  # clients that stopped reading and were cut off
     by_type: dict[str, int] = field(default_factory=dict)  # messages handled, by type
 
@@ -102,6 +103,7 @@ class Vehicle:
         self.phase = Phase.ON_GROUND
         self.takeoff_altitude = 0.0
         self.velocity_target = np.zeros(3)  # ENU m/s
+        self.position_target: np.ndarray | None = None  # ENU m; position targets never time out
         self.yaw_target_deg: float | None = None
         self.target_time = -math.inf
         self.hold_point: np.ndarray | None = None
@@ -159,6 +161,7 @@ class Vehicle:
             return False
         self.mode = wanted
         self.hold_point = None
+        self.position_target = None  # a new mode (even GUIDED again) forgets the old target
         behaviour = ardupilot.MODE_RULES[wanted].behaviour
         if behaviour is Behaviour.LAND and self.airborne:
             self.phase = Phase.LANDING
@@ -178,17 +181,31 @@ class Vehicle:
 
     def set_velocity_target(self, enu: np.ndarray, yaw_deg: float | None, now: float) -> bool:
         """A GUIDED velocity setpoint; ignored outside GUIDED and on the ground, as ArduCopter does."""
-        if self.mode != CopterMode.GUIDED or not self.armed or self.phase == Phase.ON_GROUND:
-            return False
-        if not np.all(np.isfinite(enu)):
+        if not self._accepts_target(enu):
             return False
         self.velocity_target = np.asarray(enu, dtype=float)
+        self.position_target = None
+        self._target_taken(yaw_deg, now)
+        return True
+
+    def set_position_target(self, enu: np.ndarray, yaw_deg: float | None, now: float) -> bool:
+        """A GUIDED position setpoint (field ENU): flown at up to WPNAV_SPEED, held on arrival."""
+        if not self._accepts_target(enu):
+            return False
+        self.position_target = np.asarray(enu, dtype=float)
+        self._target_taken(yaw_deg, now)
+        return True
+
+    def _accepts_target(self, enu: np.ndarray) -> bool:
+        guided_in_air = self.mode == CopterMode.GUIDED and self.armed and self.phase != Phase.ON_GROUND
+        return guided_in_air and bool(np.all(np.isfinite(enu)))
+
+    def _target_taken(self, yaw_deg: float | None, now: float) -> None:
         self.yaw_target_deg = yaw_deg
         self.target_time = now
         self.hold_point = None
         if self.phase == Phase.TAKEOFF:  # a setpoint during take-off takes over, as in ArduCopter
             self.phase = Phase.IN_AIR
-        return True
 
     def battery_reset(self, percent: float) -> bool:
         if not (math.isfinite(percent) and 0 <= percent <= 100):
@@ -229,6 +246,9 @@ class Vehicle:
             return descent, None
         behaviour = ardupilot.MODE_RULES[self.mode].behaviour
         if behaviour is Behaviour.VELOCITY:
+            if self.position_target is not None:
+                towards = HOLD_GAIN * (self.position_target - self.dynamics.position)
+                return clip_norm(towards, self.params["WPNAV_SPEED"] / 100.0), self.yaw_target_deg
             if now - self.target_time <= self.params["GUID_TIMEOUT"]:
                 return self.velocity_target, self.yaw_target_deg
             return self._hold(), None
@@ -271,6 +291,7 @@ class Vehicle:
         if self.phase == Phase.TAKEOFF and z >= self.takeoff_altitude - 0.02:
             self.phase = Phase.IN_AIR
             self.target_time = -math.inf  # arrive and hover, whatever target came before
+            self.position_target = None
             self.hold_point = np.array([*self.dynamics.position[:2], self.takeoff_altitude])
         elif z <= 0.0 and command[2] <= 0.0 and self.phase != Phase.TAKEOFF:
             self._touch_down(now)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pymap3d
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -11,6 +12,7 @@ from pymavlink.quaternion import Quaternion
 
 from sitl.vehicles import VehicleConfig, telemetry
 from sitl.vehicles.ardupilot import CAPABILITIES, CopterMode
+from sitl.vehicles.mavlink_handler import _COMMANDS
 from sitl.vehicles.parameters import SPECS
 from sitl.vehicles.streams import USUAL_RATES_HZ
 
@@ -234,7 +236,7 @@ def test_yaw_in_a_velocity_target_turns_the_vehicle(link: Link) -> None:
 def test_targets_outside_guided_or_on_the_ground_are_ignored(link: Link) -> None:
     link.run(0.5)
     velocity_ned(link, 1.0, 0.0)
-    link.mav.set_position_target_local_ned_send(  # a position target: not flown by this simulator
+    link.mav.set_position_target_local_ned_send(
         0, link.target, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x0DF8, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0
     )
     link.run(1.0)
@@ -357,3 +359,43 @@ def test_several_vehicles_have_their_own_ids_and_links(make_server) -> None:
         link.mav.param_request_read_send(k + 1, 1, b"SYSID_THISMAV", -1)
         assert of_type(link.run(), "PARAM_VALUE")[0].param_value == k + 1
         link.close()
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf, 3.0e38, -1.0])
+def test_hostile_values_in_every_command_and_setpoint_change_nothing_and_never_crash(link: Link, value: float) -> None:
+    fly(link)
+    vehicle = link.server.vehicles[0]
+    before = (vehicle.mode, vehicle.armed, vehicle.battery.remaining_mah)
+    for command in _COMMANDS:
+        if command in (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH):
+            continue  # these take no value that could be hostile: they just act
+        link.mav.command_long_send(link.target, 1, command, 0, *[value] * 7)
+        link.mav.command_int_send(link.target, 1, 0, command, 0, 0, *[value] * 4, 0, 0, value)
+    for mask in (VELOCITY_ONLY, 0x0DF8):
+        link.mav.set_position_target_local_ned_send(
+            0, link.target, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, *[value] * 9, value, value
+        )
+    link.mav.param_set_send(link.target, 1, b"GUID_TIMEOUT", value, mavlink.MAV_PARAM_TYPE_REAL32)
+    link.run(0.5)
+    assert (vehicle.mode, vehicle.armed, vehicle.battery.remaining_mah) == pytest.approx(before, abs=20)
+    assert np.all(np.isfinite(vehicle.dynamics.position))
+    assert link.server.endpoints[0].encode_errors == 0  # every answer could be sent
+    assert link.ack(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION) == ACCEPTED
+
+
+def test_position_targets_are_flown_in_local_and_global_frames(link: Link) -> None:
+    fly(link)
+    vehicle, pad, o = link.server.vehicles[0], link.server.layout.pads[0], link.server.layout.origin
+    position_only = 0x0DF8
+    link.mav.set_position_target_local_ned_send(  # 0.5 m north, 0.3 m east of home, 1.0 m up
+        0, link.target, 1, mavlink.MAV_FRAME_LOCAL_NED, position_only, 0.5, 0.3, -1.0, 0, 0, 0, 0, 0, 0, 0, 0
+    )
+    link.run(5.0)  # position targets do not time out
+    assert vehicle.dynamics.position == pytest.approx([pad.x + 0.3, pad.y + 0.5, 1.0], abs=0.03)
+    lat, lon, _ = pymap3d.enu2geodetic(-0.2, -0.4, 0, o.lat, o.lon, o.alt)
+    link.mav.set_position_target_global_int_send(
+        0, link.target, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, position_only,
+        round(lat * 1e7), round(lon * 1e7), 1.3, 0, 0, 0, 0, 0, 0, 0, 0,
+    )
+    link.run(6.0)
+    assert vehicle.dynamics.position == pytest.approx([-0.2, -0.4, 1.3], abs=0.03)
