@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import shutil
 import socket
 import subprocess
@@ -27,7 +28,8 @@ def _in_own_network_namespace(autopilot: str, timeout: float) -> Report:
     if shutil.which("unshare") is None or shutil.which("ip") is None:
         pytest.skip("needs unshare and ip to give SITL a network namespace of its own")
     script = 'ip link set lo up && exec "$0" "$@"'
-    command = ["unshare", "--net", "--", "sh", "-c", script, sys.executable, str(MISSION), "--autopilot", autopilot]
+    as_root = [] if os.geteuid() == 0 else ["--map-root-user"]  # a user namespace lets others in too
+    command = ["unshare", "--net", *as_root, "--", "sh", "-c", script, sys.executable, str(MISSION), "--autopilot", autopilot]
     done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
     if done.returncode != 0 and "Operation not permitted" in done.stderr:
         pytest.skip(f"no network namespace here: {done.stderr.strip()}")
