@@ -157,7 +157,8 @@ class UdpEndpoint(_Endpoint):
         self._sock.bind((LOOPBACK, bind_port))
         self._sock.setblocking(False)
         self.port: int = self._sock.getsockname()[1]
-        self._remote = None if remote_port is None else (LOOPBACK, remote_port)
+        self._fixed = remote_port is not None
+        self._remote = (LOOPBACK, remote_port) if remote_port is not None else None
         self.url = f"udpin://{LOOPBACK}:{remote_port}" if remote_port else f"udpout://{LOOPBACK}:{self.port}"
         self._parser = _parser()
 
@@ -177,7 +178,8 @@ class UdpEndpoint(_Endpoint):
             if sender[0] != LOOPBACK:
                 self.bad_packets += 1
                 continue
-            self._remote = sender
+            if not self._fixed:  # udpout: answer whoever spoke last; udpin: always the companion
+                self._remote = sender
             self._decode(self._parser, data, received)
 
     def send(self, messages: list[mavlink.MAVLink_message]) -> None:
