@@ -243,6 +243,7 @@ def _serve_ardupilot(layout: Layout, args: argparse.Namespace) -> int:
     if not copter_defaults(binary):
         print("note: ArduPilot's copter.parm is not next to the binary: SITL runs on its built-in defaults", flush=True)
     print("note: SITL listens on every interface; run inside `unshare -n` on a shared network", flush=True)
+    print("note: an instance on TCP boots only once its companion connects (SITL's SERIAL0 waits)", flush=True)
     with swarm:
         for k, url in enumerate(swarm.urls):
             pad = layout.pads[k]
