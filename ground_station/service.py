@@ -173,7 +173,7 @@ class GroundStation:
             field=self.field.fingerprint(), t=self.integ.t, epoch=self.epoch, n=len(ids),
             airborne=ids, phi_total=phi_total, area=self.field.area, J=J, gamma=self.gamma,
             J_ub=J_ub, field_spec=field_spec(self.cfg), search=search_spec(self.cfg, self.gamma),
-            tile_cells=self.tiling.cells, paused=self.paused,
+            tile_cells=self.tiling.cells, paused=self.paused, drops=self.inbox.counter.as_dict(),
         )
 
     def local_tiles(self) -> set[tuple[int, int]]:

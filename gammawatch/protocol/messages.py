@@ -159,6 +159,7 @@ class Globals(Message, frozen=True, kw_only=True):
     search: SearchSpec
     tile_cells: int
     paused: bool
+    drops: dict[str, int] = {}  # messages the station dropped so far, per reason
     # Σ ξ_j and Σ ‖∂J/∂p_j‖² over the airborne team's latest states (controller.team_share)
     sum_xi: float | None = None
     sum_a2: float | None = None

@@ -1,3 +1,5 @@
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -55,3 +57,13 @@ def test_errors_name_the_bad_key(text, names):
 def test_a_missing_file_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         load(tmp_path / "absent.toml")
+
+
+@pytest.mark.timeout(30)
+def test_the_service_refuses_a_bad_config_naming_the_key(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[ground]\nintegration_rate = -20.0\n")
+    run = subprocess.run(
+        [sys.executable, "-m", "ground_station", "--config", str(bad)], capture_output=True, text=True, timeout=25,
+    )
+    assert run.returncode == 2 and "ground.integration_rate" in run.stderr and str(bad) in run.stderr
