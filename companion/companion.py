@@ -111,7 +111,9 @@ class Companion:
         K_chg = self.drain.update(now, E, flying=v.in_air and self.state.fsm.covers)
         p = v.p if np.all(np.isfinite(v.p)) else self.pad
         seen = Seen(
-            t=now, link_ok=link.fresh(self.cfg.companion.link_timeout), on_ground=v.on_ground,
+            # until the landed state is in, nothing is known of what the vehicle is doing
+            t=now, link_ok=link.fresh(self.cfg.companion.link_timeout) and v.landed_known,
+            on_ground=v.on_ground,
             armed=v.armed, commanded=link.commanded(), alt=v.alt, E=E,
             pad_distance=float(np.linalg.norm(p - self.pad)), ground_age=now - self.globals_heard,
         )

@@ -47,6 +47,10 @@ class VehicleState:
     heard: float = -math.inf
 
     @property
+    def landed_known(self) -> bool:
+        return self.landed != LandedState.UNKNOWN
+
+    @property
     def on_ground(self) -> bool:
         return self.landed == LandedState.ON_GROUND
 

@@ -217,11 +217,12 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
     altitude: float = 1.2  # m above the pads
     link_timeout: float = 1.0  # s without autopilot telemetry: brake
     ground_timeout: float = 1.0  # s without globals: hover
+    E_full: float = 4000.0  # E of a full battery (100 %), in the units of E_min / E_max
 
     def __post_init__(self) -> None:
         _positive(
             "companion", control_rate=self.control_rate, altitude=self.altitude,
-            link_timeout=self.link_timeout, ground_timeout=self.ground_timeout,
+            link_timeout=self.link_timeout, ground_timeout=self.ground_timeout, E_full=self.E_full,
         )
 
 
@@ -244,6 +245,11 @@ class Deployment(msgspec.Struct, **_STRUCT):
         for d in self.drones:
             if not grid.contains(d.pad):
                 raise ConfigError(f"drones.pad of {d.id} {d.pad} lies outside the field")
+        if self.controller.E_max > self.companion.E_full:
+            raise ConfigError(
+                f"controller.E_max ({self.controller.E_max:g}) is above a full battery "
+                f"(companion.E_full = {self.companion.E_full:g}): no drone would ever take off"
+            )
 
 
 def loads(text: str | bytes, source: str = "<config>") -> Deployment:
@@ -254,6 +260,22 @@ def loads(text: str | bytes, source: str = "<config>") -> Deployment:
         raise ConfigError(f"{source}: {exc}") from None
     except msgspec.DecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+
+
+def dumps(deployment: Deployment) -> str:
+    """The deployment as TOML that ``loads`` reads back; unset optional keys are left out
+    (TOML has no null)."""
+
+    def without_none(value: object) -> object:
+        if isinstance(value, dict):
+            return {k: without_none(v) for k, v in value.items() if v is not None}
+        if isinstance(value, list):
+            return [without_none(v) for v in value]
+        return value
+
+    import tomli_w
+
+    return tomli_w.dumps(without_none(msgspec.to_builtins(deployment)))
 
 
 def load(path: str | Path) -> Deployment:

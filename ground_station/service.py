@@ -167,6 +167,7 @@ class GroundStation:
         self.integ.cover(positions)
         self.positions = positions
         J, phi_total, J_ub = self.integ.J(), self.integ.phi_total(), self.J_ub(len(ids))
+        sum_xi, sum_a2 = self.team_sums(ids)
         self._apply_commands(now, J_ub)
         self.record.tick(self.integ.t, self.epoch, ids, positions, J, self.gamma, J_ub, phi_total)
         return Globals(
@@ -174,7 +175,16 @@ class GroundStation:
             airborne=ids, phi_total=phi_total, area=self.field.area, J=J, gamma=self.gamma,
             J_ub=J_ub, field_spec=field_spec(self.cfg), search=search_spec(self.cfg, self.gamma),
             tile_cells=self.tiling.cells, paused=self.paused, drops=self.inbox.counter.as_dict(),
+            sum_xi=sum_xi, sum_a2=sum_a2,
         )
+
+    def team_sums(self, ids: list[str]) -> tuple[float | None, float | None]:
+        """Σ ξ_j and Σ ‖∂J/∂p_j‖² over the airborne drones' latest states (controller.team_share)."""
+        if not ids:
+            return None, None
+        with self._lock:
+            latest = [self._latest[i][0] for i in ids if i in self._latest]
+        return sum(m.xi for m in latest), sum(m.a2 for m in latest)
 
     def local_tiles(self) -> set[tuple[int, int]]:
         radius = self.tiling.local_radius(self.search.R, self.cfg.ground.tile_margin)

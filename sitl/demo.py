@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -24,11 +23,11 @@ from pathlib import Path
 
 import msgspec
 
-from gammawatch.config import CompanionSection, ControllerSection, Deployment, DroneSection, GroundSection, ZenohSection
+from gammawatch.config import Deployment, DroneSection, dumps, load
 from gammawatch.errors import ConfigError
 
 from .mission_figures import figures_from_record, status_line
-from .vehicles.layout import DEFAULT_FIELD, Layout
+from .vehicles.layout import Layout
 
 # mAh of the simulated pack (sitl.swarm.MISSION_PARAMS), and E at 100 % (the paper's E_max)
 PACK_MAH = 5000.0
@@ -47,7 +46,7 @@ def demo_deployment(drones: int, workdir: Path, speed: float, base: Deployment |
     times the paper's, so that a charging cycle fits in a short run.
     """
     base = base or Deployment()
-    layout = Layout.along_edge(drones, field=base.field.grid() if base else DEFAULT_FIELD)
+    layout = Layout.along_edge(drones, field=base.field.grid())
     ctrl = msgspec.structs.replace(base.controller, K_chg=base.controller.K_chg * speed)
     return msgspec.structs.replace(
         base,
@@ -121,17 +120,13 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--battery-speed must be positive, got {args.battery_speed}")
         workdir = args.workdir or Path(tempfile.mkdtemp(prefix="gammawatch-demo-"))
         workdir.mkdir(parents=True, exist_ok=True)
-        base = None
-        if args.config is not None:
-            from gammawatch.config import load
-
-            base = load(args.config)
+        base = load(args.config) if args.config is not None else None
         cfg = demo_deployment(args.drones, workdir, args.battery_speed, base)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     config_path = workdir / "demo.toml"
-    config_path.write_bytes(msgspec.toml.encode(cfg))
+    config_path.write_text(dumps(cfg))
     # the simulated pack drains K_chg per second in units of E (E_full = 100 %)
     pct_per_e = 100.0 / cfg.companion.E_full
     drain = cfg.controller.K_chg * pct_per_e / 100.0 * PACK_MAH
@@ -177,4 +172,7 @@ def run(args: argparse.Namespace) -> int:
     print(json.dumps(figures, indent=2))
     if args.json is not None:
         args.json.write_text(json.dumps(figures, indent=2) + "\n")
-    return 0 if not team.dead() or all(p.returncode in (0, -signal.SIGTERM) for p in team.processes.values()) else 1
+    unclean = {n: p.returncode for n, p in team.processes.items() if p.returncode not in (0, -signal.SIGTERM)}
+    if unclean:
+        print(f"processes that did not stop cleanly: {unclean}", file=sys.stderr)
+    return 1 if unclean else 0

@@ -46,5 +46,12 @@ def ground_session(z: ZenohSection) -> zenoh.Session:
 
 
 def companion_session(z: ZenohSection, listen: tuple[str, ...] = ()) -> zenoh.Session:
-    """A companion's (or any other client's) session: it connects to the ground station."""
-    return zenoh.open(zenoh_config(z, mode=z.companion_mode, listen=listen, connect=z.listen + z.connect))
+    """A companion's (or any other client's) session: it connects to the ground station.
+
+    It opens even while the ground station is down (started later, or restarting) and keeps
+    trying to reach it: a companion must come up and hold its vehicle safe on its own.
+    """
+    config = zenoh_config(z, mode=z.companion_mode, listen=listen, connect=z.listen + z.connect)
+    config.insert_json5("connect/exit_on_failure", "false")
+    config.insert_json5("connect/timeout_ms", "0")
+    return zenoh.open(config)
