@@ -14,6 +14,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 
@@ -40,8 +41,22 @@ ALTITUDE_GAIN = 1.0  # 1/s: climb rate per metre of altitude error
 MAX_CLIMB = 0.5  # m/s
 
 
+class Watcher(Protocol):
+    """Object detection and custody: tells the loop which object, if any, this drone surveils."""
+
+    def start(self, session) -> None: ...
+
+    def target(self, now: float, p: np.ndarray, alt: float, fsm: Fsm) -> np.ndarray | None:
+        """p_o while this drone holds an object (Δ = 1), else None; called every tick."""
+
+    def close(self) -> None: ...
+
+
 class Companion:
-    def __init__(self, cfg: Deployment, drone_id: str, *, wall: Callable[[], float] = time.time) -> None:
+    def __init__(
+        self, cfg: Deployment, drone_id: str, *, wall: Callable[[], float] = time.time,
+        watcher: Watcher | None = None,
+    ) -> None:
         drones = {d.id: d for d in cfg.drones}
         if drone_id not in drones:
             raise KeyError(f"drone {drone_id!r} is not in the config (drones: {', '.join(drones)})")
@@ -68,6 +83,8 @@ class Companion:
         self.last_step = None
         self._busy: asyncio.Task | None = None  # a one-shot command in flight (take-off can take long)
         self._tile_subs: dict[tuple[int, int], object] = {}
+        self.watcher = watcher
+        self.p_o: np.ndarray | None = None  # the object surveilled (Δ = 1), if any
 
     # --- Zenoh callbacks (other threads)
 
@@ -90,6 +107,8 @@ class Companion:
             session.declare_subscriber(self.keys.states, self.inbox.callback(Kind.STATE, self.on_state)),
         ]
         publisher = session.declare_publisher(self.keys.state(self.me.id))
+        if self.watcher is not None:
+            self.watcher.start(session)
         try:
             async with Link.open(self.me.mavlink, self.cfg.field.origin) as link:
                 limiter = AsyncRateLimiter(self.cfg.companion.control_rate, f"{self.me.id} control")
@@ -98,6 +117,8 @@ class Companion:
                     await limiter.sleep()
                 await self.land_before_exit(link)
         finally:
+            if self.watcher is not None:
+                self.watcher.close()
             for sub in [*subs, *self._tile_subs.values()]:
                 sub.undeclare()
             publisher.undeclare()
@@ -123,6 +144,8 @@ class Companion:
             _log.info("%s: %s → %s (%s)", self.me.id, before.value, self.state.fsm.value, self.state.reason)
         if command is not None:
             self.start(command, link)
+        alt = v.alt if math.isfinite(v.alt) else 0.0
+        self.p_o = self.watcher.target(now, p, alt, self.state.fsm) if self.watcher is not None else None
         u = self.velocity(p, E, K_chg, now)
         if u is not None and link.commanded() and self._busy is None:
             climb = float(np.clip(ALTITUDE_GAIN * (self.rules.altitude - v.alt), -MAX_CLIMB, MAX_CLIMB)) if math.isfinite(v.alt) else 0.0
@@ -150,7 +173,7 @@ class Companion:
         situation = Situation(
             p=p, E=E, K_chg=K_chg, pad=self.pad, avoid=near.positions[near.flying],
             cut=near.positions[near.covering], ties=near.ties[near.covering], phi=phi,
-            target=self.pad if f is Fsm.RETURNING else None,
+            target=self.pad if f is Fsm.RETURNING else self.p_o,
             previous_xi=self.last_step.xi if self.last_step else 0.0,
             previous_a2=self.last_step.a2 if self.last_step else 0.0,
         )
@@ -198,7 +221,7 @@ class Companion:
             field=self.field.fingerprint(), t=wall, id=self.me.id, seq=self.seq,
             pos=(float(p[0]), float(p[1])), alt=float(v.alt) if math.isfinite(v.alt) else 0.0,
             vel=(float(v.vel[0]), float(v.vel[1])), E=float(E) if math.isfinite(E) else 0.0,
-            fsm=self.state.fsm, delta=0, cert=cert, loop_period=limiter.measured_period,
+            fsm=self.state.fsm, delta=int(self.p_o is not None and self.state.fsm is Fsm.AIRBORNE), cert=cert, loop_period=limiter.measured_period,
             xi=step.xi if step else 0.0, a2=step.a2 if step else 0.0,
         )
         publisher.put(encode(state))
