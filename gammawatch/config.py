@@ -3,7 +3,7 @@
 ``load(path)`` decodes and validates the whole file at start-up; an unknown key, a value
 of the wrong type or an inconsistent value raises ``ConfigError`` naming the key (for
 example ``... - at `$.field.res```). Every key has a default: ``Deployment()`` is the
-demo (the paper's Section 5 field, three drones, Table 1 controller), which
+demo (the paper's experiment: its 3.3 m × 2.6 m field, three drones, Table 1), which
 ``deploy/demo.toml`` spells out. Sections build the shared model's objects:
 ``field.grid()`` → ``Field``, ``search.params()`` → ``SearchParams``, ``controller.qp()``
 → ``QpParams``.
@@ -47,10 +47,11 @@ class Origin(msgspec.Struct, **_STRUCT):
 
 
 class FieldSection(msgspec.Struct, **_STRUCT):
-    x_min: float = -2.0
-    x_max: float = 2.0
-    y_min: float = -2.0
-    y_max: float = 2.0
+    # the paper's experiment: a 3.3 m × 2.6 m floor (Section 6, Table 1)
+    x_min: float = -1.65
+    x_max: float = 1.65
+    y_min: float = -1.3
+    y_max: float = 1.3
     res: float = 0.02
     origin: Origin = Origin()
 

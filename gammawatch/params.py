@@ -39,7 +39,7 @@ class SearchParams:
 
     R: float = 0.6
     b: float = -1.0
-    gamma: float = -4.0
+    gamma: float = -2.0  # Table 1 (the experiment); the simulation of Section 5 used −4 and −2.5
     k: float = 0.3
     rates: Rates = Rates()
 

@@ -17,8 +17,8 @@ def test_the_demo_file_is_the_defaults():
 
 def test_defaults_build_the_shared_model():
     cfg = Deployment()
-    assert cfg.field.grid().shape == (200, 200)
-    assert cfg.search.params().gamma == -4.0
+    assert cfg.field.grid().shape == (130, 165)  # the paper's 3.3 m × 2.6 m floor in 2 cm cells
+    assert cfg.search.params().gamma == -2.0  # Table 1
     assert cfg.controller.qp() == QpParams()
     assert cfg.zenoh.listen == ("tcp/127.0.0.1:7447",) and not cfg.zenoh.multicast_scouting
 

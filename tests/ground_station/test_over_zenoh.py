@@ -141,7 +141,7 @@ def test_hostile_messages_are_counted_and_change_nothing(tmp_path, ground):
     assert drops == {"accepted": 0} | dict(expected)
     for table in ("drone_state", "detection", "command"):
         assert _rows(config, f"SELECT count(*) FROM {table}") == [(0,)]
-    assert _rows(config, "SELECT max(n), min(gamma) FROM tick") == [(0, -4.0)]
+    assert _rows(config, "SELECT max(n), min(gamma) FROM tick") == [(0, load(config).search.gamma)]
     cfg = load(config)
     final = snapshot.read(cfg.ground.snapshot_path, cfg.field.grid().fingerprint(), cfg.field.grid().shape)
     ref = _reference(config, final.t)
