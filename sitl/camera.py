@@ -1,14 +1,12 @@
 """A simulated downward camera: what a nadir pinhole camera on a drone sees of the field.
 
 The ground is a procedural texture (seeded) with objects on it at known field positions: ArUco
-markers (DICT_4X4_50) and car-like boxes. The camera looks straight down from the drone's pose
-``(x, y, altitude, heading)`` (a gimbal keeps it level): image right is the drone's right,
-image up its nose. Over flat ground a nadir pinhole is an affine map, so a frame is one
-``cv2.warpAffine`` of the texture, and ``pixel_to_ground`` inverts it exactly.
+markers (DICT_4X4_50) and car-like boxes. The camera's geometry is ``gammawatch.camera``'s,
+the one the companion's detector uses: over flat ground a nadir pinhole is an affine map, so a
+frame is one ``cv2.warpAffine`` of the texture, and ``pixel_to_ground`` inverts it exactly.
 
 ``SimulatedCamera`` opens like any camera source (``read() -> (ok, frame)``, ``isOpened``,
 ``get``, ``release``, as ``cv2.VideoCapture``) and delivers frames at the camera rate.
-Pixel coordinates follow OpenCV: pixel (u, v) is centred on integer u, v.
 """
 
 from __future__ import annotations
@@ -21,55 +19,13 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from gammawatch.camera import ARUCO_DICTIONARY, CameraConfig, CameraModel, Pose, above_ground, axes
 from gammawatch.errors import ConfigError
 from gammawatch.field import Field
 
 from .vehicles.clock import Clock, RealTimeClock
 from .vehicles.layout import DEFAULT_FIELD
 from .vehicles.rate import RateLimiter
-
-Pose = tuple[float, float, float, float]  # x, y (ENU m), altitude (m), heading (deg, 0 north, clockwise)
-ARUCO_DICTIONARY = cv2.aruco.DICT_4X4_50
-
-
-@dataclass(frozen=True, slots=True)
-class CameraConfig:
-    """Intrinsics from the footprint: ``footprint_w × footprint_h`` metres seen at ``at_altitude``."""
-
-    width: int = 720
-    height: int = 480
-    footprint_w: float = 1.8  # the paper's footprint at its 1.2 m altitude
-    footprint_h: float = 1.2
-    at_altitude: float = 1.2
-    fps: float = 15.0
-
-    def __post_init__(self) -> None:
-        if self.width < 16 or self.height < 16:
-            raise ConfigError(f"camera size {self.width}×{self.height} is too small")
-        for name in ("footprint_w", "footprint_h", "at_altitude", "fps"):
-            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
-                raise ConfigError(f"camera.{name} must be positive, got {getattr(self, name)!r}")
-
-    @property
-    def fx(self) -> float:
-        return self.width * self.at_altitude / self.footprint_w
-
-    @property
-    def fy(self) -> float:
-        return self.height * self.at_altitude / self.footprint_h
-
-    @property
-    def cx(self) -> float:
-        return (self.width - 1) / 2.0
-
-    @property
-    def cy(self) -> float:
-        return (self.height - 1) / 2.0
-
-    @property
-    def matrix(self) -> np.ndarray:
-        """The intrinsic matrix K, for cv2.solvePnP and friends."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,7 +52,7 @@ class GroundObject:
         """Ground corners (4×2): top-left, top-right, bottom-right, bottom-left, as ArUco orders them."""
         along = self.size / 2  # towards the marker's top, or the car's nose
         across = self.size / 2 if self.kind == "aruco" else self.size / 4  # a car is twice as long as wide
-        up, right = _axes(self.yaw_deg)
+        up, right = axes(self.yaw_deg)
         c = np.array([self.x, self.y])
         return np.array(
             [c - across * right + along * up, c + across * right + along * up,
@@ -117,12 +73,6 @@ class SceneConfig:
             raise ConfigError(f"scene.px_per_m must lie in 20..2000, got {self.px_per_m!r}")
         if not (math.isfinite(self.margin) and self.margin >= 0):
             raise ConfigError(f"scene.margin must be >= 0, got {self.margin!r}")
-
-
-def _axes(heading_deg: float) -> tuple[np.ndarray, np.ndarray]:
-    """Unit vectors (ENU) of "forward" and "right" for a heading (0 north, clockwise)."""
-    h = math.radians(heading_deg)
-    return np.array([math.sin(h), math.cos(h)]), np.array([math.cos(h), -math.sin(h)])
 
 
 class Scene:
@@ -153,6 +103,18 @@ class Scene:
         base = np.array([70, 120, 85], dtype=np.float32)  # BGR
         ground = base + 18.0 * patches[..., :1] + 5.0 * patches + 8.0 * grain
         return np.clip(ground, 0, 255).astype(np.uint8)
+
+    def render(self, model: CameraModel, pose: Pose) -> np.ndarray:
+        """The frame (BGR) ``model`` sees from ``pose``: the texture warped by the pixel → texture affine map."""
+        c = model.config
+        image = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+        ground = model.pixel_to_ground(image[:, 0], image[:, 1], pose)
+        texture = self.to_texture(ground)
+        affine = cv2.getAffineTransform(image.astype(np.float32), texture.astype(np.float32))
+        return cv2.warpAffine(
+            self.texture, affine, (c.width, c.height),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT, borderValue=(128, 128, 128),
+        )
 
     def _draw(self, obj: GroundObject) -> None:
         if obj.kind == "aruco":
@@ -186,57 +148,6 @@ class Scene:
         self._fill(cabin.corners(), (40, 40, 40))
 
 
-class CameraModel:
-    """The nadir pinhole's geometry: ground ↔ pixel at a pose."""
-
-    def __init__(self, config: CameraConfig = CameraConfig()) -> None:
-        self.config = config
-
-    def _check(self, pose: Pose) -> None:
-        if not (math.isfinite(pose[2]) and pose[2] > 0.05):
-            raise ValueError(f"a nadir camera needs the drone above the ground, altitude {pose[2]!r}")
-
-    def pixel_to_ground(self, u: np.ndarray | float, v: np.ndarray | float, pose: Pose) -> np.ndarray:
-        """The field point (…×2, metres) that pixel (u, v) shows from ``pose``."""
-        self._check(pose)
-        c = self.config
-        x, y, altitude, heading = pose
-        forward, right = _axes(heading)
-        a = altitude * (np.asarray(u, float) - c.cx) / c.fx
-        b = -altitude * (np.asarray(v, float) - c.cy) / c.fy
-        return np.stack([x + a * right[0] + b * forward[0], y + a * right[1] + b * forward[1]], axis=-1)
-
-    def ground_to_pixel(self, points: np.ndarray, pose: Pose) -> np.ndarray:
-        """Where field points (N×2, metres) appear in the image from ``pose`` (N×2: u, v)."""
-        self._check(pose)
-        c = self.config
-        x, y, altitude, heading = pose
-        forward, right = _axes(heading)
-        d = np.atleast_2d(points) - np.array([x, y])
-        u = c.cx + c.fx * (d @ right) / altitude
-        v = c.cy - c.fy * (d @ forward) / altitude
-        return np.stack([u, v], axis=1)
-
-    def footprint(self, pose: Pose) -> np.ndarray:
-        """The ground corners (4×2) the frame covers."""
-        c = self.config
-        u = np.array([-0.5, c.width - 0.5, c.width - 0.5, -0.5])
-        v = np.array([-0.5, -0.5, c.height - 0.5, c.height - 0.5])
-        return self.pixel_to_ground(u, v, pose)
-
-    def render(self, scene: Scene, pose: Pose) -> np.ndarray:
-        """The frame (BGR) seen from ``pose``: the texture warped by the pixel → texture affine map."""
-        c = self.config
-        image = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
-        ground = self.pixel_to_ground(image[:, 0], image[:, 1], pose)
-        texture = scene.to_texture(ground)
-        affine = cv2.getAffineTransform(image.astype(np.float32), texture.astype(np.float32))
-        return cv2.warpAffine(
-            scene.texture, affine, (c.width, c.height),
-            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT, borderValue=(128, 128, 128),
-        )
-
-
 class SimulatedCamera:
     """A camera source on a simulated drone: ``read()`` returns the next frame at the camera rate.
 
@@ -266,10 +177,10 @@ class SimulatedCamera:
             return False, None
         self._limiter.sleep()
         pose = self._pose()
-        if pose is None or not pose[2] > 0.05:  # on the ground the camera sees nothing useful
+        if pose is None or not above_ground(pose):
             return False, None
         self.last_pose = pose
-        return True, self.model.render(self.scene, pose)
+        return True, self.scene.render(self.model, pose)
 
     def get(self, prop: int) -> float:
         c = self.model.config

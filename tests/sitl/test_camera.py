@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from gammawatch.errors import ConfigError
-from sitl.camera import CameraConfig, CameraModel, GroundObject, Scene, SceneConfig, SimulatedCamera
+from gammawatch.camera import CameraConfig, CameraModel
+from sitl.camera import GroundObject, Scene, SceneConfig, SimulatedCamera
 from sitl.vehicles import LockStepClock
 
 from .conftest import Link, fly
@@ -26,7 +27,7 @@ def scene() -> Scene:
 @pytest.mark.parametrize("pose", [(0.0, 0.0, 1.2, 0.0), (0.1, -0.1, 1.2, 30.0), (0.4, 0.1, 1.5, 200.0), (0.2, -0.3, 0.8, 95.0)])
 def test_the_marker_is_detected_where_the_geometry_puts_it(scene: Scene, pose) -> None:
     model = CameraModel()
-    frame = model.render(scene, pose)
+    frame = scene.render(model, pose)
     detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
     corners, ids, _ = detector.detectMarkers(frame)
     assert ids is not None and ids.ravel().tolist() == [MARKER.marker_id]
@@ -40,7 +41,7 @@ def test_the_marker_is_detected_where_the_geometry_puts_it(scene: Scene, pose) -
 def test_the_car_appears_where_the_geometry_puts_it(scene: Scene) -> None:
     pose = (-0.2, 0.1, 1.2, 10.0)
     model = CameraModel()
-    frame = model.render(scene, pose)
+    frame = scene.render(model, pose)
     red = cv2.inRange(frame, (0, 0, 180), (80, 80, 255))
     m = cv2.moments(red, binaryImage=True)
     seen = np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
