@@ -15,7 +15,7 @@ import dataclasses
 import math
 import typing
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import msgspec
 
@@ -112,10 +112,12 @@ class DroneSection(msgspec.Struct, **_STRUCT):
     id: str
     pad: tuple[float, float]  # charging pad in the field frame (m)
     mavlink: str  # MAVSDK connection URL, e.g. "udpin://127.0.0.1:14540"
-    camera: str = "sim"  # "sim" or a device / stream URL
+    camera: str = "sim"  # "sim", "none", a device index or a stream URL (see companion.camera)
 
     def __post_init__(self) -> None:
         require_chunk("drones.id", self.id)
+        if not self.camera:
+            raise ConfigError(f'drones.camera of {self.id} is empty (say "none" for no camera)')
         if "://" not in self.mavlink:
             raise ConfigError(f"drones.mavlink of {self.id} must be a URL like udpin://host:port, got {self.mavlink!r}")
 
@@ -227,6 +229,24 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
         )
 
 
+class SimObject(msgspec.Struct, **_STRUCT):
+    """An object on the simulated ground: an ArUco marker (side ``size``) or a car (length ``size``)."""
+
+    x: float
+    y: float
+    kind: Literal["aruco", "car"] = "aruco"
+    id: Annotated[int, msgspec.Meta(ge=0, le=49)] = 0  # the DICT_4X4_50 marker; drones call it "aruco-<id>"
+    size: Annotated[float, msgspec.Meta(gt=0.0, le=2.0)] = 0.2
+    yaw_deg: float = 0.0  # the marker's top edge or the car's nose, from north clockwise
+
+
+class SimSection(msgspec.Struct, **_STRUCT):
+    """What a ``camera = "sim"`` drone sees: these objects on a seeded ground texture."""
+
+    objects: tuple[SimObject, ...] = (SimObject(x=0.8, y=0.5),)
+    seed: int = 0
+
+
 class Deployment(msgspec.Struct, **_STRUCT):
     mission: str = "demo"
     field: FieldSection = FieldSection()
@@ -236,6 +256,7 @@ class Deployment(msgspec.Struct, **_STRUCT):
     zenoh: ZenohSection = ZenohSection()
     ground: GroundSection = GroundSection()
     companion: CompanionSection = CompanionSection()
+    sim: SimSection = SimSection()
 
     def __post_init__(self) -> None:
         require_chunk("mission", self.mission)
@@ -246,6 +267,12 @@ class Deployment(msgspec.Struct, **_STRUCT):
         for d in self.drones:
             if not grid.contains(d.pad):
                 raise ConfigError(f"drones.pad of {d.id} {d.pad} lies outside the field")
+        for o in self.sim.objects:
+            if not grid.contains((o.x, o.y)):
+                raise ConfigError(f"sim.objects: the {o.kind} at ({o.x}, {o.y}) lies outside the field")
+        markers = [o.id for o in self.sim.objects if o.kind == "aruco"]
+        if len(set(markers)) != len(markers):
+            raise ConfigError(f"sim.objects: marker ids must be unique, got {markers}")
         if self.controller.E_max > self.companion.E_full:
             raise ConfigError(
                 f"controller.E_max ({self.controller.E_max:g}) is above a full battery "

@@ -1,0 +1,76 @@
+"""The detector puts a marker where it lies on the field, from frames the simulated camera draws."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from companion.camera import open_camera
+from companion.detector import DetectorThread, MarkerDetector, Sighting, squareness
+from gammawatch.camera import CameraModel
+from gammawatch.config import Deployment, SimObject, SimSection
+from sitl.camera import GroundObject, Scene, SceneConfig
+
+pytestmark = pytest.mark.timeout(30)
+
+MARKERS = (GroundObject(0.8, 0.5, size=0.2, marker_id=0), GroundObject(-0.7, -0.4, size=0.15, yaw_deg=35.0, marker_id=9))
+
+
+@pytest.fixture(scope="module")
+def scene() -> Scene:
+    return Scene(SceneConfig(field=Deployment().field.grid(), objects=MARKERS, seed=4))
+
+
+@pytest.mark.parametrize(
+    "pose",
+    [(0.8, 0.5, 1.2, 0.0), (0.5, 0.2, 1.2, 0.0), (1.3, 0.8, 1.2, 0.0), (0.7, 0.55, 0.9, 0.0), (-0.3, -0.2, 1.5, 0.0)],
+)
+def test_a_marker_in_view_is_placed_within_a_centimetre(scene: Scene, pose) -> None:
+    model = CameraModel()
+    seen = MarkerDetector(model).detect(scene.render(model, pose), pose)
+    visible = [m for m in MARKERS if _in_view(model, m, pose)]
+    assert {s.object for s in seen} == {f"aruco-{m.marker_id}" for m in visible} and visible
+    for s in seen:
+        marker = next(m for m in MARKERS if f"aruco-{m.marker_id}" == s.object)
+        assert np.hypot(s.pos[0] - marker.x, s.pos[1] - marker.y) < 0.01
+        assert s.confidence > 0.9
+
+
+def test_bare_ground_shows_nothing(scene: Scene) -> None:
+    model = CameraModel()
+    pose = (-1.2, 0.9, 1.2, 0.0)
+    assert not any(_in_view(model, m, pose) for m in MARKERS)
+    assert MarkerDetector(model).detect(scene.render(model, pose), pose) == []
+
+
+def test_a_skewed_quad_is_less_confident_than_a_square() -> None:
+    square = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], float)
+    assert squareness(square) == pytest.approx(1.0)
+    assert squareness(square * [2.0, 1.0]) == pytest.approx(0.5)  # a 2:1 rectangle
+    assert squareness(np.zeros((4, 2))) == 0.0
+
+
+def test_the_sim_source_runs_the_detector_at_the_camera_rate_off_the_callers_thread() -> None:
+    cfg = Deployment(sim=SimSection(objects=(SimObject(x=0.8, y=0.5, id=3),)))
+    pose = (0.75, 0.45, 1.2, 0.0)
+    source = open_camera("sim", cfg, lambda: pose)
+    seen: list[list[Sighting]] = []
+    thread = DetectorThread(source, MarkerDetector(CameraModel()), seen.append)
+    thread.start()
+    started = time.monotonic()
+    while len(seen) < 10 and time.monotonic() - started < 10:
+        time.sleep(0.01)
+    thread.close()
+    assert len(seen) >= 10 and all(len(s) == 1 and s[0].object == "aruco-3" for s in seen)
+    assert np.hypot(seen[-1][0].pos[0] - 0.8, seen[-1][0].pos[1] - 0.5) < 0.01
+    assert 10.0 <= thread.rate <= 16.0  # the default camera's 15 fps
+    assert open_camera("none", cfg, lambda: pose) is None
+
+
+def _in_view(model: CameraModel, marker: GroundObject, pose) -> bool:
+    """The whole marker, quiet zone included, lies inside the frame."""
+    c = model.config
+    uv = model.ground_to_pixel(marker.corners(), pose)
+    return bool(np.all((uv[:, 0] > 8) & (uv[:, 0] < c.width - 8) & (uv[:, 1] > 8) & (uv[:, 1] < c.height - 8)))
