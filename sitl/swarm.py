@@ -56,13 +56,10 @@ MISSION_PARAMS: dict[str, float] = {
 
 NOT_FOUND = """\
 ArduCopter SITL was not found: set ARDUPILOT_SITL to the arducopter binary, or put it on PATH.
-To build one (Linux, ~10 min):
-  git clone --recurse-submodules https://github.com/ArduPilot/ardupilot.git
-  cd ardupilot && Tools/environment_install/install-prereqs-ubuntu.sh -y && . ~/.profile
-  ./waf configure --board sitl && ./waf copter
-The binary is build/sitl/bin/arducopter; the swarm also reads
-Tools/autotest/default_params/copter.parm next to it when it is there.
-Or run the built-in simulator instead: python -m sitl swarm --autopilot builtin"""
+To get a binary, build ArduCopter for the SITL board as ArduPilot's developer documentation on
+building SITL describes, or use one you already have. When the binary sits in its ArduPilot
+source tree, the swarm also reads that tree's default copter parameters.
+Or run the built-in simulator instead: --autopilot builtin"""
 
 
 _LIBC = ctypes.CDLL(None, use_errno=True)

@@ -39,7 +39,9 @@ def test_ardupilot_swarm_without_sitl_says_how_to_get_it(monkeypatch, tmp_path: 
         [sys.executable, "-m", "sitl", "swarm", "--autopilot", "ardupilot"], env=env, capture_output=True, text=True, timeout=30
     )
     assert done.returncode == 2
-    assert "ARDUPILOT_SITL" in done.stderr and "./waf copter" in done.stderr
+    assert "ARDUPILOT_SITL" in done.stderr and "--autopilot builtin" in done.stderr
+    # where to get a binary, in words: the project ships no recipe that builds ArduPilot
+    assert "waf" not in done.stderr and "git " not in done.stderr and "://" not in done.stderr
     monkeypatch.setenv("ARDUPILOT_SITL", str(tmp_path / "missing"))
     monkeypatch.setenv("PATH", str(tmp_path))
     with pytest.raises(SitlNotFound):
