@@ -103,7 +103,9 @@ GCS_FAILSAFE_MODE = {
 BATTERY_FAILSAFE_MODE = {1: CopterMode.LAND, 2: CopterMode.RTL, 3: CopterMode.RTL, 4: CopterMode.RTL}
 
 # SITL's frame for each --model the launcher offers: FRAME_CLASS 1 (quad), FRAME_TYPE 1 (X) or 0 (+).
-SITL_FRAMES: dict[str, tuple[int, int]] = {"quad": (1, 1), "+": (1, 0), "x": (1, 1)}
+# SITL's "quad" is the plus frame (SIM_Frame.cpp: "quad" and "+" share the plus motors, as
+# copter.parm's FRAME_TYPE 0 says); an X mixer on it flips the copter on take-off.
+SITL_FRAMES: dict[str, tuple[int, int]] = {"quad": (1, 0), "+": (1, 0), "x": (1, 1)}
 
 
 def sitl_params(capacity_mah: float, model: str) -> dict[str, float]:

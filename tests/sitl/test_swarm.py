@@ -70,6 +70,7 @@ def test_each_instance_gets_its_number_home_and_parameters(tmp_path: Path) -> No
         assert f"SYSID_THISMAV {k + 1}" in parm
         assert f"GUID_TIMEOUT {MISSION_PARAMS['GUID_TIMEOUT']:g}" in parm
         assert "SIM_BATT_CAP_AH 5" in parm
+        assert "FRAME_TYPE 0" in parm  # SITL's "quad" is the plus frame
     assert swarm.urls == ["tcpout://127.0.0.1:5760", "tcpout://127.0.0.1:5770"]
 
 
