@@ -12,6 +12,7 @@ from gammawatch.config import load
 from gammawatch.errors import ConfigError
 
 from .companion import Companion
+from .surveillance import Surveillance
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -22,7 +23,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format=f"%(asctime)s {args.drone} %(levelname)s %(name)s: %(message)s")
     try:
-        companion = Companion(load(args.config), args.drone)
+        cfg = load(args.config)
+        companion = Companion(cfg, args.drone, watcher=Surveillance(cfg, args.drone))
     except (ConfigError, KeyError) as exc:
         print(f"companion: {exc}", file=sys.stderr)
         return 2

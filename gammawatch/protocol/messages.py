@@ -102,6 +102,9 @@ class Custody(Message, frozen=True, kw_only=True):
     holder: str | None  # None after a release
     action: CustodyAction
     pos: tuple[float, float]  # last known position of the object
+    # wall time of the claim this custody descends from: a holder's repeated claims and its
+    # hand-overs keep it, so every drone ranks racing claims alike (earliest, then drone id)
+    since: float | None = None  # None: the message's own t (senders of schema 1 before it)
 
 
 # --- dashboard → ground / companions: cmd/<verb>

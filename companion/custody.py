@@ -1,0 +1,92 @@
+"""Who holds which object (SPEC §3.4, surveillance arbitration), as one drone has heard it.
+
+Every drone applies the same rules to the same messages, so their ledgers agree once the
+messages are in:
+
+* a claim ranks by ``(since, holder)``: the earliest claim wins, ties go to the smaller
+  drone id; a drone claims only for itself;
+* a holder repeats its claim (same ``since``) as a heartbeat; a hold not heard of for
+  ``timeout`` is gone (the holder died or lost its link), and the object is free again;
+* only the holder hands over (keeping ``since``: the new holder inherits the rank) or
+  releases.
+
+A message that breaks these rules is answered with the ``Dropped`` reason to count; one that
+merely lost a race is no fault and changes nothing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from gammawatch.protocol import Custody, CustodyAction, Detection, DropReason, Dropped
+
+
+@dataclass(frozen=True, slots=True)
+class Hold:
+    holder: str
+    since: float  # wall time of the claim it descends from
+    pos: tuple[float, float]  # last known position of the object
+    heard: float  # monotonic time of the holder's latest word
+
+
+class Ledger:
+    def __init__(self, me: str, timeout: float) -> None:
+        self.me, self.timeout = me, timeout
+        self._holds: dict[str, Hold] = {}
+
+    def live(self, obj: str, now: float) -> Hold | None:
+        """The hold on ``obj``; this drone's own never lapses (it knows it is alive)."""
+        hold = self._holds.get(obj)
+        if hold is None or (hold.holder != self.me and now - hold.heard > self.timeout):
+            return None
+        return hold
+
+    def held_by(self, drone: str, now: float) -> list[str]:
+        """The objects ``drone`` holds, earliest claim first."""
+        mine = [(h.since, o) for o in list(self._holds) if (h := self.live(o, now)) is not None and h.holder == drone]
+        return [o for _, o in sorted(mine)]
+
+    def holders(self, now: float) -> set[str]:
+        return {h.holder for o in list(self._holds) if (h := self.live(o, now)) is not None}
+
+    def take(self, obj: str, holder: str, since: float, pos: tuple[float, float], now: float) -> Hold:
+        """Record this drone's own decision: its claim, or its hand-over to ``holder``."""
+        self._holds[obj] = Hold(holder, since, pos, now)
+        return self._holds[obj]
+
+    def move(self, obj: str, pos: tuple[float, float]) -> None:
+        if obj in self._holds:
+            self._holds[obj] = replace(self._holds[obj], pos=pos)
+
+    def forget(self, obj: str) -> None:
+        self._holds.pop(obj, None)
+
+    def detected(self, m: Detection) -> None:
+        """The holder's camera says where its object is now: a hand-over will send the next one there."""
+        hold = self._holds.get(m.object)
+        if hold is not None and hold.holder == m.drone:
+            self.move(m.object, m.pos)
+
+    def receive(self, m: Custody, now: float) -> Dropped | None:
+        """Apply another drone's custody message; the reason to drop it if it breaks the rules."""
+        since = m.t if m.since is None else m.since
+        if since > m.t:
+            return Dropped(DropReason.MALFORMED, f"claimed at {since}, after its message")
+        current = self.live(m.object, now)
+        if m.action is CustodyAction.CLAIM:
+            if m.holder != m.sender:
+                return Dropped(DropReason.SENDER, f"{m.sender} claims {m.object} for {m.holder}")
+            if current is None or (since, m.sender) <= (current.since, current.holder):
+                self._holds[m.object] = Hold(m.sender, since, m.pos, now)
+            return None
+        if m.holder is not None and m.action is CustodyAction.RELEASE:
+            return Dropped(DropReason.MALFORMED, "a release names a holder")
+        if m.holder is None and m.action is CustodyAction.HANDOVER:
+            return Dropped(DropReason.MALFORMED, "a hand-over names no holder")
+        if current is not None and (current.holder, current.since) != (m.sender, since):
+            return Dropped(DropReason.SENDER, f"{m.sender} does not hold {m.object} ({current.holder} does)")
+        if m.holder is None:
+            self.forget(m.object)
+        else:
+            self._holds[m.object] = Hold(m.holder, since, m.pos, now)
+        return None

@@ -1,0 +1,210 @@
+"""The companion's Watcher: its camera's sightings, and custody of objects among the team.
+
+The detector thread reports what the camera sees; each control tick ``target`` decides, from
+the ledger (``custody``), whether this drone surveils an object:
+
+* it claims a confident sighting of an object nobody holds, if it holds nothing yet;
+* while it holds one and is AIRBORNE it repeats its claim as a heartbeat, follows the
+  object with its own sightings, and returns the object's position (Δ = 1);
+* when it leaves AIRBORNE (going to charge, holding, a pilot took over) it hands the object
+  to the nearest drone it hears searching (AIRBORNE, Δ = 0, holding nothing), or releases it
+  when there is none; the new holder flies to the last known position until its own camera
+  finds the object there, and releases it if it does not within ``LOST_AFTER``.
+
+Every received message passes the protocol's ``Inbox`` (schema, field, finite, inside Q,
+fresh, sender matching the key, drones the deployment lists); custody messages then pass
+the ledger's rules, and what breaks them is counted with the other drops.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from gammawatch.camera import CameraModel, Pose
+from gammawatch.config import Deployment
+from gammawatch.protocol import (
+    Custody, CustodyAction, Detection, DroneState, Fsm, Inbox, Keys, Kind, Tiling, Validator, encode,
+)
+
+from .camera import open_camera
+from .custody import Ledger
+from .detector import DetectorThread, MarkerDetector, Sighting
+
+_log = logging.getLogger(__name__)
+
+MIN_CONFIDENCE = 0.6  # sightings below this are reported to nobody and claim nothing
+SIGHTING_AGE = 0.5  # s: a sighting older than this no longer says the object is in view
+HEARTBEAT = 0.5  # s between a holder's repeated claims
+HOLD_TIMEOUT = 4 * HEARTBEAT  # s without a holder's claim and its hold lapses
+LOST_AFTER = 20.0  # s a holder goes without seeing its object before it gives it up
+
+
+class Surveillance:
+    def __init__(self, cfg: Deployment, drone_id: str, *, wall: Callable[[], float] = time.time) -> None:
+        drones = {d.id: d for d in cfg.drones}
+        if drone_id not in drones:
+            raise KeyError(f"drone {drone_id!r} is not in the config (drones: {', '.join(drones)})")
+        self.me, self.wall = drone_id, wall
+        self.keys = Keys(cfg.mission)
+        self.field = cfg.field.grid()
+        self.fingerprint = self.field.fingerprint()
+        self.drone_timeout = cfg.ground.drone_timeout
+        self.inbox = Inbox(Validator(
+            self.keys, Tiling(self.field, cfg.ground.tile_cells), max_age=cfg.ground.max_age,
+            drones=drones, clock=wall,
+        ))
+        self.ledger = Ledger(drone_id, HOLD_TIMEOUT)
+        self._lock = threading.Lock()
+        self._pose: Pose | None = None
+        self._sightings: dict[str, tuple[Sighting, float]] = {}  # object → latest confident one, when
+        self._team: dict[str, tuple[DroneState, float]] = {}  # drone → latest state, when heard
+        self._beat = -float("inf")  # monotonic time of the last heartbeat
+        model = CameraModel()
+        source = open_camera(drones[drone_id].camera, cfg, self.pose, model.config)
+        self.detector = None if source is None else DetectorThread(source, MarkerDetector(model), self.on_sightings)
+        self._session = None
+        self._subs: list = []
+        self._detections = None
+
+    # --- the Watcher protocol
+
+    def start(self, session) -> None:
+        self._session = session
+        self._subs = [
+            session.declare_subscriber(self.keys.custodies, self.inbox.callback(Kind.CUSTODY, self.on_custody)),
+            session.declare_subscriber(self.keys.detections, self.inbox.callback(Kind.DETECTION, self.on_detection)),
+            session.declare_subscriber(self.keys.states, self.inbox.callback(Kind.STATE, self.on_state)),
+        ]
+        self._detections = session.declare_publisher(self.keys.detection(self.me))
+        if self.detector is not None:
+            self.detector.start()
+
+    def target(self, now: float, p: np.ndarray, alt: float, fsm: Fsm) -> np.ndarray | None:
+        with self._lock:
+            self._pose = (float(p[0]), float(p[1]), float(alt), 0.0)  # the gimbal holds the camera north-up
+            held = self.ledger.held_by(self.me, now)
+            if not held and fsm is Fsm.AIRBORNE:
+                held = self._claim_in_view(now)
+            keep = held[0] if held and fsm is Fsm.AIRBORNE else None
+            for obj in held:
+                if obj != keep:  # charging, or handed a second object: one drone, one object
+                    self._pass_on(obj, now)
+            if keep is None:
+                return None
+            return self._follow(keep, now)
+
+    def close(self) -> None:
+        if self.detector is not None:
+            self.detector.close()
+            _log.info("%s: detector ran at %.1f Hz", self.me, self.detector.rate)
+        for sub in self._subs:
+            sub.undeclare()
+        if self._detections is not None:
+            self._detections.undeclare()
+        self._subs, self._detections = [], None
+
+    # --- what the camera and the others say (other threads)
+
+    def pose(self) -> Pose | None:
+        with self._lock:
+            return self._pose
+
+    def on_sightings(self, sightings: list[Sighting]) -> None:
+        now, wall = time.monotonic(), self.wall()
+        confident = [s for s in sightings if s.confidence >= MIN_CONFIDENCE and self.field.contains(s.pos)]
+        with self._lock:
+            for s in confident:
+                self._sightings[s.object] = (s, now)
+        for s in confident:
+            if self._detections is not None:
+                self._detections.put(encode(Detection(
+                    field=self.fingerprint, t=wall, drone=self.me, object=s.object, pos=s.pos, confidence=s.confidence,
+                )))
+
+    def on_custody(self, m: Custody) -> None:
+        if m.sender == self.me:
+            return  # our own, heard back: the ledger has it already
+        with self._lock:
+            verdict = self.ledger.receive(m, time.monotonic())
+        if verdict is not None:
+            self.inbox.counter.add(verdict)
+            _log.warning("%s: custody of %s from %s dropped: %s", self.me, m.object, m.sender, verdict.detail)
+
+    def on_detection(self, m: Detection) -> None:
+        if m.drone != self.me:
+            with self._lock:
+                self.ledger.detected(m)
+
+    def on_state(self, s: DroneState) -> None:
+        if s.id != self.me:
+            with self._lock:
+                self._team[s.id] = (s, time.monotonic())
+
+    # --- decisions (under the lock, on the control loop's thread)
+
+    def _claim_in_view(self, now: float) -> list[str]:
+        in_view = sorted(
+            (s for s, seen in self._sightings.values() if now - seen <= SIGHTING_AGE), key=lambda s: -s.confidence,
+        )
+        for s in in_view:
+            if self.ledger.live(s.object, now) is None:
+                hold = self.ledger.take(s.object, self.me, self.wall(), s.pos, now)
+                self._send(s.object, CustodyAction.CLAIM, self.me, hold.pos, hold.since)
+                self._beat = now
+                _log.info("%s: claims %s at (%.2f, %.2f)", self.me, s.object, *s.pos)
+                return [s.object]
+        return []
+
+    def _follow(self, obj: str, now: float) -> np.ndarray | None:
+        """Surveil ``obj``: track it with our own sightings, keep the claim alive; p_o or None."""
+        seen = self._sightings.get(obj)
+        if seen is not None and now - seen[1] <= SIGHTING_AGE:
+            self.ledger.move(obj, seen[0].pos)
+        hold = self.ledger.live(obj, now)
+        # our own hold's ``heard`` is when we got it: a drone handed an object starts looking then
+        if now - max(hold.heard, seen[1] if seen else -float("inf")) > LOST_AFTER:
+            _log.info("%s: has not seen %s for %.0f s, releasing it", self.me, obj, LOST_AFTER)
+            self._release(obj, now)
+            return None
+        if now - self._beat >= HEARTBEAT:
+            self._send(obj, CustodyAction.CLAIM, self.me, hold.pos, hold.since)
+            self._beat = now
+        return np.array(hold.pos)
+
+    def _pass_on(self, obj: str, now: float) -> None:
+        hold = self.ledger.live(obj, now)
+        heir = self._nearest_searching(np.array(hold.pos), now)
+        if heir is None:
+            _log.info("%s: nobody is searching to take %s over, releasing it", self.me, obj)
+            self._release(obj, now)
+            return
+        self.ledger.take(obj, heir, hold.since, hold.pos, now)
+        self._send(obj, CustodyAction.HANDOVER, heir, hold.pos, hold.since)
+        _log.info("%s: hands %s over to %s", self.me, obj, heir)
+
+    def _nearest_searching(self, pos: np.ndarray, now: float) -> str | None:
+        busy = self.ledger.holders(now)
+        searching = [
+            (float(np.hypot(s.pos[0] - pos[0], s.pos[1] - pos[1])), s.id)
+            for s, heard in self._team.values()
+            if now - heard <= self.drone_timeout and s.fsm is Fsm.AIRBORNE and s.delta == 0 and s.id not in busy
+        ]
+        return min(searching)[1] if searching else None
+
+    def _release(self, obj: str, now: float) -> None:
+        hold = self.ledger.live(obj, now)
+        self.ledger.forget(obj)
+        self._send(obj, CustodyAction.RELEASE, None, hold.pos, hold.since)
+
+    def _send(self, obj: str, action: CustodyAction, holder: str | None, pos: tuple[float, float], since: float) -> None:
+        if self._session is None:
+            return
+        self._session.put(self.keys.custody(obj), encode(Custody(
+            field=self.fingerprint, t=self.wall(), object=obj, sender=self.me, holder=holder, action=action,
+            pos=pos, since=since,
+        )))

@@ -1,0 +1,242 @@
+"""Custody of an object among Watchers on real Zenoh sessions, each with its own simulated camera.
+
+A peer session stands in for the ground station (it routes); each drone is a client of it, as a
+companion is. The test plays the control loop: every 50 ms each drone's ``target`` is asked for
+p_o at the drone's pose, and its state (Δ included) is published as the companion would.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from companion.custody import Ledger
+from companion.surveillance import Surveillance
+from gammawatch.config import Deployment, DroneSection, SimObject, SimSection, ZenohSection
+from gammawatch.protocol import (
+    Certificate, Custody, CustodyAction, Detection, DropReason, DroneState, Fsm, Keys, encode,
+)
+from gammawatch.protocol.session import companion_session, ground_session
+
+pytestmark = pytest.mark.timeout(45)
+
+OBJECT, MARKER = "aruco-5", (0.8, 0.5)
+TICK = 0.05
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def deployment() -> Deployment:
+    return Deployment(
+        mission=f"custody{free_port()}",
+        drones=tuple(
+            DroneSection(id=f"d{k}", pad=(-1.0 + k * 0.5, -1.0), mavlink=f"udpin://127.0.0.1:{14540 + k}") for k in (1, 2, 3)
+        ),
+        zenoh=ZenohSection(listen=(f"tcp/127.0.0.1:{free_port()}",)),
+        sim=SimSection(objects=(SimObject(x=MARKER[0], y=MARKER[1], id=5),)),
+    )
+
+
+@dataclass
+class Drone:
+    id: str
+    watcher: Surveillance
+    session: object
+    p: tuple[float, float]
+    fsm: Fsm = Fsm.AIRBORNE
+    p_o: np.ndarray | None = None
+    seq: int = 0
+
+
+@dataclass
+class Team:
+    cfg: Deployment
+    drones: dict[str, Drone]
+    router: object  # the ground station's place: it routes between the clients
+    log: list[dict[str, str | None]] = field(default_factory=list)  # who holds OBJECT, per tick
+
+    def tick(self) -> None:
+        now, wall = time.monotonic(), time.time()
+        for d in self.drones.values():
+            d.p_o = d.watcher.target(now, np.array(d.p), 1.2, d.fsm)
+            d.seq += 1
+            d.session.put(Keys(self.cfg.mission).state(d.id), encode(DroneState(
+                field=self.cfg.field.grid().fingerprint(), t=wall, id=d.id, seq=d.seq, pos=d.p, alt=1.2,
+                vel=(0.0, 0.0), E=3000.0, fsm=d.fsm, delta=int(d.p_o is not None), cert=Certificate(h_J_share=0.0),
+                loop_period=TICK,
+            )))
+        self.log.append({k: self.holder(d.watcher) for k, d in self.drones.items()})
+
+    def run(self, seconds: float, until: Callable[[], bool] = lambda: False) -> bool:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.tick()
+            if until():
+                return True
+            time.sleep(TICK)
+        return False
+
+    @staticmethod
+    def holder(w: Surveillance) -> str | None:
+        hold = w.ledger.live(OBJECT, time.monotonic())
+        return hold.holder if hold else None
+
+    def surveilling(self) -> list[str]:
+        return [k for k, d in self.drones.items() if d.p_o is not None]
+
+    def agreed(self) -> str | None:
+        """The holder every drone's ledger names, if they all name the same one."""
+        views = {self.holder(d.watcher) for d in self.drones.values()}
+        return views.pop() if len(views) == 1 else None
+
+
+@contextlib.contextmanager
+def team(positions: dict[str, tuple[float, float]]) -> Iterator[Team]:
+    cfg = deployment()
+    router = ground_session(cfg.zenoh)
+    drones = {}
+    try:
+        for k, p in positions.items():
+            w = Surveillance(cfg, k)
+            session = companion_session(cfg.zenoh)
+            w.start(session)
+            drones[k] = Drone(k, w, session, p)
+        t = Team(cfg, drones, router)
+        # everyone hears everyone before the test starts
+        assert t.run(5.0, lambda: all(d.watcher.inbox.counter.accepted >= 2 * (len(drones) - 1) for d in drones.values()))
+        yield t
+    finally:
+        for d in drones.values():
+            d.watcher.close()
+            d.session.close()
+        router.close()
+
+
+def test_of_two_drones_seeing_the_object_exactly_one_holds_it() -> None:
+    with team({"d1": (0.75, 0.45), "d2": (0.85, 0.55), "d3": (-1.2, -0.8)}) as t:
+        assert t.run(5.0, lambda: t.agreed() is not None and t.surveilling())
+        t.run(1.5)  # heartbeats and detections keep flowing: nothing changes
+        holder = t.agreed()
+        assert holder in ("d1", "d2") and t.surveilling() == [holder]
+        assert {tuple(v.values()) for v in t.log[-20:]} == {(holder,) * 3}
+        p_o = t.drones[holder].p_o
+        assert np.hypot(p_o[0] - MARKER[0], p_o[1] - MARKER[1]) < 0.01
+        assert all(d.watcher.inbox.counter.dropped == 0 for d in t.drones.values())
+
+
+def test_the_holder_going_to_charge_hands_over_to_the_nearest_searching_drone() -> None:
+    # d2 is 0.8 m off the object (out of its camera's view), d3 1.6 m: d2 takes over
+    with team({"d1": MARKER, "d2": (0.8, -0.3), "d3": (-0.8, 0.5)}) as t:
+        assert t.run(5.0, lambda: t.agreed() == "d1")
+        t.drones["d1"].fsm = Fsm.RETURNING
+        assert t.run(3.0, lambda: t.agreed() == "d2")
+        t.run(0.5)
+        assert t.surveilling() == ["d2"]  # flying to where d1 last saw it
+        assert np.hypot(*(t.drones["d2"].p_o - MARKER)) < 0.01
+        t.drones["d2"].p = (0.82, 0.45)  # there: its own camera finds it
+        t.run(1.5)
+        assert t.agreed() == "d2" and t.surveilling() == ["d2"]
+        assert np.hypot(*(t.drones["d2"].p_o - MARKER)) < 0.01
+        # d2 leaves too; d1 is not searching (RETURNING), so d3 is the only heir
+        t.drones["d2"].fsm = Fsm.RETURNING
+        assert t.run(3.0, lambda: t.agreed() == "d3")
+        assert all(d.watcher.inbox.counter.dropped == 0 for d in t.drones.values())
+
+
+def test_a_holder_with_nobody_to_take_over_releases_the_object() -> None:
+    with team({"d1": MARKER, "d2": (-1.0, -0.8)}) as t:
+        assert t.run(5.0, lambda: t.agreed() == "d1")
+        t.drones["d2"].fsm = Fsm.CHARGING
+        t.run(0.3)
+        t.drones["d1"].fsm = Fsm.LANDING
+        assert t.run(3.0, lambda: all(Team.holder(d.watcher) is None for d in t.drones.values()))
+        assert t.surveilling() == []
+
+
+def test_hostile_custody_and_detections_are_counted_and_change_nothing() -> None:
+    with team({"d1": MARKER, "d2": (-0.8, 0.5), "d3": (-1.0, -0.8)}) as t:
+        assert t.run(5.0, lambda: t.agreed() == "d1")
+        cfg, keys, now = t.cfg, Keys(t.cfg.mission), time.time()
+        fp = cfg.field.grid().fingerprint()
+
+        def custody(**change) -> bytes:
+            fields = dict(field=fp, t=now, object=OBJECT, sender="d2", holder="d2", action=CustodyAction.CLAIM,
+                          pos=(-0.8, 0.5), since=now - 100.0)
+            return encode(Custody(**(fields | change)))
+
+        def detection(**change) -> bytes:
+            fields = dict(field=fp, t=now, drone="d2", object=OBJECT, pos=(-0.8, 0.5), confidence=1.0)
+            return encode(Detection(**(fields | change)))
+
+        # caught by every drone's Inbox (schema, key, finite, inside Q, fresh, known drones)
+        protocol = [
+            (keys.custody("aruco-6"), custody(), DropReason.SENDER),  # the key names another object
+            (keys.custody(OBJECT), custody(pos=(float("nan"), 0.5)), DropReason.NON_FINITE),
+            (keys.custody(OBJECT), custody(since=float("-inf")), DropReason.NON_FINITE),
+            (keys.custody(OBJECT), custody(pos=(9.0, 0.5)), DropReason.OUTSIDE),
+            (keys.custody(OBJECT), custody(sender="d9", holder="d9"), DropReason.UNKNOWN),
+            (keys.custody(OBJECT), custody(t=now - 30.0, since=now - 130.0), DropReason.STALE),
+            (keys.detection("d2"), detection(drone="d1"), DropReason.SENDER),  # d2 speaking for d1
+            (keys.detection("d1"), detection(drone="d1", pos=(float("nan"), 0.0)), DropReason.NON_FINITE),
+            (keys.detection("d1"), detection(drone="d1", pos=(0.0, -7.0)), DropReason.OUTSIDE),
+        ]
+        # caught by the custody rules; d2 takes what says it is from d2 for its own echo and ignores it
+        rules = [
+            (keys.custody(OBJECT), custody(holder="d3"), DropReason.SENDER),  # d2 claims it for d3
+            (keys.custody(OBJECT), custody(action=CustodyAction.HANDOVER, holder="d2"), DropReason.SENDER),  # d1's
+            (keys.custody(OBJECT), custody(action=CustodyAction.RELEASE, holder=None), DropReason.SENDER),
+            (keys.custody(OBJECT), custody(since=now + 5.0), DropReason.MALFORMED),  # claimed after it was sent
+        ]
+        before = {k: {r: d.watcher.inbox.counter[r] for r in DropReason} for k, d in t.drones.items()}
+        for key, payload, _ in protocol + rules:
+            t.router.put(key, payload)  # anyone on the network
+        expected = {
+            k: {r: sum(reason is r for *_, reason in (protocol if k == "d2" else protocol + rules)) for r in DropReason}
+            for k in t.drones
+        }
+
+        def drops(k: str) -> dict[DropReason, int]:
+            return {r: t.drones[k].watcher.inbox.counter[r] - before[k][r] for r in DropReason}
+
+        assert t.run(3.0, lambda: all(drops(k) == expected[k] for k in t.drones))
+        t.run(1.0)
+        assert t.agreed() == "d1" and t.surveilling() == ["d1"]
+        assert np.hypot(*(t.drones["d1"].p_o - MARKER)) < 0.01
+        assert all(drops(k) == expected[k] for k in t.drones)
+
+
+def _claim(sender: str, since: float, action: CustodyAction = CustodyAction.CLAIM, holder: str | None = "") -> Custody:
+    return Custody(
+        field="f", t=since + 0.2, object=OBJECT, sender=sender, holder=sender if holder == "" else holder,
+        action=action, pos=MARKER, since=since,
+    )
+
+
+@pytest.mark.parametrize("order", [(0, 1, 2), (2, 1, 0), (1, 2, 0)])
+def test_racing_claims_go_to_the_earliest_then_the_smaller_id_whatever_order_they_arrive_in(order) -> None:
+    claims = [_claim("d3", 10.0), _claim("d2", 10.0), _claim("d1", 10.5)]
+    ledger = Ledger("d9", timeout=2.0)
+    for k in order:
+        assert ledger.receive(claims[k], now=0.0) is None  # losing a race is no fault
+    assert ledger.live(OBJECT, 0.0).holder == "d2"
+
+
+def test_a_hand_over_keeps_the_rank_of_the_first_claim_and_a_silent_holder_lapses() -> None:
+    ledger = Ledger("d9", timeout=2.0)
+    ledger.receive(_claim("d1", 10.0), now=0.0)
+    assert ledger.receive(_claim("d1", 10.0, CustodyAction.HANDOVER, holder="d3"), now=0.5) is None
+    ledger.receive(_claim("d2", 10.2), now=1.0)  # a later claim than the one d3 inherited
+    assert ledger.held_by("d3", 1.0) == [OBJECT]
+    assert ledger.live(OBJECT, 2.4) is not None and ledger.live(OBJECT, 2.6) is None  # d3 never confirmed
+    ledger.receive(_claim("d2", 12.0), now=3.0)
+    assert ledger.held_by("d2", 3.0) == [OBJECT]
