@@ -24,6 +24,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+import zenoh
 
 from gammawatch.camera import CameraModel, Pose
 from gammawatch.config import Deployment
@@ -67,13 +68,13 @@ class Surveillance:
         model = CameraModel()
         source = open_camera(drones[drone_id].camera, cfg, self.pose, model.config)
         self.detector = None if source is None else DetectorThread(source, MarkerDetector(model), self.on_sightings)
-        self._session = None
-        self._subs: list = []
-        self._detections = None
+        self._session: zenoh.Session | None = None
+        self._subs: list[zenoh.Subscriber] = []
+        self._detections: zenoh.Publisher | None = None
 
     # --- the Watcher protocol
 
-    def start(self, session) -> None:
+    def start(self, session: zenoh.Session) -> None:
         self._session = session
         self._subs = [
             session.declare_subscriber(self.keys.custodies, self.inbox.callback(Kind.CUSTODY, self.on_custody)),
@@ -120,11 +121,11 @@ class Surveillance:
         with self._lock:
             for s in confident:
                 self._sightings[s.object] = (s, now)
-        for s in confident:
-            if self._detections is not None:
-                self._detections.put(encode(Detection(
-                    field=self.fingerprint, t=wall, drone=self.me, object=s.object, pos=s.pos, confidence=s.confidence,
-                )))
+        publisher = self._detections
+        for s in confident if publisher is not None else ():
+            publisher.put(encode(Detection(
+                field=self.fingerprint, t=wall, drone=self.me, object=s.object, pos=s.pos, confidence=s.confidence,
+            )))
 
     def on_custody(self, m: Custody) -> None:
         if m.sender == self.me:
