@@ -66,6 +66,9 @@ def open_camera(
     capture = cv2.VideoCapture(int(spec) if spec.isdigit() else spec)
     if not capture.isOpened():
         raise ConfigError(f"drones.camera: {spec!r} does not open (a device index, a path or a stream URL)")
+    # a detector slower than the camera must get the newest frame, not one queued long ago
+    # whose pose no longer matches (backends that do not buffer ignore this)
+    capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)
     return CaptureSource(capture, pose)
 
 

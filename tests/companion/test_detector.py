@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -11,6 +13,7 @@ from companion.camera import open_camera
 from companion.detector import DetectorThread, MarkerDetector, Sighting, squareness
 from gammawatch.camera import CameraModel
 from gammawatch.config import Deployment, SimObject, SimSection
+from gammawatch.errors import ConfigError
 from sitl.camera import GroundObject, Scene, SceneConfig
 
 pytestmark = pytest.mark.timeout(30)
@@ -67,6 +70,22 @@ def test_the_sim_source_runs_the_detector_at_the_camera_rate_off_the_callers_thr
     assert np.hypot(seen[-1][0].pos[0] - 0.8, seen[-1][0].pos[1] - 0.5) < 0.01
     assert 10.0 <= thread.rate <= 16.0  # the default camera's 15 fps
     assert open_camera("none", cfg, lambda: pose) is None
+
+
+def test_a_video_opens_as_a_camera_like_a_device_or_a_stream(scene: Scene, tmp_path: Path) -> None:
+    model, pose = CameraModel(), (0.7, 0.4, 1.2, 0.0)
+    video = tmp_path / "flight.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 15.0, (model.config.width, model.config.height))
+    for _ in range(3):
+        writer.write(scene.render(model, pose))
+    writer.release()
+    source = open_camera(str(video), Deployment(), lambda: pose)
+    frame, at = source.grab()
+    source.close()
+    (seen,) = MarkerDetector(model).detect(frame, at)
+    assert seen.object == "aruco-0" and np.hypot(seen.pos[0] - 0.8, seen.pos[1] - 0.5) < 0.01  # through JPEG
+    with pytest.raises(ConfigError, match="does not open"):
+        open_camera(str(tmp_path / "missing.avi"), Deployment(), lambda: pose)
 
 
 def _in_view(model: CameraModel, marker: GroundObject, pose) -> bool:
