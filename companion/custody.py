@@ -69,6 +69,8 @@ class Ledger:
 
     def receive(self, m: Custody, now: float) -> Dropped | None:
         """Apply another drone's custody message; the reason to drop it if it breaks the rules."""
+        # lapsed holds go: claims on ever new object ids cannot grow the ledger without bound
+        self._holds = {o: h for o in list(self._holds) if (h := self.live(o, now)) is not None}
         since = m.t if m.since is None else m.since
         if since > m.t:
             return Dropped(DropReason.MALFORMED, f"claimed at {since}, after its message")
