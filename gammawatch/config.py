@@ -267,9 +267,12 @@ class Deployment(msgspec.Struct, **_STRUCT):
         for d in self.drones:
             if not grid.contains(d.pad):
                 raise ConfigError(f"drones.pad of {d.id} {d.pad} lies outside the field")
-        for o in self.sim.objects:
+        simulated = any(d.camera == "sim" for d in self.drones)  # without a sim camera [sim] means nothing
+        for o in self.sim.objects if simulated else ():
             if not grid.contains((o.x, o.y)):
-                raise ConfigError(f"sim.objects: the {o.kind} at ({o.x}, {o.y}) lies outside the field")
+                raise ConfigError(
+                    f"sim.objects: the {o.kind} at ({o.x}, {o.y}) lies outside the field (list [[sim.objects]] inside it)"
+                )
         markers = [o.id for o in self.sim.objects if o.kind == "aruco"]
         if len(set(markers)) != len(markers):
             raise ConfigError(f"sim.objects: marker ids must be unique, got {markers}")

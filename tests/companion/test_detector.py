@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import pytest
 from companion.camera import open_camera
 from companion.detector import DetectorThread, MarkerDetector, Sighting, squareness
 from gammawatch.camera import CameraModel
-from gammawatch.config import Deployment, SimObject, SimSection
+from gammawatch.config import Deployment, SimObject, SimSection, loads
 from gammawatch.errors import ConfigError
 from sitl.camera import GroundObject, Scene, SceneConfig
 
@@ -93,3 +94,18 @@ def _in_view(model: CameraModel, marker: GroundObject, pose) -> bool:
     c = model.config
     uv = model.ground_to_pixel(marker.corners(), pose)
     return bool(np.all((uv[:, 0] > 8) & (uv[:, 0] < c.width - 8) & (uv[:, 1] > 8) & (uv[:, 1] < c.height - 8)))
+
+
+@pytest.mark.parametrize(
+    "toml, names",
+    [
+        ("[[sim.objects]]\nx = 0.0\ny = 0.0\nid = 50", "$.sim.objects[0].id"),
+        ("[[sim.objects]]\nx = 0.0\ny = 0.0\nkind = 'tree'", "$.sim.objects[0].kind"),
+        ("[[sim.objects]]\nx = 0.0\ny = 0.0\nsize = 0.0", "$.sim.objects[0].size"),
+        ("[[sim.objects]]\nx = 9.0\ny = 0.0", "outside the field"),
+        ("[[sim.objects]]\nx = 0.0\ny = 0.0\n[[sim.objects]]\nx = 0.5\ny = 0.0", "marker ids must be unique"),
+    ],
+)
+def test_a_bad_sim_scene_is_a_clear_config_error(toml: str, names: str) -> None:
+    with pytest.raises(ConfigError, match=re.escape(names)):
+        loads(toml)
