@@ -178,7 +178,8 @@ class Companion:
             previous_a2=self.last_step.a2 if self.last_step else 0.0,
         )
         self.last_step = control_step(
-            self.qp, self.field, self.search, team, situation, CERTIFY_MARGIN, returning=f is Fsm.RETURNING,
+            self.qp, self.field, self.search, team, situation, CERTIFY_MARGIN,
+            home_radius=self.rules.d_chg / 2 if f is Fsm.RETURNING else None,
         )
         return self.last_step.solution.u
 

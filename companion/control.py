@@ -58,9 +58,12 @@ class Step:
 
 def control_step(
     qp: CbfQp, field: Field, search: SearchParams, team: Team, s: Situation, margin: float,
-    *, returning: bool = False,
+    *, home_radius: float | None = None,
 ) -> Step:
-    """The velocity to fly now (eq. 17) and what each constraint says about it."""
+    """The velocity to fly now (eq. 17) and what each constraint says about it.
+
+    ``home_radius``: flying home, ``s.target`` is the pad and the row converges within it.
+    """
     prm: QpParams = qp.params
     row: TaskRow | None = None
     xi = a2 = 0.0
@@ -76,7 +79,7 @@ def control_step(
     hs = None
     if s.target is not None:
         # surveillance of p_o (eq. 14), or the way home: the same row with the pad as target
-        radius = prm.d_chg / 2 if returning else prm.d_sur
+        radius = prm.d_sur if home_radius is None else home_radius
         task = surveillance_row(s.p, s.target, radius, prm.beta_sur)
         hs = h_sur(s.p, s.target, radius)
     if task is None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import math
 import time
@@ -20,6 +21,7 @@ import numpy as np
 import pymap3d
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
@@ -28,6 +30,11 @@ from gammawatch.config import Origin
 from .autopilots import Quirks, for_autopilot
 
 _log = logging.getLogger(__name__)
+
+
+class RefusedError(RuntimeError):
+    """The autopilot answered a command with anything but MAV_RESULT_ACCEPTED."""
+
 
 # Telemetry rates asked of the autopilot (Hz); ArduPilot streams nothing until asked.
 POSITION_HZ, VELOCITY_HZ, BATTERY_HZ, LANDED_HZ = 20.0, 20.0, 2.0, 5.0
@@ -65,6 +72,7 @@ class Link:
     def __init__(self, mavsdk: Mavsdk, system, quirks: Quirks, origin: Origin, clock: Callable[[], float]) -> None:
         self._mavsdk, self._system, self.quirks, self._origin, self._clock = mavsdk, system, quirks, origin, clock
         self.telemetry, self.action, self.offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+        self.direct = MavlinkDirectAsync(system)
         self.state = VehicleState()
         self._tasks: list[asyncio.Task] = []
 
@@ -177,16 +185,40 @@ class Link:
                     break
                 if self._clock() > deadline:
                     raise TimeoutError("the autopilot never reported a global position and home")
-        for step in (self.action.arm, self.action.takeoff):
+        steps = [self.action.arm, self.action.takeoff]
+        if self.quirks.arm_in_custom_mode is not None:
+            steps.insert(0, self._set_arming_mode)
+        for step in steps:
             while True:
                 try:
                     await step()
                     break
-                except ActionError as exc:
+                except (ActionError, RefusedError) as exc:
                     if self._clock() > deadline:
                         raise
                     _log.info("%s refused (%s), retrying", step.__name__, exc)
                     await asyncio.sleep(1.0)
+
+    async def _set_arming_mode(self) -> None:
+        """MAV_CMD_DO_SET_MODE to the autopilot's armable custom mode (MAVSDK has no call for it)."""
+        fields = {
+            "target_system": await self._system.get_system_id(), "target_component": 1,
+            "command": 176, "confirmation": 0,  # MAV_CMD_DO_SET_MODE
+            "param1": 1.0,  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            "param2": float(self.quirks.arm_in_custom_mode),
+            "param3": 0.0, "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0,
+        }
+        ack = await self.direct.send_command(MavlinkMessage(message_name="COMMAND_LONG", fields_json=json.dumps(fields)))
+        result = json.loads(ack.fields_json or "{}").get("result")
+        if result != 0:  # MAV_RESULT_ACCEPTED
+            raise RefusedError(f"mode change refused (MAV_RESULT {result})")
+        # MAVSDK's arm() first switches an ArduPilot it believes in LAND to HOLD (BRAKE, which
+        # refuses to arm): wait until MAVSDK has heard the new mode in a heartbeat
+        deadline = self._clock() + 3.0
+        while not self.commanded():
+            if self._clock() > deadline:
+                raise RefusedError("the vehicle never reported the mode it accepted")
+            await asyncio.sleep(0.05)
 
     async def start_offboard(self, yaw_deg: float = 0.0) -> None:
         """Hover setpoint first: offboard.start() refuses to run without one."""

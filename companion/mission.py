@@ -29,7 +29,7 @@ class Command(enum.Enum):
 class Rules:
     E_min: float
     E_max: float
-    d_chg: float
+    d_chg: float  # a drone within this of its pad's centre is on the pad (charges there)
     altitude: float
     ground_timeout: float
     hold_timeout: float = 5.0  # hovering this long without the ground station: go home
@@ -100,10 +100,11 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Command | No
         case Fsm.AIRBORNE:
             if seen.E <= rules.E_min and seen.pad_distance <= rules.d_chg:
                 return state.to(Fsm.LANDING, t, f"E = {seen.E:.0f} ≤ E_min over the pad"), Command.LAND
+            if seen.E <= rules.E_min:
+                # the energy row (soft, ε_ν) did not bring it home in time: go there now
+                return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ E_min away from the pad"), None
             if not ground_ok:
                 return state.to(Fsm.HOLDING, t, f"no ground station for {seen.ground_age:.1f} s"), None
-            if seen.E <= rules.E_min:
-                return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ E_min away from the pad"), None
         case Fsm.RETURNING:
             # low battery or no ground station: either way the pad is where this ends
             if seen.pad_distance <= rules.d_chg:

@@ -29,8 +29,15 @@ from gammawatch.errors import ConfigError
 from .mission_figures import figures_from_record, status_line
 from .vehicles.layout import Layout
 
-# mAh of the simulated pack (sitl.swarm.MISSION_PARAMS), and E at 100 % (the paper's E_max)
+# mAh of the simulated pack (sitl.swarm.MISSION_PARAMS["BATT_CAPACITY"])
 PACK_MAH = 5000.0
+
+
+def pack_rates(cfg: Deployment) -> tuple[float, float]:
+    """(drain, charge) in mAh/s for the simulated pack: the drain is the config's K_chg (E/s,
+    with E_full at 100 %), the charge twice that, so that a cycle takes about 1.5 flights."""
+    drain = cfg.controller.K_chg / cfg.companion.E_full * PACK_MAH
+    return drain, 2.0 * drain
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -127,9 +134,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     config_path = workdir / "demo.toml"
     config_path.write_text(dumps(cfg))
-    # the simulated pack drains K_chg per second in units of E (E_full = 100 %)
-    pct_per_e = 100.0 / cfg.companion.E_full
-    drain = cfg.controller.K_chg * pct_per_e / 100.0 * PACK_MAH
+    drain, charge = pack_rates(cfg)
     team = Team(workdir)
     print(f"gammawatch demo: {args.drones} drones ({args.autopilot}), work directory {workdir}", flush=True)
     stop = False
@@ -146,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
         team.start("ground_station", "-m", "ground_station", "--config", str(config_path))
         team.start(
             "vehicles", "-m", "sitl", "swarm", "--autopilot", args.autopilot, "--config", str(config_path),
-            "--drain", f"{drain:g}", "--charge", f"{2 * drain:g}", "--workdir", str(workdir / "sitl"),
+            "--drain", f"{drain:g}", "--charge", f"{charge:g}", "--workdir", str(workdir / "sitl"),
         )
         for d, name in zip(cfg.drones, companions, strict=True):
             team.start(name, "-m", "companion", "--config", str(config_path), "--drone", d.id)

@@ -4,6 +4,10 @@
   switches to BRAKE (reported as HOLD), so the companion never calls it while a pilot flies.
 * Take-off is GUIDED + MAV_CMD_NAV_TAKEOFF (MAVSDK's ``action.takeoff``); both arming and the
   take-off are refused ("Need Position Estimate") for ~40 s after boot: retry.
+* LAND (where every landing ends), RTL and BRAKE do not allow arming: the companion switches
+  to GUIDED (custom mode 4) before it arms again after a charge, and waits for the heartbeat
+  that shows it, since MAVSDK's ``arm()`` on a vehicle it believes in LAND first asks for
+  HOLD, i.e. BRAKE, and then the arming is refused.
 * ``is_global_position_ok`` / ``is_home_position_ok`` may never turn true (MAVSDK-Python
   #668): never gate on them.
 * GUIDED hovers by itself ``GUID_TIMEOUT`` seconds after the last setpoint, so a companion
@@ -19,4 +23,5 @@ ARDUPILOT = Quirks(
     commanded_modes=frozenset({FlightMode.OFFBOARD}),
     takeoff_retry_s=90.0,
     health_gates_arming=False,
+    arm_in_custom_mode=4,  # GUIDED
 )

@@ -17,3 +17,6 @@ class Quirks:
     takeoff_retry_s: float
     # whether the health flags (global position, home) are trustworthy gates for arming
     health_gates_arming: bool
+    # the custom mode to switch to before arming, where the mode a landing leaves behind
+    # does not allow arming (ArduCopter's LAND); None: the take-off command needs none
+    arm_in_custom_mode: int | None

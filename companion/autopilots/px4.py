@@ -15,4 +15,5 @@ PX4 = Quirks(
     commanded_modes=frozenset({FlightMode.OFFBOARD}),
     takeoff_retry_s=30.0,
     health_gates_arming=True,
+    arm_in_custom_mode=None,
 )

@@ -79,6 +79,8 @@ class Layout:
             field=deployment.field.grid(),
             origin=deployment.field.origin,
             altitude=deployment.companion.altitude,
+            # the paper's model: a drone within d_chg of its station charges (Section 3)
+            pad_radius=deployment.controller.d_chg,
         )
 
     def geodetic(self, x: float, y: float, z: float) -> tuple[float, float, float]:

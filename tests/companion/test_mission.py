@@ -45,7 +45,7 @@ def test_no_take_off_without_the_ground_station() -> None:
 def test_low_battery_over_the_pad_lands_then_charges() -> None:
     airborne = State(fsm=Fsm.AIRBORNE)
     state, commands = run(airborne, replace(AIR, E=1500, pad_distance=0.2))
-    assert state.fsm is Fsm.LANDING and commands == [Command.LAND]
+    assert state.fsm is Fsm.LANDING and commands == [Command.LAND]  # Algorithm 1, line 9
     state, _ = run(state, replace(GROUND, t=3, E=1490))
     assert state.fsm is Fsm.CHARGING
 
@@ -53,7 +53,9 @@ def test_low_battery_over_the_pad_lands_then_charges() -> None:
 def test_low_battery_away_from_the_pad_returns_first() -> None:
     state, commands = run(State(fsm=Fsm.AIRBORNE), replace(AIR, E=1490, pad_distance=1.5))
     assert state.fsm is Fsm.RETURNING and commands == [None]
-    state, commands = run(state, replace(AIR, t=5, E=1400, pad_distance=0.25))
+    state, commands = run(state, replace(AIR, t=5, E=1400, pad_distance=0.31))
+    assert state.fsm is Fsm.RETURNING and commands == [None]
+    state, commands = run(state, replace(AIR, t=6, E=1380, pad_distance=0.25))
     assert state.fsm is Fsm.LANDING and commands == [Command.LAND]
 
 

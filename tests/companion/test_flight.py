@@ -1,0 +1,148 @@
+"""The companion over real MAVLink (MAVSDK ⇄ the built-in copters) and real Zenoh.
+
+Each test flies a short mission in real time: take-off and the QP's velocity, the battery
+cycle, losing the ground station, a pilot taking over, neighbours beyond 2R.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import numpy as np
+import pytest
+
+from companion.link import BATTERY_HZ
+from gammawatch.protocol import Certificate, DroneState, Fsm, encode
+from gammawatch.protocol.session import companion_session
+from sitl.vehicles.ardupilot import CopterMode
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
+
+
+def velocity(world, k: int = 0) -> np.ndarray:
+    return np.array(world.server.vehicles[k].dynamics.velocity[:2])
+
+
+def position(world, k: int = 0) -> np.ndarray:
+    return np.array(world.server.vehicles[k].dynamics.position[:2])
+
+
+async def test_takes_off_and_flies_the_qp_velocity(world_factory) -> None:
+    async with world_factory() as world:
+        c = world.companions["d1"]
+        await world.until(lambda: world.fsm() is Fsm.AIRBORNE, 40, "airborne")
+        await world.until(lambda: c.last_step is not None, 5, "a first QP")
+        start = position(world)
+        commanded, flown = [], []
+        for _ in range(60):  # 6 s
+            commanded.append(c.last_step.solution.u.copy())
+            flown.append(velocity(world))
+            assert c.last_step.solution.ok
+            await asyncio.sleep(0.1)
+        commanded, flown = np.array(commanded), np.array(flown)
+        assert np.abs(commanded).max() <= world.cfg.controller.u_max + 1e-6  # the box of eq. 17
+        assert np.linalg.norm(commanded, axis=1).mean() > 0.1  # the search asks to move
+        # the vehicle follows the setpoints a few ticks late (MAVLink, then its 0.3 s response)
+        lag = 5
+        error = np.linalg.norm(flown[lag:] - commanded[:-lag], axis=1).mean()
+        assert error < 0.08, error
+        assert np.linalg.norm(position(world) - start) > 0.3
+
+
+async def test_returns_lands_on_low_battery_and_takes_off_after_charging(world_factory) -> None:
+    # K_chg six times the paper's: 17 s of flight from full, 8 s of charge
+    async with world_factory(battery_speed=6.0) as world:
+        c, seen = world.companions["d1"], []
+        lowest = np.inf
+
+        def track() -> bool:
+            f = world.fsm()
+            if not seen or seen[-1] is not f:
+                seen.append(f)
+            nonlocal lowest
+            if world.server.vehicles[0].dynamics.position[2] > 0.2 and f is not Fsm.LANDING:
+                lowest = min(lowest, world.server.vehicles[0].battery.remaining_mah)
+            return Fsm.CHARGING in seen and seen[-1] is Fsm.AIRBORNE and seen.count(Fsm.AIRBORNE) >= 2
+
+        await world.until(track, 120, "a flight, a landing, a charge and a second take-off")
+        assert Fsm.LANDING in seen and seen.index(Fsm.LANDING) < seen.index(Fsm.CHARGING, seen.index(Fsm.LANDING))
+        pad = np.array(world.cfg.drones[0].pad)
+        cfg = world.cfg
+        mah_per_E = 5000.0 / cfg.companion.E_full
+        # it landed when E reached E_min over its pad. Before the descent E stayed above E_min
+        # but for what the drone drains while the gauge catches up: one battery report (2 Hz),
+        # one control tick, and one whole percent (the gauge's resolution)
+        margin = cfg.controller.K_chg * (1 / BATTERY_HZ + 1 / cfg.companion.control_rate) + cfg.companion.E_full / 100
+        assert lowest >= (cfg.controller.E_min - margin) * mah_per_E, (lowest / mah_per_E, cfg.controller.E_min, margin)
+        assert c.drain.value == pytest.approx(world.cfg.controller.K_chg, rel=0.3)
+        landings = [i for i, f in enumerate(seen) if f is Fsm.LANDING]
+        assert landings
+        assert np.linalg.norm(position(world) - pad) < 0.5 or world.fsm() is Fsm.AIRBORNE
+
+
+async def test_ground_station_lost_hover_then_return_and_land(world_factory) -> None:
+    async with world_factory() as world:
+        await world.until(lambda: world.fsm() is Fsm.AIRBORNE, 40, "airborne")
+        await asyncio.sleep(2.0)
+        await world.stop_ground()
+        lost = time.monotonic()
+        took = await world.until(lambda: world.fsm() is Fsm.HOLDING, 5, "holding")
+        assert took <= world.cfg.companion.ground_timeout + 0.5
+        await asyncio.sleep(1.0)
+        speeds = []
+        while world.fsm() is Fsm.HOLDING:
+            speeds.append(np.linalg.norm(velocity(world)))
+            await asyncio.sleep(0.1)
+        assert max(speeds) < 0.05  # hovering in place
+        assert world.fsm() is Fsm.RETURNING and time.monotonic() - lost >= 5.0
+        await world.until(lambda: world.fsm() is Fsm.CHARGING, 60, "landed on the pad")
+        pad = np.array(world.cfg.drones[0].pad)
+        assert np.linalg.norm(position(world) - pad) <= world.cfg.controller.d_chg + 0.05
+        assert not world.server.vehicles[0].armed
+
+
+async def test_stops_commanding_when_the_mode_is_changed_under_it(world_factory) -> None:
+    async with world_factory() as world:
+        await world.until(lambda: world.fsm() is Fsm.AIRBORNE, 40, "airborne")
+        await asyncio.sleep(1.0)
+        server, vehicle = world.server, world.server.vehicles[0]
+        with server._lock:  # as a pilot's mode switch would, between two simulator steps
+            assert vehicle.set_mode(CopterMode.LOITER, server.clock.now())
+        await world.until(lambda: world.fsm() is Fsm.OVERRIDDEN, 3, "overridden")
+        await asyncio.sleep(4.0)  # MAVSDK repeats the last setpoint for up to 3 s, then stops
+        ignored = vehicle.counters.ignored_targets
+        await asyncio.sleep(2.0)
+        assert vehicle.mode is CopterMode.LOITER  # never switched back: the companion does not fight
+        assert vehicle.counters.ignored_targets == ignored  # and sends nothing any more
+        assert world.fsm() is Fsm.OVERRIDDEN
+
+
+async def test_neighbours_beyond_2R_are_ignored(world_factory) -> None:
+    async with world_factory() as world:
+        c = world.companions["d1"]
+        await world.until(lambda: world.fsm() is Fsm.AIRBORNE and c.last_step is not None, 40, "airborne")
+        session = companion_session(world.cfg.zenoh)
+        publisher = session.declare_publisher(c.keys.state("d9"))
+        R = world.cfg.search.R
+        field = c.field.fingerprint()
+        try:
+            for offset, expect_near in ((2 * R + 0.08, False), (2 * R - 0.25, True)):
+                for seq in range(30):  # 1.5 s at 20 Hz, following the drone
+                    p = position(world) + np.array([0.0, offset if position(world)[1] < 0 else -offset])
+                    publisher.put(encode(DroneState(
+                        field=field, t=time.time(), id="d9", seq=seq, pos=(float(p[0]), float(p[1])), alt=1.2,
+                        vel=(0.0, 0.0), E=3000.0, fsm=Fsm.AIRBORNE, delta=0, cert=Certificate(h_J_share=0.0),
+                        loop_period=0.05,
+                    )))
+                    await asyncio.sleep(0.05)
+                near = c.neighbours.near(position(world), time.monotonic())
+                assert ("d9" in near.ids) is expect_near
+                h_avd = c.last_step.certificate.h_avd
+                if expect_near:
+                    assert h_avd is not None and h_avd > 0  # one avoidance row, and it holds
+                else:
+                    assert h_avd is None  # no avoidance row for a drone beyond 2R
+        finally:
+            publisher.undeclare()
+            session.close()
