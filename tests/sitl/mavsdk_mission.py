@@ -52,13 +52,20 @@ async def _until(stream, predicate, timeout: float):
     return await asyncio.wait_for(wait(), timeout)
 
 
-async def _retry(call, deadline: float) -> int:
-    """Call until the autopilot accepts it (ArduPilot refuses until its EKF has a position)."""
+async def _arm_and_take_off(action: ActionAsync, deadline: float) -> int:
+    """Arm and take off, arming again whenever the take-off is refused; returns the arm attempts.
+
+    ArduCopter SITL arms (in STABILIZE) some 20 s before its EKF has a position, refuses
+    GUIDED and so the take-off ("requires position") until ~40 s after boot, and disarms by
+    itself DISARM_DELAY (10 s) after arming on the ground: a take-off retried without arming
+    again is refused until the deadline. Arming an armed ArduCopter is accepted, a no-op.
+    """
     attempts = 0
     while True:
         attempts += 1
         try:
-            await call()
+            await action.arm()
+            await action.takeoff()
             return attempts
         except ActionError:
             if time.monotonic() > deadline:
@@ -91,8 +98,7 @@ async def fly_mission(url: str, settle_timeout: float = 20.0) -> Report:
             report.battery_percent = battery.remaining_percent
             await action.set_takeoff_altitude(ALTITUDE)
             deadline = time.monotonic() + settle_timeout
-            report.arm_attempts = await _retry(action.arm, deadline)
-            await _retry(action.takeoff, deadline)
+            report.arm_attempts = await _arm_and_take_off(action, deadline)
             await _until(telemetry.subscribe_landed_state(), lambda s: s == LandedState.IN_AIR, 30)
             top = await _until(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > ALTITUDE - 0.15, 30)
             report.climbed_to = top.relative_altitude_m
