@@ -137,6 +137,7 @@ class Companion:
             on_ground=v.on_ground,
             armed=v.armed, commanded=link.commanded(), alt=v.alt, E=E,
             pad_distance=float(np.linalg.norm(p - self.pad)), ground_age=now - self.globals_heard,
+            pad_clear=self.pad_clear(now),
         )
         before = self.state.fsm
         self.state, command = advance(self.state, seen, self.rules)
@@ -153,6 +154,13 @@ class Companion:
         self.follow_tiles(session, p)
         self.publish(publisher, wall, p, v, E, limiter)
 
+    def pad_clear(self, now: float) -> bool:
+        """No flying drone within the certified avoidance distance of our pad."""
+        prm = self.qp.params
+        near = self.neighbours.near(self.pad, now, self.wall())
+        d = np.linalg.norm(near.positions[near.flying] - self.pad, axis=1)
+        return not np.any(d < prm.d_avd + prm.avoid_margin)
+
     def velocity(self, p: np.ndarray, E: float, K_chg: float, now: float) -> np.ndarray | None:
         """What to fly this tick; None when the companion must not command the vehicle."""
         f = self.state.fsm
@@ -162,7 +170,7 @@ class Companion:
             self.last_step = None
             return None
         g = self.globals
-        near = self.neighbours.near(p, now)
+        near = self.neighbours.near(p, now, self.wall())
         phi = self.local.window(p, self.search.R, self.wall(), 2.0 * self.cfg.ground.max_age)
         if f is Fsm.AIRBORNE and (phi is None or g is None):
             return np.zeros(2)  # tiles not in yet (just took off, or moved fast): hover

@@ -50,6 +50,7 @@ class Seen:
     E: float
     pad_distance: float
     ground_age: float  # seconds since the last globals and local tiles
+    pad_clear: bool = True  # no flying drone within the avoidance distance of our pad
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,7 +93,8 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Command | No
         case Fsm.CHARGING:
             if not seen.on_ground:
                 return state.to(Fsm.OVERRIDDEN, t, "airborne without our take-off"), None
-            if seen.E >= rules.E_max and ground_ok:
+            # a take-off climbs through the mission altitude's traffic: only into clear air
+            if seen.E >= rules.E_max and ground_ok and seen.pad_clear:
                 return state.to(Fsm.TAKING_OFF, t, f"charged (E = {seen.E:.0f})"), Command.TAKE_OFF
         case Fsm.TAKING_OFF:
             if seen.alt >= rules.altitude - rules.altitude_tolerance:

@@ -11,6 +11,7 @@ station's mission record.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import signal
 import socket
@@ -27,6 +28,7 @@ from gammawatch.config import Deployment, DroneSection, dumps, load
 from gammawatch.errors import ConfigError
 
 from .mission_figures import figures_from_record, status_line
+from .processes import die_with_parent
 from .vehicles.layout import Layout
 
 # mAh of the simulated pack (sitl.swarm.MISSION_PARAMS["BATT_CAPACITY"])
@@ -69,6 +71,14 @@ def demo_deployment(drones: int, workdir: Path, speed: float, base: Deployment |
     )
 
 
+def staggered_charges(cfg: Deployment) -> list[float]:
+    """Packs (%) spread over the flight band, so that the drones charge in turn, not all at once."""
+    full = cfg.controller.E_max / cfg.companion.E_full * 100.0
+    band = full - cfg.controller.E_min / cfg.companion.E_full * 100.0
+    n = len(cfg.drones)
+    return [full - band * k / n for k in range(n)]
+
+
 @dataclass
 class Team:
     """The processes of one demo; stops them in the safe order."""
@@ -80,6 +90,7 @@ class Team:
         log = (self.workdir / f"{name}.log").open("wb")
         self.processes[name] = subprocess.Popen(
             [sys.executable, *args], stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+            preexec_fn=die_with_parent,
         )
 
     def dead(self) -> list[str]:
@@ -98,8 +109,9 @@ class Team:
             try:
                 p.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                print(f"  {name} did not stop in {timeout:g} s: killed", flush=True)
                 p.kill()
+                with contextlib.suppress(OSError):
+                    print(f"  {name} did not stop in {timeout:g} s: killed", flush=True)
                 p.wait()
 
 
@@ -127,6 +139,9 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--battery-speed must be positive, got {args.battery_speed}")
         workdir = args.workdir or Path(tempfile.mkdtemp(prefix="gammawatch-demo-"))
         workdir.mkdir(parents=True, exist_ok=True)
+        if (workdir / "mission.sqlite").exists():
+            # a second mission in the same record would mix two missions' figures
+            raise ConfigError(f"{workdir} already holds a mission record: choose another --workdir")
         base = load(args.config) if args.config is not None else None
         cfg = demo_deployment(args.drones, workdir, args.battery_speed, base)
     except ConfigError as exc:
@@ -152,6 +167,7 @@ def run(args: argparse.Namespace) -> int:
         team.start(
             "vehicles", "-m", "sitl", "swarm", "--autopilot", args.autopilot, "--config", str(config_path),
             "--drain", f"{drain:g}", "--charge", f"{charge:g}", "--workdir", str(workdir / "sitl"),
+            "--initial-charge", ",".join(f"{c:.1f}" for c in staggered_charges(cfg)),
         )
         for d, name in zip(cfg.drones, companions, strict=True):
             team.start(name, "-m", "companion", "--config", str(config_path), "--drone", d.id)
@@ -170,7 +186,8 @@ def run(args: argparse.Namespace) -> int:
                 next_status += args.status_every
             time.sleep(0.2)
     finally:
-        print("shutting down: companions land their drones first", flush=True)
+        with contextlib.suppress(OSError):  # a closed stdout must not stop the shutdown
+            print("shutting down: companions land their drones first", flush=True)
         team.stop(companions, timeout=45.0)
         team.stop(["vehicles", "ground_station"], timeout=15.0)
     figures = figures_from_record(cfg, time.monotonic() - started)

@@ -69,7 +69,10 @@ def figures_from_record(cfg: Deployment, duration_s: float) -> dict:
     by_drone: dict[str, list[DroneState]] = {}
     for s in states:
         by_drone.setdefault(s.id, []).append(s)
-    flying = [s for s in states if s.alt > FLYING_ALTITUDE]
+    # E during the mission proper; a landing that starts at E_min drains a little more on the
+    # way down, which "min_battery_landing" reports
+    on_mission = [s for s in states if s.fsm.covers]
+    landing = [s for s in states if s.fsm.value == "landing" and s.alt > FLYING_ALTITUDE]
     outside = 0.0
     takeoffs, landings = [], []
     for drone, series in by_drone.items():
@@ -89,7 +92,8 @@ def figures_from_record(cfg: Deployment, duration_s: float) -> dict:
         "duration_s": round(duration_s, 1),
         "min_pair_distance_m": _min_pair_distance(by_drone),
         "d_avd": ctrl.d_avd,
-        "min_battery": min((s.E for s in flying), default=None),
+        "min_battery": min((s.E for s in on_mission), default=None),
+        "min_battery_landing": min((s.E for s in landing), default=None),
         "E_min": ctrl.E_min,
         "time_outside_field_s": round(outside, 3),
         "share_J_ge_gamma": float(np.mean([t["J"] >= t["gamma"] for t in ticks])) if ticks else None,
@@ -103,13 +107,17 @@ def figures_from_record(cfg: Deployment, duration_s: float) -> dict:
 
 
 def _min_pair_distance(by_drone: dict[str, list[DroneState]]) -> float | None:
-    """The least distance between two flying drones, their states sampled on one time grid."""
+    """The least distance (3-D) between two flying drones, their states sampled on one time grid.
+
+    In 3-D because a drone climbing off its pad passes under one at the mission altitude
+    a metre above it: that is no collision, and the 2-D distance would count it as one.
+    """
     if len(by_drone) < 2:
         return None
     tracks = []
     for series in by_drone.values():
         t = np.array([s.t for s in series])
-        xy = np.array([s.pos for s in series])
+        xy = np.array([(*s.pos, s.alt) for s in series])
         up = np.array([s.alt > FLYING_ALTITUDE for s in series])
         tracks.append((t, xy, up))
     start = max(t[0] for t, _, _ in tracks)

@@ -90,6 +90,10 @@ def add_builtin_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--ekf-settle", type=float, default=2.0, help="seconds before arming is allowed (default 2)")
     group.add_argument("--drain", type=float, default=b.drain_mah_per_s, help="mAh/s in flight (default %(default)s)")
     group.add_argument("--charge", type=float, default=b.charge_mah_per_s, help="mAh/s on the pad (default %(default)s)")
+    group.add_argument(
+        "--initial-charge", type=lambda text: tuple(float(p) for p in text.split(",")), default=(),
+        metavar="P0,P1,...", help="state of charge (%%) of each vehicle at start (default: 90 for all)",
+    )
     group.add_argument("--tick-hz", type=float, default=100.0, help="simulation loop rate (default 100)")
     group.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
 
@@ -97,7 +101,7 @@ def add_builtin_arguments(parser: argparse.ArgumentParser) -> None:
 def serve_builtin(layout: Layout, args: argparse.Namespace, params: tuple[tuple[str, float], ...] = ()) -> int:
     """Run the built-in vehicles for ``layout`` (ArduCopter parameters ``params``) until SIGINT/SIGTERM."""
     battery = BatteryConfig(drain_mah_per_s=args.drain, charge_mah_per_s=args.charge)
-    vehicle = VehicleConfig(battery=battery, ekf_settle_s=args.ekf_settle, params=params)
+    vehicle = VehicleConfig(battery=battery, ekf_settle_s=args.ekf_settle, params=params, initial_charge=args.initial_charge)
     deployment = deployment_from_args(args)
     links = tuple(d.mavlink for d in deployment.drones) if deployment else ()
     server = VehicleServer(layout, vehicle, ServerConfig(args.base_port, args.tick_hz, args.seed, links))

@@ -37,6 +37,11 @@ class QpParams:
     u_max: float | None = 0.3  # box |u_x|, |u_y| ≤ u_max (m/s); None: unbounded
     d_sur: float = 0.1
     d_avd: float = 0.5
+    # avoidance and geofence certify this much more than d_avd and the fence: setpoints are
+    # held for a control period, reach a vehicle ~0.1 s late, and its velocity follows with a
+    # lag (~0.3 s); measured in the simulated mission, a hard row at d_avd alone let pairs
+    # come 3 cm closer than d_avd
+    avoid_margin: float = 0.1
     d_chg: float = 0.3
     k_chg: float = 0.15
     K_chg: float = 25.0  # drain rate of E per second (prior; companions estimate it online)
@@ -63,6 +68,8 @@ class QpParams:
         for name in ("beta_sur", "beta_avd", "beta_chg", "beta_fence"):
             if not (getattr(self, name) > 0):
                 raise ConfigError(f"controller.{name} (class-K gain) must be positive")
+        if not (self.avoid_margin >= 0):
+            raise ConfigError(f"controller.avoid_margin must be ≥ 0, got {self.avoid_margin}")
         if self.fence_margin < 0:
             raise ConfigError(f"controller.fence_margin must be ≥ 0, got {self.fence_margin}")
         if self.max_neighbours < 0:

@@ -32,6 +32,9 @@ class VehicleConfig:
     ekf_settle_s: float = 2.0  # arming and GUIDED refused this long after start (SITL: ~40 s)
     position_noise_m: float = 0.0  # std of the reported position; 0 reports the truth
     params: tuple[tuple[str, float], ...] = ()  # overrides of ArduCopter's defaults
+    # state of charge (%) of vehicle k at start, overriding battery.initial_mah; a team whose
+    # packs start apart does not all go to charge at once
+    initial_charge: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.ekf_settle_s) and self.ekf_settle_s >= 0):
@@ -39,6 +42,8 @@ class VehicleConfig:
         if not (math.isfinite(self.position_noise_m) and self.position_noise_m >= 0):
             raise ConfigError(f"position_noise_m must be >= 0, got {self.position_noise_m!r}")
         Parameters(dict(self.params))  # validates the overrides now, with a clear error
+        if not all(math.isfinite(c) and 0 <= c <= 100 for c in self.initial_charge):
+            raise ConfigError(f"initial charges must be percentages in 0..100, got {self.initial_charge}")
 
 
 # 1/s: how hard a hovering vehicle pulls back to its hold point, and a climbing one slows
@@ -94,6 +99,8 @@ class Vehicle:
         self.ekf_ready_at = now + config.ekf_settle_s
         self.dynamics = Dynamics(config.dynamics, (self.pad.x, self.pad.y, 0.0), self.pad.yaw_deg)
         self.battery = Battery(config.battery)
+        if instance < len(config.initial_charge):
+            self.battery.reset(config.initial_charge[instance])
         self.battery.set_capacity(self.params["BATT_CAPACITY"])
         self.streams = Streams(now)
         self.counters = Counters()

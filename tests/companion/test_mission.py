@@ -37,6 +37,13 @@ def test_an_empty_drone_charges_until_E_max() -> None:
     assert state.fsm is Fsm.TAKING_OFF and commands == [Command.TAKE_OFF]
 
 
+def test_no_take_off_under_another_drone() -> None:
+    state, _ = run(State(), GROUND, replace(GROUND, t=1, pad_clear=False))
+    assert state.fsm is Fsm.CHARGING
+    state, commands = run(state, replace(GROUND, t=2))
+    assert state.fsm is Fsm.TAKING_OFF and commands == [Command.TAKE_OFF]
+
+
 def test_no_take_off_without_the_ground_station() -> None:
     state, _ = run(State(), GROUND, replace(GROUND, t=1, ground_age=5.0))
     assert state.fsm is Fsm.CHARGING

@@ -1,0 +1,18 @@
+"""Child processes that never outlive the launcher that started them."""
+
+from __future__ import annotations
+
+import ctypes
+import signal
+
+_LIBC = ctypes.CDLL(None, use_errno=True)
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent() -> None:
+    """For ``Popen(preexec_fn=...)``: SIGTERM the child when its parent dies, even of SIGKILL (Linux).
+
+    The signal follows the *thread* that forked the child: start children from one that
+    lives as long as they should, such as the main thread.
+    """
+    _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
