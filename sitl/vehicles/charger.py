@@ -28,6 +28,8 @@ TELEMETRY = (
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
 )
+_TELEMETRY_NAMES = frozenset({"GLOBAL_POSITION_INT", "EXTENDED_SYS_STATE", "BATTERY_STATUS"})
+REQUEST_AGAIN_S = 2.0  # without telemetry this long, the streams are asked for again
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,6 +66,7 @@ class PadCharger:
         self._position: tuple[float, float] | None = None
         self._reported: float | None = None  # BATTERY_STATUS, whole percent
         self._level: float | None = None  # the charge while on the pad, kept to a fraction
+        self._heard = -math.inf  # clock time of the last telemetry message from the vehicle
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -79,6 +82,8 @@ class PadCharger:
             if msg.get_srcSystem() != self.target:
                 continue
             kind = msg.get_type()
+            if kind in _TELEMETRY_NAMES:
+                self._heard = self.clock.now()
             if kind == "EXTENDED_SYS_STATE":
                 self._landed = msg.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
             elif kind == "GLOBAL_POSITION_INT":
@@ -109,9 +114,15 @@ class PadCharger:
         if link is None:
             return
         try:
-            self._request_telemetry(link)
             limiter = RateLimiter(self.config.update_hz, self.clock)
+            asked = -math.inf
             while not self._stop.is_set():
+                # ArduCopter SITL accepts SERIAL1 while it still boots and drops what arrives
+                # then: ask again until the telemetry flows, and whenever it stops
+                now = self.clock.now()
+                if now - self._heard > REQUEST_AGAIN_S and now - asked > REQUEST_AGAIN_S:
+                    self._request_telemetry(link)
+                    asked = now
                 self._read(link)
                 self._charge(link, limiter.period)
                 limiter.sleep()
