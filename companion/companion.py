@@ -13,6 +13,7 @@ import asyncio
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Protocol
 
@@ -84,6 +85,8 @@ class Companion:
         self._busy: asyncio.Task | None = None  # a one-shot command in flight (take-off can take long)
         self._tile_subs: dict[tuple[int, int], object] = {}
         self.watcher = watcher
+        # seconds from the arrival of the pose a setpoint was computed from to its sending
+        self.latencies: deque[float] = deque(maxlen=4096)
         self.p_o: np.ndarray | None = None  # the object surveilled (Δ = 1), if any
 
     # --- Zenoh callbacks (other threads)
@@ -151,6 +154,7 @@ class Companion:
         if u is not None and link.commanded() and self._busy is None:
             climb = float(np.clip(ALTITUDE_GAIN * (self.rules.altitude - v.alt), -MAX_CLIMB, MAX_CLIMB)) if math.isfinite(v.alt) else 0.0
             await link.fly(u, climb)
+            self.latencies.append(time.monotonic() - v.heard)
         self.follow_tiles(session, p)
         self.publish(publisher, wall, p, v, E, limiter)
 

@@ -9,6 +9,7 @@ import argparse
 import importlib
 
 BENCHMARKS: dict[str, tuple[str, str]] = {
+    "companion": ("sitl.bench.companion", "pose received to setpoint sent, one companion in flight"),
     "controller": ("sitl.bench.controller", "one companion step; PIQP against CVXOPT and SciPy"),
     "vehicles": ("sitl.bench.vehicles", "N built-in vehicles at real time: message rates expected against measured"),
     "ground": ("sitl.bench.ground", "ground-station step against field and team size, beside a naive full grid"),

@@ -1,83 +1,12 @@
-"""A whole mission in one event loop: real Zenoh, real MAVSDK, the built-in vehicles.
-
-The ground station and the companions run as asyncio tasks of the test, the vehicles in
-the simulator's thread; everything talks over loopback sockets exactly as the separate
-processes of ``python -m sitl demo`` do, so a test can look inside each part while it flies.
-"""
+"""The in-process mission (``sitl.inprocess``) as a fixture of the companion's flight tests."""
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
-import time
-from collections.abc import AsyncIterator, Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
 
-from companion.companion import Companion
-from gammawatch.config import Deployment
-from gammawatch.protocol import Fsm
-from ground_station.service import GroundStation
-from sitl.demo import demo_deployment, pack_rates
-from sitl.swarm import MISSION_PARAMS
-from sitl.vehicles import BatteryConfig, Layout, ServerConfig, VehicleConfig, VehicleServer
-
-
-@dataclass
-class World:
-    cfg: Deployment
-    server: VehicleServer
-    companions: dict[str, Companion]
-    ground_stop: asyncio.Event
-    ground_task: asyncio.Task
-    tasks: list[asyncio.Task] = field(default_factory=list)
-
-    async def until(self, predicate: Callable[[], bool], timeout: float, what: str) -> float:
-        """Wait until ``predicate()`` holds; returns the seconds it took."""
-        start = time.monotonic()
-        while not predicate():
-            for task in [self.ground_task, *self.tasks]:
-                if task.done() and task.exception() is not None:
-                    raise task.exception()
-            if time.monotonic() - start > timeout:
-                states = {k: c.state.fsm.value for k, c in self.companions.items()}
-                raise AssertionError(f"not within {timeout:g} s: {what} (companions: {states})")
-            await asyncio.sleep(0.05)
-        return time.monotonic() - start
-
-    def fsm(self, drone: str = "d1") -> Fsm:
-        return self.companions[drone].state.fsm
-
-    async def stop_ground(self) -> None:
-        self.ground_stop.set()
-        await self.ground_task
-
-
-@contextlib.asynccontextmanager
-async def flying_world(tmp_path: Path, drones: int = 1, battery_speed: float = 1.0) -> AsyncIterator[World]:
-    cfg = demo_deployment(drones, tmp_path, battery_speed)
-    drain, charge = pack_rates(cfg)
-    vehicle = VehicleConfig(
-        battery=BatteryConfig(initial_mah=5000.0, drain_mah_per_s=drain, charge_mah_per_s=charge),
-        ekf_settle_s=0.5,
-        params=tuple(MISSION_PARAMS.items()),
-    )
-    server = VehicleServer(Layout.from_deployment(cfg), vehicle, ServerConfig(links=tuple(d.mavlink for d in cfg.drones)))
-    ground_stop, companion_stop = asyncio.Event(), asyncio.Event()
-    with server:
-        ground_task = asyncio.create_task(GroundStation(cfg).run(ground_stop))
-        companions = {d.id: Companion(cfg, d.id) for d in cfg.drones}
-        world = World(cfg, server, companions, ground_stop, ground_task)
-        world.tasks = [asyncio.create_task(c.run(companion_stop)) for c in companions.values()]
-        try:
-            yield world
-        finally:
-            companion_stop.set()
-            await asyncio.wait_for(asyncio.gather(*world.tasks, return_exceptions=True), 60)
-            ground_stop.set()
-            await asyncio.gather(ground_task, return_exceptions=True)
+from sitl.inprocess import flying_world
 
 
 @pytest.fixture

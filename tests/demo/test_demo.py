@@ -1,0 +1,82 @@
+"""``python -m sitl demo`` headless: every process separate, real Zenoh, real MAVSDK.
+
+Three drones fly long enough for each to land, charge and take off again. What a mission
+must never do is checked on the recorded minima (SPEC §3.5), not on the continuous theory.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from companion.link import BATTERY_HZ
+from gammawatch.config import Deployment
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
+
+BATTERY_SPEED = 4.0  # K_chg four times the paper's: a flight of ~25 s, a charge of ~12 s
+
+
+def run_demo(tmp_path: Path, *extra: str, duration: float = 80.0) -> tuple[dict, subprocess.CompletedProcess]:
+    out = tmp_path / "figures.json"
+    done = subprocess.run(
+        [
+            sys.executable, "-m", "sitl", "demo", "--drones", "3", "--duration", f"{duration:g}",
+            "--battery-speed", f"{BATTERY_SPEED:g}", "--workdir", str(tmp_path / "work"),
+            "--json", str(out), "--status-every", "10", *extra,
+        ],
+        capture_output=True, text=True, timeout=400,
+    )
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return json.loads(out.read_text()), done
+
+
+def check_mission(figures: dict) -> None:
+    cfg = Deployment()
+    K = cfg.controller.K_chg * BATTERY_SPEED
+    # E is read in whole percents at 2 Hz and acted on at the control rate: a drone may
+    # be one report, one tick and one percent below E_min before it starts to land
+    margin = K * (1 / BATTERY_HZ + 1 / cfg.companion.control_rate) + cfg.companion.E_full / 100
+    assert figures["drones"] == 3
+    assert figures["min_pair_distance_m"] is not None
+    assert figures["min_pair_distance_m"] >= figures["d_avd"], figures
+    assert figures["min_battery"] >= figures["E_min"] - margin, (figures, margin)
+    assert figures["time_outside_field_s"] == 0.0, figures
+    assert figures["qp_failures"] == 0
+    for drone in ("d1", "d2", "d3"):
+        landed = [x["t"] for x in figures["landings"] if x["drone"] == drone]
+        took_off = [x["t"] for x in figures["takeoffs"] if x["drone"] == drone]
+        assert landed, f"{drone} never landed to charge: {figures}"
+        assert any(t > landed[0] for t in took_off), f"{drone} never took off again after charging: {figures}"
+    assert 0.0 <= figures["share_J_ge_gamma"] <= 1.0
+
+
+def test_three_drones_each_charge_once_and_stay_safe(tmp_path: Path) -> None:
+    figures, done = run_demo(tmp_path)
+    check_mission(figures)
+    assert "shutting down" in done.stdout and "J =" in done.stdout  # it showed progress
+
+
+def arducopter() -> str | None:
+    return os.environ.get("ARDUPILOT_SITL") or shutil.which("arducopter")
+
+
+@pytest.mark.ardupilot
+@pytest.mark.skipif(arducopter() is None, reason="ArduPilot SITL not found: set ARDUPILOT_SITL or put arducopter on PATH")
+@pytest.mark.skipif(shutil.which("unshare") is None, reason="needs unshare to keep SITL in its own network namespace")
+def test_the_same_demo_against_ardupilot_sitl(tmp_path: Path) -> None:
+    # SITL binds every interface: the whole demo runs in a network namespace of its own
+    out = tmp_path / "figures.json"
+    inner = (
+        f"ip link set lo up && {sys.executable} -m sitl demo --autopilot ardupilot --drones 3 "
+        f"--duration 200 --battery-speed {BATTERY_SPEED:g} --workdir {tmp_path / 'work'} --json {out}"
+    )
+    done = subprocess.run(["unshare", "-rn", "sh", "-c", inner], capture_output=True, text=True, timeout=400)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    check_mission(json.loads(out.read_text()))
