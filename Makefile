@@ -15,9 +15,11 @@ $(VENV)/.installed-%: pyproject.toml
 	$(PY) -m pip install --quiet -e ".[$*]"
 	touch $@
 
+# Three drones, a ground station and the built-in vehicles as separate processes for four
+# minutes: every drone flies, lands on its pad, charges and takes off again.
 demo: $(VENV)/.installed-plot
 	mkdir -p $(OUT)
-	$(PY) -m sitl paper --scenario fig5 --controller all --json $(OUT)/fig5.json --plot $(OUT)/fig5.png
+	$(PY) -m sitl demo --duration 240 --json $(OUT)/demo.json
 
 test: $(VENV)/.installed-test
 	$(PY) -m pytest

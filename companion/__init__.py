@@ -7,5 +7,8 @@
 * ``autopilots``: each autopilot's quirks (ArduPilot, PX4), one module each;
 * ``local_phi``: φ around the drone from the tiles it subscribes to;
 * ``neighbours``: the drones it hears, used within 2R only;
-* ``energy``: E from the battery gauge, and K_chg estimated online.
+* ``energy``: E from the battery gauge, and K_chg estimated online;
+* ``surveillance``: the ``Watcher`` that decides Δ and p_o: ``camera`` (the frame source),
+  ``detector`` (ArUco markers to field positions), ``custody`` (one holder per object,
+  claims and hand-overs over Zenoh).
 """
