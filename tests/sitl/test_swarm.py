@@ -3,7 +3,9 @@ lifetime (with a stand-in executable: SITL itself is not installed here), and th
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -160,3 +162,55 @@ def test_instances_end_when_the_launcher_is_killed(tmp_path: Path) -> None:
     while any(_running(pid) for pid in pids):
         assert time.monotonic() < deadline, "an instance outlived its launcher"
         time.sleep(0.05)
+
+
+# Drained to 40 % over SERIAL0, the pad charger (on SERIAL1) must bring the battery back up.
+_CHARGER_ON_SITL = """
+import json, tempfile, time
+from pathlib import Path
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from sitl.swarm import ArduPilotSwarm, find_arducopter
+from sitl.vehicles import Layout
+from sitl.vehicles.charger import ChargerConfig
+
+work = Path(tempfile.mkdtemp(prefix="gw-charger-"))
+with ArduPilotSwarm(Layout.along_edge(1), find_arducopter(), work, charger=ChargerConfig(percent_per_s=5.0)) as swarm:
+    gcs = mavutil.mavlink_connection("tcp:127.0.0.1:5760", source_system=255, retries=30)  # SITL boots once it is in
+    gcs.wait_heartbeat(timeout=30)
+    gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, 2e5, 0, 0, 0, 0, 0)
+    seen, drained, deadline = [], False, time.monotonic() + 90
+    while time.monotonic() < deadline:
+        m = gcs.recv_match(type="BATTERY_STATUS", blocking=True, timeout=1)
+        if m is None or m.battery_remaining < 0:  # -1 until the monitor has a reading
+            continue
+        seen.append(m.battery_remaining)
+        drained = drained or m.battery_remaining <= 45
+        if not drained:
+            gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_BATTERY_RESET, 0, 1, 40, 0, 0, 0, 0, 0)
+        elif m.battery_remaining >= 80:
+            break
+    print(json.dumps({"seen": seen, "resets": swarm.chargers[0].resets_sent}))
+"""
+
+
+@pytest.mark.ardupilot
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+def test_pad_charger_charges_ardupilot_sitl() -> None:
+    try:
+        find_arducopter()
+    except SitlNotFound as missing:
+        pytest.skip(str(missing).splitlines()[0])
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        pytest.skip("needs unshare and ip to give SITL a network namespace of its own")
+    as_root = [] if os.geteuid() == 0 else ["--map-root-user"]
+    command = ["unshare", "--net", *as_root, "--", "sh", "-c", 'ip link set lo up && exec "$0" "$@"', sys.executable, "-c", _CHARGER_ON_SITL]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=140, cwd=Path(__file__).parents[2])
+    if done.returncode != 0 and "Operation not permitted" in done.stderr:
+        pytest.skip(f"no network namespace here: {done.stderr.strip()}")
+    assert done.returncode == 0, done.stdout + done.stderr
+    report = json.loads(done.stdout.strip().splitlines()[-1])
+    seen = report["seen"]
+    assert min(seen) <= 45, report  # the drain took
+    assert seen[-1] >= 80 and report["resets"] > 0, report  # and the pad charged it back
