@@ -221,7 +221,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--workdir", type=Path, help="one sub-directory per instance (default: a fresh temporary one)")
     group.add_argument("--model", default="quad", choices=sorted(ardupilot.SITL_FRAMES), help="SITL frame model (default quad)")
     group.add_argument("--speedup", type=float, default=1.0, help="SITL speed-up (default 1)")
-    group.add_argument("--pad-charge", type=float, default=1.0, help="%%/s charged on the pad (default 1)")
+    group.add_argument(
+        "--pad-charge", type=float, default=None,
+        help="%%/s charged on the pad (default: --charge over BATT_CAPACITY, 1 %%/s at the defaults)",
+    )
+
+
+def pad_charge_percent_per_s(args: argparse.Namespace) -> float:
+    """The pad charger's rate: --pad-charge, else --charge (mAh/s, as the built-in simulator
+    takes it, and as the demo passes it) over the mission's BATT_CAPACITY."""
+    if args.pad_charge is not None:
+        return args.pad_charge
+    return args.charge / MISSION_PARAMS["BATT_CAPACITY"] * 100.0
 
 
 def _serve_ardupilot(layout: Layout, args: argparse.Namespace) -> int:
@@ -231,7 +242,7 @@ def _serve_ardupilot(layout: Layout, args: argparse.Namespace) -> int:
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="gammawatch-sitl-"))
     deployment = deployment_from_args(args)
     links = tuple(d.mavlink for d in deployment.drones) if deployment else ()
-    charger = ChargerConfig(percent_per_s=args.pad_charge)
+    charger = ChargerConfig(percent_per_s=pad_charge_percent_per_s(args))
     swarm = ArduPilotSwarm(layout, binary, workdir, args.model, args.speedup, charger, links)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -240,6 +251,11 @@ def _serve_ardupilot(layout: Layout, args: argparse.Namespace) -> int:
     if not copter_defaults(binary):
         print("note: ArduPilot's copter.parm is not next to the binary: SITL runs on its built-in defaults", flush=True)
     print("note: SITL listens on every interface; run inside `unshare -n` on a shared network", flush=True)
+    print(
+        "note: SITL's battery drains as its physics draw current (ArduCopter 4.6's quad: about 0.2 %/s "
+        "hovering), not at --drain; the pad charges it at "
+        f"{charger.percent_per_s:g} %/s", flush=True,
+    )
     print("note: an instance on TCP boots only once its companion connects (SITL's SERIAL0 waits)", flush=True)
     with swarm:
         for k, url in enumerate(swarm.urls):

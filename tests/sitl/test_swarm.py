@@ -3,6 +3,7 @@ lifetime (with a stand-in executable: SITL itself is not installed here), and th
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import shutil
@@ -18,7 +19,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gammawatch.errors import ConfigError
-from sitl.swarm import MISSION_PARAMS, ArduPilotSwarm, SitlNotFound, find_arducopter
+from sitl.swarm import (
+    MISSION_PARAMS, ArduPilotSwarm, SitlNotFound, add_arguments, find_arducopter, pad_charge_percent_per_s,
+)
 from sitl.vehicles import BatteryConfig, Layout, ServerConfig, VehicleConfig, VehicleServer
 from sitl.vehicles.charger import ChargerConfig, PadCharger
 
@@ -74,6 +77,14 @@ def test_each_instance_gets_its_number_home_and_parameters(tmp_path: Path) -> No
         assert "SIM_BATT_CAP_AH 5" in parm
         assert "FRAME_TYPE 0" in parm  # SITL's "quad" is the plus frame
     assert swarm.urls == ["tcpout://127.0.0.1:5760", "tcpout://127.0.0.1:5770"]
+
+
+def test_the_pad_charges_sitl_at_the_charge_rate_unless_told_otherwise() -> None:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert pad_charge_percent_per_s(parser.parse_args([])) == pytest.approx(1.0)  # 50 mAh/s of 5000
+    assert pad_charge_percent_per_s(parser.parse_args(["--charge", "62.5"])) == pytest.approx(1.25)
+    assert pad_charge_percent_per_s(parser.parse_args(["--charge", "62.5", "--pad-charge", "3"])) == 3.0
 
 
 def test_the_swarm_stops_every_instance_it_started(tmp_path: Path) -> None:
