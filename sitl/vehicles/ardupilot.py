@@ -63,7 +63,9 @@ MODE_RULES: dict[CopterMode, ModeRule] = {
 # ArduPilot's own "firmware version" fields of AUTOPILOT_VERSION: 4.6.0 official.
 FLIGHT_SW_VERSION = (4 << 24) | (6 << 16) | (0 << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
 
-# What ArduCopter 4.6 announces; MAVSDK reads MAVLINK2 and the C-cast parameter encoding.
+# What ArduCopter 4.6 announces (4.6.3 SITL: 0xfbef), less FTP, TERRAIN and FLIGHT_TERMINATION,
+# which the built-in simulator does not implement. ArduPilot does not set PARAM_ENCODE_C_CAST
+# although it encodes so: MAVSDK knows ArduPilot's encoding from the autopilot type.
 CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -76,7 +78,6 @@ CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
     | mavlink.MAV_PROTOCOL_CAPABILITY_COMPASS_CALIBRATION
-    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
 )
 
 # MAV_CMD_COMPONENT_ARM_DISARM param2 that forces arming/disarming past the checks.
@@ -87,7 +88,7 @@ FORCE_ARM_MAGIC = 21196
 SET_MODE_ACK_COMMAND = mavlink.MAVLINK_MSG_ID_SET_MODE
 
 # Refusals, worded as ArduCopter words them in STATUSTEXT.
-NEED_POSITION = "PreArm: Need Position Estimate"
+NEED_POSITION = "Arm: Need Position Estimate"  # an arming command refused (4.6.3 SITL)
 MODE_NEEDS_POSITION = "Mode change to {mode} failed: requires position"
 
 # ArduCopter's FS_GCS_ENABLE and BATT_FS_*_ACT values, reduced to the mode they end in
