@@ -146,3 +146,20 @@ async def test_neighbours_beyond_2R_are_ignored(world_factory) -> None:
         finally:
             publisher.undeclare()
             session.close()
+
+
+async def test_mavlink_lost_is_reported_and_picked_up_again(world_factory) -> None:
+    async with world_factory() as world:
+        await world.until(lambda: world.fsm() is Fsm.AIRBORNE, 40, "airborne")
+
+        def silence(seconds: float) -> None:
+            with world.server._lock:  # the simulator neither reads nor sends while we hold it
+                time.sleep(seconds)
+
+        silent = asyncio.create_task(asyncio.to_thread(silence, 3.0))
+        took = await world.until(lambda: world.fsm() is Fsm.LINK_LOST, 3, "link lost reported")
+        assert took <= world.cfg.companion.link_timeout + 0.5
+        await silent
+        await world.until(lambda: world.fsm() in (Fsm.HOLDING, Fsm.AIRBORNE), 5, "picked up again")
+        await world.until(lambda: world.fsm() is Fsm.AIRBORNE, 5, "searching again")
+        assert world.server.vehicles[0].mode is CopterMode.GUIDED
