@@ -6,7 +6,7 @@ The string (``[[drones]] camera``) names the source:
   the companion's own telemetry pose — the only place the companion touches the simulator;
 * ``"none"``: no camera; the drone searches, and can still be handed an object to fly to;
 * a device index (``"0"``) or anything ``cv2.VideoCapture`` opens: ``"/dev/video0"``,
-  ``"rtsp://10.0.0.5/stream"``, a GStreamer pipeline.
+  ``"rtsp://camera.local/stream"``, a GStreamer pipeline.
 
 A source hands out a frame together with the pose it was taken from: the detector needs
 both to put what it sees on the field.
