@@ -146,7 +146,7 @@ class ArduPilotSwarm:
         )
 
     def _param_file(self, k: int) -> Path:
-        sitl = ardupilot.sitl_params(MISSION_PARAMS["BATT_CAPACITY"], self.model)
+        sitl = ardupilot.sitl_params(self.model)
         params = {**MISSION_PARAMS, **sitl, "SYSID_THISMAV": k + 1}
         path = self.workdir / str(k) / "gammawatch.parm"
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -109,15 +109,19 @@ BATTERY_FAILSAFE_MODE = {1: CopterMode.LAND, 2: CopterMode.RTL, 3: CopterMode.RT
 SITL_FRAMES: dict[str, tuple[int, int]] = {"quad": (1, 0), "+": (1, 0), "x": (1, 1)}
 
 
-def sitl_params(capacity_mah: float, model: str) -> dict[str, float]:
+def sitl_params(model: str) -> dict[str, float]:
     """What SITL needs beside the mission's parameters: the frame of its model (in case
-    ArduPilot's copter.parm is not at hand), a simulated pack matching BATT_CAPACITY, and
-    MAVLink on SERIAL1 for the pad charger."""
+    ArduPilot's copter.parm is not at hand) and MAVLink on SERIAL1 for the pad charger.
+
+    No SIM_BATT_CAP_AH: in ArduCopter 4.6.3 SITL it only reports the frame model's pack
+    (SIM_Frame.cpp sets up the simulated battery from the model, the parameter is read
+    nowhere); the quad's model has none, so its voltage stays up however long it flies,
+    which is what the pad charger needs: it resets the monitor's mAh, not simulated cells.
+    """
     frame_class, frame_type = SITL_FRAMES[model]
     return {
         "FRAME_CLASS": frame_class,
         "FRAME_TYPE": frame_type,
-        "SIM_BATT_CAP_AH": capacity_mah / 1000.0,
         "SERIAL1_PROTOCOL": 2,
     }
 

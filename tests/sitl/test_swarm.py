@@ -74,7 +74,7 @@ def test_each_instance_gets_its_number_home_and_parameters(tmp_path: Path) -> No
         parm = Path(args[args.index("--defaults") + 1].split(",")[-1]).read_text().splitlines()
         assert f"SYSID_THISMAV {k + 1}" in parm
         assert f"GUID_TIMEOUT {MISSION_PARAMS['GUID_TIMEOUT']:g}" in parm
-        assert "SIM_BATT_CAP_AH 5" in parm
+        assert not any(line.startswith("SIM_BATT_CAP_AH") for line in parm)  # 4.6 SITL never reads it
         assert "FRAME_TYPE 0" in parm  # SITL's "quad" is the plus frame
     assert swarm.urls == ["tcpout://127.0.0.1:5760", "tcpout://127.0.0.1:5770"]
 
