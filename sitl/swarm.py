@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import math
 import os
 import shutil
 import signal
@@ -108,11 +109,15 @@ class ArduPilotSwarm:
         speedup: float = 1.0,
         charger: ChargerConfig = ChargerConfig(),
         links: tuple[str, ...] = (),
+        initial_charge: tuple[float, ...] = (),
     ) -> None:
         if not speedup > 0:
             raise ConfigError(f"speedup must be positive, got {speedup}")
         if model not in ardupilot.SITL_FRAMES:
             raise ConfigError(f"SITL model {model!r}: the swarm flies one of {sorted(ardupilot.SITL_FRAMES)}")
+        if not all(math.isfinite(c) and 0 <= c <= 100 for c in initial_charge):
+            raise ConfigError(f"initial charges must be percentages in 0..100, got {initial_charge}")
+        self.initial_charge = initial_charge
         if links and len(links) != len(layout.pads):
             raise ConfigError(f"{len(links)} links given for {len(layout.pads)} drones")
         self.links = links or tuple(ardupilot.connection_url(ardupilot.sitl_port(k)) for k in range(len(layout.pads)))
@@ -181,7 +186,8 @@ class ArduPilotSwarm:
                         )
                     )
                 device = f"tcp:127.0.0.1:{ardupilot.sitl_port(k, offset=ardupilot.SITL_SERIAL1_OFFSET)}"
-                self.chargers.append(PadCharger(device, k, self.layout, self.charger).start())
+                initial = self.initial_charge[k] if k < len(self.initial_charge) else None
+                self.chargers.append(PadCharger(device, k, self.layout, self.charger, initial_percent=initial).start())
         except BaseException:
             self.stop()
             raise
@@ -243,7 +249,7 @@ def _serve_ardupilot(layout: Layout, args: argparse.Namespace) -> int:
     deployment = deployment_from_args(args)
     links = tuple(d.mavlink for d in deployment.drones) if deployment else ()
     charger = ChargerConfig(percent_per_s=pad_charge_percent_per_s(args))
-    swarm = ArduPilotSwarm(layout, binary, workdir, args.model, args.speedup, charger, links)
+    swarm = ArduPilotSwarm(layout, binary, workdir, args.model, args.speedup, charger, links, args.initial_charge)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

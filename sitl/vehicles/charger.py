@@ -54,8 +54,14 @@ class PadCharger:
         layout: Layout,
         config: ChargerConfig = ChargerConfig(),
         clock: Clock | None = None,
+        initial_percent: float | None = None,
     ) -> None:
+        if initial_percent is not None and not (math.isfinite(initial_percent) and 0 <= initial_percent <= 100):
+            raise ConfigError(f"initial charge must be a percentage in 0..100, got {initial_percent!r}")
         self.device = device
+        # set once, when the battery is first heard (ArduPilot boots full; the built-in
+        # simulator's --initial-charge staggers a team, this does the same for SITL)
+        self.initial_percent = initial_percent
         self.pad = layout.pads[instance]
         self.layout = layout
         self.config = config
@@ -67,6 +73,7 @@ class PadCharger:
         self._reported: float | None = None  # BATTERY_STATUS, whole percent
         self._level: float | None = None  # the charge while on the pad, kept to a fraction
         self._heard = -math.inf  # clock time of the last telemetry message from the vehicle
+        self._initial_sent = -math.inf
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -129,7 +136,26 @@ class PadCharger:
         finally:
             link.close()
 
+    def _set_initial(self, link: mavutil.mavfile) -> bool:
+        """Whether the initial charge is still being set (sent at most every REQUEST_AGAIN_S)."""
+        if self.initial_percent is None:
+            return False
+        if self._reported is None:
+            return True
+        if abs(self._reported - self.initial_percent) <= 1.0:  # reported in whole percents
+            self.initial_percent = None
+            return False
+        now = self.clock.now()
+        if now - self._initial_sent > REQUEST_AGAIN_S:
+            link.mav.command_long_send(self.target, 1, mavlink.MAV_CMD_BATTERY_RESET, 0, 1, self.initial_percent, 0, 0, 0, 0, 0)
+            self._initial_sent = now
+        self._reported = None  # wait for a report after the reset
+        return True
+
     def _charge(self, link: mavutil.mavfile, dt: float) -> None:
+        if self._set_initial(link):
+            self._level = None
+            return
         if not self.on_pad() or self._reported is None:
             self._level = None
             return

@@ -115,6 +115,24 @@ def test_pad_charger_raises_the_battery_of_a_vehicle_on_its_pad() -> None:
         assert charger.resets_sent > 0
 
 
+def test_pad_charger_sets_the_initial_charge_first() -> None:
+    battery = BatteryConfig(initial_mah=5000, charge_mah_per_s=0, idle_mah_per_s=0)
+    layout = Layout.along_edge(1)
+    with VehicleServer(layout, VehicleConfig(battery=battery, ekf_settle_s=0.0), ServerConfig(base_port=0)) as server:
+        config = ChargerConfig(percent_per_s=0.01, update_hz=10)
+        charger = PadCharger(f"tcp:127.0.0.1:{server.endpoints[0].port}", 0, layout, config, initial_percent=40.0).start()
+        deadline = time.monotonic() + 10
+        while charger.initial_percent is not None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        charger.stop()
+        assert charger.initial_percent is None  # set, then charging as usual
+        assert 40 <= server.vehicles[0].battery.percent <= 41
+    with pytest.raises(ConfigError):
+        PadCharger("tcp:127.0.0.1:1", 0, layout, initial_percent=120.0)
+    with pytest.raises(ConfigError):
+        ArduPilotSwarm(layout, Path("/bin/true"), Path("/nonexistent"), initial_charge=(-1.0,))
+
+
 def test_udpin_links_make_sitl_send_to_the_companion_and_others_are_refused(tmp_path: Path) -> None:
     layout = Layout.along_edge(2)
     links = ("udpin://127.0.0.1:14540", "tcpout://127.0.0.1:5770")
@@ -175,7 +193,7 @@ def test_instances_end_when_the_launcher_is_killed(tmp_path: Path) -> None:
         time.sleep(0.05)
 
 
-# Drained to 40 % over SERIAL0, the pad charger (on SERIAL1) must bring the battery back up.
+# Set to 40 % at start (--initial-charge), the pad charger (on SERIAL1) must bring the battery back up.
 _CHARGER_ON_SITL = """
 import json, tempfile, time
 from pathlib import Path
@@ -186,7 +204,8 @@ from sitl.vehicles import Layout
 from sitl.vehicles.charger import ChargerConfig
 
 work = Path(tempfile.mkdtemp(prefix="gw-charger-"))
-with ArduPilotSwarm(Layout.along_edge(1), find_arducopter(), work, charger=ChargerConfig(percent_per_s=5.0)) as swarm:
+charger = ChargerConfig(percent_per_s=5.0)
+with ArduPilotSwarm(Layout.along_edge(1), find_arducopter(), work, charger=charger, initial_charge=(40.0,)) as swarm:
     gcs = mavutil.mavlink_connection("tcp:127.0.0.1:5760", source_system=255, retries=30)  # SITL boots once it is in
     gcs.wait_heartbeat(timeout=30)
     gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, 2e5, 0, 0, 0, 0, 0)
@@ -197,9 +216,7 @@ with ArduPilotSwarm(Layout.along_edge(1), find_arducopter(), work, charger=Charg
             continue
         seen.append(m.battery_remaining)
         drained = drained or m.battery_remaining <= 45
-        if not drained:
-            gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_BATTERY_RESET, 0, 1, 40, 0, 0, 0, 0, 0)
-        elif m.battery_remaining >= 80:
+        if drained and m.battery_remaining >= 80:
             break
     print(json.dumps({"seen": seen, "resets": swarm.chargers[0].resets_sent}))
 """
@@ -223,5 +240,5 @@ def test_pad_charger_charges_ardupilot_sitl() -> None:
     assert done.returncode == 0, done.stdout + done.stderr
     report = json.loads(done.stdout.strip().splitlines()[-1])
     seen = report["seen"]
-    assert min(seen) <= 45, report  # the drain took
+    assert min(seen) <= 45, report  # the initial charge took
     assert seen[-1] >= 80 and report["resets"] > 0, report  # and the pad charged it back
