@@ -118,7 +118,7 @@ class Companion:
                 while not stop.is_set():
                     await self.tick(link, session, publisher, limiter)
                     await limiter.sleep()
-                await self.land_before_exit(link)
+                await self.land_before_exit(link, session, publisher, limiter)
         finally:
             if self.watcher is not None:
                 self.watcher.close()
@@ -239,16 +239,23 @@ class Companion:
         )
         publisher.put(encode(state))
 
-    async def land_before_exit(self, link: Link, timeout: float = 30.0) -> None:
-        """Leave the vehicle safe: on its pad if we were flying it, untouched otherwise."""
+    async def land_before_exit(self, link: Link, session, publisher, limiter: AsyncRateLimiter, timeout: float = 45.0) -> None:
+        """Leave the vehicle safe: on its pad if we were flying it, untouched otherwise.
+
+        The loop keeps running (and publishing) through the landing, so that the ground
+        station and the record see it as any other.
+        """
         if self._busy is not None:
             await asyncio.gather(self._busy, return_exceptions=True)
-        if self.state.fsm in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING, Fsm.TAKING_OFF) and link.state.in_air:
-            _log.info("%s: landing before exit", self.me.id)
-            try:
-                await link.land()
-                deadline = time.monotonic() + timeout
-                while link.state.armed and time.monotonic() < deadline:
-                    await asyncio.sleep(0.2)
-            except Exception as exc:
-                _log.error("%s: landing before exit failed: %s", self.me.id, exc)
+        flying = self.state.fsm in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING, Fsm.TAKING_OFF)
+        if not (flying and link.state.in_air):
+            return
+        _log.info("%s: landing before exit", self.me.id)
+        self.state = self.state.to(Fsm.LANDING, time.monotonic(), "the companion is stopping: landing first")
+        self.start(Command.LAND, link)
+        deadline = time.monotonic() + timeout
+        while self.state.fsm is Fsm.LANDING and time.monotonic() < deadline:
+            await self.tick(link, session, publisher, limiter)
+            await limiter.sleep()
+        if self.state.fsm is Fsm.LANDING:
+            _log.error("%s: not landed %g s after the command; the autopilot has it", self.me.id, timeout)

@@ -66,6 +66,18 @@ class VehicleState:
         return self.landed in (LandedState.IN_AIR, LandedState.TAKING_OFF, LandedState.LANDING)
 
 
+# A reported position farther than this from the field's origin is not a position of ours.
+PLAUSIBLE_RANGE_M = 20_000.0
+
+
+def plausible(lat: float, lon: float, origin: Origin) -> bool:
+    """A fix near the mission, not the 0°, 0° an autopilot reports before its first fix."""
+    if not (math.isfinite(lat) and math.isfinite(lon)) or (lat == 0.0 and lon == 0.0):
+        return False
+    e, n, _ = pymap3d.geodetic2enu(lat, lon, origin.alt, origin.lat, origin.lon, origin.alt)
+    return math.hypot(e, n) <= PLAUSIBLE_RANGE_M
+
+
 class Link:
     """One autopilot over one MAVSDK connection. Use ``async with Link.open(...)``."""
 
@@ -118,6 +130,8 @@ class Link:
         t, s = self.telemetry, self.state
 
         def position(pos) -> None:
+            if not plausible(pos.latitude_deg, pos.longitude_deg, self._origin):
+                return  # no fix yet (ArduPilot SITL reports 0, 0 until it has GPS), or garbage
             e, n, _ = pymap3d.geodetic2enu(
                 pos.latitude_deg, pos.longitude_deg, pos.absolute_altitude_m,
                 self._origin.lat, self._origin.lon, self._origin.alt,
@@ -188,16 +202,18 @@ class Link:
         steps = [self.action.arm, self.action.takeoff]
         if self.quirks.arm_in_custom_mode is not None:
             steps.insert(0, self._set_arming_mode)
-        for step in steps:
-            while True:
-                try:
+        # the sequence starts over when any step is refused: ArduPilot arms before it has a
+        # position, refuses the take-off until it has one, and meanwhile disarms itself
+        while True:
+            try:
+                for step in steps:
                     await step()
-                    break
-                except (ActionError, RefusedError) as exc:
-                    if self._clock() > deadline:
-                        raise
-                    _log.info("%s refused (%s), retrying", step.__name__, exc)
-                    await asyncio.sleep(1.0)
+                return
+            except (ActionError, RefusedError) as exc:
+                if self._clock() > deadline:
+                    raise
+                _log.info("take-off refused at %s (%s), starting over", step.__name__, exc)
+                await asyncio.sleep(1.0)
 
     async def _set_arming_mode(self) -> None:
         """MAV_CMD_DO_SET_MODE to the autopilot's armable custom mode (MAVSDK has no call for it)."""

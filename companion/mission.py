@@ -33,6 +33,7 @@ class Rules:
     altitude: float
     ground_timeout: float
     hold_timeout: float = 5.0  # hovering this long without the ground station: go home
+    takeoff_timeout: float = 120.0  # still on the ground this long after a take-off: try again
     override_grace: float = 1.0  # a mode change shorter than this is MAVSDK catching up
     altitude_tolerance: float = 0.1
 
@@ -99,6 +100,9 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Command | No
         case Fsm.TAKING_OFF:
             if seen.alt >= rules.altitude - rules.altitude_tolerance:
                 return state.to(Fsm.AIRBORNE, t, "at mission altitude"), Command.START_OFFBOARD
+            if seen.on_ground and not seen.armed and t - state.since >= rules.takeoff_timeout:
+                # the autopilot refused it all along: back to the pad's rules, which retry
+                return state.to(Fsm.CHARGING, t, "the take-off never happened"), None
         case Fsm.AIRBORNE:
             if seen.E <= rules.E_min and seen.pad_distance <= rules.d_chg:
                 return state.to(Fsm.LANDING, t, f"E = {seen.E:.0f} ≤ E_min over the pad"), Command.LAND

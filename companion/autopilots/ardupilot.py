@@ -2,8 +2,10 @@
 
 * Offboard is GUIDED, which MAVSDK reports as ``FlightMode.OFFBOARD``; ``offboard.stop()``
   switches to BRAKE (reported as HOLD), so the companion never calls it while a pilot flies.
-* Take-off is GUIDED + MAV_CMD_NAV_TAKEOFF (MAVSDK's ``action.takeoff``); both arming and the
-  take-off are refused ("Need Position Estimate") for ~40 s after boot: retry.
+* Take-off is GUIDED + MAV_CMD_NAV_TAKEOFF (MAVSDK's ``action.takeoff``). After boot SITL
+  4.6.3 refuses arming for ~20 s and GUIDED and the take-off ("requires position") for ~40 s,
+  and disarms itself 10 s after arming on the ground: the whole sequence is retried.
+* Before its first GPS fix it reports latitude and longitude 0, 0: such positions are ignored.
 * LAND (where every landing ends), RTL and BRAKE do not allow arming: the companion switches
   to GUIDED (custom mode 4) before it arms again after a charge, and waits for the heartbeat
   that shows it, since MAVSDK's ``arm()`` on a vehicle it believes in LAND first asks for

@@ -30,6 +30,15 @@ def test_a_charged_drone_takes_off_and_starts_offboard_at_altitude() -> None:
     assert commands == [None, Command.TAKE_OFF, None, Command.START_OFFBOARD]
 
 
+def test_a_take_off_that_never_happens_is_tried_again() -> None:
+    state, commands = run(State(), GROUND, replace(GROUND, t=1))
+    assert state.fsm is Fsm.TAKING_OFF
+    state, commands = run(state, replace(GROUND, t=60), replace(GROUND, t=121.5))
+    assert state.fsm is Fsm.CHARGING and commands == [None, None]
+    state, commands = run(state, replace(GROUND, t=122))
+    assert state.fsm is Fsm.TAKING_OFF and commands == [Command.TAKE_OFF]
+
+
 def test_an_empty_drone_charges_until_E_max() -> None:
     state, commands = run(State(), replace(GROUND, E=3000), replace(GROUND, t=1, E=3999))
     assert state.fsm is Fsm.CHARGING and commands == [None, None]
