@@ -14,7 +14,6 @@ interface: on a shared network run the whole thing inside ``unshare -n`` (as the
 from __future__ import annotations
 
 import argparse
-import ctypes
 import math
 import os
 import shutil
@@ -28,6 +27,7 @@ from urllib.parse import urlsplit
 
 from gammawatch.errors import ConfigError
 
+from .processes import die_with_parent
 from .vehicles import ardupilot
 from .vehicles.charger import ChargerConfig, PadCharger
 from .vehicles.layout import Layout
@@ -61,15 +61,6 @@ To get a binary, build ArduCopter for the SITL board as ArduPilot's developer do
 building SITL describes, or use one you already have. When the binary sits in its ArduPilot
 source tree, the swarm also reads that tree's default copter parameters.
 Or run the built-in simulator instead: --autopilot builtin"""
-
-
-_LIBC = ctypes.CDLL(None, use_errno=True)
-_PR_SET_PDEATHSIG = 1
-
-
-def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM it when the launcher dies, even of SIGKILL (Linux)."""
-    _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 class SitlNotFound(RuntimeError):
@@ -182,7 +173,7 @@ class ArduPilotSwarm:
                     self.processes.append(
                         subprocess.Popen(
                             command, cwd=directory, stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True, preexec_fn=_die_with_parent,
+                            start_new_session=True, preexec_fn=die_with_parent,
                         )
                     )
                 device = f"tcp:127.0.0.1:{ardupilot.sitl_port(k, offset=ardupilot.SITL_SERIAL1_OFFSET)}"
