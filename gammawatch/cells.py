@@ -9,16 +9,18 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from .field import Field, Window
 
 
-@dataclass(frozen=True, slots=True)
-class CellIntegrals:
+class CellIntegrals(NamedTuple):
     """Integrals over ``S_i`` and its arc ``E_i`` for drone position ``p``.
+
+    A NamedTuple, immutable like a frozen dataclass but built several times faster: one is
+    made per drone per control step.
 
     The arc is kept as samples (outward normal, φ just inside, on and just outside the
     circle) because φ jumps across it: the footprint has cleaned the inside. ``edge`` is the
@@ -95,7 +97,7 @@ def cell_integrals(
     dx = field.xs(window.ix0, window.ix1) - p[0]
     dy = field.ys(window.iy0, window.iy1) - p[1]
     dx2, dy2 = dx * dx, dy * dy
-    inside = (dy2[:, None] + dx2[None, :]) <= R * R
+    inside = dx2[None, :] <= (R * R - dy2)[:, None]
     for a, h, neighbour_wins in zip(rel, half, ties, strict=True):
         along = dy[:, None] * a[1] + dx[None, :] * a[0]
         inside &= (along < h) if neighbour_wins else (along <= h)
@@ -109,7 +111,8 @@ def cell_integrals(
     # The arc E_i: the circle of radius R inside Q and nearer to p_i than to any neighbour.
     normals = unit_normals(arc_samples or default_arc_samples(R, field.res))
     on_arc = np.ones(len(normals), dtype=bool)
-    if not field.contains(p, margin=R):
+    px, py = float(p[0]), float(p[1])
+    if not (field.x_min + R <= px <= field.x_max - R and field.y_min + R <= py <= field.y_max - R):
         on_arc &= field.contains(p + R * normals)
     for a, h, neighbour_wins in zip(rel, half, ties, strict=True):
         along = R * (normals @ a)
@@ -134,6 +137,6 @@ def cell_values(field: Field, window: Window, phi_window: np.ndarray, q: np.ndar
     if ny == 0 or nx == 0:
         return np.zeros(q.shape[:-1])
     origin = np.array([field.x_min + window.ix0 * field.res, field.y_min + window.iy0 * field.res])
-    # floor, not truncation, so that points left of or below the window clamp to its edge
-    ix, iy = np.floor((q - origin) / field.res).astype(np.intp).T
+    # truncation is floor but in (−1, 0), and there the clamp below gives the floor's 0 too
+    ix, iy = ((q - origin) / field.res).astype(np.intp).T
     return phi_window[np.minimum(np.maximum(iy, 0), ny - 1), np.minimum(np.maximum(ix, 0), nx - 1)].T

@@ -16,7 +16,8 @@ code with every row but the search one switched off, the slack removed and no bo
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import piqp
@@ -25,6 +26,7 @@ from ..errors import ConfigError
 
 _U, _LAMBDA, _MU, _NU = slice(0, 2), 2, 3, 4
 _NVAR = 5
+_FENCE_ROWS = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])  # west, east, south, north
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,29 +85,30 @@ class QpParams:
         )
 
 
-@dataclass(frozen=True, slots=True)
-class TaskRow:
+# TaskRow, QpInputs and QpSolution are made every control step: NamedTuples, immutable and
+# several times cheaper to build than frozen dataclasses.
+
+
+class TaskRow(NamedTuple):
     """``aᵀu + c ≥ ε_λ λ``: the search (eq. 17b) or surveillance (eq. 17c) constraint."""
 
     a: np.ndarray
     c: float
 
 
-@dataclass(frozen=True, slots=True)
-class QpInputs:
+class QpInputs(NamedTuple):
     """What one step of the QP needs beyond the task row; each part optional."""
 
     p: np.ndarray
-    neighbours: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
-    h_avd: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per neighbour, same order
+    neighbours: np.ndarray | None = None  # (k, 2)
+    h_avd: np.ndarray | None = None  # per neighbour, same order
     pad: np.ndarray | None = None
     h_chg: float | None = None
     K_chg: float | None = None  # the online estimate; the prior from QpParams when None
     fence: np.ndarray | None = None  # fence_distances(...), (west, east, south, north)
 
 
-@dataclass(frozen=True, slots=True)
-class QpSolution:
+class QpSolution(NamedTuple):
     u: np.ndarray  # the velocity to fly (zero when the solver failed: brake)
     slack_lambda: float
     slack_mu: float
@@ -150,10 +153,10 @@ class CbfQp:
         G[0, _U] = -np.asarray(task.a, dtype=float)
         G[0, _LAMBDA] = prm.eps_lambda
         h[0] = task.c
-        if prm.avoidance and len(inputs.neighbours):
+        if prm.avoidance and inputs.neighbours is not None and len(inputs.neighbours):
             # eq. 15/17d for each neighbour: 2(p_i − p_j)ᵀu + β₂ h_avd ≥ ε_μ μ, nearest first
             order = np.argsort(inputs.h_avd)[: prm.max_neighbours]
-            rows = 1 + np.arange(len(order))
+            rows = slice(1, 1 + len(order))
             G[rows, _U] = -2.0 * (inputs.p - inputs.neighbours[order])
             G[rows, _MU] = prm.eps_mu
             h[rows] = prm.beta_avd * inputs.h_avd[order]
@@ -161,15 +164,15 @@ class CbfQp:
         if prm.energy and inputs.pad is not None and inputs.h_chg is not None:
             # eq. 16/17e: −(K/k) êᵀu − K + β₃ h_chg ≥ ε_ν ν, ê the unit vector from the pad
             K = prm.K_chg if inputs.K_chg is None else inputs.K_chg
-            e = inputs.p - inputs.pad
-            dist = float(np.linalg.norm(e))
-            e_hat = e / dist if dist > 1e-9 else np.zeros(2)
-            G[r, _U] = (K / prm.k_chg) * e_hat
+            ex, ey = float(inputs.p[0] - inputs.pad[0]), float(inputs.p[1] - inputs.pad[1])
+            dist = math.hypot(ex, ey)
+            if dist > 1e-9:
+                G[r, 0], G[r, 1] = (K / prm.k_chg) * ex / dist, (K / prm.k_chg) * ey / dist
             G[r, _NU] = prm.eps_nu
             h[r] = -K + prm.beta_chg * inputs.h_chg
         if prm.fence and inputs.fence is not None:
             # geofence: ±u_axis + β₄ (distance to the side) ≥ 0 for west, east, south, north
-            G[r + 1 : r + 5, _U] = [[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]]
+            G[r + 1 : r + 5, _U] = _FENCE_ROWS
             h[r + 1 : r + 5] = prm.beta_fence * inputs.fence
         return G, h
 
@@ -178,20 +181,21 @@ class CbfQp:
 
     def solve_matrices(self, G: np.ndarray, h: np.ndarray) -> QpSolution:
         """Solve with this step's ``G x ≤ h`` (from ``matrices``); brake on any failure."""
-        if not (np.all(np.isfinite(G)) and np.all(np.isfinite(h))):
+        # a NaN or an infinity anywhere makes the sums non-finite: one cheap test for both
+        if not np.isfinite(G.sum() + h.sum()):
             return _brake("non_finite_input")
         # Rows differ by orders of magnitude (energy is in battery units per m/s): scale each
         # to unit max-norm, which leaves the feasible set and the solution unchanged.
         scale = np.abs(G).max(axis=1)
-        scale[scale == 0.0] = 1.0
+        scale[scale == 0.0] = 1.0  # the unused rows 0·x ≤ 1 stay as they are
         self._solver.update(G=np.asfortranarray(G / scale[:, None]), h_u=h / scale)
         status = self._solver.solve()
-        info = self._solver.result.info
+        result = self._solver.result
         if status != piqp.PIQP_SOLVED:
-            return _brake(status.name.removeprefix("PIQP_").lower(), int(info.iter))
-        x = np.array(self._solver.result.x)
+            return _brake(status.name.removeprefix("PIQP_").lower(), int(result.info.iter))
+        x, info = result.x, result.info
         return QpSolution(
-            u=x[_U].copy(), slack_lambda=float(x[_LAMBDA]), slack_mu=float(x[_MU]),
+            u=np.array(x[_U]), slack_lambda=float(x[_LAMBDA]), slack_mu=float(x[_MU]),
             slack_nu=float(x[_NU]), status="solved", ok=True, iterations=int(info.iter),
         )
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,24 +38,26 @@ class Setup:
 
 SETUPS = (
     Setup("paper_config", Field(-2, 2, -2, 2, 0.02), SearchParams(R=0.6, b=-1.0, gamma=-4.0), 3),
-    Setup("large_config", Field(-20, 20, -20, 20, 0.025), SearchParams(R=2.0, b=-5.0, gamma=-400.0), 3),
+    # the step's cost depends on R/res, not on the field: a field just big enough for the team
+    Setup("large_config", Field(-6, 6, -6, 6, 0.025), SearchParams(R=2.0, b=-5.0, gamma=-100.0), 3),
 )
 
 
-def team_states(setup: Setup, steps: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``(positions, φ)`` along a seeded random walk of the team, φ integrated on the way."""
+def team_states(setup: Setup, steps: int, seed: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """``(positions, φ)`` along a seeded random walk of the team, φ integrated on the way.
+
+    Produced one at a time: a large field's φ for every step would not fit in memory.
+    """
     rng = np.random.default_rng(seed)
     f, R = setup.field, setup.search.R
     lo, hi = np.array([f.x_min, f.y_min]) + R, np.array([f.x_max, f.y_max]) - R
     p = rng.uniform(lo, hi, size=(setup.drones, 2))
     p[1] = p[0] + [1.2 * R, 0.3 * R]  # two drones share a border
     phi = np.full(f.shape, 0.5)
-    states = []
     for _ in range(steps):
-        states.append((p.copy(), phi))
+        yield p.copy(), phi
         p = np.clip(p + rng.normal(scale=0.02 * R, size=p.shape), lo, hi)
         phi = step_phi(phi, covered_mask(f, p, R), 0.05, setup.search.rates)
-    return states
 
 
 def companion_step(setup: Setup, qp: CbfQp, p: np.ndarray, phi: np.ndarray, i: int, E: float) -> tuple[TaskRow, QpInputs]:
