@@ -140,7 +140,7 @@ class Companion:
             on_ground=v.on_ground,
             armed=v.armed, commanded=link.commanded(), alt=v.alt, E=E,
             pad_distance=float(np.linalg.norm(p - self.pad)), ground_age=now - self.globals_heard,
-            pad_clear=self.pad_clear(now),
+            pad_clear=self.state.fsm is not Fsm.CHARGING or self.pad_clear(now),  # asked only there
         )
         before = self.state.fsm
         self.state, command = advance(self.state, seen, self.rules)

@@ -68,9 +68,8 @@ def control_step(
     row: TaskRow | None = None
     xi = a2 = 0.0
     if s.phi is not None:
-        search = SearchParams(R=search.R, b=search.b, gamma=team.gamma, k=search.k, rates=search.rates)
         cell = cell_integrals(field, *s.phi, s.p, s.cut, search.R, ties=s.ties)
-        row = search_row(cell, search, max(team.n, 1), team.phi_total, field.area, margin)
+        row = search_row(cell, search, max(team.n, 1), team.phi_total, field.area, team.gamma + margin)
         xi, a2 = row.c, float(row.a @ row.a)
         if team.sum_xi is not None and team.sum_a2 is not None:
             # the broadcast sums hold last step's own terms: swap in this step's

@@ -12,7 +12,7 @@ import argparse
 import json
 import math
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -140,7 +140,7 @@ def simulate(cfg: PaperConfig, controller: str, progress: bool = True) -> Trace:
             if controller == "gradient":
                 u[i] = gradient(cell, search, cfg.kappa)
             else:
-                rows.append(search_row(cell, search, n, phi_total, field.area, cfg.margin))
+                rows.append(search_row(cell, search, n, phi_total, field.area, search.gamma + cfg.margin))
         if controller == "cbf" and cfg.split == "team":
             sum_xi, sum_a2 = sum(r.c for r in rows), sum(float(r.a @ r.a) for r in rows)
             rows = [team_share(r, sum_xi, sum_a2) for r in rows]

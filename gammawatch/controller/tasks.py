@@ -11,9 +11,12 @@ from .qp import TaskRow
 
 
 def search_row(
-    cell: CellIntegrals, search: SearchParams, n: int, phi_total: float, area: float, margin: float
+    cell: CellIntegrals, search: SearchParams, n: int, phi_total: float, area: float, level: float
 ) -> TaskRow:
-    """``(∂J/∂p_i)ᵀu + ξ_i ≥ ε_λ λ``, certifying the level ``γ + margin`` (SPEC §3.5).
+    """``(∂J/∂p_i)ᵀu + ξ_i ≥ ε_λ λ``, certifying ``J ≥ level``: γ plus a margin (SPEC §3.5).
+
+    The level is an argument because the operator may change γ in flight (the globals carry
+    the one in force).
 
     ∂J/∂p_i is taken one-sided along the paper's gradient (``dJ_dp_along``): where the
     gradient vanishes in radially symmetric surroundings, along the normal that faces the
@@ -24,7 +27,7 @@ def search_row(
         heading = cell.arc_normals[np.argmax(cell.arc_phi_out)]
     return TaskRow(
         a=dJ_dp_along(cell, search, heading),
-        c=xi(cell, search, n, phi_total, area, search.gamma + margin),
+        c=xi(cell, search, n, phi_total, area, level),
     )
 
 

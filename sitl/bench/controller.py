@@ -10,7 +10,6 @@ goes to PIQP, CVXOPT (the paper's solver) and SciPy (SLSQP), and their solutions
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -67,7 +66,7 @@ def companion_step(setup: Setup, qp: CbfQp, p: np.ndarray, phi: np.ndarray, i: i
     local = np.ascontiguousarray(phi[w.slices])  # a companion assembles this from its tiles
     others = np.delete(p, i, axis=0)
     cell = cell_integrals(f, w, local, p[i], others, search.R)
-    row = search_row(cell, search, len(p), 0.5 * f.area, f.area, 0.5)
+    row = search_row(cell, search, len(p), 0.5 * f.area, f.area, search.gamma + 0.2)
     pad = np.array([f.x_min + 0.5, f.y_min + 0.5])
     inputs = QpInputs(
         p=p[i], neighbours=others, h_avd=h_avd(p[i], others, prm.d_avd), pad=pad,

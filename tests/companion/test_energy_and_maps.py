@@ -22,7 +22,6 @@ def test_energy_units() -> None:
 def test_drain_estimate_moves_from_the_prior_to_the_measured_rate() -> None:
     est = DrainEstimator(prior=25.0)
     assert est.value == 25.0
-    E = 4000.0
     for k in range(600):  # 60 s at 10 Hz, a true drain of 40/s reported in whole percents
         t = k / 10
         E_true = 4000.0 - 40.0 * t
