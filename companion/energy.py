@@ -30,7 +30,10 @@ class DrainEstimator:
         if not (prior > 0 and math.isfinite(prior)):
             raise ValueError(f"the K_chg prior must be a positive rate, got {prior!r}")
         self.prior, self.window_s, self.prior_weight_s = prior, window_s, prior_weight_s
-        self._samples: deque[tuple[float, float]] = deque()
+        self._samples: deque[tuple[float, float]] = deque()  # (t − t0, E)
+        # running sums of the window (n, Σt, ΣE, Σt², ΣtE): a tick costs O(1), not O(window)
+        self._sums = [0, 0.0, 0.0, 0.0, 0.0]
+        self._t0 = 0.0  # times are kept relative to the window's start, so the sums stay small
         self._last = prior
         self._flown = 0.0  # seconds of flight seen
 
@@ -38,24 +41,34 @@ class DrainEstimator:
     def value(self) -> float:
         return self._last
 
+    def _add(self, t: float, E: float, sign: int) -> None:
+        s = self._sums
+        s[0] += sign
+        s[1] += sign * t
+        s[2] += sign * E
+        s[3] += sign * t * t
+        s[4] += sign * t * E
+
     def update(self, t: float, E: float, flying: bool) -> float:
         if not flying or not math.isfinite(E):
             self._samples.clear()
+            self._sums = [0, 0.0, 0.0, 0.0, 0.0]
             return self._last
         if self._samples:
-            self._flown += t - self._samples[-1][0]
-        self._samples.append((t, E))
-        while self._samples and t - self._samples[0][0] > self.window_s:
-            self._samples.popleft()
-        span = self._samples[-1][0] - self._samples[0][0] if self._samples else 0.0
-        if span < 2.0 or len(self._samples) < 3:
+            self._flown += t - self._t0 - self._samples[-1][0]
+        else:
+            self._t0 = t
+        sample = (t - self._t0, E)
+        self._samples.append(sample)
+        self._add(*sample, 1)
+        while sample[0] - self._samples[0][0] > self.window_s:
+            self._add(*self._samples.popleft(), -1)
+        n, st, sE, stt, stE = self._sums
+        span = sample[0] - self._samples[0][0]
+        if span < 2.0 or n < 3:
             return self._last
-        ts = [s[0] for s in self._samples]
-        Es = [s[1] for s in self._samples]
-        tm, Em = sum(ts) / len(ts), sum(Es) / len(Es)
-        num = sum((a - tm) * (b - Em) for a, b in zip(ts, Es, strict=True))
-        den = sum((a - tm) ** 2 for a in ts)
-        slope = -num / den if den > 0 else self.prior
+        den = stt - st * st / n
+        slope = -(stE - st * sE / n) / den if den > 0 else self.prior
         measured = max(slope, 0.0)
         w = self._flown
         blended = (self.prior * self.prior_weight_s + measured * w) / (self.prior_weight_s + w)

@@ -194,6 +194,8 @@ class CbfQp:
         if status != piqp.PIQP_SOLVED:
             return _brake(status.name.removeprefix("PIQP_").lower(), int(result.info.iter))
         x, info = result.x, result.info
+        if not np.isfinite(x).all():  # a solver that reports success with NaN never flies
+            return _brake("non_finite_solution", int(info.iter))
         return QpSolution(
             u=np.array(x[_U]), slack_lambda=float(x[_LAMBDA]), slack_mu=float(x[_MU]),
             slack_nu=float(x[_NU]), status="solved", ok=True, iterations=int(info.iter),
