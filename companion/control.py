@@ -84,7 +84,7 @@ def control_step(
     if task is None:
         raise ValueError("nothing to do: no φ around the drone and no target")
     hv = h_avd(s.p, s.avoid, prm.d_avd + prm.avoid_margin)
-    hc = h_chg(s.p, s.pad, s.E, prm.E_min, s.K_chg, prm.k_chg, prm.d_chg)
+    hc = h_chg(s.p, s.pad, s.E, prm.E_min + s.K_chg * prm.energy_margin_s, s.K_chg, prm.k_chg, prm.d_chg)
     sol = qp.solve(
         task,
         QpInputs(

@@ -48,6 +48,10 @@ class QpParams:
     k_chg: float = 0.15
     K_chg: float = 25.0  # drain rate of E per second (prior; companions estimate it online)
     E_min: float = 1500.0
+    # the energy row certifies E_min + K_chg · this: the gauge reports whole percents at 2 Hz
+    # and the vehicle lags its setpoints; measured in the simulated mission, a drone riding
+    # h_chg = 0 home reached d_chg up to ~1.5 s late
+    energy_margin_s: float = 2.0
     beta_sur: float = 1.0  # β₁ (1/s)
     beta_avd: float = 1.0  # β₂ (1/s)
     beta_chg: float = 1.0  # β₃ (1/s)
@@ -70,6 +74,8 @@ class QpParams:
         for name in ("beta_sur", "beta_avd", "beta_chg", "beta_fence"):
             if not (getattr(self, name) > 0):
                 raise ConfigError(f"controller.{name} (class-K gain) must be positive")
+        if not (self.energy_margin_s >= 0):
+            raise ConfigError(f"controller.energy_margin_s must be ≥ 0, got {self.energy_margin_s}")
         if not (self.avoid_margin >= 0):
             raise ConfigError(f"controller.avoid_margin must be ≥ 0, got {self.avoid_margin}")
         if self.fence_margin < 0:
