@@ -105,3 +105,27 @@ def sweep_bound(area: float, n: int, R: float, v: float, b: float, growth: float
     c = 2.0 * R * v * n
     x = growth * uncovered / c
     return -abs(b) * (c / growth) * (x - 1.0 + math.exp(-x))
+
+
+def J_bound(area: float, search: SearchParams) -> float:
+    """``|J| ≤ (R² + |b|) |Q|`` for any φ in [0, 1] (eq. 5): how low J, and so γ, can be."""
+    return (search.R**2 + abs(search.b)) * area
+
+
+def xi_bound(area: float, search: SearchParams) -> float:
+    """``|ξ_i|`` for any φ in [0, 1], any cell and any level a field allows (term by term of ``xi``).
+
+    A cell lies in the footprint (area ≤ πR², ∫‖q − p‖² φ ≤ πR⁴/2 ≤ πR⁴), n ≥ 1 and
+    |γ| ≤ ``J_bound``: a larger ξ in a message is not one the field can produce.
+    """
+    k, b, rd, rg = search.k, abs(search.b), search.rates.decay, search.rates.growth
+    disk = math.pi * search.R**2
+    rate = rg + abs(k - rg)  # bounds δ_g + (k − δ_g) φ
+    return abs(rd - k) * disk * search.R**2 + b * rate * (area + disk) + k * J_bound(area, search)
+
+
+def a2_bound(search: SearchParams) -> float:
+    """``‖∂J/∂p_i‖²`` for any φ in [0, 1]: ‖2 ∫(q − p)φ‖ ≤ 2πR³ and the arc term ≤ (R² + |b|) 2πR."""
+    R = search.R
+    a = 2.0 * math.pi * R**3 + (R**2 + abs(search.b)) * 2.0 * math.pi * R
+    return a * a

@@ -24,6 +24,7 @@ from .errors import ConfigError
 from .field import Field
 from .params import Rates, SearchParams
 from .protocol.keys import require_chunk
+from .protocol.validation import Limits
 
 _STRUCT = {"frozen": True, "forbid_unknown_fields": True, "kw_only": True}
 
@@ -198,12 +199,18 @@ class GroundSection(msgspec.Struct, **_STRUCT):
     initial_phi: float = 0.0  # φ₀ of a fresh mission (the paper's simulation: 0)
     max_age: float = 1.0  # s; older messages are dropped as stale
     drone_timeout: float = 1.0  # s without a state and a drone no longer counts as airborne
+    # m/s: faster than any vehicle of the deployment flies; a state that implies more is refused
+    max_speed: float = 5.0
+    # s a drone's or the ground station's stream must be silent before a new one (a restart:
+    # seq from 1, a new epoch) is believed; meanwhile the other is refused
+    restart_after: float = 2.0
 
     def __post_init__(self) -> None:
         _positive(
             "ground", integration_rate=self.integration_rate, local_rate=self.local_rate,
             full_map_rate=self.full_map_rate, snapshot_period=self.snapshot_period,
-            max_age=self.max_age, drone_timeout=self.drone_timeout,
+            max_age=self.max_age, drone_timeout=self.drone_timeout, max_speed=self.max_speed,
+            restart_after=self.restart_after,
         )
         if self.snapshot_period > 1.0:
             raise ConfigError(f"ground.snapshot_period must be ≤ 1 s (a crash loses up to one period), got {self.snapshot_period}")
@@ -276,11 +283,24 @@ class Deployment(msgspec.Struct, **_STRUCT):
         markers = [o.id for o in self.sim.objects if o.kind == "aruco"]
         if len(set(markers)) != len(markers):
             raise ConfigError(f"sim.objects: marker ids must be unique, got {markers}")
+        if self.controller.u_max is not None and self.ground.max_speed < math.sqrt(2.0) * self.controller.u_max:
+            raise ConfigError(
+                f"ground.max_speed ({self.ground.max_speed:g} m/s) is below what the controller flies "
+                f"(√2 × controller.u_max = {math.sqrt(2.0) * self.controller.u_max:.3g}): every state would be refused"
+            )
         if self.controller.E_max > self.companion.E_full:
             raise ConfigError(
                 f"controller.E_max ({self.controller.E_max:g}) is above a full battery "
                 f"(companion.E_full = {self.companion.E_full:g}): no drone would ever take off"
             )
+
+
+    def limits(self) -> Limits:
+        """What a message from this deployment's drones and ground station can say (``Validator``)."""
+        return Limits.of(
+            self.search.params(), self.field.grid().area, drones=[d.id for d in self.drones],
+            max_speed=self.ground.max_speed, E_max=1.1 * self.companion.E_full,  # 10 %: a gauge's overshoot
+        )
 
 
 def loads(text: str | bytes, source: str = "<config>") -> Deployment:

@@ -5,11 +5,13 @@
   globals, φ tiles and snapshot) and ``encode``;
 * ``codec``: φ quantised (u8 / u16), delta-coded, byte-shuffled and zlib-compressed;
 * ``tiling``: the field cut into tiles, and the tiles (keys) near a drone;
-* ``validation``: ``Validator`` (typed result or ``Dropped(reason)``), ``DropCounter``,
-  ``Inbox`` (validated Zenoh callbacks that never raise);
+* ``validation``: ``Validator`` (typed result or ``Dropped(reason)``) against the
+  deployment's ``Limits``, ``DropCounter``, ``Inbox`` (validated Zenoh callbacks that never raise);
+* ``ordering``: what a receiver believes of a sender's counters (``SenderOrder`` for drone
+  states, ``StationFollow`` for the ground station's epoch);
 * ``session``: Zenoh sessions built from the deployment config (explicit endpoints only).
 
-A companion: ``Inbox(Validator(keys, tiling, max_age=..., drones=...))``; ``get`` the
+A companion: ``Inbox(Validator(keys, tiling, Limits.of(...), max_age=...))``; ``get`` the
 ``keys.snapshot`` once and ``inbox.receive(Kind.SNAPSHOT, ...)`` it; then subscribe with
 ``inbox.callback(Kind.TILE, ...)`` to each of ``tiling.keys_near(keys, p_i,
 tiling.local_radius(R, ground.tile_margin))``, re-declaring when that list changes; each
@@ -21,14 +23,16 @@ from .keys import Keys, Kind
 from .messages import (
     SCHEMA_VERSION, Certificate, Command, Custody, CustodyAction, Detection, DroneState,
     FieldSpec, Fsm, Globals, Message, PhiBlock, Quant, SearchSpec, Snapshot, Tile, Verb, encode,
+    search_spec,
 )
+from .ordering import SenderOrder, StationFollow
 from .tiling import Tiling
-from .validation import DropCounter, DropReason, Dropped, Inbox, PhiPatch, Validator
+from .validation import DropCounter, DropReason, Dropped, Inbox, Limits, PhiPatch, Validator
 
 __all__ = [
     "SCHEMA_VERSION", "Certificate", "CodecError", "Command", "Custody", "CustodyAction",
     "Detection", "DropCounter", "DropReason", "DroneState", "Dropped", "FieldSpec", "Fsm",
-    "Globals", "Inbox", "Keys", "Kind", "Message", "PhiBlock", "PhiPatch", "Quant", "SearchSpec",
-    "Snapshot", "Tile", "Tiling", "Validator", "Verb", "decode_phi", "encode", "encode_phi",
-    "encode_phi_stack",
+    "Globals", "Inbox", "Keys", "Kind", "Limits", "Message", "PhiBlock", "PhiPatch", "Quant", "SearchSpec",
+    "SenderOrder", "Snapshot", "StationFollow", "Tile", "Tiling", "Validator", "Verb", "decode_phi",
+    "encode", "encode_phi", "encode_phi_stack", "search_spec",
 ]

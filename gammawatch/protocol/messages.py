@@ -9,10 +9,20 @@ are in the field's local ENU frame (metres).
 from __future__ import annotations
 
 from enum import Enum
+from typing import Annotated
 
 import msgspec
 
-SCHEMA_VERSION = 1
+from ..params import SearchParams
+
+# 2: integers bounded to int63, states carry their drops per reason and their search spec
+SCHEMA_VERSION = 2
+
+# Every counter on the wire fits SQLite's INTEGER and numpy's int64: a larger one is refused
+# at decoding (as malformed), before any code can choke on it.
+Count = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
+Index = Annotated[int, msgspec.Meta(ge=0, le=2**31 - 1)]  # cells and tiles of a grid
+Name = Annotated[str, msgspec.Meta(max_length=64)]  # ids, operators, reasons
 
 
 class Message(msgspec.Struct, frozen=True, kw_only=True):
@@ -62,9 +72,35 @@ class Certificate(msgspec.Struct, frozen=True, kw_only=True):
     solver_ok: bool = True
 
 
+class SearchSpec(msgspec.Struct, frozen=True, kw_only=True):
+    """The search parameters a process runs with; every process must run the same (but γ)."""
+
+    R: float
+    b: float
+    gamma: float  # the level in force (an operator may change it): not compared
+    k: float
+    decay: float
+    growth: float
+
+    def differences(self, other: SearchSpec) -> list[str]:
+        """``"R: 0.6 here, 0.5 there"`` for each parameter but γ that differs."""
+        return [
+            f"{name}: {getattr(self, name)!r} here, {getattr(other, name)!r} there"
+            for name in ("R", "b", "k", "decay", "growth") if getattr(self, name) != getattr(other, name)
+        ]
+
+
+def search_spec(p: SearchParams, gamma: float | None = None) -> SearchSpec:
+    """The wire form of ``p``, with ``gamma`` as the level in force if given."""
+    return SearchSpec(
+        R=p.R, b=p.b, gamma=p.gamma if gamma is None else gamma, k=p.k,
+        decay=p.rates.decay, growth=p.rates.growth,
+    )
+
+
 class DroneState(Message, frozen=True, kw_only=True):
-    id: str
-    seq: int
+    id: Name
+    seq: Count  # 1, 2, … from the companion's start: ordered by the receiver within a plausible step
     pos: tuple[float, float]
     alt: float
     vel: tuple[float, float]
@@ -77,15 +113,17 @@ class DroneState(Message, frozen=True, kw_only=True):
     # so that every drone can take its share of ξ (controller.team_share)
     xi: float = 0.0  # ξ_i as the paper splits it (1/n of the global terms)
     a2: float = 0.0  # ‖∂J/∂p_i‖²
-    dropped: int = 0  # messages this companion dropped as invalid, since it started
+    search: SearchSpec  # what this companion runs with (γ: the level it certifies)
+    # messages this companion dropped since it started, per DropReason value
+    drops: Annotated[dict[Name, Count], msgspec.Meta(max_length=32)] = {}
 
 
 # --- companion → ground: drone/<id>/detection; claims and hand-overs: object/<oid>/custody
 
 
 class Detection(Message, frozen=True, kw_only=True):
-    drone: str
-    object: str
+    drone: Name
+    object: Name
     pos: tuple[float, float]
     confidence: float
 
@@ -97,9 +135,9 @@ class CustodyAction(str, Enum):
 
 
 class Custody(Message, frozen=True, kw_only=True):
-    object: str
-    sender: str  # the drone that published this
-    holder: str | None  # None after a release
+    object: Name
+    sender: Name  # the drone that published this
+    holder: Name | None  # None after a release
     action: CustodyAction
     pos: tuple[float, float]  # last known position of the object
     # wall time of the claim this custody descends from: a holder's repeated claims and its
@@ -120,9 +158,9 @@ class Verb(str, Enum):
 
 class Command(Message, frozen=True, kw_only=True):
     verb: Verb
-    operator: str
+    operator: Name
     gamma: float | None = None  # SET_GAMMA
-    drone: str | None = None  # LAND
+    drone: Name | None = None  # LAND
 
 
 # --- ground → all: globals
@@ -140,19 +178,10 @@ class FieldSpec(msgspec.Struct, frozen=True, kw_only=True):
     hash: str
 
 
-class SearchSpec(msgspec.Struct, frozen=True, kw_only=True):
-    R: float
-    b: float
-    gamma: float
-    k: float
-    decay: float
-    growth: float
-
-
 class Globals(Message, frozen=True, kw_only=True):
-    epoch: int  # bumped at every (re)start of the ground station
-    n: int  # airborne drones taking part in the partition
-    airborne: list[str]
+    epoch: Count  # bumped at every (re)start of the ground station
+    n: Count  # airborne drones taking part in the partition
+    airborne: list[Name]
     phi_total: float  # ∫_Q φ
     area: float  # |Q|
     J: float
@@ -160,9 +189,13 @@ class Globals(Message, frozen=True, kw_only=True):
     J_ub: float | None  # sweep bound for the live team (None with no drone airborne)
     field_spec: FieldSpec
     search: SearchSpec
-    tile_cells: int
+    tile_cells: Index
     paused: bool
-    drops: dict[str, int] = {}  # messages the station dropped so far, per reason
+    drops: Annotated[dict[Name, Count], msgspec.Meta(max_length=32)] = {}  # the station's, per reason
+    record_errors: Count = 0  # record writes that failed since the station started (rows lost)
+    # drones whose states the station refuses as stale or future: receipt − t (s), the offset
+    # of their clock behind the station's (negative: ahead)
+    skew: Annotated[dict[Name, float], msgspec.Meta(max_length=1024)] = {}
     # Σ ξ_j and Σ ‖∂J/∂p_j‖² over the airborne team's latest states (controller.team_share)
     sum_xi: float | None = None
     sum_a2: float | None = None
@@ -179,18 +212,18 @@ class Quant(str, Enum):
 class PhiBlock(Message, frozen=True, kw_only=True):
     """A rectangle of φ, cells ``[iy0, iy0 + ny) × [ix0, ix0 + nx)``, quantised and compressed."""
 
-    epoch: int
-    ix0: int
-    iy0: int
-    nx: int
-    ny: int
+    epoch: Count
+    ix0: Index
+    iy0: Index
+    nx: Index
+    ny: Index
     quant: Quant
     data: bytes
 
 
 class Tile(PhiBlock, frozen=True, kw_only=True):
-    tx: int
-    ty: int
+    tx: Index
+    ty: Index
 
 
 class Snapshot(PhiBlock, frozen=True, kw_only=True):

@@ -1,10 +1,17 @@
 """Validation of every received message: a typed result, or a reason to drop it.
 
-The checks run cheapest first — key, size, schema version, types, field hash, finite
-numbers, positions inside Q, age, sender id against the key, a drone the deployment
-lists, tile shape and data — and
-the first that fails names the ``DropReason``. ``Inbox`` wraps a ``Validator`` for Zenoh
-callbacks: it counts drops per reason and never lets an exception out of a callback.
+The checks run cheapest first — key, size, schema version, types (integers bounded to
+int63), field hash, finite numbers, positions inside Q, age, sender id against the key, a
+drone the deployment lists, values the vehicles and the field can produce (``Limits``), the
+search parameters, tile shape and data — and the first that fails names the ``DropReason``.
+A ``Validator`` keeps no state but the clock: what depends on earlier messages (a sender's
+order, the station a companion follows) is ``ordering``'s. ``Inbox`` wraps a ``Validator``
+for Zenoh callbacks: it counts drops per reason (a handler may refuse a message too, by
+returning the ``Dropped``) and never lets an exception out of a callback.
+
+What this cannot close without authentication (docs/design.md, "What holds without
+credentials"): a sender on the network that copies a listed drone's id, a plausible
+position and the next seq, or the station's epoch, is believed.
 """
 
 from __future__ import annotations
@@ -14,19 +21,21 @@ import math
 import threading
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 from typing import Any
 
 import msgspec
 import numpy as np
 
+from ..certificate import J_bound, a2_bound, xi_bound
 from ..field import Window
+from ..params import SearchParams
 from .codec import CodecError, decode_phi
 from .keys import Keys, Kind
 from .messages import (
     SCHEMA_VERSION, Command, Custody, Detection, DroneState, Envelope, Globals, Message,
-    PhiBlock, Quant, Snapshot, Tile,
+    PhiBlock, Quant, SearchSpec, Snapshot, Tile, search_spec,
 )
 from .tiling import Tiling
 
@@ -55,6 +64,9 @@ class DropReason(str, Enum):
     FUTURE = "future"  # from further ahead than clock skew explains
     SENDER = "sender"  # the id in the payload is not the one in the key
     UNKNOWN = "unknown"  # a drone the deployment does not list
+    IMPLAUSIBLE = "implausible"  # a value no vehicle of the deployment or φ on this field has
+    MISMATCH = "mismatch"  # other search parameters, or another ground station's epoch
+    ORDER = "order"  # not a plausible next message of its sender (replayed, or a jump in seq)
     CODEC = "codec"  # tile data that does not decode
     HANDLER = "handler"  # accepted, but the receiving code failed on it (a bug: logged)
 
@@ -63,6 +75,35 @@ class DropReason(str, Enum):
 class Dropped:
     reason: DropReason
     detail: str = ""
+    sender: str | None = None  # the id in the key, where the key names one
+    age: float | None = None  # receipt time − t of a STALE or FUTURE message: the clock offset seen
+
+
+@dataclass(frozen=True, slots=True)
+class Limits:
+    """What the deployment's vehicles and field can produce: anything beyond is implausible.
+
+    ``Limits.of(search, area, ...)`` derives the bounds of ξ, ‖∂J/∂p‖² and J from the field
+    (``certificate``); the rest are the deployment's own.
+    """
+
+    drones: frozenset[str]  # the ids the deployment lists: no other drone exists
+    search: SearchSpec  # this process's search parameters (γ not compared)
+    max_speed: float  # m/s: faster than any vehicle of the deployment flies
+    E_max: float  # the largest battery reading (units of E_min) a companion can report
+    J: float  # |J| and |γ| on this field
+    xi: float  # |ξ_i|
+    a2: float  # ‖∂J/∂p_i‖²
+    max_alt: float = 120.0  # m above home
+
+    @classmethod
+    def of(
+        cls, search: SearchParams, area: float, *, drones: Iterable[str], max_speed: float, E_max: float,
+    ) -> Limits:
+        return cls(
+            drones=frozenset(drones), search=search_spec(search), max_speed=max_speed, E_max=E_max,
+            J=J_bound(area, search), xi=xi_bound(area, search), a2=a2_bound(search),
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,20 +149,19 @@ def _finite(value: Any) -> bool:
 
 
 class Validator:
-    """Checks messages against this mission's keys, field and tiling; no state but the clock."""
+    """Checks messages against this mission's keys, field, tiling and limits; no state but the clock."""
 
     def __init__(
         self,
         keys: Keys,
         tiling: Tiling,
+        limits: Limits,
         *,
         max_age: float = 1.0,
-        drones: Iterable[str] | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
-        """``drones``: the ids the deployment lists; messages from others are dropped (None: any)."""
-        self.keys, self.tiling, self.field = keys, tiling, tiling.field
-        self.drones = None if drones is None else frozenset(drones)
+        self.keys, self.tiling, self.field, self.limits = keys, tiling, tiling.field, limits
+        self.drones = limits.drones
         self.field_hash = self.field.fingerprint()
         self.max_age = max_age
         self._clock = clock
@@ -143,12 +183,21 @@ class Validator:
         }
         self._decoders = {kind: msgspec.msgpack.Decoder(spec.type) for kind, spec in self._specs.items()}
         self._envelope = msgspec.msgpack.Decoder(Envelope)
+        self._plausible: dict[type, Callable[[Any], Dropped | None]] = {
+            DroneState: self._plausible_state, Globals: self._plausible_globals,
+        }
 
     def check(self, kind: Kind, key: str, payload: bytes) -> Message | PhiPatch | Dropped:
         """The message (a ``PhiPatch`` for tiles and snapshots) if it passes, else why not."""
         parsed = self.keys.parse(key)
         if parsed is None or parsed[0] is not kind:
             return Dropped(DropReason.KEY, key)
+        result = self._check(kind, key, parsed[1], payload)
+        if isinstance(result, Dropped) and kind in (Kind.STATE, Kind.DETECTION):
+            return replace(result, sender=parsed[1][0])
+        return result
+
+    def _check(self, kind: Kind, key: str, args: tuple[str, ...], payload: bytes) -> Message | PhiPatch | Dropped:
         spec = self._specs[kind]
         if len(payload) > spec.max_bytes:
             return Dropped(DropReason.SIZE, f"{len(payload)} bytes > {spec.max_bytes}")
@@ -171,16 +220,55 @@ class Validator:
                 return Dropped(DropReason.OUTSIDE, f"position {pos}")
         age = self._clock() - message.t
         if age > self.max_age:
-            return Dropped(DropReason.STALE, f"{age:.3f} s old")
+            return Dropped(DropReason.STALE, f"{age:.3f} s old", age=age)
         if age < -MAX_CLOCK_SKEW:
-            return Dropped(DropReason.FUTURE, f"{-age:.3f} s ahead")
-        if not spec.sender(message, parsed[1]):
+            return Dropped(DropReason.FUTURE, f"{-age:.3f} s ahead", age=age)
+        if not spec.sender(message, args):
             return Dropped(DropReason.SENDER, f"key {key}")
-        if self.drones is not None and not self.drones.issuperset(spec.drones(message)):
+        if not self.drones.issuperset(spec.drones(message)):
             return Dropped(DropReason.UNKNOWN, ", ".join(spec.drones(message)))
+        plausible = self._plausible.get(type(message))
+        if plausible is not None and (dropped := plausible(message)) is not None:
+            return dropped
         if isinstance(message, PhiBlock):
             return self._patch(message)
         return message
+
+    def _same_search(self, other: SearchSpec) -> Dropped | None:
+        differ = self.limits.search.differences(other)
+        return Dropped(DropReason.MISMATCH, f"search parameters differ: {'; '.join(differ)}") if differ else None
+
+    def _plausible_state(self, m: DroneState) -> Dropped | None:
+        lim, speed = self.limits, math.hypot(*m.vel)
+        why = (
+            f"speed {speed:.3g} m/s > {lim.max_speed:g}" if speed > lim.max_speed
+            else f"altitude {m.alt:.3g} m" if abs(m.alt) > lim.max_alt
+            else f"battery {m.E:.4g} outside [0, {lim.E_max:g}]" if not 0.0 <= m.E <= lim.E_max
+            else f"ξ = {m.xi:.3g} beyond ±{lim.xi:.3g}" if abs(m.xi) > lim.xi
+            else f"‖a‖² = {m.a2:.3g} outside [0, {lim.a2:.3g}]" if not 0.0 <= m.a2 <= lim.a2
+            else f"loop period {m.loop_period:.3g} s" if not 0.0 <= m.loop_period <= 60.0
+            else None
+        )
+        return Dropped(DropReason.IMPLAUSIBLE, why) if why is not None else self._same_search(m.search)
+
+    def _plausible_globals(self, g: Globals) -> Dropped | None:
+        lim, n, area = self.limits, len(g.airborne), self.field.area
+        if g.field_spec.hash != self.field_hash or g.tile_cells != self.tiling.cells:
+            return Dropped(DropReason.MISMATCH, f"field {g.field_spec.hash} in tiles of {g.tile_cells} cells")
+        why = (
+            f"airborne {g.airborne} (n = {g.n}) is not a set of the deployment's drones"
+            if not lim.drones.issuperset(g.airborne) or len(set(g.airborne)) != n or g.n != n
+            else f"|Q| = {g.area:.6g} on a field of {area:.6g} m²" if abs(g.area - area) > 1e-6 * area
+            else f"∫φ = {g.phi_total:.6g} outside [0, |Q|]" if not 0.0 <= g.phi_total <= area
+            else f"J = {g.J:.4g} or γ = {g.gamma:.4g} outside [−{lim.J:.4g}, 0)"
+            if not (-lim.J <= g.J <= 0.0 and -lim.J <= g.gamma < 0.0)
+            else f"Σξ = {g.sum_xi:.3g} beyond {n} × {lim.xi:.3g}"
+            if g.sum_xi is not None and abs(g.sum_xi) > n * lim.xi
+            else f"Σ‖a‖² = {g.sum_a2:.3g} outside [0, {n} × {lim.a2:.3g}]"
+            if g.sum_a2 is not None and not 0.0 <= g.sum_a2 <= n * lim.a2
+            else None
+        )
+        return Dropped(DropReason.IMPLAUSIBLE, why) if why is not None else self._same_search(g.search)
 
     def _patch(self, block: PhiBlock) -> PhiPatch | Dropped:
         f = self.field
@@ -231,34 +319,49 @@ class DropCounter:
 class Inbox:
     """Validated Zenoh callbacks: ``session.declare_subscriber(key, inbox.callback(kind, handle))``.
 
-    ``handle`` receives only messages that passed; a drop is counted (and logged at debug
-    level). Nothing raises out of the callback: an exception in ``handle`` is logged and
+    ``handle`` receives only messages that passed; it may refuse one for a reason only it
+    knows (a sender's order, the custody ledger's rules) by returning the ``Dropped``. Every
+    drop is counted (logged at debug level) and handed to ``on_drop`` if given (clock skew
+    reporting). Nothing raises out of the callback: an exception in ``handle`` is logged and
     counted as ``HANDLER``.
     """
 
-    def __init__(self, validator: Validator, counter: DropCounter | None = None) -> None:
+    def __init__(
+        self, validator: Validator, counter: DropCounter | None = None,
+        on_drop: Callable[[Kind, Dropped], None] | None = None,
+    ) -> None:
         self.validator = validator
         self.counter = counter or DropCounter()
+        self.on_drop = on_drop
 
     def receive(self, kind: Kind, key: str, payload: bytes) -> Message | PhiPatch | None:
-        try:
-            result = self.validator.check(kind, key, payload)
-        except Exception as exc:  # a check that itself failed is a malformed message, not a crash
-            result = Dropped(DropReason.MALFORMED, f"{type(exc).__name__}: {exc}")
-        self.counter.add(result)
-        if isinstance(result, Dropped):
-            _log.debug("dropped %s on %s: %s %s", kind.value, key, result.reason.value, result.detail)
-            return None
-        return result
+        return self._count(kind, key, self._check(kind, key, payload))
 
-    def callback(self, kind: Kind, handle: Callable[[Any], None]) -> Callable[[Any], None]:
+    def _check(self, kind: Kind, key: str, payload: bytes) -> Message | PhiPatch | Dropped:
+        try:
+            return self.validator.check(kind, key, payload)
+        except Exception as exc:  # a check that itself failed is a malformed message, not a crash
+            return Dropped(DropReason.MALFORMED, f"{type(exc).__name__}: {exc}")
+
+    def _count(self, kind: Kind, key: str, result: Message | PhiPatch | Dropped) -> Message | PhiPatch | None:
+        self.counter.add(result)
+        if not isinstance(result, Dropped):
+            return result
+        _log.debug("dropped %s on %s: %s %s", kind.value, key, result.reason.value, result.detail)
+        if self.on_drop is not None:
+            self.on_drop(kind, result)
+        return None
+
+    def callback(self, kind: Kind, handle: Callable[[Any], Dropped | None]) -> Callable[[Any], None]:
         """A Zenoh sample callback (``Sample`` or the ``Sample`` of a ``Reply``)."""
 
         def on_sample(sample: Any) -> None:
             try:
-                message = self.receive(kind, str(sample.key_expr), sample.payload.to_bytes())
-                if message is not None:
-                    handle(message)
+                key = str(sample.key_expr)
+                result = self._check(kind, key, sample.payload.to_bytes())
+                if not isinstance(result, Dropped):
+                    result = handle(result) or result
+                self._count(kind, key, result)
             except Exception:
                 self.counter.add(Dropped(DropReason.HANDLER))
                 _log.exception("handling a %s message failed", kind.value)

@@ -1,0 +1,101 @@
+"""Order by the receiver: what a message's own counters may and may not make a receiver believe.
+
+A sender chooses its ``seq``, ``epoch`` and ``t``; a receiver must not let them win over what it
+has heard. So the order of messages is the receiver's:
+
+* ``SenderOrder``: one stream per drone. A state is the next of its sender when its ``seq``
+  moves forward by a plausible step (no more than the sender could have sent since the last
+  one, by the receiver's clock) and its position by no more than the vehicle can fly in that
+  time. A replay, a reordered message or a jump is refused as ``ORDER``, a leap in position as
+  ``IMPLAUSIBLE``. A sender silent for ``restart_after`` starts afresh: a restarted
+  companion (seq from 1 again) is picked up that long after its old stream stopped.
+* ``StationFollow``: the ground station a companion follows. Globals and tiles of another epoch
+  are refused as ``MISMATCH`` while the followed epoch is still heard; once it has been silent
+  for ``switch_after``, the newest epoch heard is followed (a restarted station, picked up
+  within a few seconds).
+
+Every rule is on the receiver's monotonic clock; a rule that refuses says why in ``Dropped``.
+Without authentication this raises the bar and no more: a sender that copies a listed drone's
+next seq and a plausible position is believed (docs/design.md, "What holds without credentials").
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+
+from .validation import DropReason, Dropped
+
+
+@dataclass(frozen=True, slots=True)
+class _Heard:
+    seq: int
+    pos: tuple[float, float]
+    t: float  # the sender's time of it (wall clock)
+    recv: float  # the receiver's monotonic time of it
+
+
+class SenderOrder:
+    """Per-sender ``seq`` and position checks, safe to call from several callback threads."""
+
+    def __init__(
+        self, *, rate: float, max_speed: float, restart_after: float, position_slack: float = 0.25,
+    ) -> None:
+        """``rate``: the senders' publication rate (Hz), ``max_speed`` (m/s): the fastest vehicle."""
+        self.rate, self.max_speed, self.restart_after = rate, max_speed, restart_after
+        self.position_slack = position_slack  # m: GPS wander between two fixes
+        self._lock = threading.Lock()
+        self._last: dict[str, _Heard] = {}
+
+    def check(self, sender: str, seq: int, t: float, pos: tuple[float, float], recv: float) -> Dropped | None:
+        """None, and ``sender``'s stream moves on, if this is its plausible next message."""
+        with self._lock:
+            last = self._last.get(sender)
+            if last is not None and recv - last.recv <= self.restart_after:
+                elapsed = recv - last.recv
+                # a few messages may pass in one callback burst; twice the rate covers jitter
+                max_step = 4 + math.ceil(2.0 * self.rate * elapsed)
+                if seq <= last.seq:
+                    return Dropped(DropReason.ORDER, f"seq {seq} after {last.seq}", sender=sender)
+                if seq - last.seq > max_step:
+                    return Dropped(DropReason.ORDER, f"seq jumps by {seq - last.seq} in {elapsed:.3f} s", sender=sender)
+                # the sender's own t may be up to the validator's skew and age apart from ours;
+                # the least of the two spans is the one a forger cannot stretch
+                span = max(0.0, min(t - last.t, elapsed)) + 1.0 / self.rate
+                moved = math.hypot(pos[0] - last.pos[0], pos[1] - last.pos[1])
+                if moved > self.max_speed * span + self.position_slack:
+                    return Dropped(
+                        DropReason.IMPLAUSIBLE, f"moved {moved:.2f} m in {span:.3f} s (> {self.max_speed:g} m/s)",
+                        sender=sender,
+                    )
+            self._last[sender] = _Heard(seq, (float(pos[0]), float(pos[1])), t, recv)
+            return None
+
+
+class StationFollow:
+    """The epoch of the ground station a companion follows, and when it was last heard."""
+
+    def __init__(self, switch_after: float) -> None:
+        self.switch_after = switch_after
+        self._lock = threading.Lock()
+        self.epoch: int | None = None
+        self.heard = -math.inf  # monotonic time of the followed epoch's latest globals
+
+    def globals(self, epoch: int, recv: float) -> Dropped | None:
+        """None if these globals are the followed station's (or of a station to follow now).
+
+        Within an epoch the latest received wins: the validator's age limit already refuses
+        replays, and a sender's ``t`` must not hold back the station's next globals.
+        """
+        with self._lock:
+            if epoch != self.epoch and recv - self.heard < self.switch_after:
+                return Dropped(DropReason.MISMATCH, f"epoch {epoch} while epoch {self.epoch} is heard")
+            self.epoch, self.heard = epoch, recv  # the same station, or the followed one is gone
+            return None
+
+    def tile(self, epoch: int) -> Dropped | None:
+        """None if a tile is of the followed station's epoch."""
+        if epoch != self.epoch:
+            return Dropped(DropReason.MISMATCH, f"tile of epoch {epoch}, following {self.epoch}")
+        return None
