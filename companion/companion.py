@@ -5,6 +5,10 @@ advance Algorithm 1 (``mission``), fly what the state asks for — the QP of eq.
 searching, the way home while returning, zero while holding, nothing while someone else
 flies — and publish this drone's state. Zenoh callbacks run on other threads and only
 validate and store; the loop never waits on the network.
+
+What a message may change is bounded here too: neighbours only as their senders' plausible
+next states (``SenderOrder``), globals and tiles only from the ground station followed
+(``StationFollow``) and tiles only as eq. 6 could have changed them (``LocalPhi``).
 """
 
 from __future__ import annotations
@@ -22,7 +26,8 @@ import numpy as np
 from gammawatch.config import Deployment
 from gammawatch.controller import CbfQp
 from gammawatch.protocol import (
-    Certificate, DroneState, Fsm, Globals, Inbox, Keys, Kind, PhiPatch, Tiling, Validator, encode,
+    Certificate, DroneState, DropReason, Dropped, Fsm, Globals, Inbox, Keys, Kind, PhiPatch,
+    SenderOrder, StationFollow, Tiling, Validator, encode, search_spec,
 )
 from gammawatch.protocol.session import companion_session
 from gammawatch.rate import AsyncRateLimiter
@@ -50,7 +55,23 @@ class Watcher(Protocol):
     def target(self, now: float, p: np.ndarray, alt: float, fsm: Fsm) -> np.ndarray | None:
         """p_o while this drone holds an object (Δ = 1), else None; called every tick."""
 
+    def drops(self) -> dict[str, int]:
+        """The messages it dropped so far, per ``DropReason`` value."""
+
     def close(self) -> None: ...
+
+
+class _Throttle:
+    """At most once per ``period`` (monotonic): a log line that would repeat at the tick rate."""
+
+    def __init__(self, period: float) -> None:
+        self.period, self._last = period, -math.inf
+
+    def __call__(self, now: float) -> bool:
+        if now - self._last < self.period:
+            return False
+        self._last = now
+        return True
 
 
 class Companion:
@@ -67,9 +88,16 @@ class Companion:
         self.qp = CbfQp(cfg.controller.qp())
         self.keys = Keys(cfg.mission)
         self.tiling = Tiling(self.field, cfg.ground.tile_cells)
-        self.inbox = Inbox(Validator(self.keys, self.tiling, max_age=cfg.ground.max_age, clock=wall))
-        self.local = LocalPhi(self.tiling)
-        self.neighbours = Neighbours(drone_id, self.search.R, cfg.ground.drone_timeout)
+        self.inbox = Inbox(
+            Validator(self.keys, self.tiling, cfg.limits(), max_age=cfg.ground.max_age, clock=wall),
+            on_drop=self.on_drop,
+        )
+        self.local = LocalPhi(self.tiling, self.search.rates)
+        self.station = StationFollow(cfg.ground.restart_after)
+        order = SenderOrder(
+            rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after,
+        )
+        self.neighbours = Neighbours(drone_id, self.search.R, cfg.ground.drone_timeout, order)
         self.pad = np.array(self.me.pad, dtype=float)
         prm = cfg.controller
         self.rules = Rules(
@@ -80,9 +108,13 @@ class Companion:
         self.state = State()
         self.globals: Globals | None = None
         self.globals_heard = -math.inf  # monotonic
+        self.tiles_ok = -math.inf  # monotonic time φ around the drone was last complete and fresh
         self.seq = 0
         self.last_step = None
         self._busy: asyncio.Task | None = None  # a one-shot command in flight (take-off can take long)
+        self._queued: Command | None = None  # asked for while another ran: runs next (the latest wins)
+        self._failed: tuple[Command, str] | None = None  # refused since the last tick: for Algorithm 1
+        self._say = {kind: _Throttle(10.0) for kind in ("skew", "mismatch")}
         self._tile_subs: dict[tuple[int, int], object] = {}
         self.watcher = watcher
         # seconds from the arrival of the pose a setpoint was computed from to its sending
@@ -91,15 +123,32 @@ class Companion:
 
     # --- Zenoh callbacks (other threads)
 
-    def on_globals(self, g: Globals) -> None:
-        if self.globals is None or (g.epoch, g.t) >= (self.globals.epoch, self.globals.t):
-            self.globals, self.globals_heard = g, time.monotonic()
+    def on_globals(self, g: Globals) -> Dropped | None:
+        recv = time.monotonic()
+        refused = self.station.globals(g.epoch, recv)
+        if refused is None:
+            self.globals, self.globals_heard = g, recv
+            offset = self.wall() - g.t  # our clock ahead of the station's (plus the latency)
+            if abs(offset) > 0.2 and self._say["skew"](recv):
+                _log.warning("%s: this clock is %+.3f s off the ground station's", self.me.id, offset)
+        return refused
 
-    def on_state(self, s: DroneState) -> None:
-        self.neighbours.put(s, time.monotonic())
+    def on_state(self, s: DroneState) -> Dropped | None:
+        return self.neighbours.put(s, time.monotonic())
 
-    def on_tile(self, patch: PhiPatch) -> None:
-        self.local.put(patch)
+    def on_tile(self, patch: PhiPatch) -> Dropped | None:
+        return self.local.put(patch, self.station.epoch, time.monotonic())
+
+    def on_drop(self, kind: Kind, dropped: Dropped) -> None:
+        """Say what would otherwise be silent: the station refused for our clock, or for its parameters."""
+        now = time.monotonic()
+        if kind is Kind.GLOBALS and dropped.age is not None and self._say["skew"](now):
+            _log.warning(
+                "%s: the ground station's globals refused as %s: this clock is %+.3f s off the station's",
+                self.me.id, dropped.reason.value, dropped.age,
+            )
+        elif dropped.reason is DropReason.MISMATCH and self._say["mismatch"](now):
+            _log.warning("%s: %s refused: %s", self.me.id, kind.value, dropped.detail)
 
     # --- the loop
 
@@ -131,9 +180,13 @@ class Companion:
     async def tick(self, link: Link, session, publisher, limiter: AsyncRateLimiter) -> None:
         now, wall = time.monotonic(), self.wall()
         v = link.state
-        E = energy(v.battery_percent, self.cfg.companion.E_full)
+        # NaN while the gauge is silent: Algorithm 1 then takes the battery for empty
+        E = energy(link.battery_percent(self.cfg.companion.battery_timeout), self.cfg.companion.E_full)
         K_chg = self.drain.update(now, E, flying=v.in_air and self.state.fsm.covers)
         p = v.p if np.all(np.isfinite(v.p)) else self.pad
+        if self.state.fsm not in (Fsm.AIRBORNE, Fsm.HOLDING) or self.phi_window(p, now) is not None:
+            self.tiles_ok = now  # needed to search: asked after while searching or waiting to
+        failed, self._failed = self._failed, None
         seen = Seen(
             # until the landed state is in, nothing is known of what the vehicle is doing
             t=now, link_ok=link.fresh(self.cfg.companion.link_timeout) and v.landed_known,
@@ -141,11 +194,12 @@ class Companion:
             armed=v.armed, commanded=link.commanded(), alt=v.alt, E=E,
             pad_distance=float(np.linalg.norm(p - self.pad)), ground_age=now - self.globals_heard,
             pad_clear=self.state.fsm is not Fsm.CHARGING or self.pad_clear(now),  # asked only there
+            tiles_age=now - self.tiles_ok, failed=failed, busy=self._busy is not None,
         )
-        before = self.state.fsm
+        before = self.state
         self.state, command = advance(self.state, seen, self.rules)
-        if self.state.fsm is not before:
-            _log.info("%s: %s → %s (%s)", self.me.id, before.value, self.state.fsm.value, self.state.reason)
+        if self.state.fsm is not before.fsm or self.state.reason != before.reason:
+            _log.info("%s: %s → %s (%s)", self.me.id, before.fsm.value, self.state.fsm.value, self.state.reason)
         if command is not None:
             self.start(command, link)
         alt = v.alt if math.isfinite(v.alt) else 0.0
@@ -161,7 +215,7 @@ class Companion:
     def pad_clear(self, now: float) -> bool:
         """No flying drone within the certified avoidance distance of our pad."""
         prm = self.qp.params
-        near = self.neighbours.near(self.pad, now, self.wall())
+        near = self.neighbours.near(self.pad, now)
         d = np.linalg.norm(near.positions[near.flying] - self.pad, axis=1)
         return not np.any(d < prm.d_avd + prm.avoid_margin)
 
@@ -174,8 +228,8 @@ class Companion:
             self.last_step = None
             return None
         g = self.globals
-        near = self.neighbours.near(p, now, self.wall())
-        phi = self.local.window(p, self.search.R, self.wall(), 2.0 * self.cfg.ground.max_age)
+        near = self.neighbours.near(p, now)
+        phi = self.phi_window(p, now)
         if f is Fsm.AIRBORNE and (phi is None or g is None):
             return np.zeros(2)  # tiles not in yet (just took off, or moved fast): hover
         team = Team(
@@ -183,7 +237,8 @@ class Companion:
             sum_xi=g.sum_xi if g else None, sum_a2=g.sum_a2 if g else None,
         )
         situation = Situation(
-            p=p, E=E, K_chg=K_chg, pad=self.pad, avoid=near.positions[near.flying],
+            # a silent gauge (NaN) counts as E_min: the energy row then asks for home at once
+            p=p, E=E if math.isfinite(E) else self.rules.E_min, K_chg=K_chg, pad=self.pad, avoid=near.positions[near.flying],
             cut=near.positions[near.covering], ties=near.ties[near.covering], phi=phi,
             target=self.pad if f is Fsm.RETURNING else self.p_o,
             previous_xi=self.last_step.xi if self.last_step else 0.0,
@@ -195,8 +250,19 @@ class Companion:
         )
         return self.last_step.solution.u
 
+    def phi_window(self, p: np.ndarray, now: float):
+        """φ around ``p`` from tiles received in the last two ``max_age`` (``LocalPhi.window``)."""
+        return self.local.window(p, self.search.R, now, 2.0 * self.cfg.ground.max_age)
+
     def start(self, command: Command, link: Link) -> None:
+        """Run ``command``; its failure goes to Algorithm 1 on the next tick (``Seen.failed``).
+
+        One command runs at a time; one asked for meanwhile runs after it (the latest asked
+        for wins: it is the one the current state wants).
+        """
         if self._busy is not None:
+            _log.info("%s: %s waits for the command under way", self.me.id, command.value)
+            self._queued = command
             return
 
         async def run() -> None:
@@ -209,8 +275,13 @@ class Companion:
                     await link.land()
             except Exception as exc:
                 _log.error("%s: %s failed: %s", self.me.id, command.value, exc)
+                await asyncio.sleep(1.0)  # a refusal is answered at once: retries at 1 Hz, not 20
+                self._failed = (command, f"{type(exc).__name__}: {exc}")
             finally:
                 self._busy = None
+            queued, self._queued = self._queued, None
+            if queued is not None:
+                self.start(queued, link)
 
         self._busy = asyncio.create_task(run())
 
@@ -236,8 +307,17 @@ class Companion:
             vel=(float(v.vel[0]), float(v.vel[1])), E=float(E) if math.isfinite(E) else 0.0,
             fsm=self.state.fsm, delta=int(self.p_o is not None and self.state.fsm is Fsm.AIRBORNE), cert=cert, loop_period=limiter.measured_period,
             xi=step.xi if step else 0.0, a2=step.a2 if step else 0.0,
+            search=search_spec(self.search, self.globals.gamma if self.globals else None),
+            drops=self.drops(),
         )
         publisher.put(encode(state))
+
+    def drops(self) -> dict[str, int]:
+        """What this companion dropped so far, per reason: its own inbox and its watcher's."""
+        drops = self.inbox.counter.per_reason()
+        for reason, count in (self.watcher.drops() if self.watcher is not None else {}).items():
+            drops[reason] = drops.get(reason, 0) + count
+        return drops
 
     async def land_before_exit(self, link: Link, session, publisher, limiter: AsyncRateLimiter, timeout: float = 45.0) -> None:
         """Leave the vehicle safe: on its pad if we were flying it, untouched otherwise.

@@ -7,8 +7,8 @@ messages are in:
   drone id; a drone claims only for itself;
 * a holder repeats its claim (same ``since``) as a heartbeat; a hold not heard of for
   ``timeout`` is gone (the holder died or lost its link), and the object is free again;
-* only the holder hands over (keeping ``since``: the new holder inherits the rank) or
-  releases.
+* only the holder, as this ledger knows it, hands over (keeping ``since``: the new holder
+  inherits the rank) or releases: a hand-over of an object nobody holds is refused.
 
 A message that breaks these rules is answered with the ``Dropped`` reason to count; one that
 merely lost a race is no fault and changes nothing.
@@ -16,6 +16,7 @@ merely lost a race is no fault and changes nothing.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 from gammawatch.protocol import Custody, CustodyAction, Detection, DropReason, Dropped
@@ -30,8 +31,9 @@ class Hold:
 
 
 class Ledger:
-    def __init__(self, me: str, timeout: float) -> None:
-        self.me, self.timeout = me, timeout
+    def __init__(self, me: str, timeout: float, max_jump: float = 1.0) -> None:
+        """``max_jump`` (m): how far a hand-over may place the object from where it was last known."""
+        self.me, self.timeout, self.max_jump = me, timeout, max_jump
         self._holds: dict[str, Hold] = {}
 
     def live(self, obj: str, now: float) -> Hold | None:
@@ -85,8 +87,15 @@ class Ledger:
             return Dropped(DropReason.MALFORMED, "a release names a holder")
         if m.holder is None and m.action is CustodyAction.HANDOVER:
             return Dropped(DropReason.MALFORMED, "a hand-over names no holder")
-        if current is not None and (current.holder, current.since) != (m.sender, since):
+        # a hand-over or a release is believed only from the drone this ledger says holds it
+        if current is None:
+            return Dropped(DropReason.SENDER, f"{m.sender} does not hold {m.object} (nobody does)")
+        if (current.holder, current.since) != (m.sender, since):
             return Dropped(DropReason.SENDER, f"{m.sender} does not hold {m.object} ({current.holder} does)")
+        jump = math.dist(m.pos, current.pos)
+        if m.holder is not None and jump > self.max_jump:
+            # the heir flies to m.pos: it must be where the object was, not anywhere in Q
+            return Dropped(DropReason.IMPLAUSIBLE, f"{m.object} handed over {jump:.2f} m from where it was")
         if m.holder is None:
             self.forget(m.object)
         else:

@@ -42,12 +42,14 @@ POSITION_HZ, VELOCITY_HZ, BATTERY_HZ, LANDED_HZ = 20.0, 20.0, 2.0, 5.0
 
 @dataclass(slots=True)
 class VehicleState:
-    """The latest telemetry; ``heard`` is the monotonic time of the last position."""
+    """The latest telemetry; ``heard`` is the monotonic time of the last position, ``battery_heard``
+    of the last battery reading (a gauge can stall while positions flow)."""
 
     p: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))  # field frame (m)
     alt: float = math.nan  # above home (m)
     vel: np.ndarray = field(default_factory=lambda: np.zeros(2))  # ENU (m/s)
     battery_percent: float = math.nan
+    battery_heard: float = -math.inf
     landed: LandedState = LandedState.UNKNOWN
     armed: bool = False
     mode: FlightMode = FlightMode.UNKNOWN
@@ -145,6 +147,7 @@ class Link:
 
         def battery(b) -> None:
             s.battery_percent = float(b.remaining_percent)
+            s.battery_heard = self._clock()
 
         def landed(x) -> None:
             s.landed = x
@@ -186,6 +189,11 @@ class Link:
 
     def fresh(self, timeout: float) -> bool:
         return self._clock() - self.state.heard <= timeout
+
+    def battery_percent(self, timeout: float) -> float:
+        """The remaining charge, NaN if the gauge has said nothing for ``timeout`` s."""
+        fresh = self._clock() - self.state.battery_heard <= timeout
+        return self.state.battery_percent if fresh else math.nan
 
     # --- commands
 

@@ -5,10 +5,14 @@ state and the one-shot command to send (take off, start offboard, land), if any.
 fly while in a state is the caller's: the QP while searching, the way home while returning,
 zero while holding, nothing at all while someone else flies the vehicle.
 
-Failsafes (issue 5): no ground station (globals or tiles) for ``ground_timeout`` → hover,
-then after ``hold_timeout`` return to the pad and land; the vehicle left the commanded mode
-(a pilot or the autopilot's own failsafe took over) → stop commanding and report it, never
-fight it; MAVLink silent for ``link_timeout`` → report, and pick up again when it is back.
+Failsafes: no ground station (globals, or the φ tiles around the drone) for
+``ground_timeout`` → hover, then after ``hold_timeout`` return to the pad and land; the
+vehicle left the commanded mode (a pilot or the autopilot's own failsafe took over) → stop
+commanding and report it, never fight it; MAVLink silent for ``link_timeout`` → report, and
+pick up again when it is back, where it was: a drone someone else flew or landed (OVERRIDDEN,
+IDLE) stays theirs; a battery gauge that went silent (``Seen.E`` NaN) → return and land; a
+command the autopilot refused (``Seen.failed``) → tried again up to ``max_attempts`` times,
+then the state that is safe without it, with the reason saying what failed.
 """
 
 from __future__ import annotations
@@ -36,6 +40,8 @@ class Rules:
     takeoff_timeout: float = 120.0  # still on the ground this long after a take-off: try again
     override_grace: float = 1.0  # a mode change shorter than this is MAVSDK catching up
     altitude_tolerance: float = 0.1
+    max_attempts: int = 3  # a refused command is sent this many times in all
+    retry_after: float = 30.0  # s on the pad after a take-off failed max_attempts times
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,8 +56,15 @@ class Seen:
     alt: float
     E: float
     pad_distance: float
-    ground_age: float  # seconds since the last globals and local tiles
+    ground_age: float  # seconds since the last globals of the followed ground station
     pad_clear: bool = True  # no flying drone within the avoidance distance of our pad
+    tiles_age: float = 0.0  # seconds since φ around the drone was last complete and fresh
+    failed: tuple[Command, str] | None = None  # a command the autopilot refused since last tick
+    busy: bool = False  # a command is under way (the vehicle may be between modes for it)
+
+
+# states someone else put the vehicle in: no link gap hands it back to Algorithm 1
+_NOT_OURS = (Fsm.OVERRIDDEN, Fsm.IDLE)
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,24 +78,33 @@ class State:
     since: float = 0.0  # when this state was entered
     not_commanded_since: float | None = None  # first tick out of the commanded mode
     reason: str = "connecting"
+    before: Fsm | None = None  # LINK_LOST: the state the link was lost in (None: never linked)
+    attempts: int = 0  # of the command this state sent, refused so far
 
-    def to(self, fsm: Fsm, t: float, reason: str) -> State:
-        return State(fsm=fsm, since=t, reason=reason)
+    def to(self, fsm: Fsm, t: float, reason: str, *, attempts: int = 0) -> State:
+        return State(fsm=fsm, since=t, reason=reason, attempts=attempts)
 
 
 def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Command | None]:
     t, f = seen.t, state.fsm
     if not seen.link_ok:
-        return (state if f is Fsm.LINK_LOST else state.to(Fsm.LINK_LOST, t, "no MAVLink telemetry")), None
+        if f is Fsm.LINK_LOST:
+            return state, None
+        return replace(state.to(Fsm.LINK_LOST, t, "no MAVLink telemetry"), before=f), None
     if f is Fsm.LINK_LOST:
-        # pick up from what the vehicle is doing now
+        # pick up from what the vehicle is doing now, where the link was lost
+        if state.before in _NOT_OURS:
+            return state.to(state.before, t, f"MAVLink back: still {state.before.value}"), None
         if seen.on_ground:
             return state.to(Fsm.CHARGING, t, "MAVLink back, on the ground"), None
         return state.to(Fsm.HOLDING if seen.commanded else Fsm.OVERRIDDEN, t, "MAVLink back, in the air"), None
+    if seen.failed is not None:
+        return _refused(state, *seen.failed, t, rules)
 
     flying_ours = f in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING)
     if flying_ours:
-        if seen.commanded:
+        if seen.commanded or seen.busy:
+            # out of the commanded mode while our own command runs is not a take-over
             state = replace(state, not_commanded_since=None)
         elif state.not_commanded_since is None:
             state = replace(state, not_commanded_since=t)
@@ -90,12 +112,17 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Command | No
             return state.to(Fsm.OVERRIDDEN, t, "the vehicle left the commanded mode: not fighting it"), None
 
     ground_ok = seen.ground_age <= rules.ground_timeout
+    tiles_ok = seen.tiles_age <= rules.ground_timeout
+    # NaN when the gauge is silent: an unknown battery is treated as an empty one
+    battery_low = not seen.E > rules.E_min
     match f:
+        case Fsm.CHARGING | Fsm.IDLE if not seen.on_ground:
+            return state.to(Fsm.OVERRIDDEN, t, "airborne without our take-off"), None
         case Fsm.CHARGING:
-            if not seen.on_ground:
-                return state.to(Fsm.OVERRIDDEN, t, "airborne without our take-off"), None
-            # a take-off climbs through the mission altitude's traffic: only into clear air
-            if seen.E >= rules.E_max and ground_ok and seen.pad_clear:
+            # a take-off climbs through the mission altitude's traffic: only into clear air;
+            # after take-offs that failed, only once the pad has waited retry_after
+            waited = state.attempts == 0 or t - state.since >= rules.retry_after
+            if seen.E >= rules.E_max and ground_ok and seen.pad_clear and waited:
                 return state.to(Fsm.TAKING_OFF, t, f"charged (E = {seen.E:.0f})"), Command.TAKE_OFF
         case Fsm.TAKING_OFF:
             if seen.alt >= rules.altitude - rules.altitude_tolerance:
@@ -104,19 +131,23 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Command | No
                 # the autopilot refused it all along: back to the pad's rules, which retry
                 return state.to(Fsm.CHARGING, t, "the take-off never happened"), None
         case Fsm.AIRBORNE:
-            if seen.E <= rules.E_min and seen.pad_distance <= rules.d_chg:
+            if battery_low and seen.pad_distance <= rules.d_chg:
                 return state.to(Fsm.LANDING, t, f"E = {seen.E:.0f} ≤ E_min over the pad"), Command.LAND
-            if seen.E <= rules.E_min:
+            if battery_low:
                 # the energy row (soft, ε_ν) did not bring it home in time: go there now
                 return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ E_min away from the pad"), None
             if not ground_ok:
                 return state.to(Fsm.HOLDING, t, f"no ground station for {seen.ground_age:.1f} s"), None
+            if not tiles_ok:
+                return state.to(Fsm.HOLDING, t, f"no φ tiles around the drone for {seen.tiles_age:.1f} s"), None
         case Fsm.RETURNING:
             # low battery or no ground station: either way the pad is where this ends
             if seen.pad_distance <= rules.d_chg:
                 return state.to(Fsm.LANDING, t, "over the pad"), Command.LAND
         case Fsm.HOLDING:
-            if ground_ok:
+            if battery_low:
+                return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ E_min while holding"), None
+            if ground_ok and tiles_ok:
                 return state.to(Fsm.AIRBORNE, t, "ground station back"), None
             if t - state.since >= rules.hold_timeout:
                 return state.to(Fsm.RETURNING, t, "no ground station: going home"), None
@@ -129,3 +160,16 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Command | No
             if seen.commanded and not seen.on_ground:
                 return state.to(Fsm.HOLDING, t, "command handed back"), None
     return state, None
+
+
+def _refused(state: State, command: Command, why: str, t: float, rules: Rules) -> tuple[State, Command | None]:
+    """The autopilot refused ``command``: send it again, or after ``max_attempts`` do without it."""
+    attempts = state.attempts + 1
+    if command is Command.LAND or attempts < rules.max_attempts:
+        # landing is the safe end of every path: it is asked for again, however often refused
+        return replace(state, attempts=attempts, reason=f"{command.value} refused ({why}), attempt {attempts + 1}"), command
+    if command is Command.TAKE_OFF:
+        reason = f"take-off refused {attempts} times ({why}): on the pad for {rules.retry_after:g} s"
+        return state.to(Fsm.CHARGING, t, reason, attempts=attempts), None
+    # START_OFFBOARD: in the air, and the vehicle will not follow our setpoints
+    return state.to(Fsm.LANDING, t, f"offboard refused {attempts} times ({why}): landing"), Command.LAND

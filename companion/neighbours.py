@@ -1,4 +1,9 @@
-"""The other drones this one hears: kept if fresh, used only within 2R, as the paper does."""
+"""The other drones this one hears: kept if fresh, used only within 2R, as the paper does.
+
+Freshness and order are the receiver's: a state is kept only as its sender's plausible next
+(``SenderOrder``), expires ``max_age`` after it arrived, and is carried forward along its
+velocity for the time since it arrived.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gammawatch.protocol import DroneState
+from gammawatch.protocol import DroneState, Dropped, SenderOrder
 
 
 @dataclass(frozen=True, slots=True)
@@ -20,32 +25,32 @@ class Near:
 
 
 class Neighbours:
-    def __init__(self, own_id: str, R: float, max_age: float) -> None:
-        self.own_id, self.R, self.max_age = own_id, R, max_age
+    def __init__(self, own_id: str, R: float, max_age: float, order: SenderOrder) -> None:
+        self.own_id, self.R, self.max_age, self.order = own_id, R, max_age, order
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[DroneState, float]] = {}
 
-    def put(self, state: DroneState, received: float) -> None:
+    def put(self, state: DroneState, received: float) -> Dropped | None:
+        """Keep ``state`` (``received``: monotonic) if it is its sender's next; else why not."""
         if state.id == self.own_id:
-            return
-        with self._lock:
-            old = self._latest.get(state.id)
-            if old is None or state.seq > old[0].seq or state.t > old[0].t:
+            return None  # our own, heard back
+        refused = self.order.check(state.id, state.seq, state.t, state.pos, received)
+        if refused is None:
+            with self._lock:
                 self._latest[state.id] = (state, received)
+        return refused
 
-    def near(self, p: np.ndarray, now: float, wall: float | None = None) -> Near:
+    def near(self, p: np.ndarray, now: float) -> Near:
         """Fresh drones within 2R of ``p``; the rest are ignored (the paper's communication range).
 
-        ``now`` is monotonic (freshness); given ``wall`` (the clock of the messages' ``t``),
-        positions are carried forward along each drone's velocity to that time, since a state
-        is a control period or more old when it is used.
+        ``now`` is monotonic. Positions are carried forward along each drone's velocity for
+        the time since its state arrived: a state is a control period or more old when used.
         """
         with self._lock:
-            states = [s for s, heard in self._latest.values() if now - heard <= self.max_age]
-        ahead = [max(0.0, min(wall - s.t, self.max_age)) if wall is not None else 0.0 for s in states]
+            heard = [(s, now - recv) for s, recv in self._latest.values() if now - recv <= self.max_age]
+        states = [s for s, _ in heard]
         positions = np.array(
-            [(s.pos[0] + s.vel[0] * dt, s.pos[1] + s.vel[1] * dt) for s, dt in zip(states, ahead, strict=True)],
-            dtype=float,
+            [(s.pos[0] + s.vel[0] * age, s.pos[1] + s.vel[1] * age) for s, age in heard], dtype=float,
         ).reshape(-1, 2)
         keep = np.sum((positions - p) ** 2, axis=1) <= (2.0 * self.R) ** 2
         order = sorted(np.flatnonzero(keep), key=lambda k: states[k].id)

@@ -12,8 +12,10 @@ the ledger (``custody``), whether this drone surveils an object:
   finds the object there, and releases it if it does not within ``LOST_AFTER``.
 
 Every received message passes the protocol's ``Inbox`` (schema, field, finite, inside Q,
-fresh, sender matching the key, drones the deployment lists); custody messages then pass
-the ledger's rules, and what breaks them is counted with the other drops.
+fresh, sender matching the key, drones the deployment lists, plausible values); states pass
+their sender's order (``SenderOrder``); a claim is believed only near its claimer's last
+state (a camera sees below the drone), and custody messages then pass the ledger's rules.
+What breaks them is counted with the other drops.
 """
 
 from __future__ import annotations
@@ -29,7 +31,8 @@ import zenoh
 from gammawatch.camera import CameraModel, Pose
 from gammawatch.config import Deployment
 from gammawatch.protocol import (
-    Custody, CustodyAction, Detection, DroneState, Fsm, Inbox, Keys, Kind, Tiling, Validator, encode,
+    Custody, CustodyAction, Detection, DroneState, DropReason, Dropped, Fsm, Inbox, Keys, Kind,
+    SenderOrder, Tiling, Validator, encode,
 )
 
 from .camera import open_camera
@@ -43,6 +46,9 @@ SIGHTING_AGE = 0.5  # s: a sighting older than this no longer says the object is
 HEARTBEAT = 0.5  # s between a holder's repeated claims
 HOLD_TIMEOUT = 4 * HEARTBEAT  # s without a holder's claim and its hold lapses
 LOST_AFTER = 20.0  # s a holder goes without seeing its object before it gives it up
+# a claimer sees the object within its footprint: a claim farther than this from the
+# claimer's last state is not of its camera (R = 0.6 m at the paper's 1.2 m altitude)
+CLAIM_RANGE = 1.5  # m
 
 
 class Surveillance:
@@ -56,9 +62,11 @@ class Surveillance:
         self.fingerprint = self.field.fingerprint()
         self.drone_timeout = cfg.ground.drone_timeout
         self.inbox = Inbox(Validator(
-            self.keys, Tiling(self.field, cfg.ground.tile_cells), max_age=cfg.ground.max_age,
-            drones=drones, clock=wall,
+            self.keys, Tiling(self.field, cfg.ground.tile_cells), cfg.limits(), max_age=cfg.ground.max_age, clock=wall,
         ))
+        self.order = SenderOrder(
+            rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after,
+        )
         self.ledger = Ledger(drone_id, HOLD_TIMEOUT)
         self._lock = threading.Lock()
         self._pose: Pose | None = None
@@ -99,6 +107,9 @@ class Surveillance:
                 return None
             return self._follow(keep, now)
 
+    def drops(self) -> dict[str, int]:
+        return self.inbox.counter.per_reason()
+
     def close(self) -> None:
         if self.detector is not None:
             self.detector.close()
@@ -127,24 +138,48 @@ class Surveillance:
                 field=self.fingerprint, t=wall, drone=self.me, object=s.object, pos=s.pos, confidence=s.confidence,
             )))
 
-    def on_custody(self, m: Custody) -> None:
+    def on_custody(self, m: Custody) -> Dropped | None:
         if m.sender == self.me:
-            return  # our own, heard back: the ledger has it already
+            return None  # our own, heard back: the ledger has it already
+        now = time.monotonic()
         with self._lock:
-            verdict = self.ledger.receive(m, time.monotonic())
+            held = self.ledger.live(m.object, now)
+            # a new claim is of the claimer's own camera; a holder's heartbeat may come from
+            # an heir still flying to where the object was handed over
+            new = m.action is CustodyAction.CLAIM and (held is None or held.holder != m.sender)
+            verdict = (self._far_from(m.sender, m.pos, now) if new else None) or self.ledger.receive(m, now)
         if verdict is not None:
-            self.inbox.counter.add(verdict)
             _log.warning("%s: custody of %s from %s dropped: %s", self.me, m.object, m.sender, verdict.detail)
+        return verdict
 
-    def on_detection(self, m: Detection) -> None:
-        if m.drone != self.me:
-            with self._lock:
+    def _far_from(self, drone: str, pos: tuple[float, float], now: float) -> Dropped | None:
+        """Why a sighting at ``pos`` cannot be ``drone``'s camera's, if it cannot."""
+        heard = self._team.get(drone)
+        if heard is None or now - heard[1] > self.drone_timeout:
+            return Dropped(DropReason.IMPLAUSIBLE, f"a sighting by {drone}, whose state is not heard")
+        gap = float(np.hypot(heard[0].pos[0] - pos[0], heard[0].pos[1] - pos[1]))
+        if gap > CLAIM_RANGE:
+            return Dropped(DropReason.IMPLAUSIBLE, f"{drone} sees an object {gap:.2f} m from itself")
+        return None
+
+    def on_detection(self, m: Detection) -> Dropped | None:
+        if m.drone == self.me:
+            return None
+        with self._lock:
+            refused = self._far_from(m.drone, m.pos, time.monotonic())
+            if refused is None:
                 self.ledger.detected(m)
+        return refused
 
-    def on_state(self, s: DroneState) -> None:
-        if s.id != self.me:
+    def on_state(self, s: DroneState) -> Dropped | None:
+        if s.id == self.me:
+            return None
+        now = time.monotonic()
+        refused = self.order.check(s.id, s.seq, s.t, s.pos, now)
+        if refused is None:
             with self._lock:
-                self._team[s.id] = (s, time.monotonic())
+                self._team[s.id] = (s, now)
+        return refused
 
     # --- decisions (under the lock, on the control loop's thread)
 

@@ -228,11 +228,15 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
     link_timeout: float = 1.0  # s without autopilot telemetry: brake
     ground_timeout: float = 1.0  # s without globals: hover
     E_full: float = 4000.0  # E of a full battery (100 %), in the units of E_min / E_max
+    # s without a battery reading and the charge counts as unknown: return and land. The
+    # gauge streams at 2 Hz; a stalled one must not keep a drone out on its last reading.
+    battery_timeout: float = 5.0
 
     def __post_init__(self) -> None:
         _positive(
             "companion", control_rate=self.control_rate, altitude=self.altitude,
             link_timeout=self.link_timeout, ground_timeout=self.ground_timeout, E_full=self.E_full,
+            battery_timeout=self.battery_timeout,
         )
 
 

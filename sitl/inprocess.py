@@ -15,8 +15,10 @@ from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
+
 from companion.companion import Companion
-from gammawatch.config import Deployment
+from gammawatch.config import Deployment, DroneSection
 from gammawatch.protocol import Fsm
 from ground_station.service import GroundStation
 
@@ -56,19 +58,26 @@ class World:
 
 
 @contextlib.asynccontextmanager
-async def flying_world(tmp_path: Path, drones: int = 1, battery_speed: float = 1.0) -> AsyncIterator[World]:
-    cfg = demo_deployment(drones, tmp_path, battery_speed)
-    drain, charge = pack_rates(cfg)
+async def flying_world(
+    tmp_path: Path, drones: int = 1, battery_speed: float = 1.0, listed: tuple[str, ...] = (),
+) -> AsyncIterator[World]:
+    """``drones`` flying drones; ``listed``: more ids the deployment lists, with no vehicle
+    and no companion, for a test to speak as."""
+    flying = demo_deployment(drones, tmp_path, battery_speed)
+    drain, charge = pack_rates(flying)
     vehicle = VehicleConfig(
         battery=BatteryConfig(initial_mah=5000.0, drain_mah_per_s=drain, charge_mah_per_s=charge),
         ekf_settle_s=0.5,
         params=tuple(MISSION_PARAMS.items()),
     )
-    server = VehicleServer(Layout.from_deployment(cfg), vehicle, ServerConfig(links=tuple(d.mavlink for d in cfg.drones)))
+    extra = tuple(DroneSection(id=k, pad=(0.0, 0.0), mavlink="udpin://127.0.0.1:9") for k in listed)
+    cfg = msgspec.structs.replace(flying, drones=flying.drones + extra)
+    links = ServerConfig(links=tuple(d.mavlink for d in flying.drones))
+    server = VehicleServer(Layout.from_deployment(flying), vehicle, links)
     ground_stop, companion_stop = asyncio.Event(), asyncio.Event()
     with server:
         ground_task = asyncio.create_task(GroundStation(cfg).run(ground_stop))
-        companions = {d.id: Companion(cfg, d.id) for d in cfg.drones}
+        companions = {d.id: Companion(cfg, d.id) for d in flying.drones}
         world = World(cfg, server, companions, ground_stop, ground_task)
         world.tasks = [asyncio.create_task(c.run(companion_stop)) for c in companions.values()]
         try:

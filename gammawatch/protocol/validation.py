@@ -311,9 +311,13 @@ class DropCounter:
     def dropped(self) -> int:
         return sum(self._drops.values())
 
-    def as_dict(self) -> dict[str, int]:
+    def per_reason(self) -> dict[str, int]:
+        """The drops so far, by ``DropReason`` value (reasons never seen left out)."""
         with self._lock:
-            return {"accepted": self.accepted} | {r.value: c for r, c in self._drops.items() if c}
+            return {r.value: c for r, c in self._drops.items() if c}
+
+    def as_dict(self) -> dict[str, int]:
+        return {"accepted": self.accepted} | self.per_reason()
 
 
 class Inbox:

@@ -20,7 +20,7 @@ from companion.custody import Ledger
 from companion.surveillance import Surveillance
 from gammawatch.config import Deployment, DroneSection, SimObject, SimSection, ZenohSection
 from gammawatch.protocol import (
-    Certificate, Custody, CustodyAction, Detection, DropReason, DroneState, Fsm, Keys, encode,
+    Certificate, Custody, CustodyAction, Detection, DropReason, DroneState, Fsm, Keys, encode, search_spec,
 )
 from gammawatch.protocol.session import companion_session, ground_session
 
@@ -73,7 +73,7 @@ class Team:
             d.session.put(Keys(self.cfg.mission).state(d.id), encode(DroneState(
                 field=self.cfg.field.grid().fingerprint(), t=wall, id=d.id, seq=d.seq, pos=d.p, alt=1.2,
                 vel=(0.0, 0.0), E=3000.0, fsm=d.fsm, delta=int(d.p_o is not None), cert=Certificate(h_J_share=0.0),
-                loop_period=TICK,
+                loop_period=TICK, search=search_spec(self.cfg.search.params()),
             )))
         self.log.append({k: self.holder(d.watcher) for k, d in self.drones.items()})
 
@@ -143,6 +143,8 @@ def test_the_holder_going_to_charge_hands_over_to_the_nearest_searching_drone() 
         t.run(0.5)
         assert t.surveilling() == ["d2"]  # flying to where d1 last saw it
         assert np.hypot(*(t.drones["d2"].p_o - MARKER)) < 0.01
+        t.drones["d2"].p = (0.81, 0.08)  # on its way (a state may not leap faster than a vehicle flies)
+        t.run(0.2)
         t.drones["d2"].p = (0.82, 0.45)  # there: its own camera finds it
         t.run(1.5)
         assert t.agreed() == "d2" and t.surveilling() == ["d2"]
@@ -150,7 +152,8 @@ def test_the_holder_going_to_charge_hands_over_to_the_nearest_searching_drone() 
         # d2 leaves too; d1 is not searching (RETURNING), so d3 is the only heir
         t.drones["d2"].fsm = Fsm.RETURNING
         assert t.run(3.0, lambda: t.agreed() == "d3")
-        assert all(d.watcher.inbox.counter.dropped == 0 for d in t.drones.values())
+        assert all(d.watcher.inbox.counter.dropped == 0 for d in t.drones.values()), [
+            d.watcher.inbox.counter.as_dict() for d in t.drones.values()]
 
 
 def test_a_holder_with_nobody_to_take_over_releases_the_object() -> None:
@@ -240,3 +243,54 @@ def test_a_hand_over_keeps_the_rank_of_the_first_claim_and_a_silent_holder_lapse
     assert ledger.live(OBJECT, 2.4) is not None and ledger.live(OBJECT, 2.6) is None  # d3 never confirmed
     ledger.receive(_claim("d2", 12.0), now=3.0)
     assert ledger.held_by("d2", 3.0) == [OBJECT]
+
+
+def test_a_hand_over_of_an_object_nobody_holds_is_refused() -> None:
+    """Today: "d2 hands aruco-42 to d3 at (−1.3, 1.0)" from anyone sent d3 there."""
+    ledger = Ledger("d3", timeout=2.0)
+    forged = Custody(
+        field="f", t=10.2, object="aruco-42", sender="d2", holder="d3", action=CustodyAction.HANDOVER,
+        pos=(-1.3, 1.0), since=10.0,
+    )
+    verdict = ledger.receive(forged, now=0.0)
+    assert verdict is not None and verdict.reason is DropReason.SENDER
+    assert ledger.held_by("d3", 0.0) == []
+
+
+def test_a_hand_over_far_from_where_the_object_was_is_refused() -> None:
+    ledger = Ledger("d3", timeout=2.0)
+    assert ledger.receive(_claim("d1", 10.0), now=0.0) is None  # at MARKER
+    far = Custody(
+        field="f", t=10.4, object=OBJECT, sender="d1", holder="d3", action=CustodyAction.HANDOVER,
+        pos=(-1.3, 1.0), since=10.0,
+    )
+    verdict = ledger.receive(far, now=0.1)
+    assert verdict is not None and verdict.reason is DropReason.IMPLAUSIBLE
+    assert ledger.live(OBJECT, 0.1).holder == "d1"
+
+
+def test_a_claim_or_sighting_far_from_its_drone_is_refused() -> None:
+    cfg = deployment()
+    w = Surveillance(cfg, "d3")
+    try:
+        state = DroneState(
+            field=cfg.field.grid().fingerprint(), t=time.time(), id="d2", seq=1, pos=(-1.0, -1.0), alt=1.2,
+            vel=(0.0, 0.0), E=3000.0, fsm=Fsm.AIRBORNE, delta=0, cert=Certificate(h_J_share=0.0),
+            loop_period=TICK, search=search_spec(cfg.search.params()),
+        )
+        now = time.time()
+        claim = Custody(
+            field="f", t=now, object=OBJECT, sender="d2", holder="d2", action=CustodyAction.CLAIM,
+            pos=MARKER, since=now,
+        )
+        unheard = w.on_custody(claim)  # d2's state not heard yet: nothing says where its camera is
+        assert unheard is not None and unheard.reason is DropReason.IMPLAUSIBLE
+        assert w.on_state(state) is None
+        far = w.on_custody(claim)  # MARKER is 2.3 m from d2
+        assert far is not None and far.reason is DropReason.IMPLAUSIBLE
+        sighting = Detection(field="f", t=time.time(), drone="d2", object=OBJECT, pos=MARKER, confidence=1.0)
+        assert w.on_detection(sighting) is not None
+        near = Custody(**{**{f: getattr(claim, f) for f in Custody.__struct_fields__}, "pos": (-0.8, -0.9)})
+        assert w.on_custody(near) is None and w.ledger.live(OBJECT, time.monotonic()).holder == "d2"
+    finally:
+        w.close()

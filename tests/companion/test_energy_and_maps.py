@@ -11,7 +11,10 @@ from companion.energy import DrainEstimator, energy
 from companion.local_phi import LocalPhi
 from companion.neighbours import Neighbours
 from gammawatch.field import Field
-from gammawatch.protocol import Certificate, DroneState, Fsm, PhiPatch, Quant, Tile, Tiling
+from gammawatch.params import Rates, SearchParams
+from gammawatch.protocol import (
+    Certificate, DroneState, DropReason, Fsm, PhiPatch, Quant, SenderOrder, Tile, Tiling, search_spec,
+)
 
 
 def test_energy_units() -> None:
@@ -43,30 +46,60 @@ def test_local_window_is_the_map_cut_from_tiles() -> None:
     field = Field(-2, 2, -2, 2, 0.02)
     tiling = Tiling(field, 32)
     phi = np.random.default_rng(0).random(field.shape)
-    local = LocalPhi(tiling)
+    local = LocalPhi(tiling, Rates())
     p = np.array([0.3, -0.5])
     needed = set(tiling.near(p, tiling.local_radius(0.6)))
     for tx, ty in needed:
-        local.put(tile_patch(tiling, tx, ty, phi, t=10.0))
+        assert local.put(tile_patch(tiling, tx, ty, phi, t=10.0), epoch=1, recv=10.0) is None
     w, values = local.window(p, 0.6, now=10.1, max_age=1.0)
     np.testing.assert_array_equal(values, phi[w.slices])
     assert local.window(p, 0.6, now=12.0, max_age=1.0) is None  # stale
     local.keep_only(set(list(needed)[1:]))
     assert local.window(p, 0.6, now=10.1, max_age=1.0) is None  # a tile missing
     # an older tile never replaces a newer one
-    local.put(tile_patch(tiling, *sorted(needed)[0], phi, t=11.0))
-    local.put(tile_patch(tiling, *sorted(needed)[0], np.zeros(field.shape), t=10.5))
+    first = sorted(needed)[0]
+    assert local.put(tile_patch(tiling, *first, phi, t=11.0), epoch=1, recv=11.0) is None
+    older = local.put(tile_patch(tiling, *first, phi, t=10.5), epoch=1, recv=11.05)
+    assert older is not None and older.reason is DropReason.ORDER
+
+
+def test_tiles_of_another_epoch_are_refused() -> None:
+    tiling = Tiling(Field(-2, 2, -2, 2, 0.02), 32)
+    local = LocalPhi(tiling, Rates())
+    refused = local.put(tile_patch(tiling, 0, 0, np.zeros(tiling.field.shape), t=1.0, epoch=10**12), epoch=3, recv=1.0)
+    assert refused is not None and refused.reason is DropReason.MISMATCH
+
+
+@pytest.mark.parametrize("forged", [0.0, 1.0])
+def test_a_forged_tile_faster_than_eq_6_is_refused(forged: float) -> None:
+    """φ ≡ 0 or φ ≡ 1 over a real map of 0.5 a tick later: eq. 6 moves φ by a few % at most."""
+    tiling = Tiling(Field(-2, 2, -2, 2, 0.02), 32)
+    local = LocalPhi(tiling, Rates(decay=1.0, growth=0.05))
+    real = np.full(tiling.field.shape, 0.5)
+    assert local.put(tile_patch(tiling, 0, 0, real, t=100.0), epoch=1, recv=5.0) is None
+    # the sender's t claims 10 s passed; the receiver's clock says 50 ms
+    fake = local.put(tile_patch(tiling, 0, 0, np.full(real.shape, forged), t=110.0), epoch=1, recv=5.05)
+    assert fake is not None and fake.reason is DropReason.IMPLAUSIBLE
+    # what eq. 6 does in 50 ms is believed: watched cells decay, unwatched ones grow
+    honest = real.copy()
+    honest[:, :10] *= np.exp(-1.0 * 0.05)
+    honest[:, 10:] = 1 - (1 - honest[:, 10:]) * np.exp(-0.05 * 0.05)
+    assert local.put(tile_patch(tiling, 0, 0, honest, t=100.05), epoch=1, recv=5.05) is None
 
 
 def state(drone: str, pos: tuple[float, float], fsm: Fsm = Fsm.AIRBORNE, alt: float = 1.2, seq: int = 1) -> DroneState:
     return DroneState(
         field="x", t=0.0, id=drone, seq=seq, pos=pos, alt=alt, vel=(0.0, 0.0), E=3000.0, fsm=fsm,
-        delta=0, cert=Certificate(h_J_share=0.0), loop_period=0.05,
+        delta=0, cert=Certificate(h_J_share=0.0), loop_period=0.05, search=search_spec(SearchParams()),
     )
 
 
+def neighbours(own: str) -> Neighbours:
+    return Neighbours(own, R=0.6, max_age=1.0, order=SenderOrder(rate=20.0, max_speed=5.0, restart_after=2.0))
+
+
 def test_neighbours_beyond_2R_are_ignored() -> None:
-    table = Neighbours("d2", R=0.6, max_age=1.0)
+    table = neighbours("d2")
     table.put(state("d1", (0.0, 1.19)), received=0.0)  # within 2R = 1.2
     table.put(state("d3", (0.0, 1.21)), received=0.0)  # just beyond
     table.put(state("d4", (0.5, 0.0), fsm=Fsm.CHARGING, alt=0.0), received=0.0)
@@ -76,3 +109,21 @@ def test_neighbours_beyond_2R_are_ignored() -> None:
     assert list(near.covering) == [True, False] and list(near.flying) == [True, False]
     assert list(near.ties) == [True, False]  # "d1" < "d2": tied cells are d1's
     assert table.near(np.zeros(2), now=2.0).ids == ()  # stale
+
+
+def test_a_neighbour_entry_expires_by_the_receivers_clock_whatever_its_t() -> None:
+    table = neighbours("d1")
+    future = DroneState(**{**{f: getattr(state("d2", (0.3, 0.0)), f) for f in DroneState.__struct_fields__}, "t": 1e12})
+    assert table.put(future, received=0.0) is None
+    assert table.near(np.zeros(2), now=0.5).ids == ("d2",)
+    assert table.near(np.zeros(2), now=1.5).ids == ()  # a second after it arrived, gone
+
+
+def test_a_spoofed_state_with_a_huge_seq_neither_moves_nor_hides_the_real_neighbour() -> None:
+    table = neighbours("d1")
+    assert table.put(state("d2", (1.0, 0.0), seq=1), received=0.0) is None
+    forged = table.put(state("d2", (0.4, 0.0), seq=10**12), received=0.03)
+    assert forged is not None and forged.reason is DropReason.ORDER
+    assert table.put(state("d2", (1.0, 0.01), seq=2), received=0.05) is None
+    near = table.near(np.zeros(2), now=0.06)
+    np.testing.assert_allclose(near.positions, [[1.0, 0.01]])

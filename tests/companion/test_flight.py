@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from companion.link import BATTERY_HZ
-from gammawatch.protocol import Certificate, DroneState, Fsm, encode
+from gammawatch.protocol import Certificate, DroneState, Fsm, encode, search_spec
 from gammawatch.protocol.session import companion_session
 from sitl.vehicles.ardupilot import CopterMode
 
@@ -55,10 +55,13 @@ async def test_returns_lands_on_low_battery_and_takes_off_after_charging(world_f
     async with world_factory(battery_speed=6.0) as world:
         c, seen = world.companions["d1"], []
         lowest = np.inf
+        landed_at = []  # where it was when it reached CHARGING after a landing
 
         def track() -> bool:
             f = world.fsm()
             if not seen or seen[-1] is not f:
+                if f is Fsm.CHARGING and seen and seen[-1] is Fsm.LANDING:
+                    landed_at.append(position(world))
                 seen.append(f)
             nonlocal lowest
             if world.server.vehicles[0].dynamics.position[2] > 0.2 and f is not Fsm.LANDING:
@@ -76,9 +79,9 @@ async def test_returns_lands_on_low_battery_and_takes_off_after_charging(world_f
         margin = cfg.controller.K_chg * (1 / BATTERY_HZ + 1 / cfg.companion.control_rate) + cfg.companion.E_full / 100
         assert lowest >= (cfg.controller.E_min - margin) * mah_per_E, (lowest / mah_per_E, cfg.controller.E_min, margin)
         assert c.drain.value == pytest.approx(world.cfg.controller.K_chg, rel=0.3)
-        landings = [i for i, f in enumerate(seen) if f is Fsm.LANDING]
-        assert landings
-        assert np.linalg.norm(position(world) - pad) < 0.5 or world.fsm() is Fsm.AIRBORNE
+        assert landed_at, seen
+        # it landed on its pad, within the distance at which a pad charges
+        assert np.linalg.norm(landed_at[0] - pad) <= cfg.controller.d_chg, (landed_at[0], pad)
 
 
 async def test_ground_station_lost_hover_then_return_and_land(world_factory) -> None:
@@ -119,21 +122,24 @@ async def test_stops_commanding_when_the_mode_is_changed_under_it(world_factory)
 
 
 async def test_neighbours_beyond_2R_are_ignored(world_factory) -> None:
-    async with world_factory() as world:
+    # d9 is a drone the deployment lists (with no vehicle): the test speaks as it
+    async with world_factory(listed=("d9",)) as world:
         c = world.companions["d1"]
         await world.until(lambda: world.fsm() is Fsm.AIRBORNE and c.last_step is not None, 40, "airborne")
         session = companion_session(world.cfg.zenoh)
         publisher = session.declare_publisher(c.keys.state("d9"))
         R = world.cfg.search.R
         field = c.field.fingerprint()
+        seq = 0
         try:
             for offset, expect_near in ((2 * R + 0.08, False), (2 * R - 0.25, True)):
-                for seq in range(30):  # 1.5 s at 20 Hz, following the drone
+                for _ in range(30):  # 1.5 s at 20 Hz, following the drone
+                    seq += 1
                     p = position(world) + np.array([0.0, offset if position(world)[1] < 0 else -offset])
                     publisher.put(encode(DroneState(
                         field=field, t=time.time(), id="d9", seq=seq, pos=(float(p[0]), float(p[1])), alt=1.2,
                         vel=(0.0, 0.0), E=3000.0, fsm=Fsm.AIRBORNE, delta=0, cert=Certificate(h_J_share=0.0),
-                        loop_period=0.05,
+                        loop_period=0.05, search=search_spec(world.cfg.search.params()),
                     )))
                     await asyncio.sleep(0.05)
                 near = c.neighbours.near(position(world), time.monotonic())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import pytest
@@ -110,11 +111,111 @@ def test_control_handed_back_in_the_air_resumes_holding() -> None:
     assert state.fsm is Fsm.HOLDING
 
 
-@pytest.mark.parametrize("fsm", [Fsm.AIRBORNE, Fsm.CHARGING, Fsm.LANDING, Fsm.HOLDING])
+# what a drone picks up as, after a MAVLink gap, in the air and on the ground
+_AFTER_LINK_GAP = {
+    Fsm.CHARGING: (Fsm.HOLDING, Fsm.CHARGING),
+    Fsm.TAKING_OFF: (Fsm.HOLDING, Fsm.CHARGING),
+    Fsm.AIRBORNE: (Fsm.HOLDING, Fsm.CHARGING),
+    Fsm.RETURNING: (Fsm.HOLDING, Fsm.CHARGING),
+    Fsm.HOLDING: (Fsm.HOLDING, Fsm.CHARGING),
+    Fsm.LANDING: (Fsm.HOLDING, Fsm.CHARGING),
+    # someone else flies or landed it: a link gap does not hand it back to Algorithm 1
+    Fsm.OVERRIDDEN: (Fsm.OVERRIDDEN, Fsm.OVERRIDDEN),
+    Fsm.IDLE: (Fsm.IDLE, Fsm.IDLE),
+}
+
+
+def test_every_state_is_in_the_link_gap_table() -> None:
+    assert set(_AFTER_LINK_GAP) == set(Fsm) - {Fsm.LINK_LOST}
+
+
+@pytest.mark.parametrize("fsm", list(_AFTER_LINK_GAP))
 def test_mavlink_lost_is_reported_and_picked_up(fsm: Fsm) -> None:
     state, commands = run(State(fsm=fsm), replace(AIR, link_ok=False))
     assert state.fsm is Fsm.LINK_LOST and commands == [None]
-    back_air, _ = run(state, AIR)
-    assert back_air.fsm is Fsm.HOLDING
-    back_ground, _ = run(state, GROUND)
-    assert back_ground.fsm is Fsm.CHARGING
+    state, commands = run(state, replace(AIR, t=1, link_ok=False))  # still lost: stays so
+    assert state.fsm is Fsm.LINK_LOST and commands == [None]
+    in_air, on_ground = _AFTER_LINK_GAP[fsm]
+    back_air, commands = run(state, replace(AIR, t=2))
+    assert back_air.fsm is in_air and commands == [None]
+    back_ground, commands = run(state, replace(GROUND, t=2))
+    assert back_ground.fsm is on_ground and commands == [None]
+
+
+def test_a_drone_someone_else_landed_stays_down_after_a_link_gap() -> None:
+    """Today: IDLE → LINK_LOST → CHARGING → TAKING_OFF at E_max, without the operator."""
+    state, commands = run(
+        State(fsm=Fsm.IDLE), replace(GROUND, link_ok=False), replace(GROUND, t=1), replace(GROUND, t=2, E=4000),
+        replace(GROUND, t=60, E=4000),
+    )
+    assert state.fsm is Fsm.IDLE and commands == [None] * 4
+
+
+def test_the_first_link_on_the_ground_charges() -> None:
+    assert run(State(), GROUND)[0].fsm is Fsm.CHARGING  # not a drone someone landed: a fresh start
+
+
+def test_a_drone_taken_off_by_a_pilot_from_idle_is_overridden() -> None:
+    state, commands = run(State(fsm=Fsm.IDLE), AIR)
+    assert state.fsm is Fsm.OVERRIDDEN and commands == [None]
+
+
+@pytest.mark.parametrize("fsm", [Fsm.AIRBORNE, Fsm.HOLDING])
+def test_a_silent_battery_gauge_sends_the_drone_home(fsm: Fsm) -> None:
+    state, commands = run(State(fsm=fsm), replace(AIR, E=math.nan, pad_distance=1.5))
+    assert state.fsm is Fsm.RETURNING and commands == [None]
+    state, commands = run(State(fsm=fsm), replace(AIR, E=math.nan, pad_distance=0.1))
+    expected = (Fsm.LANDING, [Command.LAND]) if fsm is Fsm.AIRBORNE else (Fsm.RETURNING, [None])
+    assert (state.fsm, commands) == expected
+
+
+def test_no_take_off_on_an_unknown_battery() -> None:
+    state, _ = run(State(), GROUND, replace(GROUND, t=1, E=math.nan))
+    assert state.fsm is Fsm.CHARGING
+
+
+def test_tiles_that_stop_while_globals_go_on_hold_then_send_the_drone_home() -> None:
+    state, _ = run(State(fsm=Fsm.AIRBORNE), replace(AIR, t=1, tiles_age=1.5))
+    assert state.fsm is Fsm.HOLDING and "tiles" in state.reason
+    state, _ = run(state, replace(AIR, t=3, tiles_age=3.5))
+    assert state.fsm is Fsm.HOLDING  # globals alone do not resume the search
+    state, _ = run(state, replace(AIR, t=6.1, tiles_age=6.6))
+    assert state.fsm is Fsm.RETURNING
+
+
+def test_a_refused_take_off_is_retried_then_waits_on_the_pad() -> None:
+    state, commands = run(State(), GROUND, replace(GROUND, t=1))
+    assert state.fsm is Fsm.TAKING_OFF and commands[-1] is Command.TAKE_OFF
+    refused = (Command.TAKE_OFF, "ActionError: COMMAND_DENIED")
+    state, commands = run(state, *(replace(GROUND, t=2 + k, failed=refused) for k in range(2)))
+    assert state.fsm is Fsm.TAKING_OFF and commands == [Command.TAKE_OFF, Command.TAKE_OFF]
+    assert "COMMAND_DENIED" in state.reason
+    state, commands = run(state, replace(GROUND, t=5, failed=refused))
+    assert state.fsm is Fsm.CHARGING and commands == [None] and "refused 3 times" in state.reason
+    state, commands = run(state, replace(GROUND, t=20))
+    assert state.fsm is Fsm.CHARGING and commands == [None]  # waits retry_after
+    state, commands = run(state, replace(GROUND, t=36))
+    assert state.fsm is Fsm.TAKING_OFF and commands == [Command.TAKE_OFF]
+
+
+def test_a_refused_offboard_start_lands_and_says_why_instead_of_overridden() -> None:
+    """Today: a refused START_OFFBOARD ended as OVERRIDDEN, "left the commanded mode"."""
+    state, commands = run(State(fsm=Fsm.TAKING_OFF), replace(AIR, t=1, commanded=False, busy=False))
+    assert state.fsm is Fsm.AIRBORNE and commands == [Command.START_OFFBOARD]
+    refused = (Command.START_OFFBOARD, "OffboardError: NO_SETPOINT_SET")
+    for k in range(3):
+        # not commanded while the start runs; refused, and asked again
+        state, commands = run(state, replace(AIR, t=1.5 + k, commanded=False, busy=True))
+        assert state.fsm is Fsm.AIRBORNE
+        state, commands = run(state, replace(AIR, t=2 + k, commanded=False, failed=refused))
+    assert state.fsm is Fsm.LANDING and commands == [Command.LAND]
+    assert "offboard refused 3 times" in state.reason and "NO_SETPOINT_SET" in state.reason
+
+
+def test_a_refused_landing_is_asked_for_again() -> None:
+    state = State(fsm=Fsm.LANDING)
+    refused = (Command.LAND, "ActionError: TIMEOUT")
+    for k in range(5):
+        state, commands = run(state, replace(AIR, t=k, failed=refused))
+        assert state.fsm is Fsm.LANDING and commands == [Command.LAND]
+    assert "attempt 6" in state.reason

@@ -10,7 +10,8 @@ import time
 import msgspec
 
 from gammawatch.protocol import (
-    Certificate, Command, Detection, DroneState, DropReason, Fsm, Keys, Verb, encode,
+    SCHEMA_VERSION, Certificate, Command, Detection, DroneState, DropReason, Fsm, Keys, Verb, encode,
+    search_spec,
 )
 
 
@@ -19,7 +20,7 @@ def drone_state(cfg, **change) -> DroneState:
     fields = dict(
         field=cfg.field.grid().fingerprint(), t=time.time(), id="d1", seq=1, pos=(0.0, 0.0),
         alt=1.2, vel=(0.0, 0.0), E=3000.0, fsm=Fsm.AIRBORNE, delta=0,
-        cert=Certificate(h_J_share=0.0), loop_period=0.05,
+        cert=Certificate(h_J_share=0.0), loop_period=0.05, search=search_spec(cfg.search.params()),
     )
     return DroneState(**(fields | change))
 
@@ -28,8 +29,19 @@ def batch(cfg) -> list[tuple[str, bytes, DropReason]]:
     keys, now = Keys(cfg.mission), time.time()
     d1 = keys.state("d1")
     huge = msgspec.msgpack.encode({"v": 1, "pos": [0.5] * 100_000})
+    other_R = search_spec(cfg.search.params())
+    other_R = msgspec.structs.replace(other_R, R=other_R.R + 0.1)
     return [
-        (d1, encode(drone_state(cfg, v=2)), DropReason.SCHEMA),
+        (d1, encode(drone_state(cfg, v=1)), DropReason.SCHEMA),
+        # integers beyond int63 (SQLite's INTEGER): refused before any code sees them
+        (d1, encode(drone_state(cfg, seq=2**64 - 1)), DropReason.MALFORMED),
+        (d1, encode(drone_state(cfg, seq=-1)), DropReason.MALFORMED),
+        # values no vehicle or field produces
+        (d1, encode(drone_state(cfg, vel=(40.0, 0.0))), DropReason.IMPLAUSIBLE),
+        (d1, encode(drone_state(cfg, xi=1e300)), DropReason.IMPLAUSIBLE),
+        (d1, encode(drone_state(cfg, a2=-1.0)), DropReason.IMPLAUSIBLE),
+        (d1, encode(drone_state(cfg, E=1e9)), DropReason.IMPLAUSIBLE),
+        (d1, encode(drone_state(cfg, search=other_R)), DropReason.MISMATCH),
         (d1, encode(drone_state(cfg, pos=(float("nan"), 0.0))), DropReason.NON_FINITE),
         (d1, encode(drone_state(cfg, cert=Certificate(h_J_share=float("inf")))), DropReason.NON_FINITE),
         (d1, huge, DropReason.SIZE),
@@ -40,7 +52,7 @@ def batch(cfg) -> list[tuple[str, bytes, DropReason]]:
         (d1, encode(drone_state(cfg, pos=(50.0, 0.0))), DropReason.OUTSIDE),
         (keys.state("d99"), encode(drone_state(cfg, id="d99")), DropReason.UNKNOWN),
         (d1, b"\xc1 not msgpack", DropReason.MALFORMED),
-        (d1, msgspec.msgpack.encode({"v": 1, "field": "x", "t": now}), DropReason.MALFORMED),
+        (d1, msgspec.msgpack.encode({"v": SCHEMA_VERSION, "field": "x", "t": now}), DropReason.MALFORMED),
         (d1, msgspec.msgpack.encode([1, 2, 3]), DropReason.MALFORMED),
         (
             keys.detection("d1"),

@@ -18,7 +18,7 @@ TILING = Tiling(FIELD, CFG.ground.tile_cells)
 
 
 def validator() -> Validator:
-    return Validator(KEYS, TILING, max_age=1.0, drones=[d.id for d in CFG.drones])
+    return Validator(KEYS, TILING, CFG.limits(), max_age=1.0)
 
 
 def _tile(**change) -> Tile:
@@ -104,3 +104,78 @@ def test_the_inbox_counts_per_reason_and_never_raises():
 
     inbox.callback(Kind.STATE, broken)(_sample(KEYS.state("d1"), encode(drone_state(CFG))))
     assert inbox.counter[DropReason.HANDLER] == 1
+
+
+def _globals(**change):
+    from gammawatch.protocol import Globals, search_spec
+    from ground_station.publisher import field_spec
+
+    fields = dict(
+        field=FIELD.fingerprint(), t=time.time(), epoch=3, n=1, airborne=["d1"], phi_total=1.0,
+        area=FIELD.area, J=-1.0, gamma=-2.0, J_ub=None, field_spec=field_spec(CFG),
+        search=search_spec(CFG.search.params()), tile_cells=TILING.cells, paused=False,
+        sum_xi=0.1, sum_a2=0.2,
+    )
+    return Globals(**(fields | change))
+
+
+def test_good_globals_pass():
+    from gammawatch.protocol import Globals
+
+    assert isinstance(validator().check(Kind.GLOBALS, KEYS.globals, encode(_globals())), Globals)
+
+
+@pytest.mark.parametrize(
+    ("change", "reason"),
+    [
+        (dict(epoch=2**64 - 1), DropReason.MALFORMED),
+        (dict(gamma=-1e9), DropReason.IMPLAUSIBLE),  # a level no J on this field reaches
+        (dict(sum_xi=1e300), DropReason.IMPLAUSIBLE),
+        (dict(sum_a2=-1.0), DropReason.IMPLAUSIBLE),
+        (dict(J=0.5), DropReason.IMPLAUSIBLE),
+        (dict(phi_total=1e6), DropReason.IMPLAUSIBLE),
+        (dict(airborne=["d1", "d9"], n=2), DropReason.IMPLAUSIBLE),  # d9 is not listed
+        (dict(airborne=["d1", "d1"], n=2), DropReason.IMPLAUSIBLE),
+        (dict(n=3), DropReason.IMPLAUSIBLE),
+        (dict(tile_cells=TILING.cells + 1), DropReason.MISMATCH),
+    ],
+)
+def test_implausible_globals_are_dropped(change, reason):
+    result = validator().check(Kind.GLOBALS, KEYS.globals, encode(_globals(**change)))
+    assert isinstance(result, Dropped) and result.reason is reason, result
+
+
+def test_globals_with_other_search_parameters_name_the_parameter_and_both_values():
+    import msgspec
+
+    from gammawatch.protocol import search_spec
+
+    other = msgspec.structs.replace(search_spec(CFG.search.params()), k=0.5, decay=2.0)
+    result = validator().check(Kind.GLOBALS, KEYS.globals, encode(_globals(search=other)))
+    assert isinstance(result, Dropped) and result.reason is DropReason.MISMATCH
+    assert "k: 0.3 here, 0.5 there" in result.detail and "decay: 1.0 here, 2.0 there" in result.detail
+
+
+def test_a_stale_or_future_state_reports_its_sender_and_the_offset():
+    for shift in (-3.0, 3.0):
+        result = validator().check(Kind.STATE, KEYS.state("d2"), encode(drone_state(CFG, id="d2", t=time.time() + shift)))
+        assert isinstance(result, Dropped) and result.sender == "d2"
+        assert result.age is not None and abs(result.age + shift) < 0.5
+
+
+def test_a_handler_refusal_is_counted_and_handed_to_on_drop():
+    seen = []
+    inbox = Inbox(validator(), on_drop=lambda kind, d: seen.append((kind, d.reason)))
+
+    class Sample:
+        key_expr = KEYS.state("d1")
+
+        class payload:  # noqa: N801 — the shape of zenoh's ZBytes
+            @staticmethod
+            def to_bytes() -> bytes:
+                return encode(drone_state(CFG))
+
+    inbox.callback(Kind.STATE, lambda m: Dropped(DropReason.ORDER, "test"))(Sample())
+    inbox.callback(Kind.STATE, lambda m: None)(Sample())
+    assert inbox.counter[DropReason.ORDER] == 1 and inbox.counter.accepted == 1
+    assert seen == [(Kind.STATE, DropReason.ORDER)]
