@@ -2,11 +2,14 @@
 
 The string (``[[drones]] camera``) names the source:
 
-* ``"sim"``: the simulated nadir camera (``sitl.camera``), drawing the ``[sim]`` scene from
-  the companion's own telemetry pose — the only place the companion touches the simulator;
-* ``"none"``: no camera; the drone searches, and can still be handed an object to fly to;
+* ``"none"`` (the default): no camera; the drone searches, and can still be handed an object
+  to fly to;
 * a device index (``"0"``) or anything ``cv2.VideoCapture`` opens: ``"/dev/video0"``,
-  ``"rtsp://camera.local/stream"``, a GStreamer pipeline.
+  ``"rtsp://camera.local/stream"``, a recorded video, a GStreamer pipeline;
+* the name of a source another package provides, found by name in the
+  ``gammawatch.cameras`` entry points: ``"sim"`` is ``sitl.camera``'s simulated nadir
+  camera. The companion imports nothing of the simulator: only a drone that names ``"sim"``
+  loads it, as skybrush-server loads its virtual UAVs.
 
 A source hands out a frame together with the pose it was taken from: the detector needs
 both to put what it sees on the field.
@@ -15,6 +18,7 @@ both to put what it sees on the field.
 from __future__ import annotations
 
 from collections.abc import Callable
+from importlib.metadata import entry_points
 from typing import Protocol
 
 import cv2
@@ -32,7 +36,7 @@ class Source(Protocol):
     def close(self) -> None: ...
 
 
-class Capture(Protocol):  # what cv2.VideoCapture and sitl's SimulatedCamera both offer
+class Capture(Protocol):  # what cv2.VideoCapture and a simulated camera both offer
     def read(self) -> tuple[bool, np.ndarray | None]: ...
 
     def release(self) -> None: ...
@@ -55,14 +59,30 @@ class CaptureSource:
         self.capture.release()
 
 
+class Opener(Protocol):
+    """How a registered source opens: the deployment, the drone's pose, the camera's model."""
+
+    def __call__(self, cfg: Deployment, pose: Callable[[], Pose | None], camera: CameraConfig) -> Source: ...
+
+
+ENTRY_POINTS = "gammawatch.cameras"
+
+
+def registered(name: str) -> Opener | None:
+    """The source a package registered under ``name`` (loading that package), if any."""
+    found = entry_points(group=ENTRY_POINTS, name=name)
+    return next(iter(found)).load() if found else None
+
+
 def open_camera(
     spec: str, cfg: Deployment, pose: Callable[[], Pose | None], camera: CameraConfig = CameraConfig(),
 ) -> Source | None:
     """The source ``spec`` names (None for ``"none"``); ``pose()``: the drone's latest pose."""
     if spec == "none":
         return None
-    if spec == "sim":
-        return _simulated(cfg, pose, camera)
+    opener = None if spec.isdigit() or "/" in spec else registered(spec)
+    if opener is not None:
+        return opener(cfg, pose, camera)
     capture = cv2.VideoCapture(int(spec) if spec.isdigit() else spec)
     if not capture.isOpened():
         raise ConfigError(f"drones.camera: {spec!r} does not open (a device index, a path or a stream URL)")
@@ -70,15 +90,3 @@ def open_camera(
     # whose pose no longer matches (backends that do not buffer ignore this)
     capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)
     return CaptureSource(capture, pose)
-
-
-def _simulated(cfg: Deployment, pose: Callable[[], Pose | None], camera: CameraConfig) -> Source:
-    from sitl.camera import GroundObject, Scene, SceneConfig, SimulatedCamera
-
-    objects = tuple(
-        GroundObject(o.x, o.y, kind=o.kind, size=o.size, yaw_deg=o.yaw_deg, marker_id=o.id) for o in cfg.sim.objects
-    )
-    scene = Scene(SceneConfig(field=cfg.field.grid(), objects=objects, seed=cfg.sim.seed))
-    sim = SimulatedCamera(scene, pose, camera)
-    # the frame is rendered from the pose of its own read: the one to detect with
-    return CaptureSource(sim, lambda: sim.last_pose)

@@ -113,7 +113,9 @@ class DroneSection(msgspec.Struct, **_STRUCT):
     id: str
     pad: tuple[float, float]  # charging pad in the field frame (m)
     mavlink: str  # MAVSDK connection URL, e.g. "udpin://127.0.0.1:14540"
-    camera: str = "sim"  # "sim", "none", a device index or a stream URL (see companion.camera)
+    # "none", a device index, a stream URL or path, or a registered source such as "sim" (see
+    # companion.camera). No camera unless asked: a real vehicle never flies the simulated one.
+    camera: str = "none"
 
     def __post_init__(self) -> None:
         require_chunk("drones.id", self.id)

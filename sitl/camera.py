@@ -19,7 +19,9 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from companion.camera import CaptureSource
 from gammawatch.camera import ARUCO_DICTIONARY, CameraConfig, CameraModel, Pose, above_ground, axes
+from gammawatch.config import Deployment
 from gammawatch.errors import ConfigError
 from gammawatch.field import Field
 
@@ -196,3 +198,15 @@ class SimulatedCamera:
 
     def release(self) -> None:
         self._open = False
+
+
+def open_simulated(cfg: Deployment, pose: Callable[[], Pose | None], camera: CameraConfig) -> CaptureSource:
+    """The ``"sim"`` camera source (entry point ``gammawatch.cameras``): the ``[sim]`` scene
+    drawn from the drone's own telemetry pose."""
+    objects = tuple(
+        GroundObject(o.x, o.y, kind=o.kind, size=o.size, yaw_deg=o.yaw_deg, marker_id=o.id) for o in cfg.sim.objects
+    )
+    scene = Scene(SceneConfig(field=cfg.field.grid(), objects=objects, seed=cfg.sim.seed))
+    sim = SimulatedCamera(scene, pose, camera)
+    # the frame is rendered from the pose of its own read: the one to detect with
+    return CaptureSource(sim, lambda: sim.last_pose)

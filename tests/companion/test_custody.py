@@ -40,7 +40,8 @@ def deployment() -> Deployment:
     return Deployment(
         mission=f"custody{free_port()}",
         drones=tuple(
-            DroneSection(id=f"d{k}", pad=(-1.0 + k * 0.5, -1.0), mavlink=f"udpin://127.0.0.1:{14540 + k}") for k in (1, 2, 3)
+            DroneSection(id=f"d{k}", pad=(-1.0 + k * 0.5, -1.0), mavlink=f"udpin://127.0.0.1:{14540 + k}", camera="sim")
+            for k in (1, 2, 3)
         ),
         zenoh=ZenohSection(listen=(f"tcp/127.0.0.1:{free_port()}",)),
         sim=SimSection(objects=(SimObject(x=MARKER[0], y=MARKER[1], id=5),)),

@@ -102,10 +102,44 @@ def _in_view(model: CameraModel, marker: GroundObject, pose) -> bool:
         ("[[sim.objects]]\nx = 0.0\ny = 0.0\nid = 50", "$.sim.objects[0].id"),
         ("[[sim.objects]]\nx = 0.0\ny = 0.0\nkind = 'tree'", "$.sim.objects[0].kind"),
         ("[[sim.objects]]\nx = 0.0\ny = 0.0\nsize = 0.0", "$.sim.objects[0].size"),
-        ("[[sim.objects]]\nx = 9.0\ny = 0.0", "outside the field"),
+        # checked when a drone flies the simulated camera (without one, [sim] means nothing)
+        (
+            "[[drones]]\nid = 'd1'\npad = [0.0, 0.0]\nmavlink = 'udpin://127.0.0.1:14540'\ncamera = 'sim'\n"
+            "[[sim.objects]]\nx = 9.0\ny = 0.0",
+            "outside the field",
+        ),
         ("[[sim.objects]]\nx = 0.0\ny = 0.0\n[[sim.objects]]\nx = 0.5\ny = 0.0", "marker ids must be unique"),
     ],
 )
 def test_a_bad_sim_scene_is_a_clear_config_error(toml: str, names: str) -> None:
     with pytest.raises(ConfigError, match=re.escape(names)):
         loads(toml)
+
+
+def test_a_companion_with_a_device_camera_loads_no_simulator(scene: Scene, tmp_path: Path) -> None:
+    """A real drone never flies what the simulator needs: no ``sitl`` module is imported."""
+    import subprocess
+    import sys
+
+    model, pose = CameraModel(), (0.7, 0.4, 1.2, 0.0)
+    video = tmp_path / "device.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 15.0, (model.config.width, model.config.height))
+    writer.write(scene.render(model, pose))
+    writer.release()
+    script = f"""
+import sys, msgspec
+from gammawatch.config import Deployment
+from companion.companion import Companion
+from companion.surveillance import Surveillance
+cfg = Deployment()
+cfg = msgspec.structs.replace(cfg, drones=(msgspec.structs.replace(cfg.drones[0], camera={str(video)!r}),) + cfg.drones[1:])
+watcher = Surveillance(cfg, "d1")
+Companion(cfg, "d1", watcher=watcher)
+assert watcher.detector is not None, "the device camera did not open"
+watcher.close()
+default = Surveillance(Deployment(), "d2")  # no camera key: no camera at all
+assert default.detector is None
+print(sorted(m for m in sys.modules if m == "sitl" or m.startswith("sitl.")))
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
