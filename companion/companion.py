@@ -41,11 +41,6 @@ from .neighbours import Neighbours
 
 _log = logging.getLogger("companion")
 
-# Certifying γ + 0.2: the discrete-time margin the paper simulation measured (docs).
-CERTIFY_MARGIN = 0.2
-ALTITUDE_GAIN = 1.0  # 1/s: climb rate per metre of altitude error
-MAX_CLIMB = 0.5  # m/s
-
 
 class Watcher(Protocol):
     """Object detection and custody: tells the loop which object, if any, this drone surveils."""
@@ -97,14 +92,12 @@ class Companion:
         order = SenderOrder(
             rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after,
         )
-        self.neighbours = Neighbours(drone_id, self.search.R, cfg.ground.drone_timeout, order)
-        self.pad = np.array(self.me.pad, dtype=float)
-        prm = cfg.controller
-        self.rules = Rules(
-            E_min=prm.E_min, E_max=prm.E_max, d_chg=prm.d_chg, altitude=cfg.companion.altitude,
-            ground_timeout=cfg.companion.ground_timeout,
+        self.neighbours = Neighbours(
+            drone_id, self.search.R, cfg.ground.drone_timeout, order, flying_altitude=cfg.companion.flying_altitude,
         )
-        self.drain = DrainEstimator(prm.K_chg)
+        self.pad = np.array(self.me.pad, dtype=float)
+        self.rules = Rules.of(cfg)
+        self.drain = DrainEstimator(cfg.controller.K_chg)
         self.state = State()
         self.globals: Globals | None = None
         self.globals_heard = -math.inf  # monotonic
@@ -206,7 +199,8 @@ class Companion:
         self.p_o = self.watcher.target(now, p, alt, self.state.fsm) if self.watcher is not None else None
         u = self.velocity(p, E, K_chg, now)
         if u is not None and link.commanded() and self._busy is None:
-            climb = float(np.clip(ALTITUDE_GAIN * (self.rules.altitude - v.alt), -MAX_CLIMB, MAX_CLIMB)) if math.isfinite(v.alt) else 0.0
+            c = self.cfg.companion
+            climb = float(np.clip(c.altitude_gain * (c.altitude - v.alt), -c.max_climb, c.max_climb)) if math.isfinite(v.alt) else 0.0
             await link.fly(u, climb)
             self.latencies.append(time.monotonic() - v.heard)
         self.follow_tiles(session, p)
@@ -245,7 +239,7 @@ class Companion:
             previous_a2=self.last_step.a2 if self.last_step else 0.0,
         )
         self.last_step = control_step(
-            self.qp, self.field, self.search, team, situation, CERTIFY_MARGIN,
+            self.qp, self.field, self.search, team, situation, self.cfg.controller.certify_margin,
             home_radius=self.rules.d_chg / 2 if f is Fsm.RETURNING else None,
         )
         return self.last_step.solution.u

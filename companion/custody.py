@@ -31,7 +31,7 @@ class Hold:
 
 
 class Ledger:
-    def __init__(self, me: str, timeout: float, max_jump: float = 1.0) -> None:
+    def __init__(self, me: str, timeout: float, max_jump: float) -> None:
         """``max_jump`` (m): how far a hand-over may place the object from where it was last known."""
         self.me, self.timeout, self.max_jump = me, timeout, max_jump
         self._holds: dict[str, Hold] = {}

@@ -20,6 +20,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, replace
 
+from gammawatch.config import Deployment
 from gammawatch.protocol import Fsm
 
 
@@ -31,17 +32,28 @@ class Command(enum.Enum):
 
 @dataclass(frozen=True, slots=True)
 class Rules:
+    """Algorithm 1's thresholds and the failsafes' timings, all from the deployment (``of``)."""
+
     E_min: float
     E_max: float
     d_chg: float  # a drone within this of its pad's centre is on the pad (charges there)
     altitude: float
-    ground_timeout: float
-    hold_timeout: float = 5.0  # hovering this long without the ground station: go home
-    takeoff_timeout: float = 120.0  # still on the ground this long after a take-off: try again
-    override_grace: float = 1.0  # a mode change shorter than this is MAVSDK catching up
-    altitude_tolerance: float = 0.1
-    max_attempts: int = 3  # a refused command is sent this many times in all
-    retry_after: float = 30.0  # s on the pad after a take-off failed max_attempts times
+    ground_timeout: float  # without globals or φ tiles this long: hover
+    hold_timeout: float  # hovering this long without the ground station: go home
+    takeoff_timeout: float  # still on the ground this long after a take-off: try again
+    override_grace: float  # a mode change shorter than this is MAVSDK catching up
+    altitude_tolerance: float
+    max_attempts: int  # a refused command is sent this many times in all
+    retry_after: float  # s on the pad after a take-off failed max_attempts times
+
+    @classmethod
+    def of(cls, cfg: Deployment) -> Rules:
+        c, q = cfg.companion, cfg.controller
+        return cls(
+            E_min=q.E_min, E_max=q.E_max, d_chg=q.d_chg, altitude=c.altitude, ground_timeout=c.ground_timeout,
+            hold_timeout=c.hold_timeout, takeoff_timeout=c.takeoff_timeout, override_grace=c.override_grace,
+            altitude_tolerance=c.altitude_tolerance, max_attempts=c.max_attempts, retry_after=c.retry_after,
+        )
 
 
 @dataclass(frozen=True, slots=True)

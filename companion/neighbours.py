@@ -25,8 +25,12 @@ class Near:
 
 
 class Neighbours:
-    def __init__(self, own_id: str, R: float, max_age: float, order: SenderOrder) -> None:
+    def __init__(
+        self, own_id: str, R: float, max_age: float, order: SenderOrder, *, flying_altitude: float = 0.2,
+    ) -> None:
+        """``flying_altitude``: above it a drone is in the air, and avoidance applies to it."""
         self.own_id, self.R, self.max_age, self.order = own_id, R, max_age, order
+        self.flying_altitude = flying_altitude
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[DroneState, float]] = {}
 
@@ -60,5 +64,5 @@ class Neighbours:
             positions=positions,
             covering=np.array([s.fsm.covers for s in states], dtype=bool),
             ties=np.array([s.id < self.own_id for s in states], dtype=bool),
-            flying=np.array([s.alt > 0.2 for s in states], dtype=bool),
+            flying=np.array([s.alt > self.flying_altitude for s in states], dtype=bool),
         )

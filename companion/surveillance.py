@@ -9,7 +9,7 @@ the ledger (``custody``), whether this drone surveils an object:
 * when it leaves AIRBORNE (going to charge, holding, a pilot took over) it hands the object
   to the nearest drone it hears searching (AIRBORNE, Δ = 0, holding nothing), or releases it
   when there is none; the new holder flies to the last known position until its own camera
-  finds the object there, and releases it if it does not within ``LOST_AFTER``.
+  finds the object there, and releases it if it does not within ``surveillance.lost_after``.
 
 Every received message passes the protocol's ``Inbox`` (schema, field, finite, inside Q,
 fresh, sender matching the key, drones the deployment lists, plausible values); states pass
@@ -41,14 +41,6 @@ from .detector import DetectorThread, MarkerDetector, Sighting
 
 _log = logging.getLogger(__name__)
 
-MIN_CONFIDENCE = 0.6  # sightings below this are reported to nobody and claim nothing
-SIGHTING_AGE = 0.5  # s: a sighting older than this no longer says the object is in view
-HEARTBEAT = 0.5  # s between a holder's repeated claims
-HOLD_TIMEOUT = 4 * HEARTBEAT  # s without a holder's claim and its hold lapses
-LOST_AFTER = 20.0  # s a holder goes without seeing its object before it gives it up
-# a claimer sees the object within its footprint: a claim farther than this from the
-# claimer's last state is not of its camera (R = 0.6 m at the paper's 1.2 m altitude)
-CLAIM_RANGE = 1.5  # m
 
 
 class Surveillance:
@@ -67,7 +59,8 @@ class Surveillance:
         self.order = SenderOrder(
             rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after,
         )
-        self.ledger = Ledger(drone_id, HOLD_TIMEOUT)
+        self.timing = t = cfg.surveillance  # thresholds and timings, documented in the config
+        self.ledger = Ledger(drone_id, t.hold_timeout, max_jump=t.handover_jump)
         self._lock = threading.Lock()
         self._pose: Pose | None = None
         self._sightings: dict[str, tuple[Sighting, float]] = {}  # object → latest confident one, when
@@ -128,7 +121,7 @@ class Surveillance:
 
     def on_sightings(self, sightings: list[Sighting]) -> None:
         now, wall = time.monotonic(), self.wall()
-        confident = [s for s in sightings if s.confidence >= MIN_CONFIDENCE and self.field.contains(s.pos)]
+        confident = [s for s in sightings if s.confidence >= self.timing.min_confidence and self.field.contains(s.pos)]
         with self._lock:
             for s in confident:
                 self._sightings[s.object] = (s, now)
@@ -158,7 +151,7 @@ class Surveillance:
         if heard is None or now - heard[1] > self.drone_timeout:
             return Dropped(DropReason.IMPLAUSIBLE, f"a sighting by {drone}, whose state is not heard")
         gap = float(np.hypot(heard[0].pos[0] - pos[0], heard[0].pos[1] - pos[1]))
-        if gap > CLAIM_RANGE:
+        if gap > self.timing.claim_range:
             return Dropped(DropReason.IMPLAUSIBLE, f"{drone} sees an object {gap:.2f} m from itself")
         return None
 
@@ -185,7 +178,7 @@ class Surveillance:
 
     def _claim_in_view(self, now: float) -> list[str]:
         in_view = sorted(
-            (s for s, seen in self._sightings.values() if now - seen <= SIGHTING_AGE), key=lambda s: -s.confidence,
+            (s for s, seen in self._sightings.values() if now - seen <= self.timing.sighting_age), key=lambda s: -s.confidence,
         )
         for s in in_view:
             if self.ledger.live(s.object, now) is None:
@@ -199,15 +192,15 @@ class Surveillance:
     def _follow(self, obj: str, now: float) -> np.ndarray | None:
         """Surveil ``obj``: track it with our own sightings, keep the claim alive; p_o or None."""
         seen = self._sightings.get(obj)
-        if seen is not None and now - seen[1] <= SIGHTING_AGE:
+        if seen is not None and now - seen[1] <= self.timing.sighting_age:
             self.ledger.move(obj, seen[0].pos)
         hold = self.ledger.live(obj, now)
         # our own hold's ``heard`` is when we got it: a drone handed an object starts looking then
-        if now - max(hold.heard, seen[1] if seen else -float("inf")) > LOST_AFTER:
-            _log.info("%s: has not seen %s for %.0f s, releasing it", self.me, obj, LOST_AFTER)
+        if now - max(hold.heard, seen[1] if seen else -float("inf")) > self.timing.lost_after:
+            _log.info("%s: has not seen %s for %.0f s, releasing it", self.me, obj, self.timing.lost_after)
             self._release(obj, now)
             return None
-        if now - self._beat >= HEARTBEAT:
+        if now - self._beat >= self.timing.heartbeat:
             self._send(obj, CustodyAction.CLAIM, self.me, hold.pos, hold.since)
             self._beat = now
         return np.array(hold.pos)

@@ -28,6 +28,13 @@ from .protocol.validation import Limits
 
 _STRUCT = {"frozen": True, "forbid_unknown_fields": True, "kw_only": True}
 
+# Tunables are typed with their bounds: msgspec refuses a value outside them at decoding,
+# naming the key (NaN and infinities fail every bound).
+Seconds = Annotated[float, msgspec.Meta(gt=0.0, le=86400.0)]
+Hz = Annotated[float, msgspec.Meta(gt=0.0, le=1000.0)]
+Metres = Annotated[float, msgspec.Meta(gt=0.0, le=10000.0)]
+Share = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
+
 
 def _positive(section: str, **values: float) -> None:
     for name, value in values.items():
@@ -106,7 +113,15 @@ RatesSection = _section(Rates, "rates")  # .rates() → Rates
 SearchSection = _section(SearchParams, "params", nested={"rates": RatesSection})  # .params() → SearchParams
 # Every QpParams field (eq. 17's ε's, u_max, the d's, gains, β's, fence margin), plus E_max,
 # the charge at which Algorithm 1 takes off again. .qp() → QpParams
-ControllerSection = _section(QpParams, "qp", extra=(("E_max", float, 4000.0),), check=_check_charge)
+ControllerSection = _section(
+    QpParams, "qp", check=_check_charge,
+    extra=(
+        ("E_max", float, 4000.0),
+        # the search row certifies γ + this: the continuous-time guarantee held at a fixed
+        # rate rides just under γ without it (docs/paper-simulation.md: 34 % of steps at γ − 0.03)
+        ("certify_margin", Annotated[float, msgspec.Meta(ge=0.0, le=10.0)], 0.2),
+    ),
+)
 
 
 class DroneSection(msgspec.Struct, **_STRUCT):
@@ -225,21 +240,47 @@ class GroundSection(msgspec.Struct, **_STRUCT):
 
 
 class CompanionSection(msgspec.Struct, **_STRUCT):
-    control_rate: float = 20.0  # Hz
-    altitude: float = 1.2  # m above the pads
-    link_timeout: float = 1.0  # s without autopilot telemetry: brake
-    ground_timeout: float = 1.0  # s without globals: hover
-    E_full: float = 4000.0  # E of a full battery (100 %), in the units of E_min / E_max
+    """The companion's loop and Algorithm 1's failsafe timings (``companion.mission.Rules``)."""
+
+    control_rate: Hz = 20.0
+    altitude: Metres = 1.2  # m above the pads
+    # m: above this a drone is flying: it gets avoidance rows, and can meet another in the air
+    flying_altitude: Metres = 0.2
+    link_timeout: Seconds = 1.0  # s without autopilot telemetry: brake
+    ground_timeout: Seconds = 1.0  # s without globals or φ tiles: hover
+    hold_timeout: Seconds = 5.0  # s hovering without the ground station: go home
+    takeoff_timeout: Seconds = 120.0  # s still on the ground after a take-off: try again
+    override_grace: Seconds = 1.0  # s out of the commanded mode that is MAVSDK catching up, not a pilot
+    altitude_tolerance: Metres = 0.1  # m below the mission altitude that counts as there
+    max_attempts: Annotated[int, msgspec.Meta(ge=1, le=100)] = 3  # a refused command is sent this often
+    retry_after: Seconds = 30.0  # s on the pad after a take-off refused max_attempts times
+    altitude_gain: Hz = 1.0  # 1/s: climb rate per metre of altitude error
+    max_climb: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 0.5  # m/s
+    E_full: Annotated[float, msgspec.Meta(gt=0.0, le=1e12)] = 4000.0  # E of a full battery (100 %)
     # s without a battery reading and the charge counts as unknown: return and land. The
     # gauge streams at 2 Hz; a stalled one must not keep a drone out on its last reading.
-    battery_timeout: float = 5.0
+    battery_timeout: Seconds = 5.0
+
+
+class SurveillanceSection(msgspec.Struct, **_STRUCT):
+    """Detection and custody timings (``companion.surveillance``)."""
+
+    min_confidence: Share = 0.6  # sightings below this are reported to nobody and claim nothing
+    sighting_age: Seconds = 0.5  # s: an older sighting no longer says the object is in view
+    heartbeat: Seconds = 0.5  # s between a holder's repeated claims
+    hold_timeout: Seconds = 2.0  # s without a holder's claim and its hold lapses (4 heartbeats)
+    lost_after: Seconds = 20.0  # s a holder goes without seeing its object before it gives it up
+    # m: a new claim farther than this from its claimer's last state is not of its camera
+    # (the footprint is R = 0.6 m at 1.2 m)
+    claim_range: Metres = 1.5
+    handover_jump: Metres = 1.0  # m: a hand-over may place the object this far from where it was
 
     def __post_init__(self) -> None:
-        _positive(
-            "companion", control_rate=self.control_rate, altitude=self.altitude,
-            link_timeout=self.link_timeout, ground_timeout=self.ground_timeout, E_full=self.E_full,
-            battery_timeout=self.battery_timeout,
-        )
+        if self.hold_timeout <= self.heartbeat:
+            raise ConfigError(
+                f"surveillance.hold_timeout ({self.hold_timeout:g} s) must exceed surveillance.heartbeat "
+                f"({self.heartbeat:g} s): every hold would lapse between two heartbeats"
+            )
 
 
 class SimObject(msgspec.Struct, **_STRUCT):
@@ -269,6 +310,7 @@ class Deployment(msgspec.Struct, **_STRUCT):
     zenoh: ZenohSection = ZenohSection()
     ground: GroundSection = GroundSection()
     companion: CompanionSection = CompanionSection()
+    surveillance: SurveillanceSection = SurveillanceSection()
     sim: SimSection = SimSection()
 
     def __post_init__(self) -> None:

@@ -229,14 +229,14 @@ def _claim(sender: str, since: float, action: CustodyAction = CustodyAction.CLAI
 @pytest.mark.parametrize("order", [(0, 1, 2), (2, 1, 0), (1, 2, 0)])
 def test_racing_claims_go_to_the_earliest_then_the_smaller_id_whatever_order_they_arrive_in(order) -> None:
     claims = [_claim("d3", 10.0), _claim("d2", 10.0), _claim("d1", 10.5)]
-    ledger = Ledger("d9", timeout=2.0)
+    ledger = Ledger("d9", timeout=2.0, max_jump=1.0)
     for k in order:
         assert ledger.receive(claims[k], now=0.0) is None  # losing a race is no fault
     assert ledger.live(OBJECT, 0.0).holder == "d2"
 
 
 def test_a_hand_over_keeps_the_rank_of_the_first_claim_and_a_silent_holder_lapses() -> None:
-    ledger = Ledger("d9", timeout=2.0)
+    ledger = Ledger("d9", timeout=2.0, max_jump=1.0)
     ledger.receive(_claim("d1", 10.0), now=0.0)
     assert ledger.receive(_claim("d1", 10.0, CustodyAction.HANDOVER, holder="d3"), now=0.5) is None
     ledger.receive(_claim("d2", 10.2), now=1.0)  # a later claim than the one d3 inherited
@@ -248,7 +248,7 @@ def test_a_hand_over_keeps_the_rank_of_the_first_claim_and_a_silent_holder_lapse
 
 def test_a_hand_over_of_an_object_nobody_holds_is_refused() -> None:
     """Today: "d2 hands aruco-42 to d3 at (−1.3, 1.0)" from anyone sent d3 there."""
-    ledger = Ledger("d3", timeout=2.0)
+    ledger = Ledger("d3", timeout=2.0, max_jump=1.0)
     forged = Custody(
         field="f", t=10.2, object="aruco-42", sender="d2", holder="d3", action=CustodyAction.HANDOVER,
         pos=(-1.3, 1.0), since=10.0,
@@ -259,7 +259,7 @@ def test_a_hand_over_of_an_object_nobody_holds_is_refused() -> None:
 
 
 def test_a_hand_over_far_from_where_the_object_was_is_refused() -> None:
-    ledger = Ledger("d3", timeout=2.0)
+    ledger = Ledger("d3", timeout=2.0, max_jump=1.0)
     assert ledger.receive(_claim("d1", 10.0), now=0.0) is None  # at MARKER
     far = Custody(
         field="f", t=10.4, object=OBJECT, sender="d1", holder="d3", action=CustodyAction.HANDOVER,

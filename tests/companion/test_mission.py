@@ -8,9 +8,10 @@ from dataclasses import replace
 import pytest
 
 from companion.mission import Command, Rules, Seen, State, advance
+from gammawatch.config import Deployment
 from gammawatch.protocol import Fsm
 
-RULES = Rules(E_min=1500, E_max=4000, d_chg=0.3, altitude=1.2, ground_timeout=1.0, hold_timeout=5.0)
+RULES = Rules.of(Deployment())  # E_min 1500, E_max 4000, d_chg 0.3, altitude 1.2, ground 1 s, hold 5 s
 GROUND = Seen(t=0.0, link_ok=True, on_ground=True, armed=False, commanded=False, alt=0.0, E=4000, pad_distance=0.0, ground_age=0.1)
 AIR = replace(GROUND, on_ground=False, armed=True, commanded=True, alt=1.2, E=3000, pad_distance=1.0)
 

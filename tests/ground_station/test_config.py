@@ -2,6 +2,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from gammawatch.config import Deployment, load, loads
@@ -11,8 +12,12 @@ from gammawatch.errors import ConfigError
 DEMO = Path(__file__).parents[2] / "deploy" / "demo.toml"
 
 
-def test_the_demo_file_is_the_defaults():
-    assert load(DEMO) == Deployment()
+def test_the_demo_file_is_the_defaults_with_simulated_cameras():
+    demo, defaults = load(DEMO), Deployment()
+    assert all(d.camera == "sim" for d in demo.drones)  # the demo names the simulator's camera
+    assert all(d.camera == "none" for d in defaults.drones)  # a deployment without the key has none
+    cameras = tuple(msgspec.structs.replace(d, camera="sim") for d in defaults.drones)
+    assert demo == msgspec.structs.replace(defaults, drones=cameras)
 
 
 def test_defaults_build_the_shared_model():
