@@ -6,6 +6,9 @@ and every event goes in. Zenoh callbacks only queue rows; the service's loop wri
 in one transaction per tick, so a crash loses at most the rows of one tick. In WAL mode a
 committed transaction is in the log before ``commit`` returns, which a killed process
 cannot take back. Triggers refuse UPDATE and DELETE: the record is evidence.
+
+A write never raises: a transaction that fails (a value SQLite cannot store, a full disk)
+is written again row by row, and ``flush`` returns the rows lost, for the service to report.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from __future__ import annotations
 import sqlite3
 import threading
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +32,14 @@ _TABLES: dict[str, tuple[str, ...]] = {
     "tick": ("t", "epoch", "n", "J", "gamma", "J_ub", "phi_total", "ids", "positions"),
     "event": ("t", "epoch", "kind", "text"),
 }
+
+
+@dataclass(frozen=True, slots=True)
+class LostRow:
+    """A row the record could not write."""
+
+    table: str
+    error: str  # "OverflowError: Python int too large to convert to SQLite INTEGER"
 
 
 class MissionRecord:
@@ -48,6 +60,9 @@ class MissionRecord:
                     f"CREATE TRIGGER IF NOT EXISTS {table}_no_{op.lower()} BEFORE {op} ON {table} "
                     f"BEGIN SELECT RAISE(ABORT, 'the mission record is append-only'); END"
                 )
+        self._insert = {
+            table: f"INSERT INTO {table} VALUES ({', '.join('?' * len(columns))})" for table, columns in _TABLES.items()
+        }
         self._lock = threading.Lock()
         self._pending: dict[str, list[tuple]] = {table: [] for table in _TABLES}
 
@@ -77,22 +92,38 @@ class MissionRecord:
     def event(self, t: float, epoch: int, kind: str, text: str) -> None:
         self.append("event", t, epoch, kind, text)
 
-    def flush(self) -> None:
-        """Write every queued row in one transaction."""
+    def flush(self) -> list[LostRow]:
+        """Write every queued row in one transaction; returns the rows that could not be written.
+
+        One bad row fails its whole transaction (rolled back): the rows are then written one
+        by one, each in a transaction of its own, so that only those that fail again are lost.
+        """
         with self._lock:
             pending, self._pending = self._pending, {table: [] for table in _TABLES}
         if not any(pending.values()):
-            return
-        with self._db:
-            self._db.execute("BEGIN")
-            for table, rows in pending.items():
-                if rows:
-                    marks = ", ".join("?" * len(_TABLES[table]))
-                    self._db.executemany(f"INSERT INTO {table} VALUES ({marks})", rows)
+            return []
+        try:
+            with self._db:
+                self._db.execute("BEGIN")
+                for table, rows in pending.items():
+                    if rows:
+                        self._db.executemany(self._insert[table], rows)
+            return []
+        except Exception:  # whatever failed (a value, the disk), each row gets its own chance
+            return [lost for table, rows in pending.items() for row in rows if (lost := self._write_one(table, row))]
 
-    def close(self) -> None:
-        self.flush()
+    def _write_one(self, table: str, row: tuple) -> LostRow | None:
+        try:
+            self._db.execute(self._insert[table], row)  # autocommit: its own transaction
+        except Exception as exc:
+            return LostRow(table, f"{type(exc).__name__}: {exc}")
+        return None
+
+    def close(self) -> list[LostRow]:
+        """Flush and close; returns the rows lost in that last flush."""
+        lost = self.flush()
         self._db.close()
+        return lost
 
     # --- reading (replay, tests, the dashboard)
 

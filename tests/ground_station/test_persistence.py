@@ -48,3 +48,28 @@ def test_the_record_is_append_only_and_durable(tmp_path):
     row = record.rows("tick")[0]
     assert np.frombuffer(row["positions"]).tolist() == [0.5, 0.25] and row["ids"] == "d1"
     record.close()
+
+
+def test_a_failed_transaction_loses_only_its_bad_rows(tmp_path):
+    record = MissionRecord(tmp_path / "m.sqlite")
+    record.event(1.0, 1, "started", "{}")
+    record.append("drone_state", 1.0, 1.0, "d2", 2**64 - 1, 0.0, 0.0, 3000.0, "airborne", b"")  # > INTEGER
+    record.event(1.1, 1, "odd", object())  # of no SQL type: sqlite3.ProgrammingError
+    record.tick(1.1, 1, ["d1"], np.array([[0.5, 0.25]]), -1.0, -4.0, -2.0, 3.0)
+    lost = record.flush()
+    assert [(row.table, row.error.split(":")[0]) for row in lost] == [
+        ("drone_state", "OverflowError"), ("event", "ProgrammingError"),
+    ]
+    assert [r["kind"] for r in record.rows("event")] == ["started"] and len(record.rows("tick")) == 1
+    # a full disk (SQLITE_FULL): the rows that do not fit are lost, and the record goes on once there is room
+    (pages,) = record._db.execute("PRAGMA page_count").fetchone()
+    record._db.execute(f"PRAGMA max_page_count = {pages}")
+    for k in range(200):
+        record.event(2.0, 1, "filler", "x" * 1000 + str(k))
+    lost = record.flush()
+    written = len(record.rows("event", "WHERE kind = 'filler'"))  # those that fit the last page
+    assert len(lost) > 150 and len(lost) + written == 200 and all("full" in row.error for row in lost)
+    record._db.execute("PRAGMA max_page_count = 1000000")
+    record.event(3.0, 1, "after", "")
+    assert record.flush() == [] and record.rows("event")[-1]["kind"] == "after"
+    record.close()
