@@ -16,7 +16,7 @@ import zenoh
 from gammawatch.config import Deployment
 from gammawatch.field import Window
 from gammawatch.protocol import (
-    FieldSpec, Globals, Keys, Quant, SearchSpec, Snapshot, Tile, Tiling, encode, encode_phi,
+    FieldSpec, Globals, Keys, Quant, Snapshot, Tile, Tiling, encode, encode_phi,
     encode_phi_stack,
 )
 
@@ -29,11 +29,6 @@ def field_spec(cfg: Deployment) -> FieldSpec:
         x_min=f.x_min, x_max=f.x_max, y_min=f.y_min, y_max=f.y_max, res=f.res,
         lat=o.lat, lon=o.lon, alt=o.alt, hash=f.grid().fingerprint(),
     )
-
-
-def search_spec(cfg: Deployment, gamma: float) -> SearchSpec:
-    s = cfg.search
-    return SearchSpec(R=s.R, b=s.b, gamma=gamma, k=s.k, decay=s.rates.decay, growth=s.rates.growth)
 
 
 def tile_messages(

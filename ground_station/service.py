@@ -2,13 +2,19 @@
 
 One asyncio loop at the integration rate does all the work that touches φ, so the state
 needs no lock; Zenoh callbacks (other threads) only validate, record and hand the latest
-drone states and the operator commands over under a lock. Each tick:
+drone states and the operator commands over under a lock. A drone's states are ordered by
+the station's clock (``SenderOrder``), not by the seq and t the sender chose. Each tick:
 
 1. advance φ to now under the coverage of the last tick (eq. 6, exact);
 2. take the airborne drones' latest positions as the coverage from now on;
 3. evaluate J, ∫_Q φ and J_ub, record the tick and publish the globals;
 4. publish the tiles near the drones (local rate) and a share of the full map;
 5. answer snapshot queries; write the on-disk snapshot when due.
+
+No message ends the service: a record write that fails loses only its rows, which are
+counted, logged and reported (``Globals.record_errors``); a tick that fails is logged and
+counted, and the next one runs. A drone refused for its clock or its search parameters is
+named in the log and the record, and its clock offset in ``Globals.skew``.
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ import logging
 import math
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 
 import numpy as np
@@ -27,18 +33,22 @@ import numpy as np
 from gammawatch.certificate import sweep_bound
 from gammawatch.config import Deployment
 from gammawatch.protocol import (
-    Command, Custody, Detection, DroneState, Globals, Inbox, Keys, Kind, Quant, Tiling, Validator,
-    Verb, encode,
+    Command, Custody, Detection, DroneState, DropReason, Dropped, Globals, Inbox, Keys, Kind, Quant,
+    SenderOrder, Tiling, Validator, Verb, encode, search_spec,
 )
 from gammawatch.protocol.session import ground_session
 from gammawatch.rate import AsyncRateLimiter
 
 from . import snapshot
 from .integrator import DensityIntegrator
-from .publisher import Publisher, field_spec, local_tiles, search_spec, snapshot_message
+from .publisher import Publisher, field_spec, local_tiles, snapshot_message
 from .record import MissionRecord
 
 _log = logging.getLogger("ground_station")
+
+WARN_EVERY = 10.0  # s: a warning that would repeat at the message rate is said once per this, per drone
+SKEW_SHOWN = 5.0  # s: a drone stays in Globals.skew this long after its last state refused for skew
+COUNTS_EVERY = 5.0  # s: the station's counts (drops, lost rows) go into the record this often, if they changed
 
 
 class _Every:
@@ -55,6 +65,23 @@ class _Every:
         return True
 
 
+class _Throttle:
+    """True for a key at most once per ``period`` (monotonic); safe to call from callback threads."""
+
+    def __init__(self, period: float) -> None:
+        self.period = period
+        self._lock = threading.Lock()
+        self._last: dict[object, float] = {}
+
+    def __call__(self, key: object) -> bool:
+        now = time.monotonic()
+        with self._lock:
+            if now - self._last.get(key, -math.inf) < self.period:
+                return False
+            self._last[key] = now
+            return True
+
+
 class GroundStation:
     """Everything but the network session lives here, so it can be stepped in-process."""
 
@@ -65,19 +92,31 @@ class GroundStation:
         self.u_max = cfg.controller.qp().u_max
         self.keys = Keys(cfg.mission)
         self.tiling = Tiling(self.field, cfg.ground.tile_cells)
-        self.inbox = Inbox(Validator(
-            self.keys, self.tiling, max_age=cfg.ground.max_age, drones=[d.id for d in cfg.drones], clock=clock,
-        ))
+        self.limits = cfg.limits()
+        self.inbox = Inbox(
+            Validator(self.keys, self.tiling, self.limits, max_age=cfg.ground.max_age, clock=clock),
+            on_drop=self.on_drop,
+        )
+        self.order = SenderOrder(
+            rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after,
+        )
         self.quant = Quant(cfg.ground.tile_quant)
         self.record = MissionRecord(cfg.ground.record_path)
         self.gamma = self.search.gamma
         self.paused = False
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[DroneState, float]] = {}
+        self._skew: dict[str, tuple[float, float]] = {}  # drone → (receipt − t, wall time of the refusal)
         self._commands: deque[Command] = deque()
+        self._warn_due = _Throttle(WARN_EVERY)
+        self.record_errors = 0  # rows the record lost
+        self.failures: Counter[str] = Counter()  # ticks and snapshot writes that failed
         self.integ, self.epoch = self._start_or_resume()
+        self._flush()
         self.positions = np.zeros((0, 2))  # the coverage of the last tick
         self._full_cursor = 0
+        self._counts_told: tuple[dict[str, int], int] = ({}, 0)
+        self._writing: asyncio.Future | None = None
 
     # --- start, resume
 
@@ -101,16 +140,67 @@ class GroundStation:
             info = {"snapshot_t": snap.t, "snapshot_epoch": snap.epoch, "elapsed": now - snap.t}
             self.record.event(now, epoch, "resumed", json.dumps(info))
             _log.info("mission %s: epoch %d, resumed from the snapshot of %.3f s ago", self.cfg.mission, epoch, now - snap.t)
-        self.record.flush()
         return integ, epoch
+
+    # --- what goes wrong is said, and the service goes on
+
+    def _warn(self, key: tuple[str, str], text: str) -> None:
+        """Log ``text`` and write it as an event of kind ``key[0]``, once per ``WARN_EVERY`` per key."""
+        if self._warn_due(key):
+            _log.warning(text)
+            self.record.event(self.clock(), self.epoch, key[0], text)
+
+    def _flush(self) -> None:
+        """Write the queued rows; those lost are counted, logged and written as an event if they can be."""
+        lost = self.record.flush()
+        if not lost:
+            return
+        self.record_errors += len(lost)
+        causes = Counter(f"{row.table}: {row.error}" for row in lost)
+        text = f"a record write failed, {len(lost)} row(s) lost ({self.record_errors} since the start): " + "; ".join(
+            f"{n} × {cause}" for cause, n in causes.items()
+        )
+        if self._warn_due(("record_error", "")):
+            _log.error(text)
+        self.record.event(self.clock(), self.epoch, "record_error", text)
+
+    def _failed(self, what: str) -> None:
+        """Count a failed ``what`` (inside an ``except``) and log it with its traceback, throttled."""
+        self.failures[what] += 1
+        if self._warn_due(("failed", what)):
+            _log.exception("%s failed (%d so far); the service goes on", what, self.failures[what])
 
     # --- Zenoh callbacks (any thread): validated by the inbox before they get here
 
-    def on_state(self, m: DroneState) -> None:
+    def on_state(self, m: DroneState) -> Dropped | None:
+        """Take a state as its drone's latest, unless it is not a plausible next one (then refused)."""
+        refused = self.order.check(m.id, m.seq, m.t, m.pos, time.monotonic())
+        if refused is not None:
+            return refused  # neither coverage nor record; the inbox counts it
         recv = self.clock()
         with self._lock:
             self._latest[m.id] = (m, recv)
         self.record.state(m, encode(m), recv)
+        return None
+
+    def on_drop(self, kind: Kind, dropped: Dropped) -> None:
+        """Name a drone whose states are refused for its clock or its search parameters."""
+        drone = dropped.sender
+        # only a listed drone is named: anyone may put a state on any key
+        if kind is not Kind.STATE or drone not in self.limits.drones:
+            return
+        if dropped.reason in (DropReason.STALE, DropReason.FUTURE) and dropped.age is not None:
+            with self._lock:
+                self._skew[drone] = (dropped.age, self.clock())
+            side = "behind" if dropped.age > 0 else "ahead of"
+            self._warn(("clock_skew", drone), (
+                f"{drone}'s states are refused as {dropped.reason.value}: receipt − t = {dropped.age:+.3f} s, "
+                f"its clock {abs(dropped.age):.3f} s {side} the ground station's (or its states delayed)"
+            ))
+        elif dropped.reason is DropReason.MISMATCH:
+            self._warn(("mismatch", drone), (
+                f"{drone}'s states are refused, {dropped.detail} (here: the ground station, there: {drone})"
+            ))
 
     def on_detection(self, m: Detection) -> None:
         self.record.detection(m, encode(m), self.clock())
@@ -146,8 +236,9 @@ class GroundStation:
         with self._lock:
             commands, self._commands = list(self._commands), deque()
         for c in commands:
-            if c.verb is Verb.SET_GAMMA and (c.gamma is None or c.gamma >= 0):
-                _log.warning("refused γ = %s from %s: γ must be negative", c.gamma, c.operator)
+            # below −J_bound no J can reach γ, and every companion would refuse the globals
+            if c.verb is Verb.SET_GAMMA and (c.gamma is None or not -self.limits.J <= c.gamma < 0):
+                _log.warning("refused γ = %s from %s: γ must lie in [%.4g, 0)", c.gamma, c.operator, -self.limits.J)
                 self.record.event(now, self.epoch, "refused", f"γ = {c.gamma} by {c.operator}")
             elif c.verb is Verb.SET_GAMMA:
                 self.gamma = c.gamma
@@ -173,10 +264,15 @@ class GroundStation:
         return Globals(
             field=self.field.fingerprint(), t=self.integ.t, epoch=self.epoch, n=len(ids),
             airborne=ids, phi_total=phi_total, area=self.field.area, J=J, gamma=self.gamma,
-            J_ub=J_ub, field_spec=field_spec(self.cfg), search=search_spec(self.cfg, self.gamma),
+            J_ub=J_ub, field_spec=field_spec(self.cfg), search=search_spec(self.search, self.gamma),
             tile_cells=self.tiling.cells, paused=self.paused, drops=self.inbox.counter.as_dict(),
-            sum_xi=sum_xi, sum_a2=sum_a2,
+            record_errors=self.record_errors, skew=self.skew(now), sum_xi=sum_xi, sum_a2=sum_a2,
         )
+
+    def skew(self, now: float) -> dict[str, float]:
+        """receipt − t of each drone refused for its clock in the last ``SKEW_SHOWN`` seconds."""
+        with self._lock:
+            return {d: age for d, (age, when) in self._skew.items() if now - when <= SKEW_SHOWN}
 
     def team_sums(self, ids: list[str]) -> tuple[float | None, float | None]:
         """Σ ξ_j and Σ ‖∂J/∂p_j‖² over the airborne drones' latest states (controller.team_share)."""
@@ -200,7 +296,26 @@ class GroundStation:
 
     def _write_snapshot(self, integ: DensityIntegrator) -> None:
         snap = snapshot.PhiSnapshot(t=integ.t, epoch=self.epoch, field_hash=self.field.fingerprint(), phi=integ.phi())
-        snapshot.write(self.cfg.ground.snapshot_path, snap)
+        try:
+            snapshot.write(self.cfg.ground.snapshot_path, snap)
+        except Exception:  # a full disk: the previous snapshot stays whole, φ goes on in memory
+            self._failed("the snapshot write")
+
+    def counts(self) -> dict:
+        """The station's drops per reason (and accepted) and the record's lost rows, so far."""
+        return {"drops": self.inbox.counter.as_dict(), "record_errors": self.record_errors}
+
+    def record_counts(self) -> None:
+        """``counts`` into the record as a ``counts`` event when a drop or a lost row was added.
+
+        The mission figures read them there while the station runs, and after a crash that
+        left no ``stopped`` event.
+        """
+        counts = self.counts()
+        news = ({k: v for k, v in counts["drops"].items() if k != "accepted"}, self.record_errors)
+        if news != self._counts_told:  # not every accepted message: only what went wrong
+            self._counts_told = news
+            self.record.event(self.clock(), self.epoch, "counts", json.dumps(counts))
 
     # --- the service
 
@@ -218,34 +333,45 @@ class GroundStation:
         publisher = Publisher(session, self.keys, self.tiling, self.quant)
         limiter = AsyncRateLimiter(g.integration_rate, "ground integration")
         now = time.monotonic()
-        local, snap_due = _Every(1.0 / g.local_rate, now), _Every(g.snapshot_period, now)
-        writing: asyncio.Future | None = None
+        due = {
+            "local": _Every(1.0 / g.local_rate, now), "snapshot": _Every(g.snapshot_period, now),
+            "counts": _Every(COUNTS_EVERY, now),
+        }
         _log.info("serving %s on %s", self.keys.prefix, ", ".join(self.cfg.zenoh.listen))
         try:
             while not stop.is_set():
-                publisher.globals(self.step(self.clock()))
-                now = time.monotonic()
-                if local.due(now):
-                    publisher.tiles(self.integ, sorted(self.local_tiles()), self.epoch)
-                publisher.tiles(self.integ, self.full_map_share(), self.epoch)
-                self._answer(queries)
-                self.record.flush()  # before the snapshot: the record never lags what φ holds
-                if snap_due.due(now) and (writing is None or writing.done()):
-                    # φ is materialised (O(field)) in the writer thread, from a copy of the state
-                    writing = asyncio.ensure_future(asyncio.to_thread(self._write_snapshot, self.integ.copy()))
+                try:
+                    self._serve_tick(publisher, queries, due)
+                except Exception:
+                    self._failed("a tick")
                 await limiter.sleep()
         finally:
-            if writing is not None:
-                await writing
+            if self._writing is not None:
+                await self._writing
             self._write_snapshot(self.integ)
-            totals = {"drops": self.inbox.counter.as_dict(), "bytes_sent": publisher.bytes_sent}
+            totals = self.counts() | {"bytes_sent": publisher.bytes_sent, "failures": dict(self.failures)}
             self.record.event(self.clock(), self.epoch, "stopped", json.dumps(totals))
+            self._flush()
             self.record.close()
             for sub in subscribers:
                 sub.undeclare()
             queries.undeclare()
             session.close()
             _log.info("stopped; %s", totals)
+
+    def _serve_tick(self, publisher: Publisher, queries, due: dict[str, _Every]) -> None:
+        publisher.globals(self.step(self.clock()))
+        now = time.monotonic()
+        if due["local"].due(now):
+            publisher.tiles(self.integ, sorted(self.local_tiles()), self.epoch)
+        publisher.tiles(self.integ, self.full_map_share(), self.epoch)
+        self._answer(queries)
+        if due["counts"].due(now):
+            self.record_counts()
+        self._flush()  # before the snapshot: the record never lags what φ holds
+        if due["snapshot"].due(now) and (self._writing is None or self._writing.done()):
+            # φ is materialised (O(field)) in the writer thread, from a copy of the state
+            self._writing = asyncio.ensure_future(asyncio.to_thread(self._write_snapshot, self.integ.copy()))
 
     def _answer(self, queries) -> None:
         """Reply to every pending ``phi/snapshot`` query with the map as it is now."""

@@ -42,7 +42,8 @@ def drones(cfg, args) -> None:
 
 def _inbox(cfg) -> Inbox:
     keys = Keys(cfg.mission)
-    return Inbox(Validator(keys, Tiling(cfg.field.grid(), cfg.ground.tile_cells), max_age=cfg.ground.max_age))
+    tiling = Tiling(cfg.field.grid(), cfg.ground.tile_cells)
+    return Inbox(Validator(keys, tiling, cfg.limits(), max_age=cfg.ground.max_age))
 
 
 def tiles(cfg, args) -> None:

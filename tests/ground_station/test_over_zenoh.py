@@ -155,7 +155,7 @@ async def test_in_process_it_serves_and_stops_on_its_event(tmp_path):
     keys, stop = Keys(cfg.mission), asyncio.Event()
     service = asyncio.create_task(GroundStation(cfg).run(stop))
     await asyncio.sleep(0.2)
-    inbox = Inbox(Validator(keys, Tiling(cfg.field.grid(), cfg.ground.tile_cells)))
+    inbox = Inbox(Validator(keys, Tiling(cfg.field.grid(), cfg.ground.tile_cells), cfg.limits()))
     heard: list[Globals] = []
     neighbour: list[object] = []
     with companion_session(cfg.zenoh) as session, companion_session(cfg.zenoh) as other:
