@@ -117,7 +117,7 @@ def simulate(cfg: PaperConfig, controller: str, progress: bool = True) -> Trace:
     J = np.empty(steps)
     speed = np.empty((steps, n))
     failures = 0
-    reach = R + field.res if controller == "santos" else R  # Santos differentiates c_i in p_i
+    reach = R  # the r-limited cell's window; Santos works on the whole field
     for step in tqdm(range(steps), desc=controller, unit="step", disable=None if progress else True, leave=False, mininterval=0.5):
         d2 = nearest_sq_distance(field, p)
         covered = d2 <= R * R
@@ -131,10 +131,7 @@ def simulate(cfg: PaperConfig, controller: str, progress: bool = True) -> Trace:
             others, ties = np.delete(p, i, axis=0), np.delete(ids, i) < i
             w = field.window(p[i], reach)
             if controller == "santos":
-                rows.append(santos_row(
-                    field, w, phi[w.slices], phi_dot[w.slices], p[i], others, R,
-                    alpha=cfg.alpha, ties=ties,
-                ))
+                rows.append(santos_row(field, phi, phi_dot, p[i], others, alpha=cfg.alpha, ties=ties))
                 continue
             cell = cell_integrals(field, w, phi[w.slices], p[i], others, R, ties=ties)
             if controller == "gradient":
