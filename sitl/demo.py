@@ -27,7 +27,7 @@ import msgspec
 from gammawatch.config import Deployment, DroneSection, dumps, load
 from gammawatch.errors import ConfigError
 
-from .mission_figures import figures_from_record, status_line
+from .mission_figures import drops_text, figures_from_record, status_line
 from .processes import die_with_parent
 from .vehicles.layout import Layout
 
@@ -191,6 +191,7 @@ def run(args: argparse.Namespace) -> int:
         team.stop(companions, timeout=45.0)
         team.stop(["vehicles", "ground_station"], timeout=15.0)
     figures = figures_from_record(cfg, time.monotonic() - started)
+    print(f"  messages {drops_text(figures['drops_team'], figures['drops_station'])}", flush=True)
     print(json.dumps(figures, indent=2))
     if args.json is not None:
         args.json.write_text(json.dumps(figures, indent=2) + "\n")

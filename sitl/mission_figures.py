@@ -2,13 +2,19 @@
 
 Used by ``python -m sitl demo`` for its live status line and its final report, and by the
 tests that check a whole mission: minimum distance between flying drones, lowest battery in
-flight, time spent outside the field, share of ticks with J ≥ γ, take-offs and landings.
+flight, time spent outside the field, share of ticks with J ≥ γ, take-offs and landings, and
+the messages dropped per reason by the team and by the station.
+
+The record holds only what the station accepted (a state refused by its validator or its
+``SenderOrder`` is not written), and every time here is the station's receipt time: a
+drone's own clock, or an outsider's t, moves no figure.
 """
 
 from __future__ import annotations
 
 import json
 import sqlite3
+from collections import Counter
 from itertools import pairwise
 from pathlib import Path
 
@@ -32,25 +38,54 @@ def _connect(cfg: Deployment) -> sqlite3.Connection | None:
     return db
 
 
+def station_counts(db: sqlite3.Connection) -> tuple[Counter[str], int]:
+    """The station's drops per reason and lost record rows, summed over its runs (epochs).
+
+    A run's figures are those of its last ``stopped`` or ``counts`` event (a killed run has
+    no ``stopped``); each run counts from its start.
+    """
+    last = {
+        row["epoch"]: json.loads(row["text"])
+        for row in db.execute("SELECT epoch, text FROM event WHERE kind IN ('counts', 'stopped') ORDER BY rowid")
+    }
+    drops: Counter[str] = Counter()
+    for counts in last.values():
+        drops.update({reason: n for reason, n in counts["drops"].items() if reason != "accepted"})
+    return drops, sum(counts["record_errors"] for counts in last.values())
+
+
+def drops_text(team: dict[str, int], station: dict[str, int]) -> str:
+    """``dropped: team 3 (stale 3), station 0``."""
+
+    def one(drops: dict[str, int]) -> str:
+        per_reason = ", ".join(f"{reason} {n}" for reason, n in sorted(drops.items()))
+        return f"{sum(drops.values())}" + (f" ({per_reason})" if per_reason else "")
+
+    return f"dropped: team {one(team)}, station {one(station)}"
+
+
 def status_line(cfg: Deployment) -> str:
-    """J, γ, airborne count and each drone's state, from the newest rows of the record."""
+    """J, γ, airborne count, each drone's state and the drops so far, from the newest rows of the record."""
     db = _connect(cfg)
     if db is None:
         return "waiting for the ground station"
     try:
         tick = db.execute("SELECT J, gamma, n FROM tick ORDER BY rowid DESC LIMIT 1").fetchone()
-        drones = []
+        drones, team = [], Counter()
         for d in cfg.drones:
             row = db.execute(
-                "SELECT fsm, E FROM drone_state WHERE drone = ? ORDER BY rowid DESC LIMIT 1", (d.id,)
+                "SELECT fsm, E, payload FROM drone_state WHERE drone = ? ORDER BY rowid DESC LIMIT 1", (d.id,)
             ).fetchone()
             drones.append(f"{d.id} {row['fsm']} E={row['E']:.0f}" if row else f"{d.id} —")
+            if row:
+                team.update(_decode_state.decode(row["payload"]).drops)  # since its companion started
+        station, _ = station_counts(db)
     except sqlite3.OperationalError:  # tables not created yet
         return "waiting for the ground station"
     finally:
         db.close()
     head = f"J = {tick['J']:7.3f} (γ = {tick['gamma']:g}), {tick['n']} airborne" if tick else "no tick yet"
-    return f"{head} | " + ", ".join(drones)
+    return f"{head} | " + ", ".join(drones) + f" | {drops_text(team, station)}"
 
 
 def figures_from_record(cfg: Deployment, duration_s: float) -> dict:
@@ -60,32 +95,35 @@ def figures_from_record(cfg: Deployment, duration_s: float) -> dict:
     try:
         ticks = db.execute("SELECT t, J, gamma FROM tick ORDER BY rowid").fetchall()
         rows = db.execute("SELECT recv, payload FROM drone_state ORDER BY rowid").fetchall()
-        stopped = db.execute("SELECT text FROM event WHERE kind = 'stopped' ORDER BY rowid").fetchall()
+        station, record_errors = station_counts(db)
     finally:
         db.close()
     states = [_decode_state.decode(r["payload"]) for r in rows]
     t0 = ticks[0]["t"] if ticks else 0.0
     f = cfg.field.grid()
-    by_drone: dict[str, list[DroneState]] = {}
-    for s in states:
-        by_drone.setdefault(s.id, []).append(s)
+    # each drone's states in the order the station received them, at the time it did
+    by_drone: dict[str, list[tuple[float, DroneState]]] = {}
+    for r, s in zip(rows, states, strict=True):
+        by_drone.setdefault(s.id, []).append((r["recv"], s))
     # E during the mission proper; a landing that starts at E_min drains a little more on the
     # way down, which "min_battery_landing" reports
     on_mission = [s for s in states if s.fsm.covers]
     landing = [s for s in states if s.fsm.value == "landing" and s.alt > FLYING_ALTITUDE]
     outside = 0.0
     takeoffs, landings = [], []
+    team: Counter[str] = Counter()
     for drone, series in by_drone.items():
-        series.sort(key=lambda s: s.t)
-        for a, b in pairwise(series):
+        series.sort(key=lambda received: received[0])
+        for (ta, a), (tb, b) in pairwise(series):
             if a.alt > FLYING_ALTITUDE and not f.contains(np.array(a.pos)):
-                outside += b.t - a.t
+                outside += tb - ta
             if a.fsm != b.fsm and b.fsm.value == "taking_off":
-                takeoffs.append({"drone": drone, "t": round(b.t - t0, 2)})
+                takeoffs.append({"drone": drone, "t": round(tb - t0, 2)})
             if a.fsm.value == "landing" and b.fsm.value == "charging":
-                landings.append({"drone": drone, "t": round(b.t - t0, 2)})
-    drops = sum(sum(v for k, v in json.loads(r["text"])["drops"].items() if k != "accepted") for r in stopped)
-    drops += sum(max((s.dropped for s in series), default=0) for series in by_drone.values())
+                landings.append({"drone": drone, "t": round(tb - t0, 2)})
+            if b.seq < a.seq:  # its companion restarted and counts afresh: a's are that run's drops
+                team.update(a.drops)
+        team.update(series[-1][1].drops)
     ctrl = cfg.controller
     return {
         "drones": len(cfg.drones),
@@ -100,14 +138,18 @@ def figures_from_record(cfg: Deployment, duration_s: float) -> dict:
         "min_J": min((t["J"] for t in ticks), default=None),
         "takeoffs": sorted(takeoffs, key=lambda x: x["t"]),
         "landings": sorted(landings, key=lambda x: x["t"]),
-        "messages_dropped": int(drops),
+        "messages_dropped": sum(team.values()) + sum(station.values()),
+        "drops_team": dict(sorted(team.items())),  # per reason, every companion's since it started
+        "drops_station": dict(sorted(station.items())),
+        "record_errors": record_errors,  # rows the station's record lost: no figure above saw them
         "loop_period_p99_ms": float(np.percentile([s.loop_period for s in states], 99) * 1e3) if states else None,
         "qp_failures": sum(1 for s in states if not s.cert.solver_ok),
     }
 
 
-def _min_pair_distance(by_drone: dict[str, list[DroneState]]) -> float | None:
-    """The least distance (3-D) between two flying drones, their states sampled on one time grid.
+def _min_pair_distance(by_drone: dict[str, list[tuple[float, DroneState]]]) -> float | None:
+    """The least distance (3-D) between two flying drones, their states sampled on one time grid
+    (the station's receipt times: one clock for every drone).
 
     In 3-D because a drone climbing off its pad passes under one at the mission altitude
     a metre above it: that is no collision, and the 2-D distance would count it as one.
@@ -116,9 +158,9 @@ def _min_pair_distance(by_drone: dict[str, list[DroneState]]) -> float | None:
         return None
     tracks = []
     for series in by_drone.values():
-        t = np.array([s.t for s in series])
-        xy = np.array([(*s.pos, s.alt) for s in series])
-        up = np.array([s.alt > FLYING_ALTITUDE for s in series])
+        t = np.array([recv for recv, _ in series])
+        xy = np.array([(*s.pos, s.alt) for _, s in series])
+        up = np.array([s.alt > FLYING_ALTITUDE for _, s in series])
         tracks.append((t, xy, up))
     start = max(t[0] for t, _, _ in tracks)
     end = min(t[-1] for t, _, _ in tracks)
