@@ -13,10 +13,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion.link import BATTERY_HZ
-from gammawatch.config import Deployment
+from gammawatch.certificate import performance_from
+from gammawatch.config import Deployment, load
+from gammawatch.density import nearest_sq_distance, step_phi
+from ground_station.record import MissionRecord
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 
@@ -37,7 +41,32 @@ def run_demo(tmp_path: Path, *extra: str, duration: float = 80.0) -> tuple[dict,
     return json.loads(out.read_text()), done
 
 
-def check_mission(figures: dict, charge_cycles: bool = True) -> None:
+def J_from_the_record(workdir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each tick's recorded J and γ, and J recomputed from the recorded coverage alone.
+
+    The full-grid reference integrates φ from the start (one epoch: the demo never restarts
+    the station) under the positions each tick recorded, independently of the station's
+    integrator; J at a tick is that φ under that tick's footprints (eq. 5).
+    """
+    cfg = load(workdir / "demo.toml")
+    field, search = cfg.field.grid(), cfg.search.params()
+    record = MissionRecord(cfg.ground.record_path)
+    try:
+        (started,) = record.rows("event", "WHERE kind = 'started'")
+        ticks = record.rows("tick")
+    finally:
+        record.close()
+    phi, t, recomputed = np.full(field.shape, cfg.ground.initial_phi), started["t"], []
+    covered = np.zeros(field.shape, dtype=bool)  # nobody, until the first tick
+    for tick in ticks:
+        phi = step_phi(phi, covered, tick["t"] - t, search.rates)
+        d2 = nearest_sq_distance(field, np.frombuffer(tick["positions"]).reshape(-1, 2))
+        recomputed.append(performance_from(d2, phi, search, field.cell_area))
+        t, covered = tick["t"], d2 <= search.R**2
+    return np.array([r["J"] for r in ticks]), np.array([r["gamma"] for r in ticks]), np.array(recomputed)
+
+
+def check_mission(figures: dict, workdir: Path, charge_cycles: bool = True) -> None:
     cfg = Deployment()
     K = cfg.controller.K_chg * BATTERY_SPEED
     # E is read in whole percents at 2 Hz and acted on at the control rate: a drone may
@@ -56,12 +85,18 @@ def check_mission(figures: dict, charge_cycles: bool = True) -> None:
         if charge_cycles:
             assert landed, f"{drone} never landed to charge: {figures}"
             assert any(t > landed[0] for t in took_off), f"{drone} never took off again after charging: {figures}"
-    assert 0.0 <= figures["share_J_ge_gamma"] <= 1.0
+    # the share is that of the station's ticks, every one of them, with J as φ truly was
+    J, gamma, reference = J_from_the_record(workdir)
+    integration_rate = Deployment().ground.integration_rate
+    assert len(J) >= 0.5 * figures["duration_s"] * integration_rate, (len(J), figures["duration_s"])
+    assert np.allclose(J, reference, rtol=1e-6, atol=1e-9), np.abs(J - reference).max()
+    assert figures["share_J_ge_gamma"] == pytest.approx(np.mean(reference >= gamma), abs=1.0 / len(J))
+    assert figures["min_J"] == pytest.approx(reference.min(), rel=1e-6)
 
 
 def test_three_drones_each_charge_once_and_stay_safe(tmp_path: Path) -> None:
     figures, done = run_demo(tmp_path)
-    check_mission(figures)
+    check_mission(figures, tmp_path / "work")
     assert "shutting down" in done.stdout and "J =" in done.stdout  # it showed progress
 
 
@@ -83,4 +118,4 @@ def test_the_same_demo_against_ardupilot_sitl(tmp_path: Path) -> None:
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     # SITL drains its pack by its own physics (~0.2 %/s hovering, not --battery-speed's rate),
     # and takes ~40 s to accept a take-off: 150 s show the flight, not a charging cycle
-    check_mission(json.loads(out.read_text()), charge_cycles=False)
+    check_mission(json.loads(out.read_text()), tmp_path / "work", charge_cycles=False)
