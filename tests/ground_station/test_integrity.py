@@ -139,7 +139,7 @@ async def test_a_failing_tick_is_logged_and_the_next_one_runs(tmp_path, caplog, 
 
     def fails_once(now):
         calls.append(now)
-        if len(calls) == 3:
+        if len(calls) == 8:  # a companion is listening by then
             raise ValueError("a tick that fails")
         return step(now)
 
