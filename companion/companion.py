@@ -32,11 +32,11 @@ from gammawatch.protocol import (
 from gammawatch.protocol.session import companion_session
 from gammawatch.rate import AsyncRateLimiter
 
-from .control import Situation, Team, control_step
+from .control import Situation, SearchGlobals, control_step
 from .energy import DrainEstimator, energy
 from .link import Link
 from .local_phi import LocalPhi
-from .mission import Command, Rules, Seen, State, advance
+from .mission import Action, Rules, Seen, State, advance
 from .neighbours import Neighbours
 
 _log = logging.getLogger("companion")
@@ -105,8 +105,8 @@ class Companion:
         self.seq = 0
         self.last_step = None
         self._busy: asyncio.Task | None = None  # a one-shot command in flight (take-off can take long)
-        self._queued: Command | None = None  # asked for while another ran: runs next (the latest wins)
-        self._failed: tuple[Command, str] | None = None  # refused since the last tick: for Algorithm 1
+        self._queued: Action | None = None  # asked for while another ran: runs next (the latest wins)
+        self._failed: tuple[Action, str] | None = None  # refused since the last tick: for Algorithm 1
         self._say = {kind: _Throttle(10.0) for kind in ("skew", "mismatch")}
         self._tile_subs: dict[tuple[int, int], object] = {}
         self.watcher = watcher
@@ -226,7 +226,7 @@ class Companion:
         phi = self.phi_window(p, now)
         if f is Fsm.AIRBORNE and (phi is None or g is None):
             return np.zeros(2)  # tiles not in yet (just took off, or moved fast): hover
-        team = Team(
+        team = SearchGlobals(
             n=g.n if g else 1, phi_total=g.phi_total if g else 0.0, gamma=g.gamma if g else self.search.gamma,
             sum_xi=g.sum_xi if g else None, sum_a2=g.sum_a2 if g else None,
         )
@@ -248,7 +248,7 @@ class Companion:
         """φ around ``p`` from tiles received in the last two ``max_age`` (``LocalPhi.window``)."""
         return self.local.window(p, self.search.R, now, 2.0 * self.cfg.ground.max_age)
 
-    def start(self, command: Command, link: Link) -> None:
+    def start(self, command: Action, link: Link) -> None:
         """Run ``command``; its failure goes to Algorithm 1 on the next tick (``Seen.failed``).
 
         One command runs at a time; one asked for meanwhile runs after it (the latest asked
@@ -261,11 +261,11 @@ class Companion:
 
         async def run() -> None:
             try:
-                if command is Command.TAKE_OFF:
+                if command is Action.TAKE_OFF:
                     await link.take_off(self.rules.altitude)
-                elif command is Command.START_OFFBOARD:
+                elif command is Action.START_OFFBOARD:
                     await link.start_offboard()
-                elif command is Command.LAND:
+                elif command is Action.LAND:
                     await link.land()
             except Exception as exc:
                 _log.error("%s: %s failed: %s", self.me.id, command.value, exc)
@@ -326,7 +326,7 @@ class Companion:
             return
         _log.info("%s: landing before exit", self.me.id)
         self.state = self.state.to(Fsm.LANDING, time.monotonic(), "the companion is stopping: landing first")
-        self.start(Command.LAND, link)
+        self.start(Action.LAND, link)
         deadline = time.monotonic() + timeout
         while self.state.fsm is Fsm.LANDING and time.monotonic() < deadline:
             await self.tick(link, session, publisher, limiter)

@@ -21,7 +21,7 @@ from gammawatch.protocol import Certificate
 
 
 @dataclass(frozen=True, slots=True)
-class Team:
+class SearchGlobals:
     """The globals a drone's search row needs (broadcast by the ground station)."""
 
     n: int  # airborne drones in the partition
@@ -57,7 +57,7 @@ class Step:
 
 
 def control_step(
-    qp: CbfQp, field: Field, search: SearchParams, team: Team, s: Situation, margin: float,
+    qp: CbfQp, field: Field, search: SearchParams, team: SearchGlobals, s: Situation, margin: float,
     *, home_radius: float | None = None,
 ) -> Step:
     """The velocity to fly now (eq. 17) and what each constraint says about it.

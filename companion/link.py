@@ -24,12 +24,31 @@ from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+from mavsdk.logging import LogLevel, log_subscribe
+from pymavlink.dialects.v20 import common as mavlink
 
 from gammawatch.config import Origin
 
 from .autopilots import Quirks, for_autopilot
 
 _log = logging.getLogger(__name__)
+
+
+_MAVSDK_LEVELS = {
+    LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO,
+    LogLevel.WARN: logging.WARNING, LogLevel.ERROR: logging.ERROR,
+}
+_mavsdk_log = logging.getLogger("mavsdk")
+
+
+def _to_logging(level: LogLevel, message: str, file: str | None, line: int) -> bool:
+    _mavsdk_log.log(_MAVSDK_LEVELS.get(level, logging.INFO), "%s", message)
+    return True  # handled: MAVSDK prints nothing to stdout itself
+
+
+def route_mavsdk_logging() -> None:
+    """Send MAVSDK's native log through Python's ``logging`` (logger ``mavsdk``), not stdout."""
+    log_subscribe(_to_logging)
 
 
 class RefusedError(RuntimeError):
@@ -96,6 +115,7 @@ class Link:
         cls, url: str, origin: Origin, *, timeout: float = 30.0, clock: Callable[[], float] = time.monotonic,
     ) -> AsyncIterator[Link]:
         """Connect to the first autopilot on ``url`` (udpin://, udpout://, tcpout://, serial://)."""
+        route_mavsdk_logging()
         config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         async with Mavsdk(config) as mavsdk:
             await mavsdk.add_any_connection(url)
@@ -227,14 +247,14 @@ class Link:
         """MAV_CMD_DO_SET_MODE to the autopilot's armable custom mode (MAVSDK has no call for it)."""
         fields = {
             "target_system": await self._system.get_system_id(), "target_component": 1,
-            "command": 176, "confirmation": 0,  # MAV_CMD_DO_SET_MODE
-            "param1": 1.0,  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            "command": mavlink.MAV_CMD_DO_SET_MODE, "confirmation": 0,
+            "param1": float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
             "param2": float(self.quirks.arm_in_custom_mode),
             "param3": 0.0, "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0,
         }
         ack = await self.direct.send_command(MavlinkMessage(message_name="COMMAND_LONG", fields_json=json.dumps(fields)))
         result = json.loads(ack.fields_json or "{}").get("result")
-        if result != 0:  # MAV_RESULT_ACCEPTED
+        if result != mavlink.MAV_RESULT_ACCEPTED:
             raise RefusedError(f"mode change refused (MAV_RESULT {result})")
         # MAVSDK's arm() first switches an ArduPilot it believes in LAND to HOLD (BRAKE, which
         # refuses to arm): wait until MAVSDK has heard the new mode in a heartbeat

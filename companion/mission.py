@@ -1,7 +1,7 @@
 """Algorithm 1 with the failsafes around it, as a pure transition function.
 
 ``advance(state, seen, rules)`` takes what the companion saw this tick and returns the next
-state and the one-shot command to send (take off, start offboard, land), if any. What to
+state and the one-shot ``Action`` to send (take off, start offboard, land), if any. What to
 fly while in a state is the caller's: the QP while searching, the way home while returning,
 zero while holding, nothing at all while someone else flies the vehicle.
 
@@ -24,7 +24,9 @@ from gammawatch.config import Deployment
 from gammawatch.protocol import Fsm
 
 
-class Command(enum.Enum):
+class Action(enum.Enum):
+    """A one-shot autopilot action Algorithm 1 asks for (MAVSDK's Action and Offboard plugins)."""
+
     TAKE_OFF = "take_off"
     START_OFFBOARD = "start_offboard"
     LAND = "land"
@@ -43,7 +45,7 @@ class Rules:
     takeoff_timeout: float  # still on the ground this long after a take-off: try again
     override_grace: float  # a mode change shorter than this is MAVSDK catching up
     altitude_tolerance: float
-    max_attempts: int  # a refused command is sent this many times in all
+    max_attempts: int  # a refused action is sent this many times in all
     retry_after: float  # s on the pad after a take-off failed max_attempts times
 
     @classmethod
@@ -71,8 +73,8 @@ class Seen:
     ground_age: float  # seconds since the last globals of the followed ground station
     pad_clear: bool = True  # no flying drone within the avoidance distance of our pad
     tiles_age: float = 0.0  # seconds since φ around the drone was last complete and fresh
-    failed: tuple[Command, str] | None = None  # a command the autopilot refused since last tick
-    busy: bool = False  # a command is under way (the vehicle may be between modes for it)
+    failed: tuple[Action, str] | None = None  # an action the autopilot refused since last tick
+    busy: bool = False  # an action is under way (the vehicle may be between modes for it)
 
 
 # states someone else put the vehicle in: no link gap hands it back to Algorithm 1
@@ -91,13 +93,13 @@ class State:
     not_commanded_since: float | None = None  # first tick out of the commanded mode
     reason: str = "connecting"
     before: Fsm | None = None  # LINK_LOST: the state the link was lost in (None: never linked)
-    attempts: int = 0  # of the command this state sent, refused so far
+    attempts: int = 0  # of the action this state sent, refused so far
 
     def to(self, fsm: Fsm, t: float, reason: str, *, attempts: int = 0) -> State:
         return State(fsm=fsm, since=t, reason=reason, attempts=attempts)
 
 
-def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Command | None]:
+def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | None]:
     t, f = seen.t, state.fsm
     if not seen.link_ok:
         if f is Fsm.LINK_LOST:
@@ -135,16 +137,16 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Command | No
             # after take-offs that failed, only once the pad has waited retry_after
             waited = state.attempts == 0 or t - state.since >= rules.retry_after
             if seen.E >= rules.E_max and ground_ok and seen.pad_clear and waited:
-                return state.to(Fsm.TAKING_OFF, t, f"charged (E = {seen.E:.0f})"), Command.TAKE_OFF
+                return state.to(Fsm.TAKING_OFF, t, f"charged (E = {seen.E:.0f})"), Action.TAKE_OFF
         case Fsm.TAKING_OFF:
             if seen.alt >= rules.altitude - rules.altitude_tolerance:
-                return state.to(Fsm.AIRBORNE, t, "at mission altitude"), Command.START_OFFBOARD
+                return state.to(Fsm.AIRBORNE, t, "at mission altitude"), Action.START_OFFBOARD
             if seen.on_ground and not seen.armed and t - state.since >= rules.takeoff_timeout:
                 # the autopilot refused it all along: back to the pad's rules, which retry
                 return state.to(Fsm.CHARGING, t, "the take-off never happened"), None
         case Fsm.AIRBORNE:
             if battery_low and seen.pad_distance <= rules.d_chg:
-                return state.to(Fsm.LANDING, t, f"E = {seen.E:.0f} ≤ E_min over the pad"), Command.LAND
+                return state.to(Fsm.LANDING, t, f"E = {seen.E:.0f} ≤ E_min over the pad"), Action.LAND
             if battery_low:
                 # the energy row (soft, ε_ν) did not bring it home in time: go there now
                 return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ E_min away from the pad"), None
@@ -155,7 +157,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Command | No
         case Fsm.RETURNING:
             # low battery or no ground station: either way the pad is where this ends
             if seen.pad_distance <= rules.d_chg:
-                return state.to(Fsm.LANDING, t, "over the pad"), Command.LAND
+                return state.to(Fsm.LANDING, t, "over the pad"), Action.LAND
         case Fsm.HOLDING:
             if battery_low:
                 return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ E_min while holding"), None
@@ -174,14 +176,14 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Command | No
     return state, None
 
 
-def _refused(state: State, command: Command, why: str, t: float, rules: Rules) -> tuple[State, Command | None]:
+def _refused(state: State, command: Action, why: str, t: float, rules: Rules) -> tuple[State, Action | None]:
     """The autopilot refused ``command``: send it again, or after ``max_attempts`` do without it."""
     attempts = state.attempts + 1
-    if command is Command.LAND or attempts < rules.max_attempts:
+    if command is Action.LAND or attempts < rules.max_attempts:
         # landing is the safe end of every path: it is asked for again, however often refused
         return replace(state, attempts=attempts, reason=f"{command.value} refused ({why}), attempt {attempts + 1}"), command
-    if command is Command.TAKE_OFF:
+    if command is Action.TAKE_OFF:
         reason = f"take-off refused {attempts} times ({why}): on the pad for {rules.retry_after:g} s"
         return state.to(Fsm.CHARGING, t, reason, attempts=attempts), None
     # START_OFFBOARD: in the air, and the vehicle will not follow our setpoints
-    return state.to(Fsm.LANDING, t, f"offboard refused {attempts} times ({why}): landing"), Command.LAND
+    return state.to(Fsm.LANDING, t, f"offboard refused {attempts} times ({why}): landing"), Action.LAND

@@ -13,7 +13,7 @@ import sys
 # command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "paper": ("sitl.paper", "simulate the paper's Section 5 in-process (Figures 5-7)"),
-    "vehicles": ("sitl.vehicles_cli", "built-in simulated ArduCopters on loopback TCP, laid out like SITL"),
+    "vehicles": ("sitl.vehicles.cli", "built-in simulated ArduCopters on loopback TCP, laid out like SITL"),
     "swarm": ("sitl.swarm", "a team of simulated copters: ArduPilot SITL instances or the built-in ones"),
     "demo": ("sitl.demo", "the whole system: ground station, vehicles and companions as processes"),
     "bench": ("sitl.bench", "benchmarks: print figures measured side by side"),

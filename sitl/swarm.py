@@ -31,7 +31,7 @@ from .processes import die_with_parent
 from .vehicles import ardupilot
 from .vehicles.charger import ChargerConfig, PadCharger
 from .vehicles.layout import Layout
-from .vehicles_cli import (
+from .vehicles.cli import (
     add_builtin_arguments,
     add_layout_arguments,
     deployment_from_args,

@@ -15,11 +15,11 @@ from gammawatch.config import Deployment, Origin, load
 from gammawatch.errors import ConfigError
 from gammawatch.field import Field
 
-from .vehicles import ardupilot
-from .vehicles.battery import BatteryConfig
-from .vehicles.layout import DEFAULT_FIELD, Layout
-from .vehicles.server import ServerConfig, VehicleServer
-from .vehicles.vehicle import VehicleConfig
+from . import ardupilot
+from .battery import BatteryConfig
+from .layout import DEFAULT_FIELD, Layout
+from .server import ServerConfig, VehicleServer
+from .vehicle import VehicleConfig
 
 
 def _floats(text: str, count: int, what: str) -> tuple[float, ...]:

@@ -32,7 +32,7 @@ _FRAMES_GLOBAL = {
 
 _log = logging.getLogger(__name__)
 
-Command = Callable[[Vehicle, list[float], float], int]
+CommandHandler = Callable[[Vehicle, list[float], float], int]
 
 
 def handle(v: Vehicle, msg: mavlink.MAVLink_message, now: float) -> None:
@@ -142,7 +142,7 @@ def _battery_reset(v: Vehicle, p: list[float], now: float) -> int:
     return _ok(v.battery_reset(p[1]))
 
 
-_COMMANDS: dict[int, Command] = {
+_COMMANDS: dict[int, CommandHandler] = {
     mavlink.MAV_CMD_COMPONENT_ARM_DISARM: _arm_disarm,
     mavlink.MAV_CMD_NAV_TAKEOFF: _takeoff,
     mavlink.MAV_CMD_NAV_LAND: _land,

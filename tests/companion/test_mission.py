@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import pytest
 
-from companion.mission import Command, Rules, Seen, State, advance
+from companion.mission import Action, Rules, Seen, State, advance
 from gammawatch.config import Deployment
 from gammawatch.protocol import Fsm
 
@@ -16,7 +16,7 @@ GROUND = Seen(t=0.0, link_ok=True, on_ground=True, armed=False, commanded=False,
 AIR = replace(GROUND, on_ground=False, armed=True, commanded=True, alt=1.2, E=3000, pad_distance=1.0)
 
 
-def run(state: State, *seen: Seen) -> tuple[State, list[Command | None]]:
+def run(state: State, *seen: Seen) -> tuple[State, list[Action | None]]:
     commands = []
     for s in seen:
         state, c = advance(state, s, RULES)
@@ -29,7 +29,7 @@ def test_a_charged_drone_takes_off_and_starts_offboard_at_altitude() -> None:
         State(), GROUND, GROUND, replace(AIR, t=1, alt=0.5, commanded=False), replace(AIR, t=2, alt=1.15, commanded=False),
     )
     assert state.fsm is Fsm.AIRBORNE
-    assert commands == [None, Command.TAKE_OFF, None, Command.START_OFFBOARD]
+    assert commands == [None, Action.TAKE_OFF, None, Action.START_OFFBOARD]
 
 
 def test_a_take_off_that_never_happens_is_tried_again() -> None:
@@ -38,21 +38,21 @@ def test_a_take_off_that_never_happens_is_tried_again() -> None:
     state, commands = run(state, replace(GROUND, t=60), replace(GROUND, t=121.5))
     assert state.fsm is Fsm.CHARGING and commands == [None, None]
     state, commands = run(state, replace(GROUND, t=122))
-    assert state.fsm is Fsm.TAKING_OFF and commands == [Command.TAKE_OFF]
+    assert state.fsm is Fsm.TAKING_OFF and commands == [Action.TAKE_OFF]
 
 
 def test_an_empty_drone_charges_until_E_max() -> None:
     state, commands = run(State(), replace(GROUND, E=3000), replace(GROUND, t=1, E=3999))
     assert state.fsm is Fsm.CHARGING and commands == [None, None]
     state, commands = run(state, replace(GROUND, t=2, E=4000))
-    assert state.fsm is Fsm.TAKING_OFF and commands == [Command.TAKE_OFF]
+    assert state.fsm is Fsm.TAKING_OFF and commands == [Action.TAKE_OFF]
 
 
 def test_no_take_off_under_another_drone() -> None:
     state, _ = run(State(), GROUND, replace(GROUND, t=1, pad_clear=False))
     assert state.fsm is Fsm.CHARGING
     state, commands = run(state, replace(GROUND, t=2))
-    assert state.fsm is Fsm.TAKING_OFF and commands == [Command.TAKE_OFF]
+    assert state.fsm is Fsm.TAKING_OFF and commands == [Action.TAKE_OFF]
 
 
 def test_no_take_off_without_the_ground_station() -> None:
@@ -63,7 +63,7 @@ def test_no_take_off_without_the_ground_station() -> None:
 def test_low_battery_over_the_pad_lands_then_charges() -> None:
     airborne = State(fsm=Fsm.AIRBORNE)
     state, commands = run(airborne, replace(AIR, E=1500, pad_distance=0.2))
-    assert state.fsm is Fsm.LANDING and commands == [Command.LAND]  # Algorithm 1, line 9
+    assert state.fsm is Fsm.LANDING and commands == [Action.LAND]  # Algorithm 1, line 9
     state, _ = run(state, replace(GROUND, t=3, E=1490))
     assert state.fsm is Fsm.CHARGING
 
@@ -74,7 +74,7 @@ def test_low_battery_away_from_the_pad_returns_first() -> None:
     state, commands = run(state, replace(AIR, t=5, E=1400, pad_distance=0.31))
     assert state.fsm is Fsm.RETURNING and commands == [None]
     state, commands = run(state, replace(AIR, t=6, E=1380, pad_distance=0.25))
-    assert state.fsm is Fsm.LANDING and commands == [Command.LAND]
+    assert state.fsm is Fsm.LANDING and commands == [Action.LAND]
 
 
 def test_ground_station_lost_hover_then_return_then_land() -> None:
@@ -85,7 +85,7 @@ def test_ground_station_lost_hover_then_return_then_land() -> None:
     state, _ = run(state, replace(AIR, t=15.1, ground_age=6.6))
     assert state.fsm is Fsm.RETURNING
     state, commands = run(state, replace(AIR, t=20, ground_age=11.5, pad_distance=0.2))
-    assert state.fsm is Fsm.LANDING and commands == [Command.LAND]
+    assert state.fsm is Fsm.LANDING and commands == [Action.LAND]
 
 
 def test_ground_station_back_while_holding_resumes_the_search() -> None:
@@ -166,7 +166,7 @@ def test_a_silent_battery_gauge_sends_the_drone_home(fsm: Fsm) -> None:
     state, commands = run(State(fsm=fsm), replace(AIR, E=math.nan, pad_distance=1.5))
     assert state.fsm is Fsm.RETURNING and commands == [None]
     state, commands = run(State(fsm=fsm), replace(AIR, E=math.nan, pad_distance=0.1))
-    expected = (Fsm.LANDING, [Command.LAND]) if fsm is Fsm.AIRBORNE else (Fsm.RETURNING, [None])
+    expected = (Fsm.LANDING, [Action.LAND]) if fsm is Fsm.AIRBORNE else (Fsm.RETURNING, [None])
     assert (state.fsm, commands) == expected
 
 
@@ -186,37 +186,37 @@ def test_tiles_that_stop_while_globals_go_on_hold_then_send_the_drone_home() -> 
 
 def test_a_refused_take_off_is_retried_then_waits_on_the_pad() -> None:
     state, commands = run(State(), GROUND, replace(GROUND, t=1))
-    assert state.fsm is Fsm.TAKING_OFF and commands[-1] is Command.TAKE_OFF
-    refused = (Command.TAKE_OFF, "ActionError: COMMAND_DENIED")
+    assert state.fsm is Fsm.TAKING_OFF and commands[-1] is Action.TAKE_OFF
+    refused = (Action.TAKE_OFF, "ActionError: COMMAND_DENIED")
     state, commands = run(state, *(replace(GROUND, t=2 + k, failed=refused) for k in range(2)))
-    assert state.fsm is Fsm.TAKING_OFF and commands == [Command.TAKE_OFF, Command.TAKE_OFF]
+    assert state.fsm is Fsm.TAKING_OFF and commands == [Action.TAKE_OFF, Action.TAKE_OFF]
     assert "COMMAND_DENIED" in state.reason
     state, commands = run(state, replace(GROUND, t=5, failed=refused))
     assert state.fsm is Fsm.CHARGING and commands == [None] and "refused 3 times" in state.reason
     state, commands = run(state, replace(GROUND, t=20))
     assert state.fsm is Fsm.CHARGING and commands == [None]  # waits retry_after
     state, commands = run(state, replace(GROUND, t=36))
-    assert state.fsm is Fsm.TAKING_OFF and commands == [Command.TAKE_OFF]
+    assert state.fsm is Fsm.TAKING_OFF and commands == [Action.TAKE_OFF]
 
 
 def test_a_refused_offboard_start_lands_and_says_why_instead_of_overridden() -> None:
     """Today: a refused START_OFFBOARD ended as OVERRIDDEN, "left the commanded mode"."""
     state, commands = run(State(fsm=Fsm.TAKING_OFF), replace(AIR, t=1, commanded=False, busy=False))
-    assert state.fsm is Fsm.AIRBORNE and commands == [Command.START_OFFBOARD]
-    refused = (Command.START_OFFBOARD, "OffboardError: NO_SETPOINT_SET")
+    assert state.fsm is Fsm.AIRBORNE and commands == [Action.START_OFFBOARD]
+    refused = (Action.START_OFFBOARD, "OffboardError: NO_SETPOINT_SET")
     for k in range(3):
         # not commanded while the start runs; refused, and asked again
         state, commands = run(state, replace(AIR, t=1.5 + k, commanded=False, busy=True))
         assert state.fsm is Fsm.AIRBORNE
         state, commands = run(state, replace(AIR, t=2 + k, commanded=False, failed=refused))
-    assert state.fsm is Fsm.LANDING and commands == [Command.LAND]
+    assert state.fsm is Fsm.LANDING and commands == [Action.LAND]
     assert "offboard refused 3 times" in state.reason and "NO_SETPOINT_SET" in state.reason
 
 
 def test_a_refused_landing_is_asked_for_again() -> None:
     state = State(fsm=Fsm.LANDING)
-    refused = (Command.LAND, "ActionError: TIMEOUT")
+    refused = (Action.LAND, "ActionError: TIMEOUT")
     for k in range(5):
         state, commands = run(state, replace(AIR, t=k, failed=refused))
-        assert state.fsm is Fsm.LANDING and commands == [Command.LAND]
+        assert state.fsm is Fsm.LANDING and commands == [Action.LAND]
     assert "attempt 6" in state.reason
