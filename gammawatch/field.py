@@ -94,7 +94,7 @@ class Field:
     def window(self, p: np.ndarray, radius: float) -> Window:
         """The cells whose centres can lie within ``radius`` of ``p``, plus two cells of margin.
 
-        The margin keeps the bilinear stencil of every point up to one cell outside the
+        The margin keeps the cell nearest to every point up to one cell outside the
         circle of that radius inside the window, so the edge-arc integrals (which look at φ
         just inside and just outside the arc) never need cells beyond it.
         """

@@ -1,10 +1,17 @@
-"""A fixed-rate loop timer for asyncio, scheduled on absolute deadlines so it never drifts.
+"""Fixed-rate loops on absolute deadlines, on an injected clock: the one pacing rule of every process.
 
-Modelled on upkie/loop-rate-limiters' ``AsyncRateLimiter``: ``await limiter.sleep()`` at the
-end of each iteration waits until the next deadline ``t₀ + k·period``. It reports what the
-operator wants to see of a control or integration loop: the ``measured_period`` between the
-last two wake-ups and the ``slack`` (time left before the deadline when the iteration ended;
-negative when the loop is late).
+Modelled on upkie/loop-rate-limiters. ``Deadlines`` is the grid ``t₀ + k·period`` and its one
+catch-up rule: a loop late by a whole period or more skips the deadlines it missed (counted
+in ``missed``) instead of firing a burst of catch-up iterations, and stays on the grid. On it:
+
+* ``RateLimiter``: ``limiter.sleep()`` at the end of each iteration of a thread's loop (the
+  simulator's, on a ``Clock`` that may be a lock-step one);
+* ``AsyncRateLimiter``: ``await limiter.sleep()`` in an asyncio loop (companion, ground station);
+* ``Deadlines.due(now)``: work due at a slower rate within a faster loop (the ground station's
+  tiles and snapshots).
+
+Each reports what an operator wants to see of a loop: ``measured_period`` between the last two
+wake-ups and ``slack`` (time left before the deadline when the iteration ended; negative when late).
 """
 
 from __future__ import annotations
@@ -13,18 +20,117 @@ import asyncio
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
+from typing import Protocol
 
 _log = logging.getLogger(__name__)
 
 
-class AsyncRateLimiter:
-    """Wake up every ``1 / frequency`` seconds on absolute deadlines.
+class Clock(Protocol):
+    """Seconds on some monotonic scale, and a way to wait until a later time."""
 
-    A late iteration does not shift later ones: the next deadline stays on the grid
-    ``t₀ + k·period``. When more than a whole period was missed, the missed deadlines are
-    skipped (counted in ``missed``) instead of firing a burst of catch-up iterations.
-    """
+    def now(self) -> float: ...
+
+    def sleep_until(self, t: float) -> None: ...
+
+
+class MonotonicClock:
+    """``time.monotonic``, and ``time.sleep`` to wait."""
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def sleep_until(self, t: float) -> None:
+        delay = t - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+
+
+class Deadlines:
+    """The deadlines ``start + k·period`` (k ≥ 1), and how far a loop is behind them."""
+
+    def __init__(self, period: float, start: float) -> None:
+        if not (period > 0 and math.isfinite(period)):
+            raise ValueError(f"a period must be a positive number of seconds, got {period!r}")
+        self.period = period
+        self.next = start + period
+        self.missed = 0
+
+    def catch_up(self, now: float) -> int:
+        """Skip the deadlines missed by a whole period or more; how many were skipped."""
+        behind = math.floor((now - self.next) / self.period)
+        if behind > 0:
+            self.missed += behind
+            self.next += behind * self.period
+        return max(behind, 0)
+
+    def due(self, now: float) -> bool:
+        """Whether the next deadline has come; if so, the one after it is next."""
+        if now < self.next:
+            return False
+        self.catch_up(now)
+        self.next += self.period
+        return True
+
+
+class _Limiter:
+    """What both limiters share: the deadlines and the figures of the loop."""
+
+    def __init__(self, frequency: float, name: str, now: float, warn: bool) -> None:
+        if not (frequency > 0 and math.isfinite(frequency)):
+            raise ValueError(f"{name}: frequency must be a positive number, got {frequency!r}")
+        self.name, self.warn = name, warn
+        self.deadlines = Deadlines(1.0 / frequency, now)
+        self.measured_period = self.period
+        self.slack = 0.0
+        self._last_wake: float | None = None
+
+    @property
+    def period(self) -> float:
+        return self.deadlines.period
+
+    @property
+    def frequency(self) -> float:
+        return 1.0 / self.period
+
+    @property
+    def missed(self) -> int:
+        return self.deadlines.missed
+
+    @property
+    def next_tick(self) -> float:
+        """The clock value of the next deadline."""
+        return self.deadlines.next
+
+    def _before(self, now: float) -> float:
+        """At the end of an iteration: the deadline to wait for."""
+        self.slack = self.deadlines.next - now
+        behind = self.deadlines.catch_up(now)
+        if behind and self.warn:
+            _log.warning("%s is late by %.1f ms, skipped %d ticks", self.name, -1e3 * self.slack, behind)
+        return self.deadlines.next
+
+    def _after(self, wake: float) -> None:
+        if self._last_wake is not None:
+            self.measured_period = wake - self._last_wake
+        self._last_wake = wake
+        self.deadlines.next += self.period
+
+
+class RateLimiter(_Limiter):
+    """Call ``sleep()`` once per iteration of a thread's loop."""
+
+    def __init__(self, frequency: float, clock: Clock | None = None, name: str = "loop", *, warn: bool = False) -> None:
+        self.clock: Clock = clock or MonotonicClock()
+        super().__init__(frequency, name, self.clock.now(), warn)
+
+    def sleep(self) -> None:
+        self.clock.sleep_until(self._before(self.clock.now()))
+        self._after(self.clock.now())
+
+
+class AsyncRateLimiter(_Limiter):
+    """``await sleep()`` once per iteration of an asyncio loop."""
 
     def __init__(
         self,
@@ -33,44 +139,15 @@ class AsyncRateLimiter:
         *,
         warn: bool = True,
         clock: Callable[[], float] = time.monotonic,
+        pause: Callable[[float], Awaitable[None]] = asyncio.sleep,
     ) -> None:
-        if not (frequency > 0 and math.isfinite(frequency)):
-            raise ValueError(f"{name}: frequency must be a positive number, got {frequency!r}")
-        self.name = name
-        self.period = 1.0 / frequency
-        self.warn = warn
-        self._clock = clock
-        self._next = clock() + self.period
-        self._last_wake: float | None = None
-        self.measured_period = self.period
-        self.slack = 0.0
-        self.missed = 0
-
-    @property
-    def frequency(self) -> float:
-        return 1.0 / self.period
-
-    @property
-    def next_tick(self) -> float:
-        """The clock value of the next deadline."""
-        return self._next
+        """``pause(seconds)`` waits (``asyncio.sleep``; a test's own to run on its clock)."""
+        self._clock, self._pause = clock, pause
+        super().__init__(frequency, name, clock(), warn)
 
     async def sleep(self) -> None:
         """Wait for the next deadline and advance it by one period."""
         now = self._clock()
-        self.slack = self._next - now
-        if self.slack < -self.period:
-            behind = math.floor(-self.slack / self.period)
-            self.missed += behind
-            self._next += behind * self.period
-            if self.warn:
-                _log.warning("%s is late by %.1f ms, skipped %d ticks", self.name, -1e3 * self.slack, behind)
-        if self._next > now:
-            await asyncio.sleep(self._next - now)
-        else:
-            await asyncio.sleep(0)  # still let other tasks run when late
-        wake = self._clock()
-        if self._last_wake is not None:
-            self.measured_period = wake - self._last_wake
-        self._last_wake = wake
-        self._next += self.period
+        deadline = self._before(now)
+        await self._pause(max(deadline - now, 0.0))  # 0 when late: still let other tasks run
+        self._after(self._clock())

@@ -27,7 +27,7 @@ from gammawatch.field import Field
 
 from .vehicles.clock import Clock, RealTimeClock
 from .vehicles.layout import DEFAULT_FIELD
-from .vehicles.rate import RateLimiter
+from gammawatch.rate import RateLimiter
 
 
 @dataclass(frozen=True, slots=True)

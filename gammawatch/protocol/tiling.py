@@ -1,8 +1,8 @@
 """The field cut into square tiles of ``cells × cells`` (the last row and column may be smaller).
 
 A companion needs φ only where its own cell integrals read it (``cells.cell_integrals``
-reads the cells within ``R`` of ``p_i`` and the bilinear stencil of its arc, all within
-``R + √2·res``), so it subscribes to the tiles that meet that disk; their number does not
+reads the cells within ``R`` of ``p_i`` and the cells nearest to points one cell either side
+of its arc, all within ``R + √2·res``), so it subscribes to the tiles that meet that disk; their number does not
 depend on the size of the field.
 """
 

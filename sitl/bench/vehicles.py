@@ -25,7 +25,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl.vehicles.ardupilot import CopterMode
-from sitl.vehicles.rate import RateLimiter
+from gammawatch.rate import RateLimiter
 from sitl.vehicles.streams import USUAL_RATES_HZ
 
 from .report import print_rows, write_json

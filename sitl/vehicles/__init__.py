@@ -10,7 +10,6 @@
 * ``layout``: field, geodetic origin (pymap3d), pads, mission altitude;
 * ``link``: one vehicle's endpoint (TCP like SITL, or UDP); ``clock``: real-time and lock-step clocks;
 * ``charger``: ``PadCharger``, charging on the pad over MAVLink (BATTERY_RESET) for ArduPilot SITL;
-* ``rate``: ``RateLimiter``, blocking loop pacing on any clock (measured period, slack).
 """
 
 from .battery import BatteryConfig
@@ -18,7 +17,6 @@ from .charger import ChargerConfig, PadCharger
 from .clock import Clock, LockStepClock, RealTimeClock
 from .dynamics import DynamicsConfig
 from .layout import Layout, Pad
-from .rate import RateLimiter
 from .server import ServerConfig, VehicleServer
 from .vehicle import VehicleConfig
 
@@ -31,7 +29,6 @@ __all__ = [
     "LockStepClock",
     "Pad",
     "PadCharger",
-    "RateLimiter",
     "RealTimeClock",
     "ServerConfig",
     "VehicleConfig",

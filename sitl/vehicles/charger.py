@@ -19,7 +19,7 @@ from gammawatch.errors import ConfigError
 
 from .clock import Clock, RealTimeClock
 from .layout import Layout
-from .rate import RateLimiter
+from gammawatch.rate import RateLimiter
 
 # the charger's own MAVLink identity: not a GCS, so it never counts for FS_GCS_ENABLE
 CHARGER_SYSID = 250

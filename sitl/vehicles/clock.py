@@ -7,15 +7,10 @@ Every part of the simulator reads time only through one of these objects, so a l
 from __future__ import annotations
 
 import time
-from typing import Protocol
 
+from gammawatch.rate import Clock
 
-class Clock(Protocol):
-    """Seconds since the simulation started, and a way to wait until a later time."""
-
-    def now(self) -> float: ...
-
-    def sleep_until(self, t: float) -> None: ...
+__all__ = ["Clock", "LockStepClock", "RealTimeClock"]
 
 
 class RealTimeClock:

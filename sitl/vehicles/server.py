@@ -25,7 +25,7 @@ from .clock import Clock, LockStepClock, RealTimeClock
 from .layout import Layout
 from .link import Endpoint, open_endpoint
 from .mavlink_handler import handle
-from .rate import RateLimiter
+from gammawatch.rate import RateLimiter
 from .telemetry import BUILDERS
 from .vehicle import Vehicle, VehicleConfig
 

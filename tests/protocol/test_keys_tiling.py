@@ -35,7 +35,7 @@ def test_tiles_cover_the_window_a_companion_reads():
         held = np.zeros(field.shape, dtype=bool)
         for tx, ty in tiling.near(p, tiling.local_radius(R)):
             held[tiling.window(tx, ty).slices] = True
-        # every cell centre within R, and every bilinear stencil cell of the arc, is held
+        # every cell centre within R, and every cell the arc samples look up (the nearest), is held
         xs, ys = field.xs(), field.ys()
         d = np.sqrt((ys[:, None] - p[1]) ** 2 + (xs[None, :] - p[0]) ** 2)
         needed = d <= R + math.sqrt(2) * field.res

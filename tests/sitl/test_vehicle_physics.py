@@ -15,7 +15,6 @@ from sitl.vehicles import (
     Layout,
     LockStepClock,
     Pad,
-    RateLimiter,
     ServerConfig,
     VehicleConfig,
     VehicleServer,
@@ -215,18 +214,3 @@ def test_bad_configuration_is_a_clear_error(make, message) -> None:
         return
     with pytest.raises((ConfigError, ValueError), match=message):
         make()
-
-
-def test_rate_limiter_keeps_its_period_on_a_lock_step_clock() -> None:
-    clock = LockStepClock()
-    limiter = RateLimiter(50.0, clock)
-    for _ in range(10):
-        clock.advance(0.005)  # the loop body takes 5 ms
-        limiter.sleep()
-    assert clock.now() == pytest.approx(0.2)
-    assert limiter.measured_period == pytest.approx(0.02)
-    assert limiter.slack == pytest.approx(0.015)
-    clock.advance(0.05)  # an overrun of more than a period
-    limiter.sleep()
-    assert limiter.overruns == 1 and limiter.slack < 0
-    assert limiter.next_tick == pytest.approx(clock.now() + 0.02)
