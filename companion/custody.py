@@ -1,4 +1,4 @@
-"""Who holds which object (SPEC §3.4, surveillance arbitration), as one drone has heard it.
+"""Who holds which object (docs/design.md §8, surveillance arbitration), as one drone has heard it.
 
 Every drone applies the same rules to the same messages, so their ledgers agree once the
 messages are in:

@@ -50,7 +50,7 @@ def dJ_dp_along(cell: CellIntegrals, search: SearchParams, heading: np.ndarray) 
 def xi(
     cell: CellIntegrals, search: SearchParams, n: int, phi_total: float, area: float, gamma: float
 ) -> float:
-    """ξ_i of SPEC §3.2 (the paper's ξ_i with its two rates named), for level ``gamma``.
+    """ξ_i of docs/design.md §3 (the paper's ξ_i with its two rates named), for level ``gamma``.
 
     ``n`` airborne drones, ``phi_total = ∫_Q φ``, ``area = |Q|``: the globals. Certifying a
     level a little above γ absorbs discrete sampling, so the level is an argument.
@@ -94,7 +94,7 @@ def fence_distances(p: np.ndarray, field: Field, margin: float) -> np.ndarray:
 
 
 def sweep_bound(area: float, n: int, R: float, v: float, b: float, growth: float) -> float:
-    """``J_ub``: the best J that ``n`` drones at speed ``v`` can hold (SPEC §3.6).
+    """``J_ub``: the best J that ``n`` drones at speed ``v`` can hold (docs/design.md §7).
 
     A perfect sweep with instant cleaning: ``J_ub = −|b| (c/δ_g)(x − 1 + e^(−x))`` with
     ``c = 2Rvn`` and ``x = δ_g A_u / c``, ``A_u = |Q| − nπR²``. Any γ above it cannot be held.

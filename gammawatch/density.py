@@ -1,4 +1,4 @@
-"""The density φ: its exact per-step update (eq. 6 with SPEC §3.1's named rates) and coverage.
+"""The density φ: its exact per-step update (eq. 6 with the named rates of docs/design.md §2) and coverage.
 
 This module holds the full-grid forms, used by the paper simulation, by tests as the
 reference, and by the naive baseline of the ground-station benchmark. The ground station's

@@ -1,6 +1,6 @@
 """The field Q, its grid of cells, and the local windows the per-drone maths works in.
 
-Every integral of the model is a sum over cell centres times ``res**2`` (SPEC §3.1). Cell
+Every integral of the model is a sum over cell centres times ``res**2`` (docs/design.md §2). Cell
 ``(iy, ix)`` has its centre at ``(x_min + (ix + 0.5) res, y_min + (iy + 0.5) res)``; arrays
 over the field are indexed ``[iy, ix]`` (rows are y) so that they plot the right way up.
 """

@@ -1,4 +1,4 @@
-"""Validated parameters of the search model (SPEC §3.1–3.2, paper Table 1).
+"""Validated parameters of the search model (docs/design.md §2–3, paper Table 1).
 
 These are the values that the ground station and every companion must share; they travel
 in the mission globals and are checked when a process starts.
@@ -20,7 +20,7 @@ def _require_finite(owner: str, **values: float) -> None:
 
 @dataclass(frozen=True, slots=True)
 class Rates:
-    """The two density rates, named for what they do (SPEC §3.1 [fix] of the paper's δ̄, δ̲)."""
+    """The two density rates, named for what they do (docs/design.md §2: the paper's δ̄, δ̲ named by role)."""
 
     decay: float = 1.0  # δ_decay: watched cells lose importance, dφ/dt = −δ_decay φ
     growth: float = 0.05  # δ_growth: unwatched cells regain it, dφ/dt = δ_growth (1 − φ)

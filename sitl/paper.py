@@ -3,7 +3,8 @@
 Single-integrator drones ``ṗ_i = u_i`` on ``Q = [−2, 2]²``, φ integrated exactly on the full
 grid, every drone in the partition. Controllers: the constraint-based controller (18)
 (``cbf``: the CBF-QP with every constraint but search switched off, PIQP), the gradient
-controller ``u = κ ∂J/∂p_i`` (Sugimoto et al. 2015) and Santos et al. 2019 on r-limited cells.
+controller ``u = κ ∂J/∂p_i`` (Sugimoto et al. 2015) and Santos et al. 2019 on the field's
+Voronoi cells, as they define it (docs/paper-simulation.md says why not the paper's r-limited ones).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 from tqdm import tqdm
 
 from gammawatch.cells import cell_integrals
+from gammawatch.config import Deployment
 from gammawatch.certificate import performance_from, sweep_bound
 from gammawatch.controller import (
     CbfQp, QpInputs, QpParams, gradient, santos_row, search_row, team_share,
@@ -38,10 +40,10 @@ SCENARIOS: dict[str, tuple[float, tuple[tuple[float, float], ...]]] = {
     "fig6": (-2.5, ((-1.0, 0.0), (1.0, 0.0), (1.0, 1.0), (-1.0, -1.0), (0.0, -1.5))),
 }
 
-# Certifying γ + 0.2 instead of γ absorbs the sampling of a 10 ms step: the minimal-norm
-# law rides h_J = 0 and the in-step decay of J takes it below (SPEC §3.5; the figures
-# measured with this code are in docs/paper-simulation.md).
-DEFAULT_MARGIN = 0.2
+# Certifying γ + margin instead of γ absorbs the sampling of a 10 ms step: the minimal-norm
+# law rides h_J = 0 and the in-step decay of J takes it below (docs/design.md §6; the figures
+# measured with this code are in docs/paper-simulation.md). The companions' margin, one value.
+DEFAULT_MARGIN = Deployment().controller.certify_margin
 
 
 @dataclass(frozen=True, slots=True)

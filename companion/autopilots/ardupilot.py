@@ -1,4 +1,4 @@
-"""ArduCopter, as MAVSDK 4 sees it (SPEC §6, checked against ArduCopter 4.6 SITL).
+"""ArduCopter, as MAVSDK 4 sees it (docs/design.md §11, checked against ArduCopter 4.6 SITL).
 
 * Offboard is GUIDED, which MAVSDK reports as ``FlightMode.OFFBOARD``; ``offboard.stop()``
   switches to BRAKE (reported as HOLD), so the companion never calls it while a pilot flies.

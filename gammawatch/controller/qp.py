@@ -143,7 +143,7 @@ class CbfQp:
         self._solver.settings.verbose = False
         # A drone far from its pad on a low battery needs an energy slack in the thousands;
         # PIQP's default primal-infeasibility tolerance (1e-4) then calls a feasible problem
-        # infeasible. Feasibility of eq. 17 is structural (SPEC §3.3), so demand proof.
+        # infeasible. Feasibility of eq. 17 is structural (docs/design.md §4), so demand proof.
         self._solver.settings.eps_primal_inf = 1e-12
         self._solver.setup(
             2.0 * np.eye(_NVAR), np.zeros(_NVAR), None, None,

@@ -13,7 +13,7 @@ from .qp import TaskRow
 def search_row(
     cell: CellIntegrals, search: SearchParams, n: int, phi_total: float, area: float, level: float
 ) -> TaskRow:
-    """``(∂J/∂p_i)ᵀu + ξ_i ≥ ε_λ λ``, certifying ``J ≥ level``: γ plus a margin (SPEC §3.5).
+    """``(∂J/∂p_i)ᵀu + ξ_i ≥ ε_λ λ``, certifying ``J ≥ level``: γ plus a margin (docs/design.md §6).
 
     The level is an argument because the operator may change γ in flight (the globals carry
     the one in force).
@@ -32,7 +32,7 @@ def search_row(
 
 
 def team_share(row: TaskRow, sum_xi: float, sum_a2: float) -> TaskRow:
-    """The search row with the team's ξ shared in proportion to ``‖∂J/∂p_i‖²`` [beyond].
+    """The search row with the team's ξ shared in proportion to ``‖∂J/∂p_i‖²`` (docs/design.md §3; not in the paper).
 
     The paper splits the global terms of ``ḣ_J + k h_J = Σ_i [(∂J/∂p_i)ᵀu_i + ξ_i]`` equally
     (the 1/n in ξ_i), so a drone on clean ground (∂J/∂p_i ≈ 0) must meet ``ξ_i ≥ 0`` alone:

@@ -1,4 +1,4 @@
-"""The wire protocol of SPEC §4, the one module both the ground station and the companions import.
+"""The wire protocol of docs/design.md §9, the one module both the ground station and the companions import.
 
 * ``keys``: every key expression under ``pss/<mission>/`` (``Keys``), and their parser;
 * ``messages``: the versioned msgspec schemas (drone state, detection, custody, command,

@@ -1,4 +1,4 @@
-"""Every Zenoh key expression of the mission (SPEC §4), built and parsed in one place.
+"""Every Zenoh key expression of the mission (docs/design.md §9), built and parsed in one place.
 
 Keys live under ``pss/<mission>/``. Ids that become key chunks (mission, drone, object,
 command verb) are restricted to ``[A-Za-z0-9_-]``: a ``/``, ``*`` or ``$`` in an id would

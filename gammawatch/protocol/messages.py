@@ -1,4 +1,4 @@
-"""The typed, versioned payloads of SPEC §4 (msgspec Structs, encoded as msgpack).
+"""The typed, versioned payloads of docs/design.md §9 (msgspec Structs, encoded as msgpack).
 
 Every message starts with the schema version ``v``, the hash of the field it is about and
 the wall-clock time ``t`` (UNIX seconds) it was made, so that a receiver can refuse another
@@ -59,7 +59,7 @@ class Fsm(str, Enum):
 
 
 class Certificate(msgspec.Struct, frozen=True, kw_only=True):
-    """Which constraint of eq. 17 held and by how much (SPEC §3.3); None where it does not apply."""
+    """Which constraint of eq. 17 held and by how much (docs/design.md §4); None where it does not apply."""
 
     h_J_share: float  # (∂J/∂p_i)ᵀu + ξ_i: this drone's share of ḣ_J + k h_J
     h_avd: float | None = None  # min over neighbours of ‖p_i − p_j‖² − d_avd²

@@ -16,7 +16,7 @@ has heard. So the order of messages is the receiver's:
 
 Every rule is on the receiver's monotonic clock; a rule that refuses says why in ``Dropped``.
 Without authentication this raises the bar and no more: a sender that copies a listed drone's
-next seq and a plausible position is believed (docs/design.md, "What holds without credentials").
+next seq and a plausible position is believed (docs/design.md §10, "What holds without credentials").
 """
 
 from __future__ import annotations

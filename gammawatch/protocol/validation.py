@@ -9,7 +9,7 @@ order, the station a companion follows) is ``ordering``'s. ``Inbox`` wraps a ``V
 for Zenoh callbacks: it counts drops per reason (a handler may refuse a message too, by
 returning the ``Dropped``) and never lets an exception out of a callback.
 
-What this cannot close without authentication (docs/design.md, "What holds without
+What this cannot close without authentication (docs/design.md §10, "What holds without
 credentials"): a sender on the network that copies a listed drone's id, a plausible
 position and the next seq, or the station's epoch, is believed.
 """

@@ -1,6 +1,6 @@
 """ArduCopter's conventions, in one place: what the built-in simulator imitates and the launcher sets.
 
-Checked against ArduCopter 4.6 (``mode.h``, ``GCS_MAVLink_Copter.cpp``) and SPEC §6. Anything that
+Checked against ArduCopter 4.6 (``mode.h``, ``GCS_MAVLink_Copter.cpp``) and docs/design.md §11. Anything that
 differs between "a MAVLink vehicle" and "ArduCopter as MAVSDK sees it" belongs here.
 """
 

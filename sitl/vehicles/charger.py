@@ -1,6 +1,6 @@
 """A simulated charging pad for any autopilot: raises the battery while the drone sits on its pad.
 
-ArduPilot's battery is integrated current only (SPEC §6), so nothing in SITL ever charges it. This
+ArduPilot's battery is integrated current only (docs/design.md §11), so nothing in SITL ever charges it. This
 loop watches one vehicle over its own MAVLink link and, while the vehicle is landed within the
 pad radius, ramps the remaining percentage up with MAV_CMD_BATTERY_RESET, which ArduPilot (and
 the built-in simulator) accept.
@@ -84,7 +84,7 @@ class PadCharger:
         return math.hypot(x - self.pad.x, y - self.pad.y) <= self.layout.pad_radius
 
     def _read(self, link: mavutil.mavfile) -> None:
-        # read everything waiting: a link not drained shows stale positions (SPEC §6)
+        # read everything waiting: a link not drained shows stale positions (docs/design.md §11)
         while (msg := link.recv_match(blocking=False)) is not None:
             if msg.get_srcSystem() != self.target:
                 continue

@@ -1,7 +1,7 @@
 """Where the simulated world is: the field, its geodetic origin, the drones' pads, the mission altitude.
 
 The simulator keeps every vehicle in the field's local ENU frame and reports geodetic positions
-converted with pymap3d from ``origin`` (SPEC §2: no hand-written earth maths).
+converted with pymap3d from ``origin`` (docs/design.md §1: no hand-written earth maths).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Which telemetry a vehicle streams and how often: nothing but HEARTBEAT until someone asks.
 
-Like ArduPilot SITL (SPEC §6) a fresh link streams only heartbeats; SET_MESSAGE_INTERVAL (or the
+Like ArduPilot SITL (docs/design.md §11) a fresh link streams only heartbeats; SET_MESSAGE_INTERVAL (or the
 older REQUEST_DATA_STREAM) switches streams on. Interval 0 asks for the "usual" rate below.
 """
 

@@ -66,7 +66,7 @@ def test_gradient_matches_finite_differences(fine_field: Field, smooth, seed: in
 
 @pytest.mark.parametrize("seed", [4, 5, 6, 7])
 def test_hdot_plus_k_h_is_the_sum_of_the_drone_terms(fine_field: Field, smooth, seed: int) -> None:
-    """ḣ_J + k h_J = Σ_i [(∂J/∂p_i)ᵀ u_i + ξ_i] (SPEC §3.2), by central differences in time."""
+    """ḣ_J + k h_J = Σ_i [(∂J/∂p_i)ᵀ u_i + ξ_i] (docs/design.md §3), by central differences in time."""
     rng = np.random.default_rng(seed)
     search = SearchParams(R=0.6, b=-1.3, gamma=-3.0, k=0.7)  # rates and k all distinct
     phi = smooth(fine_field, seed)
@@ -139,12 +139,12 @@ def test_one_sided_gradient_is_the_paper_gradient_for_smooth_density(fine_field:
     ("b", "v", "expected"),
     [(-1.0, 0.3, -3.06), (-1.0, 0.5, -1.97), (-1.0, 1.0, -1.04), (-1.36, 0.3, -4.16)],
 )
-def test_sweep_bound_figures_of_the_spec(b: float, v: float, expected: float) -> None:
+def test_sweep_bound_figures(b: float, v: float, expected: float) -> None:
     assert sweep_bound(16.0, 3, 0.6, v, b, 0.05) == pytest.approx(expected, abs=0.01)
 
 
 def test_sweep_bound_needs_a_moving_team() -> None:
     assert sweep_bound(16.0, 0, 0.6, 0.3, -1.0, 0.05) == -np.inf
-    # γ = −4 needs v ≥ 0.214 m/s with b = −1 (SPEC: 0.21), ≥ 0.314 with b = −1.36 (SPEC: 0.31)
+    # γ = −4 needs v ≥ 0.214 m/s with b = −1 (docs/design.md §7: 0.214), ≥ 0.314 with b = −1.36 (docs/design.md §7: 0.314)
     assert sweep_bound(16.0, 3, 0.6, 0.215, -1.0, 0.05) > -4.0 > sweep_bound(16.0, 3, 0.6, 0.213, -1.0, 0.05)
     assert sweep_bound(16.0, 3, 0.6, 0.315, -1.36, 0.05) > -4.0 > sweep_bound(16.0, 3, 0.6, 0.313, -1.36, 0.05)

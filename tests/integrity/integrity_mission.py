@@ -1,4 +1,4 @@
-"""A real mission to attack, and an outsider's Zenoh session to attack it with (issue 8).
+"""A real mission to attack, and an outsider's Zenoh session to attack it with (docs/design.md §10).
 
 The ground station and one companion per drone run as separate processes (``sitl.demo``'s
 ``Team``: logs in the work directory, children that die with the test). The built-in

@@ -1,4 +1,4 @@
-"""Issue 8, attacks 1-5: what an outsider's message does to a real mission.
+"""The attacks of docs/design.md §10 (issue 8's 1-5): what an outsider's message does to a real mission.
 
 A real ground station and three real companions (separate processes, real Zenoh, real
 MAVSDK, the built-in vehicles in this process so that their true motion can be read), and
@@ -64,7 +64,7 @@ def slowed(m: Mission, t0: float, t1: float, control: float) -> list[str]:
     """The searching drones that flew slower than a normal search between ``t0`` and ``t1``.
 
     Alone, a searching drone's mean speed over 10 s varies by about a factor two; under the
-    fake tiles and globals it fell to nothing (issue 8: ~0.01 m/s).
+    fake tiles and globals it fell to nothing (docs/design.md §10: about 0.01 m/s).
     """
     floor = max(MIN_SEARCH_SPEED, SLOWEST_SHARE * control)
     speeds = {d: m.mean_speed((d,), t0, t1) for d in SEARCHING}

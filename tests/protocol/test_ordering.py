@@ -1,4 +1,4 @@
-"""Receipt time orders, the sender does not (issue 8): ``SenderOrder`` and ``StationFollow``."""
+"""Receipt time orders, the sender does not (docs/design.md §10): ``SenderOrder`` and ``StationFollow``."""
 
 from __future__ import annotations
 
