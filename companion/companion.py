@@ -30,7 +30,7 @@ from gammawatch.protocol import (
     SenderOrder, StationFollow, Tiling, Validator, encode, search_spec,
 )
 from gammawatch.protocol.session import companion_session
-from gammawatch.rate import AsyncRateLimiter
+from gammawatch.rate import AsyncRateLimiter, Throttle
 
 from .control import Situation, SearchGlobals, control_step
 from .energy import DrainEstimator, energy
@@ -54,19 +54,6 @@ class Watcher(Protocol):
         """The messages it dropped so far, per ``DropReason`` value."""
 
     def close(self) -> None: ...
-
-
-class _Throttle:
-    """At most once per ``period`` (monotonic): a log line that would repeat at the tick rate."""
-
-    def __init__(self, period: float) -> None:
-        self.period, self._last = period, -math.inf
-
-    def __call__(self, now: float) -> bool:
-        if now - self._last < self.period:
-            return False
-        self._last = now
-        return True
 
 
 class Companion:
@@ -107,7 +94,7 @@ class Companion:
         self._busy: asyncio.Task | None = None  # a one-shot command in flight (take-off can take long)
         self._queued: Action | None = None  # asked for while another ran: runs next (the latest wins)
         self._failed: tuple[Action, str] | None = None  # refused since the last tick: for Algorithm 1
-        self._say = {kind: _Throttle(10.0) for kind in ("skew", "mismatch")}
+        self._say = Throttle(10.0)  # per kind of warning: "skew", "mismatch"
         self._tile_subs: dict[tuple[int, int], object] = {}
         self.watcher = watcher
         # seconds from the arrival of the pose a setpoint was computed from to its sending
@@ -122,7 +109,7 @@ class Companion:
         if refused is None:
             self.globals, self.globals_heard = g, recv
             offset = self.wall() - g.t  # our clock ahead of the station's (plus the latency)
-            if abs(offset) > 0.2 and self._say["skew"](recv):
+            if abs(offset) > 0.2 and self._say("skew"):
                 _log.warning("%s: this clock is %+.3f s off the ground station's", self.me.id, offset)
         return refused
 
@@ -134,13 +121,12 @@ class Companion:
 
     def on_drop(self, kind: Kind, dropped: Dropped) -> None:
         """Say what would otherwise be silent: the station refused for our clock, or for its parameters."""
-        now = time.monotonic()
-        if kind is Kind.GLOBALS and dropped.age is not None and self._say["skew"](now):
+        if kind is Kind.GLOBALS and dropped.age is not None and self._say("skew"):
             _log.warning(
                 "%s: the ground station's globals refused as %s: this clock is %+.3f s off the station's",
                 self.me.id, dropped.reason.value, dropped.age,
             )
-        elif dropped.reason is DropReason.MISMATCH and self._say["mismatch"](now):
+        elif dropped.reason is DropReason.MISMATCH and self._say("mismatch"):
             _log.warning("%s: %s refused: %s", self.me.id, kind.value, dropped.detail)
 
     # --- the loop

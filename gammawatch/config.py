@@ -216,8 +216,10 @@ class GroundSection(msgspec.Struct, **_STRUCT):
     initial_phi: float = 0.0  # φ₀ of a fresh mission (the paper's simulation: 0)
     max_age: float = 1.0  # s; older messages are dropped as stale
     drone_timeout: float = 1.0  # s without a state and a drone no longer counts as airborne
-    # m/s: faster than any vehicle of the deployment flies; a state that implies more is refused
-    max_speed: float = 5.0
+    # m/s: faster than any vehicle of the deployment flies, a pilot's included; a state that
+    # implies more is refused. Tight, it keeps a forged state from leaping next to a drone
+    # (0.45 m in a tick at 2 m/s); too tight, it would hide a fast real drone from the others.
+    max_speed: float = 2.0
     # s a drone's or the ground station's stream must be silent before a new one (a restart:
     # seq from 1, a new epoch) is believed; meanwhile the other is refused
     restart_after: float = 2.0

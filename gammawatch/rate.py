@@ -8,7 +8,9 @@ in ``missed``) instead of firing a burst of catch-up iterations, and stays on th
   simulator's, on a ``Clock`` that may be a lock-step one);
 * ``AsyncRateLimiter``: ``await limiter.sleep()`` in an asyncio loop (companion, ground station);
 * ``Deadlines.due(now)``: work due at a slower rate within a faster loop (the ground station's
-  tiles and snapshots).
+  tiles and snapshots);
+* ``Throttle``: at most once per period for each key (a warning that would repeat at the tick
+  rate), from any thread.
 
 Each reports what an operator wants to see of a loop: ``measured_period`` between the last two
 wake-ups and ``slack`` (time left before the deadline when the iteration ended; negative when late).
@@ -19,6 +21,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import threading
 import time
 from collections.abc import Awaitable, Callable
 from typing import Protocol
@@ -71,6 +74,23 @@ class Deadlines:
         self.catch_up(now)
         self.next += self.period
         return True
+
+
+class Throttle:
+    """``throttle(key)`` is True for a key at most once per ``period``; safe from any thread."""
+
+    def __init__(self, period: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.period, self._clock = period, clock
+        self._lock = threading.Lock()
+        self._last: dict[object, float] = {}
+
+    def __call__(self, key: object = None) -> bool:
+        now = self._clock()
+        with self._lock:
+            if now - self._last.get(key, -math.inf) < self.period:
+                return False
+            self._last[key] = now
+            return True
 
 
 class _Limiter:

@@ -37,7 +37,7 @@ from gammawatch.protocol import (
     SenderOrder, Tiling, Validator, Verb, encode, search_spec,
 )
 from gammawatch.protocol.session import ground_session
-from gammawatch.rate import AsyncRateLimiter
+from gammawatch.rate import AsyncRateLimiter, Deadlines, Throttle
 
 from . import snapshot
 from .integrator import DensityIntegrator
@@ -49,37 +49,6 @@ _log = logging.getLogger("ground_station")
 WARN_EVERY = 10.0  # s: a warning that would repeat at the message rate is said once per this, per drone
 SKEW_SHOWN = 5.0  # s: a drone stays in Globals.skew this long after its last state refused for skew
 COUNTS_EVERY = 5.0  # s: the station's counts (drops, lost rows) go into the record this often, if they changed
-
-
-class _Every:
-    """Due once per ``period`` on absolute deadlines within a faster loop."""
-
-    def __init__(self, period: float, now: float) -> None:
-        self.period, self._next = period, now
-
-    def due(self, now: float) -> bool:
-        if now < self._next:
-            return False
-        # whole missed periods are skipped, not fired in a burst
-        self._next += self.period * (math.floor((now - self._next) / self.period) + 1)
-        return True
-
-
-class _Throttle:
-    """True for a key at most once per ``period`` (monotonic); safe to call from callback threads."""
-
-    def __init__(self, period: float) -> None:
-        self.period = period
-        self._lock = threading.Lock()
-        self._last: dict[object, float] = {}
-
-    def __call__(self, key: object) -> bool:
-        now = time.monotonic()
-        with self._lock:
-            if now - self._last.get(key, -math.inf) < self.period:
-                return False
-            self._last[key] = now
-            return True
 
 
 class GroundStation:
@@ -108,7 +77,7 @@ class GroundStation:
         self._latest: dict[str, tuple[DroneState, float]] = {}
         self._skew: dict[str, tuple[float, float]] = {}  # drone → (receipt − t, wall time of the refusal)
         self._commands: deque[Command] = deque()
-        self._warn_due = _Throttle(WARN_EVERY)
+        self._warn_due = Throttle(WARN_EVERY)
         self.record_errors = 0  # rows the record lost
         self.failures: Counter[str] = Counter()  # ticks and snapshot writes that failed
         self.integ, self.epoch = self._start_or_resume()
@@ -333,9 +302,10 @@ class GroundStation:
         publisher = Publisher(session, self.keys, self.tiling, self.quant)
         limiter = AsyncRateLimiter(g.integration_rate, "ground integration")
         now = time.monotonic()
+        # each first due now (a deadline one period back), then once a period
         due = {
-            "local": _Every(1.0 / g.local_rate, now), "snapshot": _Every(g.snapshot_period, now),
-            "counts": _Every(COUNTS_EVERY, now),
+            name: Deadlines(period, now - period)
+            for name, period in (("local", 1.0 / g.local_rate), ("snapshot", g.snapshot_period), ("counts", COUNTS_EVERY))
         }
         _log.info("serving %s on %s", self.keys.prefix, ", ".join(self.cfg.zenoh.listen))
         try:
@@ -359,7 +329,7 @@ class GroundStation:
             session.close()
             _log.info("stopped; %s", totals)
 
-    def _serve_tick(self, publisher: Publisher, queries, due: dict[str, _Every]) -> None:
+    def _serve_tick(self, publisher: Publisher, queries, due: dict[str, Deadlines]) -> None:
         publisher.globals(self.step(self.clock()))
         now = time.monotonic()
         if due["local"].due(now):

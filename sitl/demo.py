@@ -61,7 +61,11 @@ def demo_deployment(drones: int, workdir: Path, speed: float, base: Deployment |
         base,
         controller=ctrl,
         drones=tuple(
-            DroneSection(id=f"d{k + 1}", pad=(pad.x, pad.y), mavlink=f"udpin://127.0.0.1:{free_port(socket.SOCK_DGRAM)}")
+            # the demo flies the simulator's camera by name: a deployment without the key has none
+            DroneSection(
+                id=f"d{k + 1}", pad=(pad.x, pad.y), mavlink=f"udpin://127.0.0.1:{free_port(socket.SOCK_DGRAM)}",
+                camera="sim",
+            )
             for k, pad in enumerate(layout.pads)
         ),
         zenoh=msgspec.structs.replace(base.zenoh, listen=(f"tcp/127.0.0.1:{free_port()}",)),
@@ -80,7 +84,7 @@ def staggered_charges(cfg: Deployment) -> list[float]:
 
 
 @dataclass
-class Team:
+class Processes:
     """The processes of one demo; stops them in the safe order."""
 
     workdir: Path
@@ -150,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
     config_path = workdir / "demo.toml"
     config_path.write_text(dumps(cfg))
     drain, charge = pack_rates(cfg)
-    team = Team(workdir)
+    team = Processes(workdir)
     print(f"gammawatch demo: {args.drones} drones ({args.autopilot}), work directory {workdir}", flush=True)
     stop = False
 

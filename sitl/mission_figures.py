@@ -24,7 +24,6 @@ import numpy as np
 from gammawatch.config import Deployment
 from gammawatch.protocol import DroneState
 
-FLYING_ALTITUDE = 0.2  # m: above this a drone can collide with another at mission altitude
 SAMPLE_HZ = 20.0  # pair distances are compared on this common time grid
 _decode_state = msgspec.msgpack.Decoder(DroneState)
 
@@ -108,14 +107,14 @@ def figures_from_record(cfg: Deployment, duration_s: float) -> dict:
     # E during the mission proper; a landing that starts at E_min drains a little more on the
     # way down, which "min_battery_landing" reports
     on_mission = [s for s in states if s.fsm.covers]
-    landing = [s for s in states if s.fsm.value == "landing" and s.alt > FLYING_ALTITUDE]
+    landing = [s for s in states if s.fsm.value == "landing" and s.alt > cfg.companion.flying_altitude]
     outside = 0.0
     takeoffs, landings = [], []
     team: Counter[str] = Counter()
     for drone, series in by_drone.items():
         series.sort(key=lambda received: received[0])
         for (ta, a), (tb, b) in pairwise(series):
-            if a.alt > FLYING_ALTITUDE and not f.contains(np.array(a.pos)):
+            if a.alt > cfg.companion.flying_altitude and not f.contains(np.array(a.pos)):
                 outside += tb - ta
             if a.fsm != b.fsm and b.fsm.value == "taking_off":
                 takeoffs.append({"drone": drone, "t": round(tb - t0, 2)})
@@ -128,7 +127,7 @@ def figures_from_record(cfg: Deployment, duration_s: float) -> dict:
     return {
         "drones": len(cfg.drones),
         "duration_s": round(duration_s, 1),
-        "min_pair_distance_m": _min_pair_distance(by_drone),
+        "min_pair_distance_m": _min_pair_distance(by_drone, cfg.companion.flying_altitude),
         "d_avd": ctrl.d_avd,
         "min_battery": min((s.E for s in on_mission), default=None),
         "min_battery_landing": min((s.E for s in landing), default=None),
@@ -147,7 +146,7 @@ def figures_from_record(cfg: Deployment, duration_s: float) -> dict:
     }
 
 
-def _min_pair_distance(by_drone: dict[str, list[tuple[float, DroneState]]]) -> float | None:
+def _min_pair_distance(by_drone: dict[str, list[tuple[float, DroneState]]], flying_altitude: float) -> float | None:
     """The least distance (3-D) between two flying drones, their states sampled on one time grid
     (the station's receipt times: one clock for every drone).
 
@@ -160,7 +159,7 @@ def _min_pair_distance(by_drone: dict[str, list[tuple[float, DroneState]]]) -> f
     for series in by_drone.values():
         t = np.array([recv for recv, _ in series])
         xy = np.array([(*s.pos, s.alt) for _, s in series])
-        up = np.array([s.alt > FLYING_ALTITUDE for _, s in series])
+        up = np.array([s.alt > flying_altitude for _, s in series])
         tracks.append((t, xy, up))
     start = max(t[0] for t, _, _ in tracks)
     end = min(t[-1] for t, _, _ in tracks)

@@ -1,10 +1,8 @@
-import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from processes import GroundProcess, port_of  # noqa: E402
+from helpers.processes import GroundProcess, port_of
 
 
 @pytest.fixture

@@ -15,13 +15,13 @@ from types import SimpleNamespace
 
 import msgspec
 import pytest
-from processes import write_config
+from helpers.processes import write_config
 
 from gammawatch.config import load
 from gammawatch.protocol import Command, DropReason, Globals, Inbox, Keys, Kind, Validator, Verb, encode
 from gammawatch.protocol.session import companion_session
 from ground_station.service import SKEW_SHOWN, GroundStation
-from hostile import drone_state
+from helpers.hostile import drone_state
 
 
 class Clock:

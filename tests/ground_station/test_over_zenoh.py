@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from processes import GroundProcess, agent, finish, port_of, write_config
+from helpers.processes import GroundProcess, agent, finish, port_of, write_config
 
 from gammawatch.config import load
 from gammawatch.protocol import Globals, Inbox, Keys, Kind, Quant, Tiling, Validator, encode
@@ -21,7 +21,7 @@ from ground_station import snapshot
 from ground_station.record import MissionRecord
 from ground_station.replay import replay
 from ground_station.service import GroundStation
-from hostile import batch, drone_state
+from helpers.hostile import batch, drone_state
 
 PHI0 = 0.5  # φ₀ where covering (decay) and not covering (growth) both show
 QUANT = step(Quant.U16) / 2 + 1e-9

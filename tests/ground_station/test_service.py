@@ -3,12 +3,12 @@
 import time
 
 import numpy as np
-from processes import write_config
+from helpers.processes import write_config
 
 from gammawatch.config import load
 from gammawatch.protocol import Command, Fsm, Verb
 from ground_station.service import GroundStation
-from hostile import drone_state
+from helpers.hostile import drone_state
 
 
 def _station(tmp_path) -> GroundStation:

@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from integrity_mission import Missions  # noqa: E402
+from helpers.integrity_mission import Missions
 
 
 @pytest.fixture(scope="module")

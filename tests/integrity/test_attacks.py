@@ -22,7 +22,7 @@ from msgspec.structs import replace
 
 from gammawatch.protocol.codec import encode_phi
 from gammawatch.protocol.messages import Custody, CustodyAction, Fsm
-from integrity_mission import DRONES, SAMPLE_HZ, SEARCHING, SURVEILLING, Checks, Mission, Missions
+from helpers.integrity_mission import DRONES, SAMPLE_HZ, SEARCHING, SURVEILLING, Checks, Mission, Missions
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 

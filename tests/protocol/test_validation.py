@@ -9,7 +9,7 @@ from gammawatch.protocol import (
     DropReason, Dropped, DroneState, Inbox, Keys, Kind, PhiPatch, Quant, Tile, Tiling, Validator,
     encode, encode_phi,
 )
-from hostile import batch, drone_state
+from helpers.hostile import batch, drone_state
 
 CFG = Deployment()
 FIELD = CFG.field.grid()

@@ -14,9 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-HERE = Path(__file__).parent
-PROTOCOL_TESTS = HERE.parent / "protocol"
-sys.path.insert(0, str(PROTOCOL_TESTS))  # hostile.py
+TESTS = Path(__file__).parents[1]  # on the agents' path: they import helpers.hostile
 
 
 def free_port() -> int:
@@ -44,7 +42,7 @@ def write_config(directory: Path, mission: str, **ground: object) -> Path:
 
 
 def _env() -> dict[str, str]:
-    return os.environ | {"PYTHONPATH": os.pathsep.join([str(PROTOCOL_TESTS), os.environ.get("PYTHONPATH", "")])}
+    return os.environ | {"PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
 
 
 class GroundProcess:
@@ -88,7 +86,7 @@ def port_of(config: Path) -> int:
 
 
 def agent(role: str, config: Path, **options: object) -> subprocess.Popen:
-    args = [sys.executable, str(HERE / "agents.py"), role, "--config", str(config)]
+    args = [sys.executable, "-m", "helpers.agents", role, "--config", str(config)]
     for name, value in options.items():
         flag = "--" + name.replace("_", "-")
         args += [flag] if value is True else [flag, str(value)]

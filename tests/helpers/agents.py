@@ -21,7 +21,7 @@ import numpy as np
 from gammawatch.config import load
 from gammawatch.protocol import Inbox, Keys, Kind, Tiling, Validator, encode
 from gammawatch.protocol.session import companion_session
-from hostile import batch, drone_state
+from helpers.hostile import batch, drone_state
 
 
 def drones(cfg, args) -> None:

@@ -1,7 +1,7 @@
 """A real mission to attack, and an outsider's Zenoh session to attack it with (docs/design.md §10).
 
 The ground station and one companion per drone run as separate processes (``sitl.demo``'s
-``Team``: logs in the work directory, children that die with the test). The built-in
+``Processes``: logs in the work directory, children that die with the test). The built-in
 vehicles run in the test process (``VehicleServer``, as ``sitl.inprocess`` starts them), so
 that the true positions, velocities and altitudes can be read while the mission flies.
 
@@ -36,7 +36,7 @@ from gammawatch.config import SimObject, SimSection, dumps
 from gammawatch.protocol.keys import Keys
 from gammawatch.protocol.messages import DroneState, Fsm, Globals, Message, Tile, encode
 from gammawatch.protocol.tiling import Tiling
-from sitl.demo import Team, demo_deployment, pack_rates
+from sitl.demo import Processes, demo_deployment, pack_rates
 from sitl.swarm import MISSION_PARAMS
 from sitl.vehicles import BatteryConfig, Layout, ServerConfig, VehicleConfig, VehicleServer
 
@@ -93,7 +93,7 @@ class Mission:
         self.tiling = Tiling(self.field, self.cfg.ground.tile_cells)
         self.centre = np.array([(self.field.x_min + self.field.x_max) / 2, (self.field.y_min + self.field.y_max) / 2])
         self.record_path = Path(self.cfg.ground.record_path)
-        self.team = Team(workdir)
+        self.team = Processes(workdir)
         self.server: VehicleServer | None = None
         self.session: zenoh.Session | None = None
         self._subs: list = []
