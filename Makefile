@@ -19,7 +19,7 @@ $(VENV)/.installed-%: pyproject.toml
 # minutes: every drone flies, lands on its pad, charges and takes off again.
 demo: $(VENV)/.installed-plot
 	mkdir -p $(OUT)
-	$(PY) -m sitl demo --duration 240 --json $(OUT)/demo.json
+	$(PY) -m gammawatch.sitl demo --duration 240 --json $(OUT)/demo.json
 
 test: $(VENV)/.installed-test
 	$(PY) -m pytest

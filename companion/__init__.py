@@ -1,4 +1,4 @@
-"""The per-drone companion process (``python -m companion --config FILE --drone ID``).
+"""The per-drone companion process (``python -m gammawatch.companion --config FILE --drone ID``).
 
 * ``companion``: ``Companion``, the fixed-rate loop that ties everything together;
 * ``mission``: Algorithm 1 and the failsafes, a pure transition function;

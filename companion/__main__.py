@@ -1,4 +1,4 @@
-"""``python -m companion --config FILE --drone ID``: fly one drone until SIGINT/SIGTERM, then land it."""
+"""``python -m gammawatch.companion --config FILE --drone ID``: fly one drone until SIGINT/SIGTERM, then land it."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from .surveillance import Surveillance
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m companion", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m gammawatch.companion", description=__doc__)
     parser.add_argument("--config", required=True, help="the deployment's TOML file")
     parser.add_argument("--drone", required=True, help="this drone's id in the config")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))

@@ -7,7 +7,7 @@ The string (``[[drones]] camera``) names the source:
 * a device index (``"0"``) or anything ``cv2.VideoCapture`` opens: ``"/dev/video0"``,
   ``"rtsp://camera.local/stream"``, a recorded video, a GStreamer pipeline;
 * the name of a source another package provides, found by name in the
-  ``gammawatch.cameras`` entry points: ``"sim"`` is ``sitl.camera``'s simulated nadir
+  ``gammawatch.cameras`` entry points: ``"sim"`` is ``gammawatch.sitl.camera``'s simulated nadir
   camera. The companion imports nothing of the simulator: only a drone that names ``"sim"``
   loads it, as skybrush-server loads its virtual UAVs.
 

@@ -129,7 +129,7 @@ class DroneSection(msgspec.Struct, **_STRUCT):
     pad: tuple[float, float]  # charging pad in the field frame (m)
     mavlink: str  # MAVSDK connection URL, e.g. "udpin://127.0.0.1:14540"
     # "none", a device index, a stream URL or path, or a registered source such as "sim" (see
-    # companion.camera). No camera unless asked: a real vehicle never flies the simulated one.
+    # gammawatch.companion.camera). No camera unless asked: a real vehicle never flies the simulated one.
     camera: str = "none"
 
     def __post_init__(self) -> None:
@@ -242,7 +242,7 @@ class GroundSection(msgspec.Struct, **_STRUCT):
 
 
 class CompanionSection(msgspec.Struct, **_STRUCT):
-    """The companion's loop and Algorithm 1's failsafe timings (``companion.mission.Rules``)."""
+    """The companion's loop and Algorithm 1's failsafe timings (``gammawatch.companion.mission.Rules``)."""
 
     control_rate: Hz = 20.0
     altitude: Metres = 1.2  # m above the pads
@@ -265,7 +265,7 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
 
 
 class SurveillanceSection(msgspec.Struct, **_STRUCT):
-    """Detection and custody timings (``companion.surveillance``)."""
+    """Detection and custody timings (``gammawatch.companion.surveillance``)."""
 
     min_confidence: Share = 0.6  # sightings below this are reported to nobody and claim nothing
     sighting_age: Seconds = 0.5  # s: an older sighting no longer says the object is in view

@@ -1,4 +1,4 @@
-"""The ground-station service (``python -m ground_station --config FILE``).
+"""The ground-station service (``python -m gammawatch.ground_station --config FILE``).
 
 * ``integrator``: φ at a cost independent of the field (``DensityIntegrator``, ``footprints``);
 * ``service``: ``GroundStation`` — subscriptions, the integration tick, publishing, shutdown;

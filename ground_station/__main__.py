@@ -1,4 +1,4 @@
-"""``python -m ground_station --config FILE``: run the ground station until SIGINT or SIGTERM."""
+"""``python -m gammawatch.ground_station --config FILE``: run the ground station until SIGINT or SIGTERM."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ async def serve(cfg: Deployment) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m ground_station", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m gammawatch.ground_station", description=__doc__.splitlines()[0])
     parser.add_argument("--config", help="deployment TOML (default: the built-in demo)")
     parser.add_argument("--log-level", default="INFO")
     args = parser.parse_args(argv)

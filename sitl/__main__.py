@@ -1,4 +1,4 @@
-"""``python -m sitl COMMAND``: run gammawatch without hardware.
+"""``python -m gammawatch.sitl COMMAND``: run gammawatch without hardware.
 
 Each command lives in its own module, which offers ``add_arguments(parser)`` and
 ``run(args) -> int``; modules are imported only when their command runs.
@@ -12,17 +12,17 @@ import sys
 
 # command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "paper": ("sitl.paper", "simulate the paper's Section 5 in-process (Figures 5-7)"),
-    "vehicles": ("sitl.vehicles.cli", "built-in simulated ArduCopters on loopback TCP, laid out like SITL"),
-    "swarm": ("sitl.swarm", "a team of simulated copters: ArduPilot SITL instances or the built-in ones"),
-    "demo": ("sitl.demo", "the whole system: ground station, vehicles and companions as processes"),
-    "bench": ("sitl.bench", "benchmarks: print figures measured side by side"),
+    "paper": ("gammawatch.sitl.paper", "simulate the paper's Section 5 in-process (Figures 5-7)"),
+    "vehicles": ("gammawatch.sitl.vehicles.cli", "built-in simulated ArduCopters on loopback TCP, laid out like SITL"),
+    "swarm": ("gammawatch.sitl.swarm", "a team of simulated copters: ArduPilot SITL instances or the built-in ones"),
+    "demo": ("gammawatch.sitl.demo", "the whole system: ground station, vehicles and companions as processes"),
+    "bench": ("gammawatch.sitl.bench", "benchmarks: print figures measured side by side"),
 }
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    parser = argparse.ArgumentParser(prog="python -m sitl", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m gammawatch.sitl", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     chosen = argv[0] if argv and argv[0] in COMMANDS else None
     for name, (module, help_text) in COMMANDS.items():

@@ -19,7 +19,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from companion.camera import CaptureSource
+from gammawatch.companion.camera import CaptureSource
 from gammawatch.camera import ARUCO_DICTIONARY, CameraConfig, CameraModel, Pose, above_ground, axes
 from gammawatch.config import Deployment
 from gammawatch.errors import ConfigError

@@ -1,4 +1,4 @@
-"""``python -m sitl demo``: the whole system on this machine, one process per part.
+"""``python -m gammawatch.sitl demo``: the whole system on this machine, one process per part.
 
 A ground station, N simulated vehicles (built-in, or ArduPilot SITL with ``--autopilot
 ardupilot``) and N companions run as separate processes talking real Zenoh and real
@@ -31,7 +31,7 @@ from .mission_figures import drops_text, figures_from_record, status_line
 from .processes import die_with_parent
 from .vehicles.layout import Layout
 
-# mAh of the simulated pack (sitl.swarm.MISSION_PARAMS["BATT_CAPACITY"])
+# mAh of the simulated pack (gammawatch.sitl.swarm.MISSION_PARAMS["BATT_CAPACITY"])
 PACK_MAH = 5000.0
 
 
@@ -167,14 +167,14 @@ def run(args: argparse.Namespace) -> int:
     companions = [f"companion-{d.id}" for d in cfg.drones]
     started = time.monotonic()
     try:
-        team.start("ground_station", "-m", "ground_station", "--config", str(config_path))
+        team.start("ground_station", "-m", "gammawatch.ground_station", "--config", str(config_path))
         team.start(
-            "vehicles", "-m", "sitl", "swarm", "--autopilot", args.autopilot, "--config", str(config_path),
+            "vehicles", "-m", "gammawatch.sitl", "swarm", "--autopilot", args.autopilot, "--config", str(config_path),
             "--drain", f"{drain:g}", "--charge", f"{charge:g}", "--workdir", str(workdir / "sitl"),
             "--initial-charge", ",".join(f"{c:.1f}" for c in staggered_charges(cfg)),
         )
         for d, name in zip(cfg.drones, companions, strict=True):
-            team.start(name, "-m", "companion", "--config", str(config_path), "--drone", d.id)
+            team.start(name, "-m", "gammawatch.companion", "--config", str(config_path), "--drone", d.id)
         print(f"  config {config_path}; logs {workdir}/*.log; mission record {cfg.ground.record_path}", flush=True)
         print("  Ctrl-C lands the drones and stops everything", flush=True)
         next_status = started + args.status_every

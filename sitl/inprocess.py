@@ -2,7 +2,7 @@
 
 The ground station and the companions run as asyncio tasks, the vehicles in the simulator's
 thread; everything talks over loopback sockets exactly as the separate processes of
-``python -m sitl demo`` do, so that a test or a benchmark can look inside each part while
+``python -m gammawatch.sitl demo`` do, so that a test or a benchmark can look inside each part while
 it flies.
 """
 
@@ -17,10 +17,10 @@ from pathlib import Path
 
 import msgspec
 
-from companion.companion import Companion
+from gammawatch.companion.companion import Companion
 from gammawatch.config import Deployment, DroneSection
 from gammawatch.protocol import Fsm
-from ground_station.service import GroundStation
+from gammawatch.ground_station.service import GroundStation
 
 from .demo import demo_deployment, pack_rates
 from .swarm import MISSION_PARAMS

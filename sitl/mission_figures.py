@@ -1,6 +1,6 @@
 """Mission figures read back from the ground station's record (SQLite, read-only).
 
-Used by ``python -m sitl demo`` for its live status line and its final report, and by the
+Used by ``python -m gammawatch.sitl demo`` for its live status line and its final report, and by the
 tests that check a whole mission: minimum distance between flying drones, lowest battery in
 flight, time spent outside the field, share of ticks with J ≥ γ, take-offs and landings, and
 the messages dropped per reason by the team and by the station.

@@ -1,4 +1,4 @@
-"""``python -m sitl paper``: the paper's Section 5, simulated in-process and deterministically.
+"""``python -m gammawatch.sitl paper``: the paper's Section 5, simulated in-process and deterministically.
 
 Single-integrator drones ``ṗ_i = u_i`` on ``Q = [−2, 2]²``, φ integrated exactly on the full
 grid, every drone in the partition. Controllers: the constraint-based controller (18)

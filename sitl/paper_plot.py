@@ -1,4 +1,4 @@
-"""The figures of ``python -m sitl paper --plot``: J(t) against γ (Figs. 5–6), final φ (Fig. 7)."""
+"""The figures of ``python -m gammawatch.sitl paper --plot``: J(t) against γ (Figs. 5–6), final φ (Fig. 7)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``python -m sitl swarm --autopilot ardupilot|builtin --drones N``: a team of simulated copters.
+"""``python -m gammawatch.sitl swarm --autopilot ardupilot|builtin --drones N``: a team of simulated copters.
 
 Both autopilots get the same layout (homes on the drones' pads), the same mission parameters and
 the same connection scheme: vehicle ``k`` is ``tcpout://127.0.0.1:5760+10k`` for MAVSDK, or with

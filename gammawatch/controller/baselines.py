@@ -10,7 +10,7 @@ The paper restricted Santos et al. to r-limited cells ``S_i = B_i ∩ V_i`` (Sec
 the figures' φ ≡ 0 that controller never moves: φ only decays on ``∪ S_i`` (eq. 6), so
 ``S_i`` carries no mass, ``c_i = p_i`` and ``u_i = 0`` for good; from a uniform φ > 0 only a
 disk cut by a neighbour or by the edge of Q puts the centroid off the drone. It is kept
-(``R=...``) to reproduce that; ``python -m sitl paper`` flies the Voronoi cell.
+(``R=...``) to reproduce that; ``python -m gammawatch.sitl paper`` flies the Voronoi cell.
 """
 
 from __future__ import annotations

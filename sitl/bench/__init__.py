@@ -1,4 +1,4 @@
-"""``python -m sitl bench WHAT``: benchmarks that print figures and ratios measured in one run.
+"""``python -m gammawatch.sitl bench WHAT``: benchmarks that print figures and ratios measured in one run.
 
 Each benchmark is a module of this package offering ``add_arguments`` and ``run``.
 """
@@ -9,10 +9,10 @@ import argparse
 import importlib
 
 BENCHMARKS: dict[str, tuple[str, str]] = {
-    "companion": ("sitl.bench.companion", "pose received to setpoint sent, one companion in flight"),
-    "controller": ("sitl.bench.controller", "one companion step; PIQP against CVXOPT and SciPy"),
-    "vehicles": ("sitl.bench.vehicles", "N built-in vehicles at real time: message rates expected against measured"),
-    "ground": ("sitl.bench.ground", "ground-station step against field and team size, beside a naive full grid"),
+    "companion": ("gammawatch.sitl.bench.companion", "pose received to setpoint sent, one companion in flight"),
+    "controller": ("gammawatch.sitl.bench.controller", "one companion step; PIQP against CVXOPT and SciPy"),
+    "vehicles": ("gammawatch.sitl.bench.vehicles", "N built-in vehicles at real time: message rates expected against measured"),
+    "ground": ("gammawatch.sitl.bench.ground", "ground-station step against field and team size, beside a naive full grid"),
 }
 
 

@@ -1,6 +1,6 @@
-"""``python -m sitl bench companion``: from a pose's arrival to the setpoint computed from it.
+"""``python -m gammawatch.sitl bench companion``: from a pose's arrival to the setpoint computed from it.
 
-One drone flies the mission in this process (``sitl.inprocess``: real MAVSDK to the built-in
+One drone flies the mission in this process (``gammawatch.sitl.inprocess``: real MAVSDK to the built-in
 vehicle, real Zenoh to the ground station). For every setpoint the companion sends it notes
 how long ago the position it used arrived from the autopilot: the wait for the next tick of
 the fixed-rate loop plus the control step (cell integrals, ξ_i, the QP) and the send.

@@ -1,4 +1,4 @@
-"""``python -m sitl bench controller``: the cost of one companion step, and PIQP against others.
+"""``python -m gammawatch.sitl bench controller``: the cost of one companion step, and PIQP against others.
 
 One step is what a companion does per control period once its tiles are in: cut the
 window out of its local φ, integrate its r-limited cell, form ∂J/∂p_i and ξ_i, and solve

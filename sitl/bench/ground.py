@@ -1,4 +1,4 @@
-"""``python -m sitl bench ground``: ground-station step time against field size and team size.
+"""``python -m gammawatch.sitl bench ground``: ground-station step time against field size and team size.
 
 The ground station's step (advance φ, cover, J, ∫_Q φ) is timed with the field growing
 from 16 m² at 2 cm to 1 km² at 0.5 m (100× the cells), then with 3 to 200 drones on the
@@ -27,8 +27,8 @@ from gammawatch.density import nearest_sq_distance, step_phi
 from gammawatch.field import Field
 from gammawatch.params import SearchParams
 from gammawatch.protocol import Quant, Tiling, encode
-from ground_station.integrator import DensityIntegrator
-from ground_station.publisher import tile_messages
+from gammawatch.ground_station.integrator import DensityIntegrator
+from gammawatch.ground_station.publisher import tile_messages
 
 from .report import print_rows, write_json
 

@@ -1,6 +1,6 @@
-"""``python -m sitl bench vehicles``: can one process fly N built-in vehicles at real time?
+"""``python -m gammawatch.sitl bench vehicles``: can one process fly N built-in vehicles at real time?
 
-The simulator runs as ``python -m sitl vehicles`` in a process of its own; this process plays
+The simulator runs as ``python -m gammawatch.sitl vehicles`` in a process of its own; this process plays
 N companions: each connects, asks for every stream at its usual rate, takes off, then sends
 velocity setpoints at 20 Hz (as MAVSDK's offboard does) while the messages that come back are
 counted. Printed per message: the expected rate, the measured mean, min and max over vehicles,
@@ -24,9 +24,9 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl.vehicles.ardupilot import CopterMode
+from gammawatch.sitl.vehicles.ardupilot import CopterMode
 from gammawatch.rate import RateLimiter
-from sitl.vehicles.streams import USUAL_RATES_HZ
+from gammawatch.sitl.vehicles.streams import USUAL_RATES_HZ
 
 from .report import print_rows, write_json
 
@@ -69,7 +69,7 @@ class _Companion:
 
 def _start_simulator(drones: int, tick_hz: float) -> tuple[subprocess.Popen, list[int]]:
     command = [
-        sys.executable, "-m", "sitl", "vehicles", "--drones", str(drones), "--base-port", "0",
+        sys.executable, "-m", "gammawatch.sitl", "vehicles", "--drones", str(drones), "--base-port", "0",
         "--ekf-settle", "0.5", "--tick-hz", f"{tick_hz:g}", "--field=-4,4,-4,4",
     ]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)

@@ -1,4 +1,4 @@
-"""``python -m sitl vehicles``: N built-in simulated ArduCopters on loopback, until Ctrl-C.
+"""``python -m gammawatch.sitl vehicles``: N built-in simulated ArduCopters on loopback, until Ctrl-C.
 
 Also the home of the options every launcher shares (field, pads, origin, altitude), so that
 ``swarm --autopilot builtin`` and ``swarm --autopilot ardupilot`` read them the same way.

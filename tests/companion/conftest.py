@@ -1,4 +1,4 @@
-"""The in-process mission (``sitl.inprocess``) as a fixture of the companion's flight tests."""
+"""The in-process mission (``gammawatch.sitl.inprocess``) as a fixture of the companion's flight tests."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl.inprocess import flying_world
+from gammawatch.sitl.inprocess import flying_world
 
 
 @pytest.fixture

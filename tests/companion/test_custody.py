@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from companion.custody import Ledger
-from companion.surveillance import Surveillance
+from gammawatch.companion.custody import Ledger
+from gammawatch.companion.surveillance import Surveillance
 from gammawatch.config import Deployment, DroneSection, SimObject, SimSection, ZenohSection
 from gammawatch.protocol import (
     Certificate, Custody, CustodyAction, Detection, DropReason, DroneState, Fsm, Keys, encode, search_spec,

@@ -10,12 +10,12 @@ import cv2
 import numpy as np
 import pytest
 
-from companion.camera import open_camera
-from companion.detector import DetectorThread, MarkerDetector, Sighting, squareness
+from gammawatch.companion.camera import open_camera
+from gammawatch.companion.detector import DetectorThread, MarkerDetector, Sighting, squareness
 from gammawatch.camera import CameraModel
 from gammawatch.config import Deployment, SimObject, SimSection, loads
 from gammawatch.errors import ConfigError
-from sitl.camera import GroundObject, Scene, SceneConfig
+from gammawatch.sitl.camera import GroundObject, Scene, SceneConfig
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -129,8 +129,8 @@ def test_a_companion_with_a_device_camera_loads_no_simulator(scene: Scene, tmp_p
     script = f"""
 import sys, msgspec
 from gammawatch.config import Deployment
-from companion.companion import Companion
-from companion.surveillance import Surveillance
+from gammawatch.companion.companion import Companion
+from gammawatch.companion.surveillance import Surveillance
 cfg = Deployment()
 cfg = msgspec.structs.replace(cfg, drones=(msgspec.structs.replace(cfg.drones[0], camera={str(video)!r}),) + cfg.drones[1:])
 watcher = Surveillance(cfg, "d1")
@@ -139,7 +139,7 @@ assert watcher.detector is not None, "the device camera did not open"
 watcher.close()
 default = Surveillance(Deployment(), "d2")  # no camera key: no camera at all
 assert default.detector is None
-print(sorted(m for m in sys.modules if m == "sitl" or m.startswith("sitl.")))
+print(sorted(m for m in sys.modules if m == "gammawatch.sitl" or m.startswith("gammawatch.sitl.")))
 """
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from companion.energy import DrainEstimator, energy
-from companion.local_phi import LocalPhi
-from companion.neighbours import Neighbours
+from gammawatch.companion.energy import DrainEstimator, energy
+from gammawatch.companion.local_phi import LocalPhi
+from gammawatch.companion.neighbours import Neighbours
 from gammawatch.field import Field
 from gammawatch.params import Rates, SearchParams
 from gammawatch.protocol import (

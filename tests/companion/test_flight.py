@@ -12,10 +12,10 @@ import time
 import numpy as np
 import pytest
 
-from companion.link import BATTERY_HZ
+from gammawatch.companion.link import BATTERY_HZ
 from gammawatch.protocol import Certificate, DroneState, Fsm, encode, search_spec
 from gammawatch.protocol.session import companion_session
-from sitl.vehicles.ardupilot import CopterMode
+from gammawatch.sitl.vehicles.ardupilot import CopterMode
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 

@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import pytest
 
-from companion.mission import Action, Rules, Seen, State, advance
+from gammawatch.companion.mission import Action, Rules, Seen, State, advance
 from gammawatch.config import Deployment
 from gammawatch.protocol import Fsm
 

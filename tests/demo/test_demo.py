@@ -1,4 +1,4 @@
-"""``python -m sitl demo`` headless: every process separate, real Zenoh, real MAVSDK.
+"""``python -m gammawatch.sitl demo`` headless: every process separate, real Zenoh, real MAVSDK.
 
 Three drones fly long enough for each to land, charge and take off again. What a mission
 must never do is checked on the recorded minima (SPEC §3.5), not on the continuous theory.
@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.link import BATTERY_HZ
+from gammawatch.companion.link import BATTERY_HZ
 from gammawatch.certificate import performance_from
 from gammawatch.config import Deployment, load
 from gammawatch.density import nearest_sq_distance, step_phi
-from ground_station.record import MissionRecord
+from gammawatch.ground_station.record import MissionRecord
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 
@@ -31,7 +31,7 @@ def run_demo(tmp_path: Path, *extra: str, duration: float = 80.0) -> tuple[dict,
     out = tmp_path / "figures.json"
     done = subprocess.run(
         [
-            sys.executable, "-m", "sitl", "demo", "--drones", "3", "--duration", f"{duration:g}",
+            sys.executable, "-m", "gammawatch.sitl", "demo", "--drones", "3", "--duration", f"{duration:g}",
             "--battery-speed", f"{BATTERY_SPEED:g}", "--workdir", str(tmp_path / "work"),
             "--json", str(out), "--status-every", "10", *extra,
         ],

@@ -20,7 +20,7 @@ from helpers.processes import write_config
 from gammawatch.config import load
 from gammawatch.protocol import Command, DropReason, Globals, Inbox, Keys, Kind, Validator, Verb, encode
 from gammawatch.protocol.session import companion_session
-from ground_station.service import SKEW_SHOWN, GroundStation
+from gammawatch.ground_station.service import SKEW_SHOWN, GroundStation
 from helpers.hostile import drone_state
 
 

@@ -17,10 +17,10 @@ from gammawatch.config import load
 from gammawatch.protocol import Globals, Inbox, Keys, Kind, Quant, Tiling, Validator, encode
 from gammawatch.protocol.codec import step
 from gammawatch.protocol.session import companion_session
-from ground_station import snapshot
-from ground_station.record import MissionRecord
-from ground_station.replay import replay
-from ground_station.service import GroundStation
+from gammawatch.ground_station import snapshot
+from gammawatch.ground_station.record import MissionRecord
+from gammawatch.ground_station.replay import replay
+from gammawatch.ground_station.service import GroundStation
 from helpers.hostile import batch, drone_state
 
 PHI0 = 0.5  # φ₀ where covering (decay) and not covering (growth) both show

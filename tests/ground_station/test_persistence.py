@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from gammawatch.field import Field
-from ground_station import snapshot
-from ground_station.record import MissionRecord
+from gammawatch.ground_station import snapshot
+from gammawatch.ground_station.record import MissionRecord
 
 
 def test_snapshot_round_trip_and_replacement(tmp_path):

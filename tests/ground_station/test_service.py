@@ -7,7 +7,7 @@ from helpers.processes import write_config
 
 from gammawatch.config import load
 from gammawatch.protocol import Command, Fsm, Verb
-from ground_station.service import GroundStation
+from gammawatch.ground_station.service import GroundStation
 from helpers.hostile import drone_state
 
 

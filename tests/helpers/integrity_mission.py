@@ -1,8 +1,8 @@
 """A real mission to attack, and an outsider's Zenoh session to attack it with (docs/design.md §10).
 
-The ground station and one companion per drone run as separate processes (``sitl.demo``'s
+The ground station and one companion per drone run as separate processes (``gammawatch.sitl.demo``'s
 ``Processes``: logs in the work directory, children that die with the test). The built-in
-vehicles run in the test process (``VehicleServer``, as ``sitl.inprocess`` starts them), so
+vehicles run in the test process (``VehicleServer``, as ``gammawatch.sitl.inprocess`` starts them), so
 that the true positions, velocities and altitudes can be read while the mission flies.
 
 The attacker is one Zenoh client session on the ground station's loopback endpoint, with no
@@ -36,9 +36,9 @@ from gammawatch.config import SimObject, SimSection, dumps
 from gammawatch.protocol.keys import Keys
 from gammawatch.protocol.messages import DroneState, Fsm, Globals, Message, Tile, encode
 from gammawatch.protocol.tiling import Tiling
-from sitl.demo import Processes, demo_deployment, pack_rates
-from sitl.swarm import MISSION_PARAMS
-from sitl.vehicles import BatteryConfig, Layout, ServerConfig, VehicleConfig, VehicleServer
+from gammawatch.sitl.demo import Processes, demo_deployment, pack_rates
+from gammawatch.sitl.swarm import MISSION_PARAMS
+from gammawatch.sitl.vehicles import BatteryConfig, Layout, ServerConfig, VehicleConfig, VehicleServer
 
 BATTERY_SPEED = 0.25  # K_chg a quarter of the paper's: ~400 s from E_max to E_min
 SEED = 0  # the vehicles' and the camera scene's random draws
@@ -122,10 +122,10 @@ class Mission:
         self._sampler = threading.Thread(target=self._sample, name="integrity-truth", daemon=True)
         self._sampler.start()
         config = str(self.config_path)
-        self.team.start("ground_station", "-m", "ground_station", "--config", config)
+        self.team.start("ground_station", "-m", "gammawatch.ground_station", "--config", config)
         self._wait_listening(self.endpoint)
         for d in self.cfg.drones:
-            self.team.start(f"companion-{d.id}", "-m", "companion", "--config", config, "--drone", d.id)
+            self.team.start(f"companion-{d.id}", "-m", "gammawatch.companion", "--config", config, "--drone", d.id)
         self.session = outsider_session(self.endpoint)
         self._subs = [
             self.session.declare_subscriber(self.keys.states, self._on_state),

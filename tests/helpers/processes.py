@@ -46,12 +46,12 @@ def _env() -> dict[str, str]:
 
 
 class GroundProcess:
-    """``python -m ground_station`` in a subprocess; ``stop`` (SIGTERM, SIGINT) or ``kill`` (SIGKILL)."""
+    """``python -m gammawatch.ground_station`` in a subprocess; ``stop`` (SIGTERM, SIGINT) or ``kill`` (SIGKILL)."""
 
     def __init__(self, config: Path, port: int) -> None:
         self.log = open(config.parent / f"ground-{time.monotonic_ns()}.log", "wb")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "ground_station", "--config", str(config)],
+            [sys.executable, "-m", "gammawatch.ground_station", "--config", str(config)],
             stdout=self.log, stderr=subprocess.STDOUT, env=_env(),
         )
         deadline = time.monotonic() + 15.0

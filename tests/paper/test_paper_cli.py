@@ -1,4 +1,4 @@
-"""``python -m sitl paper``: the paper's Section 5 reproduced, deterministic, with clear errors."""
+"""``python -m gammawatch.sitl paper``: the paper's Section 5 reproduced, deterministic, with clear errors."""
 
 from __future__ import annotations
 
@@ -12,12 +12,12 @@ import pytest
 
 from gammawatch.field import Field
 from gammawatch.params import SearchParams
-from sitl.paper import SCENARIOS, PaperConfig, simulate
+from gammawatch.sitl.paper import SCENARIOS, PaperConfig, simulate
 
 
 def paper(*args: str, tmp: Path | None = None) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "sitl", "paper", "--no-progress", *args],
+        [sys.executable, "-m", "gammawatch.sitl", "paper", "--no-progress", *args],
         capture_output=True, text=True, timeout=600,
     )
 

@@ -15,7 +15,7 @@ from gammawatch.controller import CbfQp, QpInputs, QpParams, santos_row
 from gammawatch.controller.baselines import centroid, mass_first, voronoi_cells
 from gammawatch.field import Field
 from gammawatch.params import SearchParams
-from sitl.paper import SCENARIOS, PaperConfig, simulate
+from gammawatch.sitl.paper import SCENARIOS, PaperConfig, simulate
 
 FIELD = Field(-2.0, 2.0, -2.0, 2.0, 0.05)
 UNIFORM = np.full(FIELD.shape, 0.5)

@@ -108,7 +108,7 @@ def test_the_inbox_counts_per_reason_and_never_raises():
 
 def _globals(**change):
     from gammawatch.protocol import Globals, search_spec
-    from ground_station.publisher import field_spec
+    from gammawatch.ground_station.publisher import field_spec
 
     fields = dict(
         field=FIELD.fingerprint(), t=time.time(), epoch=3, n=1, airborne=["d1"], phi_total=1.0,

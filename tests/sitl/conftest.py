@@ -9,8 +9,8 @@ from collections.abc import Iterator
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl.vehicles import Layout, LockStepClock, ServerConfig, VehicleConfig, VehicleServer
-from sitl.vehicles.ardupilot import CopterMode
+from gammawatch.sitl.vehicles import Layout, LockStepClock, ServerConfig, VehicleConfig, VehicleServer
+from gammawatch.sitl.vehicles.ardupilot import CopterMode
 
 DT = 0.01  # lock-step tick (the server's default 100 Hz)
 

@@ -139,8 +139,8 @@ def _check(report: Report) -> None:
 
 
 async def _main(autopilot: str) -> Report:
-    from sitl.swarm import MISSION_PARAMS, ArduPilotSwarm, find_arducopter
-    from sitl.vehicles import Layout, ServerConfig, VehicleConfig, VehicleServer
+    from gammawatch.sitl.swarm import MISSION_PARAMS, ArduPilotSwarm, find_arducopter
+    from gammawatch.sitl.vehicles import Layout, ServerConfig, VehicleConfig, VehicleServer
 
     layout = Layout.along_edge(1)
     if autopilot == "ardupilot":

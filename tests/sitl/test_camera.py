@@ -8,8 +8,8 @@ import pytest
 
 from gammawatch.errors import ConfigError
 from gammawatch.camera import CameraConfig, CameraModel
-from sitl.camera import GroundObject, Scene, SceneConfig, SimulatedCamera
-from sitl.vehicles import LockStepClock
+from gammawatch.sitl.camera import GroundObject, Scene, SceneConfig, SimulatedCamera
+from gammawatch.sitl.vehicles import LockStepClock
 
 from .conftest import Link, fly
 

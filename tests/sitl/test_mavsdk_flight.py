@@ -15,8 +15,8 @@ import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.param import ParamAsync
 
-from sitl.swarm import MISSION_PARAMS, SitlNotFound, find_arducopter
-from sitl.vehicles import Layout, ServerConfig, VehicleConfig, VehicleServer
+from gammawatch.sitl.swarm import MISSION_PARAMS, SitlNotFound, find_arducopter
+from gammawatch.sitl.vehicles import Layout, ServerConfig, VehicleConfig, VehicleServer
 
 from .mavsdk_mission import Report, _check, fly_mission
 

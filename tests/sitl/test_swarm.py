@@ -19,17 +19,17 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gammawatch.errors import ConfigError
-from sitl.swarm import (
+from gammawatch.sitl.swarm import (
     MISSION_PARAMS, ArduPilotSwarm, SitlNotFound, add_arguments, find_arducopter, pad_charge_percent_per_s,
 )
-from sitl.vehicles import BatteryConfig, Layout, ServerConfig, VehicleConfig, VehicleServer
-from sitl.vehicles.charger import ChargerConfig, PadCharger
+from gammawatch.sitl.vehicles import BatteryConfig, Layout, ServerConfig, VehicleConfig, VehicleServer
+from gammawatch.sitl.vehicles.charger import ChargerConfig, PadCharger
 
 pytestmark = pytest.mark.timeout(60)
 
 
 def test_builtin_swarm_prints_every_url_and_stops_on_sigterm() -> None:
-    command = [sys.executable, "-m", "sitl", "swarm", "--autopilot", "builtin", "--drones", "3", "--base-port", "0"]
+    command = [sys.executable, "-m", "gammawatch.sitl", "swarm", "--autopilot", "builtin", "--drones", "3", "--base-port", "0"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     lines = [process.stdout.readline() for _ in range(3)]
     process.send_signal(signal.SIGTERM)
@@ -41,7 +41,7 @@ def test_builtin_swarm_prints_every_url_and_stops_on_sigterm() -> None:
 def test_ardupilot_swarm_without_sitl_says_how_to_get_it(monkeypatch, tmp_path: Path) -> None:
     env = {**os.environ, "ARDUPILOT_SITL": str(tmp_path / "missing"), "PATH": str(tmp_path)}
     done = subprocess.run(
-        [sys.executable, "-m", "sitl", "swarm", "--autopilot", "ardupilot"], env=env, capture_output=True, text=True, timeout=30
+        [sys.executable, "-m", "gammawatch.sitl", "swarm", "--autopilot", "ardupilot"], env=env, capture_output=True, text=True, timeout=30
     )
     assert done.returncode == 2
     assert "ARDUPILOT_SITL" in done.stderr and "--autopilot builtin" in done.stderr
@@ -155,7 +155,7 @@ def test_vehicles_serve_the_links_of_a_deployment_config(tmp_path: Path) -> None
     )
     config = tmp_path / "deploy.toml"
     config.write_text(drones)
-    process = subprocess.Popen([sys.executable, "-m", "sitl", "vehicles", "--config", str(config)], stdout=subprocess.PIPE, text=True)
+    process = subprocess.Popen([sys.executable, "-m", "gammawatch.sitl", "vehicles", "--config", str(config)], stdout=subprocess.PIPE, text=True)
     try:
         for k, s in enumerate(companions):
             assert f"udpin://127.0.0.1:{s.getsockname()[1]}" in process.stdout.readline()
@@ -178,7 +178,7 @@ def _running(pid: int) -> bool:
 def test_instances_end_when_the_launcher_is_killed(tmp_path: Path) -> None:
     script = (
         "import sys, time; from pathlib import Path\n"
-        "from sitl.swarm import ArduPilotSwarm; from sitl.vehicles import Layout\n"
+        "from gammawatch.sitl.swarm import ArduPilotSwarm; from gammawatch.sitl.vehicles import Layout\n"
         f"swarm = ArduPilotSwarm(Layout.along_edge(2), Path({str(_stand_in(tmp_path))!r}), Path({str(tmp_path / 'w')!r})).start()\n"
         "print(*[p.pid for p in swarm.processes], flush=True); time.sleep(60)\n"
     )
@@ -199,9 +199,9 @@ import json, tempfile, time
 from pathlib import Path
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from sitl.swarm import ArduPilotSwarm, find_arducopter
-from sitl.vehicles import Layout
-from sitl.vehicles.charger import ChargerConfig
+from gammawatch.sitl.swarm import ArduPilotSwarm, find_arducopter
+from gammawatch.sitl.vehicles import Layout
+from gammawatch.sitl.vehicles.charger import ChargerConfig
 
 work = Path(tempfile.mkdtemp(prefix="gw-charger-"))
 charger = ChargerConfig(percent_per_s=5.0)

@@ -9,7 +9,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gammawatch.errors import ConfigError
-from sitl.vehicles import (
+from gammawatch.sitl.vehicles import (
     BatteryConfig,
     DynamicsConfig,
     Layout,
@@ -19,8 +19,8 @@ from sitl.vehicles import (
     VehicleConfig,
     VehicleServer,
 )
-from sitl.vehicles.ardupilot import CopterMode
-from sitl.vehicles.dynamics import Dynamics
+from gammawatch.sitl.vehicles.ardupilot import CopterMode
+from gammawatch.sitl.vehicles.dynamics import Dynamics
 
 from .conftest import ACCEPTED, Link, fly, of_type, set_mode, take_off, velocity_ned
 

@@ -10,11 +10,11 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from pymavlink.quaternion import Quaternion
 
-from sitl.vehicles import VehicleConfig, telemetry
-from sitl.vehicles.ardupilot import CAPABILITIES, CopterMode
-from sitl.vehicles.mavlink_handler import _COMMANDS
-from sitl.vehicles.parameters import SPECS
-from sitl.vehicles.streams import USUAL_RATES_HZ
+from gammawatch.sitl.vehicles import VehicleConfig, telemetry
+from gammawatch.sitl.vehicles.ardupilot import CAPABILITIES, CopterMode
+from gammawatch.sitl.vehicles.mavlink_handler import _COMMANDS
+from gammawatch.sitl.vehicles.parameters import SPECS
+from gammawatch.sitl.vehicles.streams import USUAL_RATES_HZ
 
 from .conftest import ACCEPTED, CUSTOM, FAILED, VELOCITY_ONLY, Link, fly, of_type, set_mode, velocity_ned
 
