@@ -6,7 +6,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 OUT ?= out
 
-.PHONY: demo test
+.PHONY: demo test lint
 
 # One stamp per set of extras, redone when pyproject.toml changes.
 $(VENV)/.installed-%: pyproject.toml
@@ -21,5 +21,15 @@ demo: $(VENV)/.installed-plot
 	mkdir -p $(OUT)
 	$(PY) -m gammawatch.sitl demo --duration 240 --json $(OUT)/demo.json
 
-test: $(VENV)/.installed-test
+# mypy follows no import hook, so it reads the packages through a tree of links laid out as
+# they install (gammawatch.companion -> companion/, ...), made anew each run.
+TYPECHECK := build/typecheck
+lint: $(VENV)/.installed-test
+	$(PY) -m ruff check gammawatch companion ground_station sitl tests
+	rm -rf $(TYPECHECK) && mkdir -p $(TYPECHECK)/gammawatch
+	for f in gammawatch/*; do ln -s "$$PWD/$$f" $(TYPECHECK)/gammawatch/; done
+	for p in companion ground_station sitl; do ln -s "$$PWD/$$p" $(TYPECHECK)/gammawatch/$$p; done
+	cd $(TYPECHECK) && $(abspath $(PY)) -m mypy --config-file $(CURDIR)/pyproject.toml -p gammawatch
+
+test: lint
 	$(PY) -m pytest
