@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from gammawatch.protocol import Custody, CustodyAction, Detection, DropReason, Dropped
+from gammawatch.protocol import Custody, CustodyAction, Detection, Dropped, DropReason
 
 
 @dataclass(frozen=True, slots=True)

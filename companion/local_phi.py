@@ -21,7 +21,7 @@ import numpy as np
 
 from gammawatch.field import Field, Window
 from gammawatch.params import Rates
-from gammawatch.protocol import DropReason, Dropped, PhiPatch, Quant, Tiling
+from gammawatch.protocol import Dropped, DropReason, PhiPatch, Quant, Tiling
 
 # s added to the span of two tiles: publication jitter, and a tile sent twice in one tick
 _SPAN_SLACK = 0.1

@@ -31,8 +31,20 @@ import zenoh
 from gammawatch.camera import CameraModel, Pose
 from gammawatch.config import Deployment
 from gammawatch.protocol import (
-    Custody, CustodyAction, Detection, DroneState, DropReason, Dropped, Fsm, Inbox, Keys, Kind,
-    SenderOrder, Tiling, Validator, encode,
+    Custody,
+    CustodyAction,
+    Detection,
+    DroneState,
+    Dropped,
+    DropReason,
+    Fsm,
+    Inbox,
+    Keys,
+    Kind,
+    SenderOrder,
+    Tiling,
+    Validator,
+    encode,
 )
 
 from .camera import open_camera

@@ -1,4 +1,4 @@
-"""The density φ integrated at a cost that does not grow with the field (SPEC §3.1 [beyond]).
+"""The density φ integrated at a cost that does not grow with the field (docs/design.md §2).
 
 An uncovered cell's φ is a closed-form function of time: ``1 − φ(t) = (1 − φ_c) e^(−δ_g (t − t_c))``
 from the time ``t_c`` it was last covered and ``φ_c`` then. With a common reference ``t₀``

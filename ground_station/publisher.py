@@ -15,10 +15,7 @@ import zenoh
 
 from gammawatch.config import Deployment
 from gammawatch.field import Window
-from gammawatch.protocol import (
-    FieldSpec, Globals, Keys, Quant, Snapshot, Tile, Tiling, encode, encode_phi,
-    encode_phi_stack,
-)
+from gammawatch.protocol import FieldSpec, Globals, Keys, Quant, Snapshot, Tile, Tiling, encode, encode_phi, encode_phi_stack
 
 from .integrator import DensityIntegrator
 

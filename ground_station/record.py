@@ -29,7 +29,8 @@ _TABLES: dict[str, tuple[str, ...]] = {
     "custody": ("t", "recv", "object", "sender", "holder", "action", "payload"),
     "command": ("t", "recv", "verb", "operator", "payload"),
     # positions: float64 (n, 2) bytes of the drones that cover ground from t on; ids: "a,b,c"
-    "tick": ("t", "epoch", "n", "J", "gamma", "J_ub", "phi_total", "ids", "positions"),
+    # searching: "a,b"; in_force, over: 0/1 (ground_station.certificate_watch)
+    "tick": ("t", "epoch", "n", "J", "gamma", "J_ub", "phi_total", "ids", "positions", "searching", "in_force", "over"),
     "event": ("t", "epoch", "kind", "text"),
 }
 
@@ -55,6 +56,11 @@ class MissionRecord:
         self._db.execute("PRAGMA synchronous=NORMAL")
         for table, columns in _TABLES.items():
             self._db.execute(f"CREATE TABLE IF NOT EXISTS {table} ({', '.join(columns)})")
+            # a record from before a column was added is carried on: the column is added, empty
+            have = {row[1] for row in self._db.execute(f"PRAGMA table_info({table})")}
+            for column in columns:
+                if column not in have:
+                    self._db.execute(f"ALTER TABLE {table} ADD COLUMN {column}")
             for op in ("UPDATE", "DELETE"):
                 self._db.execute(
                     f"CREATE TRIGGER IF NOT EXISTS {table}_no_{op.lower()} BEFORE {op} ON {table} "
@@ -85,9 +91,13 @@ class MissionRecord:
     def tick(
         self, t: float, epoch: int, ids: Sequence[str], positions: np.ndarray,
         J: float, gamma: float, J_ub: float | None, phi_total: float,
+        searching: Sequence[str] = (), in_force: bool = False, over: bool = False,
     ) -> None:
         blob = np.ascontiguousarray(positions, dtype=np.float64).reshape(-1, 2).tobytes()
-        self.append("tick", t, epoch, len(ids), J, gamma, J_ub, phi_total, ",".join(ids), blob)
+        self.append(
+            "tick", t, epoch, len(ids), J, gamma, J_ub, phi_total, ",".join(ids), blob,
+            ",".join(searching), int(in_force), int(over),
+        )
 
     def event(self, t: float, epoch: int, kind: str, text: str) -> None:
         self.append("event", t, epoch, kind, text)

@@ -19,15 +19,15 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from gammawatch.companion.camera import CaptureSource
 from gammawatch.camera import ARUCO_DICTIONARY, CameraConfig, CameraModel, Pose, above_ground, axes
+from gammawatch.companion.camera import CaptureSource
 from gammawatch.config import Deployment
 from gammawatch.errors import ConfigError
 from gammawatch.field import Field
+from gammawatch.rate import RateLimiter
 
 from .vehicles.clock import Clock, RealTimeClock
 from .vehicles.layout import DEFAULT_FIELD
-from gammawatch.rate import RateLimiter
 
 
 @dataclass(frozen=True, slots=True)
@@ -171,7 +171,7 @@ class SimulatedCamera:
         self._open = True
         self.last_pose: Pose | None = None
 
-    def isOpened(self) -> bool:  # noqa: N802 - the cv2.VideoCapture spelling
+    def isOpened(self) -> bool:  # the cv2.VideoCapture spelling
         return self._open
 
     def read(self) -> tuple[bool, np.ndarray | None]:

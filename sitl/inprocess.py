@@ -19,8 +19,8 @@ import msgspec
 
 from gammawatch.companion.companion import Companion
 from gammawatch.config import Deployment, DroneSection
-from gammawatch.protocol import Fsm
 from gammawatch.ground_station.service import GroundStation
+from gammawatch.protocol import Fsm
 
 from .demo import demo_deployment, pack_rates
 from .swarm import MISSION_PARAMS

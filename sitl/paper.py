@@ -20,11 +20,9 @@ import numpy as np
 from tqdm import tqdm
 
 from gammawatch.cells import cell_integrals
-from gammawatch.config import Deployment
 from gammawatch.certificate import performance_from, sweep_bound
-from gammawatch.controller import (
-    CbfQp, QpInputs, QpParams, gradient, santos_row, search_row, team_share,
-)
+from gammawatch.config import Deployment
+from gammawatch.controller import CbfQp, QpInputs, QpParams, gradient, santos_row, search_row, team_share
 from gammawatch.density import nearest_sq_distance, step_phi
 from gammawatch.errors import ConfigError
 from gammawatch.field import Field

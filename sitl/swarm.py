@@ -30,14 +30,8 @@ from gammawatch.errors import ConfigError
 from .processes import die_with_parent
 from .vehicles import ardupilot
 from .vehicles.charger import ChargerConfig, PadCharger
+from .vehicles.cli import add_builtin_arguments, add_layout_arguments, deployment_from_args, layout_from_args, serve_builtin
 from .vehicles.layout import Layout
-from .vehicles.cli import (
-    add_builtin_arguments,
-    add_layout_arguments,
-    deployment_from_args,
-    layout_from_args,
-    serve_builtin,
-)
 
 # What gammawatch's mission sets on every vehicle, whichever the autopilot: a companion that dies
 # leaves its drone hovering within a second; the autopilot's own battery failsafe only lands as

@@ -21,18 +21,34 @@ tiling.local_radius(R, ground.tile_margin))``, re-declaring when that list chang
 from .codec import CodecError, decode_phi, encode_phi, encode_phi_stack
 from .keys import Keys, Kind
 from .messages import (
-    SCHEMA_VERSION, Certificate, Command, Custody, CustodyAction, Detection, DroneState,
-    FieldSpec, Fsm, Globals, Message, PhiBlock, Quant, SearchSpec, Snapshot, Tile, Verb, encode,
+    SCHEMA_VERSION,
+    Certificate,
+    Command,
+    Custody,
+    CustodyAction,
+    Detection,
+    DroneState,
+    FieldSpec,
+    Fsm,
+    Globals,
+    Message,
+    PhiBlock,
+    Quant,
+    SearchSpec,
+    Snapshot,
+    Tile,
+    Verb,
+    encode,
     search_spec,
 )
 from .ordering import SenderOrder, StationFollow
 from .tiling import Tiling
-from .validation import DropCounter, DropReason, Dropped, Inbox, Limits, PhiPatch, Validator
+from .validation import DropCounter, Dropped, DropReason, Inbox, Limits, PhiPatch, Validator
 
 __all__ = [
     "SCHEMA_VERSION", "Certificate", "CodecError", "Command", "Custody", "CustodyAction",
-    "Detection", "DropCounter", "DropReason", "DroneState", "Dropped", "FieldSpec", "Fsm",
-    "Globals", "Inbox", "Keys", "Kind", "Limits", "Message", "PhiBlock", "PhiPatch", "Quant", "SearchSpec",
-    "SenderOrder", "Snapshot", "StationFollow", "Tile", "Tiling", "Validator", "Verb", "decode_phi",
-    "encode", "encode_phi", "encode_phi_stack", "search_spec",
+    "Detection", "DroneState", "DropCounter", "DropReason", "Dropped", "FieldSpec", "Fsm",
+    "Globals", "Inbox", "Keys", "Kind", "Limits", "Message", "PhiBlock", "PhiPatch", "Quant",
+    "SearchSpec", "SenderOrder", "Snapshot", "StationFollow", "Tile", "Tiling", "Validator", "Verb",
+    "decode_phi", "encode", "encode_phi", "encode_phi_stack", "search_spec",
 ]

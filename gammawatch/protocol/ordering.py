@@ -25,7 +25,7 @@ import math
 import threading
 from dataclasses import dataclass
 
-from .validation import DropReason, Dropped
+from .validation import Dropped, DropReason
 
 
 @dataclass(frozen=True, slots=True)

@@ -25,10 +25,10 @@ import numpy as np
 from gammawatch.certificate import performance_from
 from gammawatch.density import nearest_sq_distance, step_phi
 from gammawatch.field import Field
-from gammawatch.params import SearchParams
-from gammawatch.protocol import Quant, Tiling, encode
 from gammawatch.ground_station.integrator import DensityIntegrator
 from gammawatch.ground_station.publisher import tile_messages
+from gammawatch.params import SearchParams
+from gammawatch.protocol import Quant, Tiling, encode
 
 from .report import print_rows, write_json
 

@@ -24,8 +24,8 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gammawatch.sitl.vehicles.ardupilot import CopterMode
 from gammawatch.rate import RateLimiter
+from gammawatch.sitl.vehicles.ardupilot import CopterMode
 from gammawatch.sitl.vehicles.streams import USUAL_RATES_HZ
 
 from .report import print_rows, write_json

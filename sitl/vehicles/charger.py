@@ -16,10 +16,10 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gammawatch.errors import ConfigError
+from gammawatch.rate import RateLimiter
 
 from .clock import Clock, RealTimeClock
 from .layout import Layout
-from gammawatch.rate import RateLimiter
 
 # the charger's own MAVLink identity: not a GCS, so it never counts for FS_GCS_ENABLE
 CHARGER_SYSID = 250

@@ -19,13 +19,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from gammawatch.errors import ConfigError
+from gammawatch.rate import RateLimiter
 
 from . import ardupilot
 from .clock import Clock, LockStepClock, RealTimeClock
 from .layout import Layout
 from .link import Endpoint, open_endpoint
 from .mavlink_handler import handle
-from gammawatch.rate import RateLimiter
 from .telemetry import BUILDERS
 from .vehicle import Vehicle, VehicleConfig
 

@@ -19,9 +19,7 @@ import pytest
 from gammawatch.companion.custody import Ledger
 from gammawatch.companion.surveillance import Surveillance
 from gammawatch.config import Deployment, DroneSection, SimObject, SimSection, ZenohSection
-from gammawatch.protocol import (
-    Certificate, Custody, CustodyAction, Detection, DropReason, DroneState, Fsm, Keys, encode, search_spec,
-)
+from gammawatch.protocol import Certificate, Custody, CustodyAction, Detection, DroneState, DropReason, Fsm, Keys, encode, search_spec
 from gammawatch.protocol.session import companion_session, ground_session
 
 pytestmark = pytest.mark.timeout(45)

@@ -10,9 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
+from gammawatch.camera import CameraModel
 from gammawatch.companion.camera import open_camera
 from gammawatch.companion.detector import DetectorThread, MarkerDetector, Sighting, squareness
-from gammawatch.camera import CameraModel
 from gammawatch.config import Deployment, SimObject, SimSection, loads
 from gammawatch.errors import ConfigError
 from gammawatch.sitl.camera import GroundObject, Scene, SceneConfig

@@ -12,9 +12,7 @@ from gammawatch.companion.local_phi import LocalPhi
 from gammawatch.companion.neighbours import Neighbours
 from gammawatch.field import Field
 from gammawatch.params import Rates, SearchParams
-from gammawatch.protocol import (
-    Certificate, DroneState, DropReason, Fsm, PhiPatch, Quant, SenderOrder, Tile, Tiling, search_spec,
-)
+from gammawatch.protocol import Certificate, DroneState, DropReason, Fsm, PhiPatch, Quant, SenderOrder, Tile, Tiling, search_spec
 
 
 def test_energy_units() -> None:

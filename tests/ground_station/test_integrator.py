@@ -5,8 +5,8 @@ import gammawatch.ground_station.integrator as integrator
 from gammawatch.certificate import performance_from
 from gammawatch.density import covered_mask, nearest_sq_distance, step_phi
 from gammawatch.field import Field, Window
-from gammawatch.params import Rates, SearchParams
 from gammawatch.ground_station.integrator import DensityIntegrator, footprints
+from gammawatch.params import Rates, SearchParams
 
 
 def _fly(field, search, phi0, steps, n, seed, check_every=1):

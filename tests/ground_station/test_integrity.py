@@ -1,4 +1,4 @@
-"""Issue 8 at the ground station: what a message can and cannot make the station believe or do.
+"""docs/design.md §10 at the ground station: what a message can and cannot make the station believe or do.
 
 In-process: states reach the station through its inbox as a Zenoh callback would hand them
 over, on a clock the test holds; the service loop itself runs on real Zenoh where it matters.
@@ -15,13 +15,13 @@ from types import SimpleNamespace
 
 import msgspec
 import pytest
-from helpers.processes import write_config
 
 from gammawatch.config import load
+from gammawatch.ground_station.service import SKEW_SHOWN, GroundStation
 from gammawatch.protocol import Command, DropReason, Globals, Inbox, Keys, Kind, Validator, Verb, encode
 from gammawatch.protocol.session import companion_session
-from gammawatch.ground_station.service import SKEW_SHOWN, GroundStation
 from helpers.hostile import drone_state
+from helpers.processes import write_config
 
 
 class Clock:

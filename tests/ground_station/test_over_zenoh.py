@@ -11,17 +11,17 @@ import time
 
 import numpy as np
 import pytest
-from helpers.processes import GroundProcess, agent, finish, port_of, write_config
 
 from gammawatch.config import load
-from gammawatch.protocol import Globals, Inbox, Keys, Kind, Quant, Tiling, Validator, encode
-from gammawatch.protocol.codec import step
-from gammawatch.protocol.session import companion_session
 from gammawatch.ground_station import snapshot
 from gammawatch.ground_station.record import MissionRecord
 from gammawatch.ground_station.replay import replay
 from gammawatch.ground_station.service import GroundStation
+from gammawatch.protocol import Globals, Inbox, Keys, Kind, Quant, Tiling, Validator, encode
+from gammawatch.protocol.codec import step
+from gammawatch.protocol.session import companion_session
 from helpers.hostile import batch, drone_state
+from helpers.processes import GroundProcess, agent, finish, port_of, write_config
 
 PHI0 = 0.5  # φ₀ where covering (decay) and not covering (growth) both show
 QUANT = step(Quant.U16) / 2 + 1e-9

@@ -3,12 +3,12 @@
 import time
 
 import numpy as np
-from helpers.processes import write_config
 
 from gammawatch.config import load
-from gammawatch.protocol import Command, Fsm, Verb
 from gammawatch.ground_station.service import GroundStation
+from gammawatch.protocol import Command, Fsm, Verb
 from helpers.hostile import drone_state
+from helpers.processes import write_config
 
 
 def _station(tmp_path) -> GroundStation:

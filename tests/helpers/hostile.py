@@ -10,7 +10,16 @@ import time
 import msgspec
 
 from gammawatch.protocol import (
-    SCHEMA_VERSION, Certificate, Command, Detection, DroneState, DropReason, Fsm, Keys, Verb, encode,
+    SCHEMA_VERSION,
+    Certificate,
+    Command,
+    Detection,
+    DroneState,
+    DropReason,
+    Fsm,
+    Keys,
+    Verb,
+    encode,
     search_spec,
 )
 

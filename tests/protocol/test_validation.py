@@ -6,8 +6,19 @@ import pytest
 
 from gammawatch.config import Deployment
 from gammawatch.protocol import (
-    DropReason, Dropped, DroneState, Inbox, Keys, Kind, PhiPatch, Quant, Tile, Tiling, Validator,
-    encode, encode_phi,
+    DroneState,
+    Dropped,
+    DropReason,
+    Inbox,
+    Keys,
+    Kind,
+    PhiPatch,
+    Quant,
+    Tile,
+    Tiling,
+    Validator,
+    encode,
+    encode_phi,
 )
 from helpers.hostile import batch, drone_state
 
@@ -107,8 +118,8 @@ def test_the_inbox_counts_per_reason_and_never_raises():
 
 
 def _globals(**change):
-    from gammawatch.protocol import Globals, search_spec
     from gammawatch.ground_station.publisher import field_spec
+    from gammawatch.protocol import Globals, search_spec
 
     fields = dict(
         field=FIELD.fingerprint(), t=time.time(), epoch=3, n=1, airborne=["d1"], phi_total=1.0,
@@ -170,7 +181,7 @@ def test_a_handler_refusal_is_counted_and_handed_to_on_drop():
     class Sample:
         key_expr = KEYS.state("d1")
 
-        class payload:  # noqa: N801 — the shape of zenoh's ZBytes
+        class payload:  # the shape of zenoh's ZBytes
             @staticmethod
             def to_bytes() -> bytes:
                 return encode(drone_state(CFG))

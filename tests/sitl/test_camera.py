@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from gammawatch.errors import ConfigError
 from gammawatch.camera import CameraConfig, CameraModel
+from gammawatch.errors import ConfigError
 from gammawatch.sitl.camera import GroundObject, Scene, SceneConfig, SimulatedCamera
 from gammawatch.sitl.vehicles import LockStepClock
 

@@ -19,9 +19,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gammawatch.errors import ConfigError
-from gammawatch.sitl.swarm import (
-    MISSION_PARAMS, ArduPilotSwarm, SitlNotFound, add_arguments, find_arducopter, pad_charge_percent_per_s,
-)
+from gammawatch.sitl.swarm import MISSION_PARAMS, ArduPilotSwarm, SitlNotFound, add_arguments, find_arducopter, pad_charge_percent_per_s
 from gammawatch.sitl.vehicles import BatteryConfig, Layout, ServerConfig, VehicleConfig, VehicleServer
 from gammawatch.sitl.vehicles.charger import ChargerConfig, PadCharger
 
