@@ -107,7 +107,7 @@ def simulate(cfg: PaperConfig, controller: str, progress: bool = True) -> Trace:
         raise ConfigError(f"unknown controller {controller!r}; choose from {', '.join(CONTROLLERS)}")
     field, search = cfg.field, cfg.search
     R, A, n = search.R, field.cell_area, len(cfg.initial)
-    steps = int(round(cfg.duration / cfg.dt))
+    steps = round(cfg.duration / cfg.dt)
     p = np.array(cfg.initial, dtype=float)
     phi = np.full(field.shape, cfg.phi0)
     # Santos et al.'s law is also a minimal-norm QP with one hard row: the same solver serves.

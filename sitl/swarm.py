@@ -167,7 +167,11 @@ class ArduPilotSwarm:
                     self.processes.append(
                         subprocess.Popen(
                             command, cwd=directory, stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True, preexec_fn=die_with_parent,
+                            start_new_session=True,
+                            # PR_SET_PDEATHSIG is set in the child, between fork and exec, or not at all; from
+                            # the second vehicle on the chargers' threads run, and die_with_parent only calls
+                            # a prctl looked up beforehand, taking no lock
+                            preexec_fn=die_with_parent,  # noqa: PLW1509
                         )
                     )
                 device = f"tcp:127.0.0.1:{ardupilot.sitl_port(k, offset=ardupilot.SITL_SERIAL1_OFFSET)}"

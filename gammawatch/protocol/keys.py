@@ -8,7 +8,7 @@ change what a key expression matches.
 from __future__ import annotations
 
 import re
-from enum import Enum
+from enum import StrEnum
 
 from ..errors import ConfigError
 
@@ -27,7 +27,7 @@ def require_chunk(what: str, text: str) -> str:
     return text
 
 
-class Kind(str, Enum):
+class Kind(StrEnum):
     """What a key carries; the parsed arguments of each are listed beside it."""
 
     TILE = "tile"  # (tx, ty)

@@ -171,7 +171,10 @@ def run(args: argparse.Namespace) -> int:
     print_rows(
         "companion step (window, cell integrals, ξ_i, QP 17)",
         ["config", "R/res", "median ms", "p99 ms"],
-        [[k, f"{out[k]['R_over_res']:.0f}", f"{out[k]['median_ms']:.3f}", f"{out[k]['p99_ms']:.3f}"] for k in ("paper_config", "large_config")],
+        [
+            [k, f"{out[k]['R_over_res']:.0f}", f"{out[k]['median_ms']:.3f}", f"{out[k]['p99_ms']:.3f}"]
+            for k in ("paper_config", "large_config")
+        ],
     )
     print_rows(
         f"the same {min(args.qps, len(problems))} QPs, three solvers",

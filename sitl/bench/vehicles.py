@@ -12,6 +12,7 @@ simulator's CPU use.
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import os
 import re
@@ -142,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
             times = c.arrivals.get(name, [])
             # messages per second between the first and the last one: no edge effects of the window
             rates.append((len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else 0.0)
-            gaps.append(max((b - a for a, b in zip(times, times[1:])), default=math.inf))
+            gaps.append(max((b - a for a, b in itertools.pairwise(times)), default=math.inf))
         mean = sum(rates) / len(rates)
         figures["messages"][name] = {"expected_hz": expected, "mean_hz": mean, "min_hz": min(rates), "max_gap_s": max(gaps)}
         rows.append([name, f"{expected:g}", f"{mean:.2f}", f"{min(rates):.2f}", f"{max(rates):.2f}", f"{max(gaps) * 1e3:.0f}"])

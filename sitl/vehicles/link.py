@@ -99,8 +99,7 @@ class TcpEndpoint(_Endpoint):
             try:
                 while data := client.sock.recv(65536):
                     self._decode(client.parser, data, received)
-                else:  # recv returned b"": the client closed
-                    self._drop(client)
+                self._drop(client)  # recv returned b"": the client closed
             except BlockingIOError:
                 continue
             except OSError:

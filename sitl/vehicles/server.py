@@ -89,7 +89,7 @@ class VehicleServer:
         """One pass: read every link, act on it, move every vehicle to now, send what is due."""
         with self._lock:
             now = self.clock.now()
-            for v, endpoint in zip(self.vehicles, self.endpoints):
+            for v, endpoint in zip(self.vehicles, self.endpoints, strict=True):
                 for msg in endpoint.poll():
                     handle(v, msg, now)
                 v.update(now)

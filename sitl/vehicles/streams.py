@@ -83,7 +83,7 @@ class Streams:
         for msg_id, t in self._next.items():
             if t <= now:
                 ready.append(msg_id)
-                t += self._interval[msg_id]
+                following = t + self._interval[msg_id]
                 # a server that fell more than a period behind does not burst to catch up
-                self._next[msg_id] = t if t > now else now + self._interval[msg_id]
+                self._next[msg_id] = following if following > now else now + self._interval[msg_id]
         return ready

@@ -143,5 +143,5 @@ def test_many_neighbours_keep_the_nearest_rows() -> None:
     qp = CbfQp(prm)
     p = np.zeros(2)
     neighbours = np.array([[1.1, 0.0], [0.0, 0.51], [-0.6, 0.0], [0.0, -1.0]])
-    G, h = qp.matrices(TaskRow(np.zeros(2), 1.0), QpInputs(p=p, neighbours=neighbours, h_avd=h_avd(p, neighbours, prm.d_avd)))
+    G, _ = qp.matrices(TaskRow(np.zeros(2), 1.0), QpInputs(p=p, neighbours=neighbours, h_avd=h_avd(p, neighbours, prm.d_avd)))
     np.testing.assert_allclose(G[1:3, :2], -2 * (p - neighbours[[1, 2]]))

@@ -69,6 +69,6 @@ def test_the_service_refuses_a_bad_config_naming_the_key(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[ground]\nintegration_rate = -20.0\n")
     run = subprocess.run(
-        [sys.executable, "-m", "gammawatch.ground_station", "--config", str(bad)], capture_output=True, text=True, timeout=25,
+        [sys.executable, "-m", "gammawatch.ground_station", "--config", str(bad)], check=False, capture_output=True, text=True, timeout=25,
     )
     assert run.returncode == 2 and "ground.integration_rate" in run.stderr and str(bad) in run.stderr

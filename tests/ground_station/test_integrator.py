@@ -58,8 +58,7 @@ def test_covered_set_is_the_reference_one_cell_for_cell():
 
 def test_phi_block_is_a_window_of_phi():
     field = Field(0.0, 2.0, 0.0, 2.0, 0.05)
-    for integ, _, _ in _fly(field, SearchParams(), 0.5, steps=20, n=2, seed=4):
-        pass
+    *_, (integ, _, _) = _fly(field, SearchParams(), 0.5, steps=20, n=2, seed=4)
     w = Window(3, 17, 30, 40)
     assert np.array_equal(integ.phi_block(w), integ.phi()[w.slices])
 

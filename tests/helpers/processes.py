@@ -49,14 +49,15 @@ class GroundProcess:
     """``python -m gammawatch.ground_station`` in a subprocess; ``stop`` (SIGTERM, SIGINT) or ``kill`` (SIGKILL)."""
 
     def __init__(self, config: Path, port: int) -> None:
-        self.log = open(config.parent / f"ground-{time.monotonic_ns()}.log", "wb")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "gammawatch.ground_station", "--config", str(config)],
-            stdout=self.log, stderr=subprocess.STDOUT, env=_env(),
-        )
+        self.log = config.parent / f"ground-{time.monotonic_ns()}.log"
+        with self.log.open("wb") as out:  # the child writes through its own copy of the descriptor
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "gammawatch.ground_station", "--config", str(config)],
+                stdout=out, stderr=subprocess.STDOUT, env=_env(),
+            )
         deadline = time.monotonic() + 15.0
         while time.monotonic() < deadline:
-            assert self.proc.poll() is None, Path(self.log.name).read_text()
+            assert self.proc.poll() is None, self.log.read_text()
             try:
                 socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
                 return
@@ -73,10 +74,7 @@ class GroundProcess:
         return self._wait()
 
     def _wait(self) -> int:
-        try:
-            return self.proc.wait(timeout=15.0)
-        finally:
-            self.log.close()
+        return self.proc.wait(timeout=15.0)
 
 
 def port_of(config: Path) -> int:

@@ -18,7 +18,7 @@ from gammawatch.sitl.paper import SCENARIOS, PaperConfig, simulate
 def paper(*args: str, tmp: Path | None = None) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "gammawatch.sitl", "paper", "--no-progress", *args],
-        capture_output=True, text=True, timeout=600,
+        check=False, capture_output=True, text=True, timeout=600,
     )
 
 

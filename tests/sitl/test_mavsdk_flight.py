@@ -30,7 +30,7 @@ def _in_own_network_namespace(autopilot: str, timeout: float) -> Report:
     script = 'ip link set lo up && exec "$0" "$@"'
     as_root = [] if os.geteuid() == 0 else ["--map-root-user"]  # a user namespace lets others in too
     command = ["unshare", "--net", *as_root, "--", "sh", "-c", script, sys.executable, str(MISSION), "--autopilot", autopilot]
-    done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
+    done = subprocess.run(command, check=False, capture_output=True, text=True, timeout=timeout)
     if done.returncode != 0 and "Operation not permitted" in done.stderr:
         pytest.skip(f"no network namespace here: {done.stderr.strip()}")
     assert done.returncode == 0, done.stdout + done.stderr

@@ -39,7 +39,8 @@ def test_builtin_swarm_prints_every_url_and_stops_on_sigterm() -> None:
 def test_ardupilot_swarm_without_sitl_says_how_to_get_it(monkeypatch, tmp_path: Path) -> None:
     env = {**os.environ, "ARDUPILOT_SITL": str(tmp_path / "missing"), "PATH": str(tmp_path)}
     done = subprocess.run(
-        [sys.executable, "-m", "gammawatch.sitl", "swarm", "--autopilot", "ardupilot"], env=env, capture_output=True, text=True, timeout=30
+        [sys.executable, "-m", "gammawatch.sitl", "swarm", "--autopilot", "ardupilot"],
+        check=False, env=env, capture_output=True, text=True, timeout=30,
     )
     assert done.returncode == 2
     assert "ARDUPILOT_SITL" in done.stderr and "--autopilot builtin" in done.stderr
@@ -65,7 +66,7 @@ def test_each_instance_gets_its_number_home_and_parameters(tmp_path: Path) -> No
     for k in range(2):
         args = swarm.command(k)
         assert args[args.index("-I") + 1] == str(k) and args[args.index("--model") + 1] == "quad"
-        lat, lon, alt, yaw = map(float, args[args.index("--home") + 1].split(","))
+        lat, lon, alt, _ = map(float, args[args.index("--home") + 1].split(","))
         o = layout.origin
         x, y, _ = pymap3d.geodetic2enu(lat, lon, alt, o.lat, o.lon, o.alt)
         assert (x, y) == pytest.approx((layout.pads[k].x, layout.pads[k].y), abs=1e-3)
@@ -153,7 +154,9 @@ def test_vehicles_serve_the_links_of_a_deployment_config(tmp_path: Path) -> None
     )
     config = tmp_path / "deploy.toml"
     config.write_text(drones)
-    process = subprocess.Popen([sys.executable, "-m", "gammawatch.sitl", "vehicles", "--config", str(config)], stdout=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "gammawatch.sitl", "vehicles", "--config", str(config)], stdout=subprocess.PIPE, text=True
+    )
     try:
         for k, s in enumerate(companions):
             assert f"udpin://127.0.0.1:{s.getsockname()[1]}" in process.stdout.readline()
@@ -231,8 +234,9 @@ def test_pad_charger_charges_ardupilot_sitl() -> None:
     if shutil.which("unshare") is None or shutil.which("ip") is None:
         pytest.skip("needs unshare and ip to give SITL a network namespace of its own")
     as_root = [] if os.geteuid() == 0 else ["--map-root-user"]
-    command = ["unshare", "--net", *as_root, "--", "sh", "-c", 'ip link set lo up && exec "$0" "$@"', sys.executable, "-c", _CHARGER_ON_SITL]
-    done = subprocess.run(command, capture_output=True, text=True, timeout=140, cwd=Path(__file__).parents[2])
+    script = 'ip link set lo up && exec "$0" "$@"'
+    command = ["unshare", "--net", *as_root, "--", "sh", "-c", script, sys.executable, "-c", _CHARGER_ON_SITL]
+    done = subprocess.run(command, check=False, capture_output=True, text=True, timeout=140, cwd=Path(__file__).parents[2])
     if done.returncode != 0 and "Operation not permitted" in done.stderr:
         pytest.skip(f"no network namespace here: {done.stderr.strip()}")
     assert done.returncode == 0, done.stdout + done.stderr

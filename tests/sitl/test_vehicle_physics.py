@@ -209,7 +209,7 @@ def test_udp_links_serve_a_companion_like_sitl_does(scheme: str) -> None:
 )
 def test_bad_configuration_is_a_clear_error(make, message) -> None:
     if message is None:  # only loopback: checked when the link opens
-        with pytest.raises(ConfigError, match="only 127.0.0.1"):
+        with pytest.raises(ConfigError, match=r"only 127\.0\.0\.1"):
             VehicleServer(Layout.along_edge(1), server=make(), clock=LockStepClock())
         return
     with pytest.raises((ConfigError, ValueError), match=message):

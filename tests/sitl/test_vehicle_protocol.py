@@ -325,7 +325,8 @@ def test_unknown_commands_are_unsupported(link: Link) -> None:
 
 def test_garbage_and_bad_crc_are_counted_and_the_link_survives(link: Link) -> None:
     link.write(bytes(range(256)) * 4)
-    frame = bytearray(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(link.mav))
+    arm = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    frame = bytearray(arm.pack(link.mav))
     frame[-1] ^= 0xFF  # break the checksum
     link.write(bytes(frame))
     link.write(b"\xfd\x09" + bytes(32))  # a frame cut short: the parser must resynchronise
