@@ -13,9 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import typing
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import msgspec
 
@@ -25,6 +24,9 @@ from .field import Field
 from .params import Rates, SearchParams
 from .protocol.keys import require_chunk
 from .protocol.validation import Limits
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 _STRUCT = {"frozen": True, "forbid_unknown_fields": True, "kw_only": True}
 
@@ -70,58 +72,80 @@ class FieldSection(msgspec.Struct, **_STRUCT):
         return Field(self.x_min, self.x_max, self.y_min, self.y_max, self.res)
 
 
-def _section(model: type, build: str, *, nested: dict[str, type] | None = None,
-             extra: tuple[tuple[str, type, object], ...] = (), check=None) -> type:
-    """A config section with the fields and defaults of the dataclass ``model``, plus ``extra``.
-
-    The model stays the one source of its defaults and checks: the section's ``build``
-    method makes the model (``nested`` fields from their own sections), and decoding runs
-    it, so a bad value fails at start-up with the model's message and the key's path.
-    """
-    nested = nested or {}
-    hints = typing.get_type_hints(model)
-    names = [f.name for f in dataclasses.fields(model)]
-    fields = [
-        (f.name, nested[f.name], nested[f.name]()) if f.name in nested else (f.name, hints[f.name], f.default)
-        for f in dataclasses.fields(model)
-    ]
-
-    def make(self: msgspec.Struct) -> object:
-        return model(**{
-            name: getattr(getattr(self, name), nested[name].build_name)() if name in nested else getattr(self, name)
-            for name in names
-        })
-
-    def post_init(self: msgspec.Struct) -> None:
-        built = make(self)
-        if check is not None:
-            check(self, built)
-
-    return msgspec.defstruct(
-        model.__name__ + "Section", [*fields, *extra],
-        namespace={"__post_init__": post_init, build: make, "build_name": build},
-        module=__name__, **_STRUCT,
-    )
+# The sections of the shared model's parameters have the fields and defaults of the dataclass
+# they build, so that the model stays the one source of its defaults and checks: decoding builds
+# the model, and a bad value fails at start-up with the model's message and the key's path.
+_RATES, _SEARCH, _QP = Rates(), SearchParams(), QpParams()
 
 
-def _check_charge(section: msgspec.Struct, qp: QpParams) -> None:
-    if not (section.E_max > qp.E_min):
-        raise ConfigError(f"controller.E_max ({section.E_max}) must exceed controller.E_min ({qp.E_min})")
+def _values(model: type[DataclassInstance], section: msgspec.Struct) -> dict[str, Any]:
+    """The section's value of every field of ``model`` (the default section, built at import,
+    fails there if it lacks one)."""
+    return {f.name: getattr(section, f.name) for f in dataclasses.fields(model)}
 
 
-RatesSection = _section(Rates, "rates")  # .rates() → Rates
-SearchSection = _section(SearchParams, "params", nested={"rates": RatesSection})  # .params() → SearchParams
-# Every QpParams field (eq. 17's ε's, u_max, the d's, gains, β's, fence margin), plus E_max,
-# the charge at which Algorithm 1 takes off again. .qp() → QpParams
-ControllerSection = _section(
-    QpParams, "qp", check=_check_charge,
-    extra=(
-        ("E_max", float, 4000.0),
-        # the search row certifies γ + this: the continuous-time guarantee held at a fixed
-        # rate rides just under γ without it (docs/paper-simulation.md: 34 % of steps at γ − 0.03)
-        ("certify_margin", Annotated[float, msgspec.Meta(ge=0.0, le=10.0)], 0.2),
-    ),
-)
+class RatesSection(msgspec.Struct, **_STRUCT):
+    decay: float = _RATES.decay
+    growth: float = _RATES.growth
+
+    def __post_init__(self) -> None:
+        self.rates()
+
+    def rates(self) -> Rates:
+        return Rates(**_values(Rates, self))
+
+
+class SearchSection(msgspec.Struct, **_STRUCT):
+    R: float = _SEARCH.R
+    b: float = _SEARCH.b
+    gamma: float = _SEARCH.gamma
+    k: float = _SEARCH.k
+    rates: RatesSection = RatesSection()
+
+    def __post_init__(self) -> None:
+        self.params()
+
+    def params(self) -> SearchParams:
+        return SearchParams(**(_values(SearchParams, self) | {"rates": self.rates.rates()}))
+
+
+class ControllerSection(msgspec.Struct, **_STRUCT):
+    """Every ``QpParams`` field (eq. 17's ε's, u_max, the d's, gains, β's, fence margin), plus
+    ``E_max``, the charge at which Algorithm 1 takes off again."""
+
+    eps_lambda: float = _QP.eps_lambda
+    eps_mu: float = _QP.eps_mu
+    eps_nu: float = _QP.eps_nu
+    u_max: float | None = _QP.u_max
+    d_sur: float = _QP.d_sur
+    d_avd: float = _QP.d_avd
+    avoid_margin: float = _QP.avoid_margin
+    d_chg: float = _QP.d_chg
+    k_chg: float = _QP.k_chg
+    K_chg: float = _QP.K_chg
+    E_min: float = _QP.E_min
+    energy_margin_s: float = _QP.energy_margin_s
+    beta_sur: float = _QP.beta_sur
+    beta_avd: float = _QP.beta_avd
+    beta_chg: float = _QP.beta_chg
+    beta_fence: float = _QP.beta_fence
+    fence_margin: float = _QP.fence_margin
+    max_neighbours: int = _QP.max_neighbours
+    avoidance: bool = _QP.avoidance
+    energy: bool = _QP.energy
+    fence: bool = _QP.fence
+    E_max: float = 4000.0
+    # the search row certifies γ + this: the continuous-time guarantee held at a fixed
+    # rate rides just under γ without it (docs/paper-simulation.md: 34 % of steps at γ − 0.03)
+    certify_margin: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 0.2
+
+    def __post_init__(self) -> None:
+        qp = self.qp()
+        if not (self.E_max > qp.E_min):
+            raise ConfigError(f"controller.E_max ({self.E_max}) must exceed controller.E_min ({qp.E_min})")
+
+    def qp(self) -> QpParams:
+        return QpParams(**_values(QpParams, self))
 
 
 class DroneSection(msgspec.Struct, **_STRUCT):
@@ -285,6 +309,15 @@ class SurveillanceSection(msgspec.Struct, **_STRUCT):
             )
 
 
+class RotaSection(msgspec.Struct, **_STRUCT):
+    """The ground station's charging rota (``ground_station.rota``); off, companions fly Algorithm 1 alone."""
+
+    enabled: bool = True
+    E_go: float | None = None  # a drone the rota calls takes off from this charge (None: controller.E_max)
+    charge_rate: Annotated[float, msgspec.Meta(gt=0.0, le=1e9)] = 50.0  # E/s a pad charges (the demo's: 2 K_chg)
+    turnaround_s: Annotated[float, msgspec.Meta(ge=0.0, le=3600.0)] = 15.0  # s of landing and taking off
+
+
 class SimObject(msgspec.Struct, **_STRUCT):
     """An object on the simulated ground: an ArUco marker (side ``size``) or a car (length ``size``)."""
 
@@ -306,13 +339,14 @@ class SimSection(msgspec.Struct, **_STRUCT):
 class Deployment(msgspec.Struct, **_STRUCT):
     mission: str = "demo"
     field: FieldSection = FieldSection()
-    search: SearchSection = SearchSection()  # type: ignore[valid-type]
-    controller: ControllerSection = ControllerSection()  # type: ignore[valid-type]
+    search: SearchSection = SearchSection()
+    controller: ControllerSection = ControllerSection()
     drones: tuple[DroneSection, ...] = DEFAULT_DRONES
     zenoh: ZenohSection = ZenohSection()
     ground: GroundSection = GroundSection()
     companion: CompanionSection = CompanionSection()
     surveillance: SurveillanceSection = SurveillanceSection()
+    rota: RotaSection = RotaSection()
     sim: SimSection = SimSection()
 
     def __post_init__(self) -> None:
@@ -337,6 +371,11 @@ class Deployment(msgspec.Struct, **_STRUCT):
             raise ConfigError(
                 f"ground.max_speed ({self.ground.max_speed:g} m/s) is below what the controller flies "
                 f"(√2 × controller.u_max = {math.sqrt(2.0) * self.controller.u_max:.3g}): every state would be refused"
+            )
+        if self.rota.E_go is not None and not self.controller.E_min < self.rota.E_go <= self.controller.E_max:
+            raise ConfigError(
+                f"rota.E_go ({self.rota.E_go:g}) must lie in (controller.E_min, controller.E_max] = "
+                f"({self.controller.E_min:g}, {self.controller.E_max:g}]"
             )
         if self.controller.E_max > self.companion.E_full:
             raise ConfigError(
@@ -367,7 +406,7 @@ def dumps(deployment: Deployment) -> str:
     """The deployment as TOML that ``loads`` reads back; unset optional keys are left out
     (TOML has no null)."""
 
-    def without_none(value: object) -> object:
+    def without_none(value: Any) -> Any:  # a tree of msgspec.to_builtins: dicts, lists and scalars
         if isinstance(value, dict):
             return {k: without_none(v) for k, v in value.items() if v is not None}
         if isinstance(value, list):

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from .errors import ConfigError
 
@@ -80,7 +81,7 @@ class Field:
         """y of the cell centres of rows ``iy0 .. iy1-1``."""
         return self.y_min + (np.arange(iy0, self.ny if iy1 is None else iy1) + 0.5) * self.res
 
-    def contains(self, p: np.ndarray, margin: float = 0.0) -> np.ndarray | bool:
+    def contains(self, p: npt.ArrayLike, margin: float = 0.0) -> np.ndarray | bool:
         """Whether points ``p`` (``(..., 2)``) lie in Q shrunk by ``margin``."""
         p = np.asarray(p, dtype=float)
         inside = (

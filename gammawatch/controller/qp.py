@@ -159,13 +159,16 @@ class CbfQp:
         G[0, _U] = -np.asarray(task.a, dtype=float)
         G[0, _LAMBDA] = prm.eps_lambda
         h[0] = task.c
-        if prm.avoidance and inputs.neighbours is not None and len(inputs.neighbours):
+        neighbours, h_avd = inputs.neighbours, inputs.h_avd
+        if prm.avoidance and neighbours is not None and len(neighbours):
+            if h_avd is None:  # a caller that forgot it must not fly without avoidance
+                raise TypeError("QpInputs: neighbours without their h_avd")
             # eq. 15/17d for each neighbour: 2(p_i − p_j)ᵀu + β₂ h_avd ≥ ε_μ μ, nearest first
-            order = np.argsort(inputs.h_avd)[: prm.max_neighbours]
+            order = np.argsort(h_avd)[: prm.max_neighbours]
             rows = slice(1, 1 + len(order))
-            G[rows, _U] = -2.0 * (inputs.p - inputs.neighbours[order])
+            G[rows, _U] = -2.0 * (inputs.p - neighbours[order])
             G[rows, _MU] = prm.eps_mu
-            h[rows] = prm.beta_avd * inputs.h_avd[order]
+            h[rows] = prm.beta_avd * h_avd[order]
         r = 1 + prm.max_neighbours
         if prm.energy and inputs.pad is not None and inputs.h_chg is not None:
             # eq. 16/17e: −(K/k) êᵀu − K + β₃ h_chg ≥ ε_ν ν, ê the unit vector from the pad

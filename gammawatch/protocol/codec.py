@@ -14,7 +14,8 @@ import numpy as np
 
 from .messages import Quant
 
-_DTYPE = {Quant.U8: np.dtype(np.uint8), Quant.U16: np.dtype(">u2")}
+# big-endian u16: its high bytes make the first plane
+_DTYPE: dict[Quant, np.dtype[np.unsignedinteger]] = {Quant.U8: np.dtype(np.uint8), Quant.U16: np.dtype(">u2")}
 _LEVELS = {Quant.U8: 255.0, Quant.U16: 65535.0}
 _ZLIB_LEVEL = 3  # past 3 the tiles shrink by a few per cent at twice the time
 
