@@ -43,6 +43,13 @@ class Ledger:
             return None
         return hold
 
+    def own(self, obj: str) -> Hold:
+        """This drone's own hold on ``obj`` (live at any time); KeyError when it holds no such object."""
+        hold = self._holds.get(obj)
+        if hold is None or hold.holder != self.me:
+            raise KeyError(f"{self.me} does not hold {obj}")
+        return hold
+
     def held_by(self, drone: str, now: float) -> list[str]:
         """The objects ``drone`` holds, earliest claim first."""
         mine = [(h.since, o) for o in list(self._holds) if (h := self.live(o, now)) is not None and h.holder == drone]

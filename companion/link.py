@@ -245,11 +245,13 @@ class Link:
 
     async def _set_arming_mode(self) -> None:
         """MAV_CMD_DO_SET_MODE to the autopilot's armable custom mode (MAVSDK has no call for it)."""
+        mode = self.quirks.arm_in_custom_mode
+        assert mode is not None  # a step of take_off only for an autopilot that has one
         fields = {
             "target_system": await self._system.get_system_id(), "target_component": 1,
             "command": mavlink.MAV_CMD_DO_SET_MODE, "confirmation": 0,
             "param1": float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
-            "param2": float(self.quirks.arm_in_custom_mode),
+            "param2": float(mode),
             "param3": 0.0, "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0,
         }
         ack = await self.direct.send_command(MavlinkMessage(message_name="COMMAND_LONG", fields_json=json.dumps(fields)))

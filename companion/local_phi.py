@@ -21,7 +21,7 @@ import numpy as np
 
 from gammawatch.field import Field, Window
 from gammawatch.params import Rates
-from gammawatch.protocol import Dropped, DropReason, PhiPatch, Quant, Tiling
+from gammawatch.protocol import Dropped, DropReason, PhiPatch, Quant, Tile, Tiling
 
 # s added to the span of two tiles: publication jitter, and a tile sent twice in one tick
 _SPAN_SLACK = 0.1
@@ -48,6 +48,8 @@ class LocalPhi:
     def put(self, patch: PhiPatch, epoch: int | None, recv: float) -> Dropped | None:
         """Keep ``patch`` if it is of the followed ``epoch`` and plausible; else why not."""
         m = patch.message
+        if not isinstance(m, Tile):  # a snapshot has no place among the tiles
+            return Dropped(DropReason.KEY, f"a {type(m).__name__} where a tile was expected")
         if m.epoch != epoch:
             return Dropped(DropReason.MISMATCH, f"tile of epoch {m.epoch}, following {epoch}")
         key = (m.tx, m.ty)

@@ -138,7 +138,9 @@ class Surveillance:
             for s in confident:
                 self._sightings[s.object] = (s, now)
         publisher = self._detections
-        for s in confident if publisher is not None else ():
+        if publisher is None:
+            return
+        for s in confident:
             publisher.put(encode(Detection(
                 field=self.fingerprint, t=wall, drone=self.me, object=s.object, pos=s.pos, confidence=s.confidence,
             )))
@@ -206,7 +208,7 @@ class Surveillance:
         seen = self._sightings.get(obj)
         if seen is not None and now - seen[1] <= self.timing.sighting_age:
             self.ledger.move(obj, seen[0].pos)
-        hold = self.ledger.live(obj, now)
+        hold = self.ledger.own(obj)
         # our own hold's ``heard`` is when we got it: a drone handed an object starts looking then
         if now - max(hold.heard, seen[1] if seen else -float("inf")) > self.timing.lost_after:
             _log.info("%s: has not seen %s for %.0f s, releasing it", self.me, obj, self.timing.lost_after)
@@ -218,7 +220,7 @@ class Surveillance:
         return np.array(hold.pos)
 
     def _pass_on(self, obj: str, now: float) -> None:
-        hold = self.ledger.live(obj, now)
+        hold = self.ledger.own(obj)
         heir = self._nearest_searching(np.array(hold.pos), now)
         if heir is None:
             _log.info("%s: nobody is searching to take %s over, releasing it", self.me, obj)
@@ -238,7 +240,7 @@ class Surveillance:
         return min(searching)[1] if searching else None
 
     def _release(self, obj: str, now: float) -> None:
-        hold = self.ledger.live(obj, now)
+        hold = self.ledger.own(obj)
         self.ledger.forget(obj)
         self._send(obj, CustodyAction.RELEASE, None, hold.pos, hold.since)
 

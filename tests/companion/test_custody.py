@@ -244,6 +244,17 @@ def test_a_hand_over_keeps_the_rank_of_the_first_claim_and_a_silent_holder_lapse
     assert ledger.held_by("d2", 3.0) == [OBJECT]
 
 
+def test_a_drone_s_own_hold_never_lapses_and_is_only_its_own() -> None:
+    ledger = Ledger("d1", timeout=2.0, max_jump=1.0)
+    held = ledger.take(OBJECT, "d1", 10.0, MARKER, now=0.0)
+    assert ledger.own(OBJECT) is held and ledger.live(OBJECT, 100.0) is held
+    ledger.take(OBJECT, "d2", 10.0, MARKER, now=0.0)  # handed over
+    with pytest.raises(KeyError):
+        ledger.own(OBJECT)
+    with pytest.raises(KeyError):
+        ledger.own("aruco-0")
+
+
 def test_a_hand_over_of_an_object_nobody_holds_is_refused() -> None:
     """Today: "d2 hands aruco-42 to d3 at (−1.3, 1.0)" from anyone sent d3 there."""
     ledger = Ledger("d3", timeout=2.0, max_jump=1.0)
