@@ -41,8 +41,8 @@ class World:
         start = time.monotonic()
         while not predicate():
             for task in [self.ground_task, *self.tasks]:
-                if task.done() and task.exception() is not None:
-                    raise task.exception()
+                if task.done() and (error := task.exception()) is not None:
+                    raise error
             if time.monotonic() - start > timeout:
                 states = {k: c.state.fsm.value for k, c in self.companions.items()}
                 raise AssertionError(f"not within {timeout:g} s: {what} (companions: {states})")

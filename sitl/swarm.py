@@ -147,6 +147,7 @@ class ArduPilotSwarm:
         pad = self.layout.pads[k]
         lat, lon, alt = self.layout.geodetic(pad.x, pad.y, 0.0)
         defaults = [*copter_defaults(self.binary), self._param_file(k)]
+        serial0 = self._serial0[k]
         return [
             str(self.binary),
             "-I", str(k),
@@ -155,7 +156,7 @@ class ArduPilotSwarm:
             "--home", f"{lat:.8f},{lon:.8f},{alt:.3f},{pad.yaw_deg:g}",
             "--defaults", ",".join(str(p) for p in defaults),
             "-w",  # wipe the stored parameters, so the defaults above are what it flies with
-            *(["--serial0", self._serial0[k]] if self._serial0[k] else []),
+            *(["--serial0", serial0] if serial0 else []),
         ]
 
     def start(self) -> ArduPilotSwarm:

@@ -90,7 +90,10 @@ def time_steps(setup: Setup, steps: int, seed: int) -> tuple[np.ndarray, list[tu
     return np.array(times) / 1e6, problems
 
 
-def with_box(G: np.ndarray, h: np.ndarray, u_max: float) -> tuple[np.ndarray, np.ndarray]:
+def with_box(G: np.ndarray, h: np.ndarray, u_max: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """``G x ≤ h`` with the input box that PIQP takes as bounds, as rows; None is no box, as in ``CbfQp``."""
+    if u_max is None:
+        return G, h
     box = np.zeros((4, G.shape[1]))
     box[0, 0], box[1, 0], box[2, 1], box[3, 1] = 1, -1, 1, -1
     return np.vstack([G, box]), np.r_[h, np.full(4, u_max)]

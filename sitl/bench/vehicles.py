@@ -74,6 +74,7 @@ def _start_simulator(drones: int, tick_hz: float) -> tuple[subprocess.Popen, lis
         "--ekf-settle", "0.5", "--tick-hz", f"{tick_hz:g}", "--field=-4,4,-4,4",
     ]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
+    assert process.stdout is not None  # stdout=PIPE
     ports = []
     for _ in range(drones):
         line = process.stdout.readline()
