@@ -19,20 +19,36 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
+import zenoh
 
 from gammawatch.config import Deployment
 from gammawatch.controller import CbfQp
 from gammawatch.protocol import (
-    Certificate, DroneState, DropReason, Dropped, Fsm, Globals, Inbox, Keys, Kind, PhiPatch,
-    SenderOrder, StationFollow, Tiling, Validator, encode, search_spec,
+    Certificate,
+    DroneState,
+    Dropped,
+    DropReason,
+    Fsm,
+    Globals,
+    Inbox,
+    Keys,
+    Kind,
+    PhiPatch,
+    SenderOrder,
+    StationFollow,
+    Tiling,
+    Validator,
+    encode,
+    search_spec,
 )
+from gammawatch.protocol.messages import Rota
 from gammawatch.protocol.session import companion_session
 from gammawatch.rate import AsyncRateLimiter, Throttle
 
-from .control import Situation, SearchGlobals, control_step
+from .control import SearchGlobals, Situation, Step, control_step
 from .energy import DrainEstimator, energy
 from .link import Link
 from .local_phi import LocalPhi
@@ -88,18 +104,22 @@ class Companion:
         self.state = State()
         self.globals: Globals | None = None
         self.globals_heard = -math.inf  # monotonic
+        self.rota: Rota | None = None  # the followed station's latest charging rota
+        self.rota_heard = -math.inf  # monotonic
         self.tiles_ok = -math.inf  # monotonic time φ around the drone was last complete and fresh
         self.seq = 0
-        self.last_step = None
+        self.last_step: Step | None = None
         self._busy: asyncio.Task | None = None  # a one-shot command in flight (take-off can take long)
         self._queued: Action | None = None  # asked for while another ran: runs next (the latest wins)
         self._failed: tuple[Action, str] | None = None  # refused since the last tick: for Algorithm 1
         self._say = Throttle(10.0)  # per kind of warning: "skew", "mismatch"
-        self._tile_subs: dict[tuple[int, int], object] = {}
+        self._tile_subs: dict[tuple[int, int], zenoh.Subscriber] = {}
         self.watcher = watcher
         # seconds from the arrival of the pose a setpoint was computed from to its sending
         self.latencies: deque[float] = deque(maxlen=4096)
         self.p_o: np.ndarray | None = None  # the object surveilled (Δ = 1), if any
+        self.au = 0.0  # (∂J/∂p_i)ᵀu of this tick's velocity
+        self.previous_au = 0.0  # and of the last state published: what the station has
 
     # --- Zenoh callbacks (other threads)
 
@@ -115,6 +135,18 @@ class Companion:
 
     def on_state(self, s: DroneState) -> Dropped | None:
         return self.neighbours.put(s, time.monotonic())
+
+    def on_rota(self, r: Rota) -> Dropped | None:
+        refused = self.station.follows(r.epoch, "rota")
+        if refused is None:
+            self.rota, self.rota_heard = r, time.monotonic()
+        return refused
+
+    def rota_calls(self, now: float) -> tuple[bool, bool] | None:
+        """(called up, called home) by a rota heard within ground_timeout; None: Algorithm 1 alone."""
+        if self.rota is None or now - self.rota_heard > self.cfg.companion.ground_timeout:
+            return None
+        return self.me.id in self.rota.take_off, self.me.id in self.rota.go_home
 
     def on_tile(self, patch: PhiPatch) -> Dropped | None:
         return self.local.put(patch, self.station.epoch, time.monotonic())
@@ -136,6 +168,7 @@ class Companion:
         subs = [
             session.declare_subscriber(self.keys.globals, self.inbox.callback(Kind.GLOBALS, self.on_globals)),
             session.declare_subscriber(self.keys.states, self.inbox.callback(Kind.STATE, self.on_state)),
+            session.declare_subscriber(self.keys.rota, self.inbox.callback(Kind.ROTA, self.on_rota)),
         ]
         publisher = session.declare_publisher(self.keys.state(self.me.id))
         if self.watcher is not None:
@@ -173,7 +206,7 @@ class Companion:
             armed=v.armed, commanded=link.commanded(), alt=v.alt, E=E,
             pad_distance=float(np.linalg.norm(p - self.pad)), ground_age=now - self.globals_heard,
             pad_clear=self.state.fsm is not Fsm.CHARGING or self.pad_clear(now),  # asked only there
-            tiles_age=now - self.tiles_ok, failed=failed, busy=self._busy is not None,
+            tiles_age=now - self.tiles_ok, failed=failed, busy=self._busy is not None, rota=self.rota_calls(now),
         )
         before = self.state
         self.state, command = advance(self.state, seen, self.rules)
@@ -200,35 +233,45 @@ class Companion:
         return not np.any(d < prm.d_avd + prm.avoid_margin)
 
     def velocity(self, p: np.ndarray, E: float, K_chg: float, now: float) -> np.ndarray | None:
-        """What to fly this tick; None when the companion must not command the vehicle."""
+        """What to fly this tick; None when the companion must not command the vehicle.
+
+        A covering drone's terms of the team certificate (ξ_i, ‖a_i‖², a_iᵀu_i) are computed in
+        every covering state, holding included: the searching drones pay for them.
+        """
         f = self.state.fsm
-        if f is Fsm.HOLDING:
-            return np.zeros(2)
-        if f not in (Fsm.AIRBORNE, Fsm.RETURNING):
+        self.au = 0.0
+        if f not in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING):
             self.last_step = None
             return None
         g = self.globals
         near = self.neighbours.near(p, now)
         phi = self.phi_window(p, now)
-        if f is Fsm.AIRBORNE and (phi is None or g is None):
+        if f is not Fsm.RETURNING and (phi is None or g is None):
+            self.last_step = None
             return np.zeros(2)  # tiles not in yet (just took off, or moved fast): hover
         team = SearchGlobals(
             n=g.n if g else 1, phi_total=g.phi_total if g else 0.0, gamma=g.gamma if g else self.search.gamma,
             sum_xi=g.sum_xi if g else None, sum_a2=g.sum_a2 if g else None,
         )
+        counted: Literal["searching", "covering", "none"] = "none" if g is None else (
+            "searching" if self.me.id in g.searching else "covering" if self.me.id in g.airborne else "none"
+        )
+        last = self.last_step
         situation = Situation(
             # a silent gauge (NaN) counts as E_min: the energy row then asks for home at once
             p=p, E=E if math.isfinite(E) else self.rules.E_min, K_chg=K_chg, pad=self.pad, avoid=near.positions[near.flying],
             cut=near.positions[near.covering], ties=near.ties[near.covering], phi=phi,
-            target=self.pad if f is Fsm.RETURNING else self.p_o,
-            previous_xi=self.last_step.xi if self.last_step else 0.0,
-            previous_a2=self.last_step.a2 if self.last_step else 0.0,
+            target=self.pad if f is Fsm.RETURNING else None if f is Fsm.HOLDING else self.p_o,
+            counted=counted, previous_xi=last.xi if last else 0.0, previous_a2=last.a2 if last else 0.0,
+            previous_au=self.previous_au,
         )
-        self.last_step = control_step(
+        self.last_step = step = control_step(
             self.qp, self.field, self.search, team, situation, self.cfg.controller.certify_margin,
             home_radius=self.rules.d_chg / 2 if f is Fsm.RETURNING else None,
         )
-        return self.last_step.solution.u
+        u = np.zeros(2) if f is Fsm.HOLDING else step.solution.u
+        self.au = float(step.a @ u) if step.a is not None else 0.0
+        return u
 
     def phi_window(self, p: np.ndarray, now: float):
         """φ around ``p`` from tiles received in the last two ``max_age`` (``LocalPhi.window``)."""
@@ -266,9 +309,13 @@ class Companion:
         self._busy = asyncio.create_task(run())
 
     def follow_tiles(self, session, p: np.ndarray) -> None:
-        """Subscribe to the tiles meeting the disk around the drone; drop the others."""
+        """Subscribe to the tiles meeting the disk around the drone; drop the others.
+
+        Only once a ground station is followed: before its first globals every tile would be
+        refused as of an epoch not followed.
+        """
         radius = self.tiling.local_radius(self.search.R, self.cfg.ground.tile_margin)
-        wanted = set(self.tiling.near(p, radius))
+        wanted = set(self.tiling.near(p, radius)) if self.station.epoch is not None else set()
         for tile in set(self._tile_subs) - wanted:
             self._tile_subs.pop(tile).undeclare()
         for tx, ty in wanted - set(self._tile_subs):
@@ -285,12 +332,14 @@ class Companion:
             field=self.field.fingerprint(), t=wall, id=self.me.id, seq=self.seq,
             pos=(float(p[0]), float(p[1])), alt=float(v.alt) if math.isfinite(v.alt) else 0.0,
             vel=(float(v.vel[0]), float(v.vel[1])), E=float(E) if math.isfinite(E) else 0.0,
-            fsm=self.state.fsm, delta=int(self.p_o is not None and self.state.fsm is Fsm.AIRBORNE), cert=cert, loop_period=limiter.measured_period,
-            xi=step.xi if step else 0.0, a2=step.a2 if step else 0.0,
+            fsm=self.state.fsm, delta=int(self.p_o is not None and self.state.fsm is Fsm.AIRBORNE), cert=cert,
+            loop_period=limiter.measured_period,
+            xi=step.xi if step else 0.0, a2=step.a2 if step else 0.0, au=self.au,
             search=search_spec(self.search, self.globals.gamma if self.globals else None),
             drops=self.drops(),
         )
         publisher.put(encode(state))
+        self.previous_au = self.au
 
     def drops(self) -> dict[str, int]:
         """What this companion dropped so far, per reason: its own inbox and its watcher's."""

@@ -8,13 +8,13 @@ be tested without a vehicle or a network and behaves the same in the simulation.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
 from gammawatch.cells import cell_integrals
 from gammawatch.certificate import fence_distances, h_avd, h_chg, h_sur
-from gammawatch.controller import CbfQp, QpInputs, QpParams, QpSolution, TaskRow
-from gammawatch.controller import search_row, surveillance_row, team_share
+from gammawatch.controller import CbfQp, QpInputs, QpParams, QpSolution, TaskRow, search_row, surveillance_row, team_share
 from gammawatch.field import Field, Window
 from gammawatch.params import SearchParams
 from gammawatch.protocol import Certificate
@@ -27,8 +27,10 @@ class SearchGlobals:
     n: int  # airborne drones in the partition
     phi_total: float  # ∫_Q φ
     gamma: float  # the level in force
-    sum_xi: float | None = None  # Σ_j ξ_j over the airborne team (for team_share), if known
-    sum_a2: float | None = None  # Σ_j ‖∂J/∂p_j‖²
+    # Σ_j ξ_j over the covering team plus Σ (∂J/∂p_j)ᵀu_j of those not searching, and
+    # Σ_j ‖∂J/∂p_j‖² over the searching ones (ground_station.certificate_watch.team_sums)
+    sum_xi: float | None = None
+    sum_a2: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,8 +46,12 @@ class Situation:
     ties: np.ndarray  # (m,) bool: their id < own id, so cells equidistant to both are theirs
     phi: tuple[Window, np.ndarray] | None  # φ around p (LocalPhi.window); None without tiles
     target: np.ndarray | None = None  # p_o while surveilling (Δ = 1), the pad while returning
-    previous_xi: float = 0.0  # what this drone contributed to the team sums last step
+    # what this drone put into the broadcast sums, as the station counted it: as searching (ξ
+    # and ‖a‖²), as covering but not searching (ξ and aᵀu), or not at all (just up)
+    counted: Literal["searching", "covering", "none"] = "none"
+    previous_xi: float = 0.0
     previous_a2: float = 0.0
+    previous_au: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,6 +60,7 @@ class Step:
     certificate: Certificate
     xi: float  # this drone's ξ_i (paper split), for the team sums
     a2: float  # ‖∂J/∂p_i‖², for the team sums
+    a: np.ndarray | None  # ∂J/∂p_i (its search row's gradient), for (∂J/∂p_i)ᵀu of what it flies
 
 
 def control_step(
@@ -72,8 +79,11 @@ def control_step(
         row = search_row(cell, search, max(team.n, 1), team.phi_total, field.area, team.gamma + margin)
         xi, a2 = row.c, float(row.a @ row.a)
         if team.sum_xi is not None and team.sum_a2 is not None:
-            # the broadcast sums hold last step's own terms: swap in this step's
-            row = team_share(row, team.sum_xi - s.previous_xi + xi, team.sum_a2 - s.previous_a2 + a2)
+            # the broadcast sums hold last step's own terms, as the station counted us: swap in
+            # this step's, as a searching drone's
+            sum_xi = team.sum_xi + xi - {"searching": s.previous_xi, "covering": s.previous_xi + s.previous_au}.get(s.counted, 0.0)
+            sum_a2 = team.sum_a2 + a2 - (s.previous_a2 if s.counted == "searching" else 0.0)
+            row = team_share(row, sum_xi, sum_a2)
     task = row
     hs = None
     if s.target is not None:
@@ -103,7 +113,7 @@ def control_step(
         solver=sol.status,
         solver_ok=sol.ok,
     )
-    return Step(solution=sol, certificate=cert, xi=xi, a2=a2)
+    return Step(solution=sol, certificate=cert, xi=xi, a2=a2, a=row.a if row is not None else None)
 
 
 def _finite_or_zero(x: float) -> float:

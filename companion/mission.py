@@ -47,6 +47,7 @@ class Rules:
     altitude_tolerance: float
     max_attempts: int  # a refused action is sent this many times in all
     retry_after: float  # s on the pad after a take-off failed max_attempts times
+    E_go: float  # the charge from which a drone the rota calls up takes off
 
     @classmethod
     def of(cls, cfg: Deployment) -> Rules:
@@ -55,6 +56,7 @@ class Rules:
             E_min=q.E_min, E_max=q.E_max, d_chg=q.d_chg, altitude=c.altitude, ground_timeout=c.ground_timeout,
             hold_timeout=c.hold_timeout, takeoff_timeout=c.takeoff_timeout, override_grace=c.override_grace,
             altitude_tolerance=c.altitude_tolerance, max_attempts=c.max_attempts, retry_after=c.retry_after,
+            E_go=cfg.rota.E_go if cfg.rota.E_go is not None else q.E_max,
         )
 
 
@@ -75,6 +77,9 @@ class Seen:
     tiles_age: float = 0.0  # seconds since φ around the drone was last complete and fresh
     failed: tuple[Action, str] | None = None  # an action the autopilot refused since last tick
     busy: bool = False  # an action is under way (the vehicle may be between modes for it)
+    # the station's charging rota, if one is heard: None (Algorithm 1 alone), or whether it
+    # calls this drone up (take off) and home (return early)
+    rota: tuple[bool, bool] | None = None
 
 
 # states someone else put the vehicle in: no link gap hands it back to Algorithm 1
@@ -136,8 +141,11 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             # a take-off climbs through the mission altitude's traffic: only into clear air;
             # after take-offs that failed, only once the pad has waited retry_after
             waited = state.attempts == 0 or t - state.since >= rules.retry_after
-            if seen.E >= rules.E_max and ground_ok and seen.pad_clear and waited:
-                return state.to(Fsm.TAKING_OFF, t, f"charged (E = {seen.E:.0f})"), Action.TAKE_OFF
+            # Algorithm 1 takes off at E_max; a rota, when heard, says when (from E_go)
+            charged = seen.E >= rules.E_max if seen.rota is None else seen.rota[0] and seen.E >= rules.E_go
+            if charged and ground_ok and seen.pad_clear and waited:
+                why = f"charged (E = {seen.E:.0f})" + (", called up by the rota" if seen.rota else "")
+                return state.to(Fsm.TAKING_OFF, t, why), Action.TAKE_OFF
         case Fsm.TAKING_OFF:
             if seen.alt >= rules.altitude - rules.altitude_tolerance:
                 return state.to(Fsm.AIRBORNE, t, "at mission altitude"), Action.START_OFFBOARD
@@ -150,6 +158,9 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             if battery_low:
                 # the energy row (soft, ε_ν) did not bring it home in time: go there now
                 return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ E_min away from the pad"), None
+            if seen.rota is not None and seen.rota[1]:
+                # early only: a drone the energy rules send home goes home whatever the rota says
+                return state.to(Fsm.RETURNING, t, f"the rota calls it home early (E = {seen.E:.0f})"), None
             if not ground_ok:
                 return state.to(Fsm.HOLDING, t, f"no ground station for {seen.ground_age:.1f} s"), None
             if not tiles_ok:

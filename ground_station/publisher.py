@@ -16,6 +16,7 @@ import zenoh
 from gammawatch.config import Deployment
 from gammawatch.field import Window
 from gammawatch.protocol import FieldSpec, Globals, Keys, Quant, Snapshot, Tile, Tiling, encode, encode_phi, encode_phi_stack
+from gammawatch.protocol.messages import Rota
 
 from .integrator import DensityIntegrator
 
@@ -68,6 +69,7 @@ class Publisher:
     def __init__(self, session: zenoh.Session, keys: Keys, tiling: Tiling, quant: Quant) -> None:
         self.session, self.keys, self.tiling, self.quant = session, keys, tiling, quant
         self._globals = session.declare_publisher(keys.globals)
+        self._rota = session.declare_publisher(keys.rota)
         self.bytes_sent = 0
 
     def tiles(self, integ: DensityIntegrator, tiles: Iterable[tuple[int, int]], epoch: int) -> None:
@@ -79,4 +81,9 @@ class Publisher:
     def globals(self, message: Globals) -> None:
         payload = encode(message)
         self._globals.put(payload)
+        self.bytes_sent += len(payload)
+
+    def rota(self, message: Rota) -> None:
+        payload = encode(message)
+        self._rota.put(payload)
         self.bytes_sent += len(payload)

@@ -33,16 +33,34 @@ import numpy as np
 from gammawatch.certificate import sweep_bound
 from gammawatch.config import Deployment
 from gammawatch.protocol import (
-    Command, Custody, Detection, DroneState, DropReason, Dropped, Globals, Inbox, Keys, Kind, Quant,
-    SenderOrder, Tiling, Validator, Verb, encode, search_spec,
+    Command,
+    Custody,
+    Detection,
+    DroneState,
+    Dropped,
+    DropReason,
+    Globals,
+    Inbox,
+    Keys,
+    Kind,
+    Quant,
+    SenderOrder,
+    Tiling,
+    Validator,
+    Verb,
+    encode,
+    search_spec,
 )
+from gammawatch.protocol.messages import Rota
 from gammawatch.protocol.session import ground_session
 from gammawatch.rate import AsyncRateLimiter, Deadlines, Throttle
 
 from . import snapshot
+from .certificate_watch import CertificateWatch, team_sums
 from .integrator import DensityIntegrator
 from .publisher import Publisher, field_spec, local_tiles, snapshot_message
 from .record import MissionRecord
+from .rota import RotaPlanner
 
 _log = logging.getLogger("ground_station")
 
@@ -75,6 +93,8 @@ class GroundStation:
         self.paused = False
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[DroneState, float]] = {}
+        self.watch = CertificateWatch()  # whether the team certificate is in force
+        self.rota = RotaPlanner.of(cfg) if cfg.rota.enabled else None
         self._skew: dict[str, tuple[float, float]] = {}  # drone → (receipt − t, wall time of the refusal)
         self._commands: deque[Command] = deque()
         self._warn_due = Throttle(WARN_EVERY)
@@ -149,6 +169,7 @@ class GroundStation:
         recv = self.clock()
         with self._lock:
             self._latest[m.id] = (m, recv)
+        self.watch.state(m, recv)
         self.record.state(m, encode(m), recv)
         return None
 
@@ -195,7 +216,8 @@ class GroundStation:
         return [m.id for m in fresh], np.array([m.pos for m in fresh], dtype=float).reshape(-1, 2)
 
     def J_ub(self, n: int) -> float | None:
-        """SPEC §3.6 for the live team; the box |u_x|, |u_y| ≤ u_max allows speeds up to √2 u_max."""
+        """The sweep bound (docs/design.md §7) for ``n`` searching drones; the box |u_x|, |u_y| ≤ u_max
+        allows speeds up to √2 u_max."""
         if n == 0 or self.u_max is None:
             return None
         s = self.search
@@ -205,20 +227,31 @@ class GroundStation:
         with self._lock:
             commands, self._commands = list(self._commands), deque()
         for c in commands:
-            # below −J_bound no J can reach γ, and every companion would refuse the globals
-            if c.verb is Verb.SET_GAMMA and (c.gamma is None or not -self.limits.J <= c.gamma < 0):
-                _log.warning("refused γ = %s from %s: γ must lie in [%.4g, 0)", c.gamma, c.operator, -self.limits.J)
-                self.record.event(now, self.epoch, "refused", f"γ = {c.gamma} by {c.operator}")
-            elif c.verb is Verb.SET_GAMMA:
-                self.gamma = c.gamma
-                warn = J_ub is not None and c.gamma > J_ub
-                text = f"γ = {c.gamma:g} by {c.operator}" + (f", above J_ub = {J_ub:.3g}: cannot be held" if warn else "")
-                (_log.warning if warn else _log.info)(text)
-                self.record.event(now, self.epoch, "gamma", text)
+            if c.verb is Verb.SET_GAMMA:
+                self._set_gamma(now, c, J_ub)
             elif c.verb in (Verb.PAUSE, Verb.RESUME):
                 self.paused = c.verb is Verb.PAUSE
                 self.record.event(now, self.epoch, c.verb.value, f"by {c.operator}")
             # LAND and RETURN_ALL are the companions' to carry out; the record has them
+
+    def _set_gamma(self, now: float, c: Command, J_ub: float | None) -> None:
+        gamma = c.gamma
+        if gamma is None or not -self.limits.J <= gamma < 0:
+            # below −J_bound no J can reach γ, and every companion would refuse the globals
+            _log.warning("refused γ = %s from %s: γ must lie in [%.4g, 0)", gamma, c.operator, -self.limits.J)
+            self.record.event(now, self.epoch, "refused", f"γ = {gamma} by {c.operator}")
+            return
+        above = J_ub is not None and gamma > J_ub
+        if above and not c.force:
+            # the searching team cannot hold it even sweeping perfectly: say so, unless told
+            text = f"γ = {gamma:g} by {c.operator}: above J_ub = {J_ub:.3g}, what the searching team can hold"
+            _log.warning("refused %s (force to set it)", text)
+            self.record.event(now, self.epoch, "refused", text)
+            return
+        self.gamma = gamma
+        text = f"γ = {gamma:g} by {c.operator}" + (f", above J_ub = {J_ub:.3g}: forced" if above else "")
+        (_log.warning if above else _log.info)(text)
+        self.record.event(now, self.epoch, "gamma", text)
 
     def step(self, now: float) -> Globals:
         """One integration tick at wall-clock time ``now``; returns the globals to publish."""
@@ -226,30 +259,43 @@ class GroundStation:
         ids, positions = self.airborne(now)
         self.integ.cover(positions)
         self.positions = positions
-        J, phi_total, J_ub = self.integ.J(), self.integ.phi_total(), self.J_ub(len(ids))
-        sum_xi, sum_a2 = self.team_sums(ids)
+        with self._lock:
+            covering = [self._latest[i][0] for i in ids]
+        sum_xi, sum_a2, seekers = team_sums(covering)
+        J, phi_total, J_ub = self.integ.J(), self.integ.phi_total(), self.J_ub(len(seekers))
         self._apply_commands(now, J_ub)
-        self.record.tick(self.integ.t, self.epoch, ids, positions, J, self.gamma, J_ub, phi_total)
+        in_force = self.watch.update(now, seekers, J, self.gamma)
+        over = J_ub is not None and self.gamma > J_ub
+        self.record.tick(
+            self.integ.t, self.epoch, ids, positions, J, self.gamma, J_ub, phi_total, seekers, in_force, over,
+        )
         return Globals(
             field=self.field.fingerprint(), t=self.integ.t, epoch=self.epoch, n=len(ids),
             airborne=ids, phi_total=phi_total, area=self.field.area, J=J, gamma=self.gamma,
             J_ub=J_ub, field_spec=field_spec(self.cfg), search=search_spec(self.search, self.gamma),
             tile_cells=self.tiling.cells, paused=self.paused, drops=self.inbox.counter.as_dict(),
             record_errors=self.record_errors, skew=self.skew(now), sum_xi=sum_xi, sum_a2=sum_a2,
+            searching=seekers, in_force=in_force, over_subscribed=over,
+        )
+
+    def rota_calls(self, now: float) -> Rota | None:
+        """The charging rota's calls from every fresh drone's latest state (None with no rota)."""
+        if self.rota is None:
+            return None
+        with self._lock:
+            team = [m for m, recv in self._latest.values() if now - recv <= self.cfg.ground.drone_timeout]
+        calls = self.rota.calls(now, team)
+        for verb, ids in (("take_off", calls.take_off), ("go_home", calls.go_home)):
+            for d in ids:
+                self.record.event(now, self.epoch, "rota", f"{d} {verb}")
+        return Rota(
+            field=self.field.fingerprint(), t=now, epoch=self.epoch, take_off=calls.take_off, go_home=calls.go_home,
         )
 
     def skew(self, now: float) -> dict[str, float]:
         """receipt − t of each drone refused for its clock in the last ``SKEW_SHOWN`` seconds."""
         with self._lock:
             return {d: age for d, (age, when) in self._skew.items() if now - when <= SKEW_SHOWN}
-
-    def team_sums(self, ids: list[str]) -> tuple[float | None, float | None]:
-        """Σ ξ_j and Σ ‖∂J/∂p_j‖² over the airborne drones' latest states (controller.team_share)."""
-        if not ids:
-            return None, None
-        with self._lock:
-            latest = [self._latest[i][0] for i in ids if i in self._latest]
-        return sum(m.xi for m in latest), sum(m.a2 for m in latest)
 
     def local_tiles(self) -> set[tuple[int, int]]:
         radius = self.tiling.local_radius(self.search.R, self.cfg.ground.tile_margin)
@@ -331,6 +377,8 @@ class GroundStation:
 
     def _serve_tick(self, publisher: Publisher, queries, due: dict[str, Deadlines]) -> None:
         publisher.globals(self.step(self.clock()))
+        if (calls := self.rota_calls(self.clock())) is not None:
+            publisher.rota(calls)
         now = time.monotonic()
         if due["local"].due(now):
             publisher.tiles(self.integ, sorted(self.local_tiles()), self.epoch)

@@ -27,7 +27,7 @@ import msgspec
 from gammawatch.config import Deployment, DroneSection, dumps, load
 from gammawatch.errors import ConfigError
 
-from .mission_figures import drops_text, figures_from_record, status_line
+from .mission_figures import certificate_text, drops_text, figures_from_record, status_line
 from .processes import die_with_parent
 from .vehicles.layout import Layout
 
@@ -35,11 +35,14 @@ from .vehicles.layout import Layout
 PACK_MAH = 5000.0
 
 
+CHARGE_PER_DRAIN = 2.0  # the simulated pads charge twice as fast as flight drains
+
+
 def pack_rates(cfg: Deployment) -> tuple[float, float]:
     """(drain, charge) in mAh/s for the simulated pack: the drain is the config's K_chg (E/s,
     with E_full at 100 %), the charge twice that, so that a cycle takes about 1.5 flights."""
     drain = cfg.controller.K_chg / cfg.companion.E_full * PACK_MAH
-    return drain, 2.0 * drain
+    return drain, CHARGE_PER_DRAIN * drain
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -60,6 +63,8 @@ def demo_deployment(drones: int, workdir: Path, speed: float, base: Deployment |
     return msgspec.structs.replace(
         base,
         controller=ctrl,
+        # the rota plans with the pads' real charge rate
+        rota=msgspec.structs.replace(base.rota, charge_rate=CHARGE_PER_DRAIN * ctrl.K_chg),
         drones=tuple(
             # the demo flies the simulator's camera by name: a deployment without the key has none
             DroneSection(
@@ -94,7 +99,8 @@ class Processes:
         log = (self.workdir / f"{name}.log").open("wb")
         self.processes[name] = subprocess.Popen(
             [sys.executable, *args], stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-            preexec_fn=die_with_parent,
+            # die_with_parent only calls a prctl looked up beforehand, taking no lock (sitl.processes)
+            preexec_fn=die_with_parent,  # noqa: PLW1509
         )
 
     def dead(self) -> list[str]:
@@ -196,6 +202,7 @@ def run(args: argparse.Namespace) -> int:
         team.stop(["vehicles", "ground_station"], timeout=15.0)
     figures = figures_from_record(cfg, time.monotonic() - started)
     print(f"  messages {drops_text(figures['drops_team'], figures['drops_station'])}", flush=True)
+    print(f"  {certificate_text(cfg, figures)}", flush=True)
     print(json.dumps(figures, indent=2))
     if args.json is not None:
         args.json.write_text(json.dumps(figures, indent=2) + "\n")

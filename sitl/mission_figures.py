@@ -13,14 +13,17 @@ drone's own clock, or an outsider's t, moves no figure.
 from __future__ import annotations
 
 import json
+import math
 import sqlite3
 from collections import Counter
 from itertools import pairwise
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import numpy as np
 
+from gammawatch.certificate import sweep_bound
 from gammawatch.config import Deployment
 from gammawatch.protocol import DroneState
 
@@ -69,8 +72,9 @@ def status_line(cfg: Deployment) -> str:
     if db is None:
         return "waiting for the ground station"
     try:
-        tick = db.execute("SELECT J, gamma, n FROM tick ORDER BY rowid DESC LIMIT 1").fetchone()
-        drones, team = [], Counter()
+        tick = db.execute("SELECT J, gamma, n, searching, in_force, over FROM tick ORDER BY rowid DESC LIMIT 1").fetchone()
+        drones: list[str] = []
+        team: Counter[str] = Counter()
         for d in cfg.drones:
             row = db.execute(
                 "SELECT fsm, E, payload FROM drone_state WHERE drone = ? ORDER BY rowid DESC LIMIT 1", (d.id,)
@@ -83,7 +87,12 @@ def status_line(cfg: Deployment) -> str:
         return "waiting for the ground station"
     finally:
         db.close()
-    head = f"J = {tick['J']:7.3f} (γ = {tick['gamma']:g}), {tick['n']} airborne" if tick else "no tick yet"
+    head = (
+        f"J = {tick['J']:7.3f} (γ = {tick['gamma']:g}), {tick['n']} airborne, "
+        f"{len(tick['searching'].split(',')) if tick['searching'] else 0} searching, certificate "
+        + ("in force" if tick["in_force"] else "not in force") + (", over-subscribed" if tick["over"] else "")
+        if tick else "no tick yet"
+    )
     return f"{head} | " + ", ".join(drones) + f" | {drops_text(team, station)}"
 
 
@@ -92,7 +101,7 @@ def figures_from_record(cfg: Deployment, duration_s: float) -> dict:
     if db is None:
         raise FileNotFoundError(f"no mission record at {cfg.ground.record_path}")
     try:
-        ticks = db.execute("SELECT t, J, gamma FROM tick ORDER BY rowid").fetchall()
+        ticks = db.execute("SELECT t, J, gamma, searching, in_force, over FROM tick ORDER BY rowid").fetchall()
         rows = db.execute("SELECT recv, payload FROM drone_state ORDER BY rowid").fetchall()
         station, record_errors = station_counts(db)
     finally:
@@ -109,7 +118,8 @@ def figures_from_record(cfg: Deployment, duration_s: float) -> dict:
     on_mission = [s for s in states if s.fsm.covers]
     landing = [s for s in states if s.fsm.value == "landing" and s.alt > cfg.companion.flying_altitude]
     outside = 0.0
-    takeoffs, landings = [], []
+    takeoffs: list[dict[str, Any]] = []
+    landings: list[dict[str, Any]] = []
     team: Counter[str] = Counter()
     for drone, series in by_drone.items():
         series.sort(key=lambda received: received[0])
@@ -124,7 +134,7 @@ def figures_from_record(cfg: Deployment, duration_s: float) -> dict:
                 team.update(a.drops)
         team.update(series[-1][1].drops)
     ctrl = cfg.controller
-    return {
+    return _certificate_figures(ticks, cfg.ground.integration_rate) | _charging_figures(by_drone, cfg.controller.E_max) | {
         "drones": len(cfg.drones),
         "duration_s": round(duration_s, 1),
         "min_pair_distance_m": _min_pair_distance(by_drone, cfg.companion.flying_altitude),
@@ -177,3 +187,61 @@ def _min_pair_distance(by_drone: dict[str, list[tuple[float, DroneState]]], flyi
             if both.any():
                 best = min(best, float(np.linalg.norm(sampled[i][0][both] - sampled[j][0][both], axis=1).min()))
     return None if best == np.inf else round(best, 4)
+
+
+def _certificate_figures(ticks: list, rate: float) -> dict:
+    """How often the team certificate was in force, J ≥ γ while it was, and who searched.
+
+    Counted from the first tick with a searching drone (before it nobody could search).
+    """
+    searching = [len(t["searching"].split(",")) if t["searching"] else 0 for t in ticks]
+    start = next((k for k, n in enumerate(searching) if n), len(ticks))
+    mission, searching = ticks[start:], searching[start:]
+    in_force = [t for t in mission if t["in_force"]]
+    return {
+        "share_in_force": len(in_force) / len(mission) if mission else None,
+        # the integrity figure: whenever the certificate says it is in force, J ≥ γ
+        "share_J_ge_gamma_in_force": float(np.mean([t["J"] >= t["gamma"] for t in in_force])) if in_force else None,
+        "searching_min": min(searching, default=None),
+        "searching_mean": float(np.mean(searching)) if searching else None,
+        "over_subscribed_s": round(sum(1 for t in mission if t["over"]) / rate, 2),
+    }
+
+
+def _charging_figures(by_drone: dict[str, list[tuple[float, DroneState]]], E_max: float) -> dict:
+    """The most drones on their pads charging (E < E_max) at once, after every drone flew once."""
+    events = sorted(
+        (recv, drone, s.fsm.value == "charging" and s.E < E_max, s.fsm.covers)
+        for drone, series in by_drone.items() for recv, s in series
+    )
+    charging: dict[str, bool] = {}
+    flown: set[str] = set()
+    most = 0
+    for _, drone, on_pad, covers in events:
+        charging[drone] = on_pad
+        if covers:
+            flown.add(drone)
+        if len(flown) == len(by_drone):
+            most = max(most, sum(charging.values()))
+    return {"max_charging_at_once": most if len(flown) == len(by_drone) else None}
+
+
+def certificate_text(cfg: Deployment, figures: dict) -> str:
+    """The certificate's figures in words, and the searching team the sweep bound asks for."""
+    in_force, held = figures["share_in_force"], figures["share_J_ge_gamma_in_force"]
+    text = (
+        f"certificate in force in {in_force:.1%} of ticks" if in_force is not None else "nobody searched"
+    ) + (f", J ≥ γ in {held:.1%} of those" if held is not None else "")
+    if figures["over_subscribed_s"] > 0:
+        s, u_max = cfg.search.params(), cfg.controller.u_max or math.inf
+        gamma, area = s.gamma, cfg.field.grid().area
+        # the sweep bound is optimistic (docs/design.md §7): a real team needs more than this
+        need = next(
+            (n for n in range(1, 64) if sweep_bound(area, n, s.R, math.sqrt(2.0) * u_max, s.b, s.rates.growth) >= gamma),
+            None,
+        )
+        text += (
+            f"; over-subscribed for {figures['over_subscribed_s']:g} s: γ = {gamma:g} is above what the searching "
+            f"team can hold (at least {need} searching by the sweep bound, which is optimistic)"
+        )
+    return text

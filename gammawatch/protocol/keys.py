@@ -32,6 +32,7 @@ class Kind(StrEnum):
 
     TILE = "tile"  # (tx, ty)
     GLOBALS = "globals"  # ()
+    ROTA = "rota"  # (): the station's charging rota
     SNAPSHOT = "snapshot"  # ()
     STATE = "state"  # (drone id,)
     DETECTION = "detection"  # (drone id,)
@@ -61,6 +62,10 @@ class Keys:
     @property
     def snapshot(self) -> str:
         return f"{self.prefix}phi/snapshot"
+
+    @property
+    def rota(self) -> str:
+        return f"{self.prefix}rota"
 
     # --- companion → all
     def state(self, drone: str) -> str:
@@ -102,6 +107,8 @@ class Keys:
                 return Kind.TILE, (tx, ty)
             case ["globals"]:
                 return Kind.GLOBALS, ()
+            case ["rota"]:
+                return Kind.ROTA, ()
             case ["phi", "snapshot"]:
                 return Kind.SNAPSHOT, ()
             case ["drone", drone, "state"] if valid_chunk(drone):

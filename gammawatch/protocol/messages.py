@@ -8,7 +8,7 @@ are in the field's local ENU frame (metres).
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import StrEnum
 from typing import Annotated
 
 import msgspec
@@ -40,7 +40,7 @@ class Envelope(msgspec.Struct, frozen=True):
 # --- companion → all: drone/<id>/state
 
 
-class Fsm(str, Enum):
+class Fsm(StrEnum):
     """Algorithm 1's states of a drone; only ``AIRBORNE`` drones cover ground and count in n."""
 
     CHARGING = "charging"  # on its pad, E < E_max
@@ -113,9 +113,17 @@ class DroneState(Message, frozen=True, kw_only=True):
     # so that every drone can take its share of ξ (controller.team_share)
     xi: float = 0.0  # ξ_i as the paper splits it (1/n of the global terms)
     a2: float = 0.0  # ‖∂J/∂p_i‖²
+    # (∂J/∂p_i)ᵀu_i of the velocity flown: a drone covering ground without searching moves J
+    # by it, and the searching drones pay for it (controller.team_share)
+    au: float = 0.0
     search: SearchSpec  # what this companion runs with (γ: the level it certifies)
     # messages this companion dropped since it started, per DropReason value
     drops: Annotated[dict[Name, Count], msgspec.Meta(max_length=32)] = {}
+
+
+def searching(state: DroneState) -> bool:
+    """A drone that searches: airborne and not surveilling (Δ_i = 0). Only these pay ξ."""
+    return state.fsm is Fsm.AIRBORNE and state.delta == 0
 
 
 # --- companion → ground: drone/<id>/detection; claims and hand-overs: object/<oid>/custody
@@ -128,7 +136,7 @@ class Detection(Message, frozen=True, kw_only=True):
     confidence: float
 
 
-class CustodyAction(str, Enum):
+class CustodyAction(StrEnum):
     CLAIM = "claim"  # the first detecting drone takes the object
     HANDOVER = "handover"  # the holder must charge: ``holder`` is the new one
     RELEASE = "release"  # nobody holds it any more
@@ -148,7 +156,7 @@ class Custody(Message, frozen=True, kw_only=True):
 # --- dashboard → ground / companions: cmd/<verb>
 
 
-class Verb(str, Enum):
+class Verb(StrEnum):
     SET_GAMMA = "set_gamma"
     PAUSE = "pause"
     RESUME = "resume"
@@ -160,6 +168,7 @@ class Command(Message, frozen=True, kw_only=True):
     verb: Verb
     operator: Name
     gamma: float | None = None  # SET_GAMMA
+    force: bool = False  # SET_GAMMA above what the searching team can hold: set it all the same
     drone: Name | None = None  # LAND
 
 
@@ -186,7 +195,7 @@ class Globals(Message, frozen=True, kw_only=True):
     area: float  # |Q|
     J: float
     gamma: float  # the level in force (an operator may have changed it)
-    J_ub: float | None  # sweep bound for the live team (None with no drone airborne)
+    J_ub: float | None  # sweep bound for the searching team at u_max (None with nobody searching)
     field_spec: FieldSpec
     search: SearchSpec
     tile_cells: Index
@@ -196,15 +205,28 @@ class Globals(Message, frozen=True, kw_only=True):
     # drones whose states the station refuses as stale or future: receipt − t (s), the offset
     # of their clock behind the station's (negative: ahead)
     skew: Annotated[dict[Name, float], msgspec.Meta(max_length=1024)] = {}
-    # Σ ξ_j and Σ ‖∂J/∂p_j‖² over the airborne team's latest states (controller.team_share)
+    # Σ ξ_j over the covering team plus Σ (∂J/∂p_j)ᵀu_j over those of it not searching, and
+    # Σ ‖∂J/∂p_j‖² over the searching drones: what they share (controller.team_share)
     sum_xi: float | None = None
     sum_a2: float | None = None
+    searching: list[Name] = []  # the drones that search, a subset of ``airborne``
+    # every searching drone's search row held without slack for the last second, from J ≥ γ on
+    in_force: bool = False
+    over_subscribed: bool = False  # γ above J_ub: more than the searching team can hold
+
+
+class Rota(Message, frozen=True, kw_only=True):
+    """The charging rota (ground_station.rota): who takes off now, who goes home early."""
+
+    epoch: Count  # of the station that made it: believed only from the station a companion follows
+    take_off: Annotated[list[Name], msgspec.Meta(max_length=1024)] = []
+    go_home: Annotated[list[Name], msgspec.Meta(max_length=1024)] = []
 
 
 # --- ground → companions: phi/tile/<tx>/<ty>; phi/snapshot (queryable)
 
 
-class Quant(str, Enum):
+class Quant(StrEnum):
     U8 = "u8"
     U16 = "u16"
 

@@ -94,8 +94,8 @@ class StationFollow:
             self.epoch, self.heard = epoch, recv  # the same station, or the followed one is gone
             return None
 
-    def tile(self, epoch: int) -> Dropped | None:
-        """None if a tile is of the followed station's epoch."""
+    def follows(self, epoch: int, what: str) -> Dropped | None:
+        """None if ``what`` (a tile, the rota) is of the followed station's epoch."""
         if epoch != self.epoch:
-            return Dropped(DropReason.MISMATCH, f"tile of epoch {epoch}, following {self.epoch}")
+            return Dropped(DropReason.MISMATCH, f"{what} of epoch {epoch}, following {self.epoch}")
         return None

@@ -22,7 +22,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
-from enum import Enum
+from enum import StrEnum
 from typing import Any
 
 import msgspec
@@ -34,8 +34,21 @@ from ..params import SearchParams
 from .codec import CodecError, decode_phi
 from .keys import Keys, Kind
 from .messages import (
-    SCHEMA_VERSION, Command, Custody, Detection, DroneState, Envelope, Globals, Message,
-    PhiBlock, Quant, SearchSpec, Snapshot, Tile, search_spec,
+    SCHEMA_VERSION,
+    Command,
+    Custody,
+    Detection,
+    DroneState,
+    Envelope,
+    Globals,
+    Message,
+    PhiBlock,
+    Quant,
+    Rota,
+    SearchSpec,
+    Snapshot,
+    Tile,
+    search_spec,
 )
 from .tiling import Tiling
 
@@ -52,7 +65,7 @@ _BLOCK_OVERHEAD = 512  # bytes of a tile's header fields
 _ZLIB_WORST = 1.01  # zlib never grows incompressible data by more than this (plus a few bytes)
 
 
-class DropReason(str, Enum):
+class DropReason(StrEnum):
     KEY = "key"  # not a key of this mission, or not the kind expected here
     SIZE = "size"  # payload too large, or a block of the wrong shape
     MALFORMED = "malformed"  # not msgpack, or fields of the wrong type
@@ -94,6 +107,7 @@ class Limits:
     J: float  # |J| and |γ| on this field
     xi: float  # |ξ_i|
     a2: float  # ‖∂J/∂p_i‖²
+    au: float  # |(∂J/∂p_i)ᵀu_i| ≤ ‖a‖ max_speed
     max_alt: float = 120.0  # m above home
 
     @classmethod
@@ -103,6 +117,7 @@ class Limits:
         return cls(
             drones=frozenset(drones), search=search_spec(search), max_speed=max_speed, E_max=E_max,
             J=J_bound(area, search), xi=xi_bound(area, search), a2=a2_bound(search),
+            au=math.sqrt(a2_bound(search)) * max_speed,
         )
 
 
@@ -178,6 +193,7 @@ class Validator:
             ),
             Kind.COMMAND: _Spec(Command, _SMALL_MESSAGE, lambda m, a: m.verb.value == a[0], _no_positions),
             Kind.GLOBALS: _Spec(Globals, _GLOBALS_BYTES, lambda m, a: True, _no_positions),
+            Kind.ROTA: _Spec(Rota, _GLOBALS_BYTES, lambda m, a: True, _no_positions, lambda m: (*m.take_off, *m.go_home)),
             Kind.TILE: _Spec(Tile, _block_bytes(tiling.cells**2), _same_tile, _no_positions),
             Kind.SNAPSHOT: _Spec(Snapshot, _block_bytes(self.field.nx * self.field.ny), lambda m, a: True, _no_positions),
         }
@@ -246,6 +262,7 @@ class Validator:
             else f"battery {m.E:.4g} outside [0, {lim.E_max:g}]" if not 0.0 <= m.E <= lim.E_max
             else f"ξ = {m.xi:.3g} beyond ±{lim.xi:.3g}" if abs(m.xi) > lim.xi
             else f"‖a‖² = {m.a2:.3g} outside [0, {lim.a2:.3g}]" if not 0.0 <= m.a2 <= lim.a2
+            else f"aᵀu = {m.au:.3g} beyond ±{lim.au:.3g}" if abs(m.au) > lim.au
             else f"loop period {m.loop_period:.3g} s" if not 0.0 <= m.loop_period <= 60.0
             else None
         )
@@ -262,8 +279,10 @@ class Validator:
             else f"∫φ = {g.phi_total:.6g} outside [0, |Q|]" if not 0.0 <= g.phi_total <= area
             else f"J = {g.J:.4g} or γ = {g.gamma:.4g} outside [−{lim.J:.4g}, 0)"
             if not (-lim.J <= g.J <= 0.0 and -lim.J <= g.gamma < 0.0)
-            else f"Σξ = {g.sum_xi:.3g} beyond {n} × {lim.xi:.3g}"
-            if g.sum_xi is not None and abs(g.sum_xi) > n * lim.xi
+            else f"searching {g.searching} is not a set of the covering drones"
+            if not set(g.airborne).issuperset(g.searching) or len(set(g.searching)) != len(g.searching)
+            else f"Σξ = {g.sum_xi:.3g} beyond {n} × {lim.xi + lim.au:.3g}"
+            if g.sum_xi is not None and abs(g.sum_xi) > n * (lim.xi + lim.au)
             else f"Σ‖a‖² = {g.sum_a2:.3g} outside [0, {n} × {lim.a2:.3g}]"
             if g.sum_a2 is not None and not 0.0 <= g.sum_a2 <= n * lim.a2
             else None

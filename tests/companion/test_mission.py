@@ -220,3 +220,21 @@ def test_a_refused_landing_is_asked_for_again() -> None:
         state, commands = run(state, replace(AIR, t=k, failed=refused))
         assert state.fsm is Fsm.LANDING and commands == [Action.LAND]
     assert "attempt 6" in state.reason
+
+
+def test_with_a_rota_a_charged_drone_waits_to_be_called_up() -> None:
+    state, commands = run(State(), GROUND, replace(GROUND, t=1, rota=(False, False)))
+    assert state.fsm is Fsm.CHARGING and commands == [None, None]  # charged, not called: waits
+    state, commands = run(state, replace(GROUND, t=2, rota=(True, False)))
+    assert state.fsm is Fsm.TAKING_OFF and commands == [Action.TAKE_OFF] and "rota" in state.reason
+    # a rota no longer heard: Algorithm 1 alone, take off at E_max
+    state, commands = run(State(), GROUND, replace(GROUND, t=1, rota=None))
+    assert state.fsm is Fsm.TAKING_OFF
+
+
+def test_the_rota_calls_a_drone_home_early_never_late() -> None:
+    state, _ = run(State(fsm=Fsm.AIRBORNE), replace(AIR, E=3000, rota=(False, True)))
+    assert state.fsm is Fsm.RETURNING and "rota" in state.reason
+    # at E_min the energy rule sends it home whatever the rota says
+    state, commands = run(State(fsm=Fsm.AIRBORNE), replace(AIR, E=1500, pad_distance=0.1, rota=(False, False)))
+    assert state.fsm is Fsm.LANDING and commands == [Action.LAND]

@@ -1,7 +1,7 @@
 """``python -m gammawatch.sitl demo`` headless: every process separate, real Zenoh, real MAVSDK.
 
 Three drones fly long enough for each to land, charge and take off again. What a mission
-must never do is checked on the recorded minima (SPEC §3.5), not on the continuous theory.
+must never do is checked on the recorded minima (docs/design.md §6), not on the continuous theory.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gammawatch.companion.link import BATTERY_HZ
 from gammawatch.certificate import performance_from
+from gammawatch.companion.link import BATTERY_HZ
 from gammawatch.config import Deployment, load
 from gammawatch.density import nearest_sq_distance, step_phi
 from gammawatch.ground_station.record import MissionRecord
@@ -35,7 +35,7 @@ def run_demo(tmp_path: Path, *extra: str, duration: float = 80.0) -> tuple[dict,
             "--battery-speed", f"{BATTERY_SPEED:g}", "--workdir", str(tmp_path / "work"),
             "--json", str(out), "--status-every", "10", *extra,
         ],
-        capture_output=True, text=True, timeout=400,
+        capture_output=True, text=True, timeout=400, check=False,  # the output goes into the failure
     )
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     return json.loads(out.read_text()), done
@@ -114,7 +114,7 @@ def test_the_same_demo_against_ardupilot_sitl(tmp_path: Path) -> None:
         f"ip link set lo up && {sys.executable} -m sitl demo --autopilot ardupilot --drones 3 "
         f"--duration 150 --battery-speed {BATTERY_SPEED:g} --workdir {tmp_path / 'work'} --json {out}"
     )
-    done = subprocess.run(["unshare", "-rn", "sh", "-c", inner], capture_output=True, text=True, timeout=400)
+    done = subprocess.run(["unshare", "-rn", "sh", "-c", inner], capture_output=True, text=True, timeout=400, check=False)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     # SITL drains its pack by its own physics (~0.2 %/s hovering, not --battery-speed's rate),
     # and takes ~40 s to accept a take-off: 150 s show the flight, not a charging cycle

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import time
 
-from gammawatch.protocol import Certificate, DroneState, DropReason, Fsm, Keys, Kind, encode, search_spec
 from gammawatch.ground_station.service import GroundStation
+from gammawatch.protocol import Certificate, DroneState, DropReason, Fsm, Keys, Kind, encode, search_spec
 from gammawatch.sitl.demo import demo_deployment
 from gammawatch.sitl.mission_figures import figures_from_record, status_line
 

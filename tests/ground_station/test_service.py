@@ -35,15 +35,22 @@ def test_only_airborne_fresh_drones_cover(tmp_path):
 def test_operator_commands_change_gamma_and_pause(tmp_path):
     gs = _station(tmp_path)
     gs.on_state(drone_state(gs.cfg, id="d1"))
-    gs.on_command(_command(gs, verb=Verb.SET_GAMMA, gamma=-0.001))  # above J_ub: taken, warned
+    gs.step(time.time())  # d1 searches: the level it can hold (J_ub) is known from now on
+    gs.on_command(_command(gs, verb=Verb.SET_GAMMA, gamma=-0.001))  # above J_ub: refused, not forced
     gs.on_command(_command(gs, verb=Verb.SET_GAMMA, gamma=2.0))  # not a level: refused
     gs.on_command(_command(gs, verb=Verb.PAUSE))
     g = gs.step(time.time())
-    assert g.gamma == -0.001 and g.search.gamma == -0.001 and g.paused
+    assert g.gamma == -2.0 and g.paused and g.searching == ["d1"] and g.J_ub is not None
+    gs.on_command(_command(gs, verb=Verb.SET_GAMMA, gamma=-0.001, force=True))  # forced: taken, warned
+    g = gs.step(time.time())
+    assert g.gamma == -0.001 and g.search.gamma == -0.001 and g.over_subscribed
     gs.record.flush()
-    events = {row["kind"]: row["text"] for row in gs.record.rows("event")}
-    assert "cannot be held" in events["gamma"] and "2.0" in events["refused"] and "pause" in events
-    assert len(gs.record.rows("command")) == 3
+    events = [(row["kind"], row["text"]) for row in gs.record.rows("event")]
+    refused = [text for kind, text in events if kind == "refused"]
+    assert len(refused) == 2 and "above J_ub" in refused[0] and "2.0" in refused[1]
+    assert any(kind == "gamma" and "forced" in text for kind, text in events)
+    assert any(kind == "pause" for kind, _ in events)
+    assert len(gs.record.rows("command")) == 4
     assert np.frombuffer(gs.record.rows("tick")[-1]["positions"]).tolist() == [0.0, 0.0]
     gs.record.close()
 

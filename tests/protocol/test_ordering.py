@@ -61,7 +61,7 @@ def test_globals_of_another_epoch_are_refused_while_the_station_is_heard() -> No
         forged = s.globals(10**12, recv=k * 0.05 + 0.01)
         assert forged is not None and forged.reason is DropReason.MISMATCH
         assert s.globals(7, recv=k * 0.05) is None
-    assert s.tile(10**12) is not None and s.tile(7) is None
+    assert s.follows(10**12, "tile") is not None and s.follows(7, "tile") is None
 
 
 def test_a_restarted_station_is_followed_within_a_few_seconds() -> None:

@@ -1,0 +1,103 @@
+"""The charging rota: who may take off now, and who goes home early, so that charging spreads out.
+
+Algorithm 1 alone takes off at E_max, and a team that starts charged lands, charges and takes
+off again nearly together (the demo: nobody airborne for 20 s, J down to −7.5). The duty cycle
+of one drone is ``t_flight / (t_flight + t_charge + t_turnaround)``; ``N`` drones can keep about
+``m = N · duty`` airborne on average (docs/design.md §7). The rule, each tick:
+
+* **Take-off slots.** A charging drone with ``E ≥ E_go`` is called up only while fewer than
+  ``⌈m⌉`` drones search or climb: at once while fewer than ``⌊m⌋`` do (the team is below what it
+  always sustains), else at most one per ``min_gap`` (the cycle over N), so that the team's
+  take-offs spread over the cycle instead of bunching after a shared charge. A surveilling or
+  returning drone does not count: it has left the search to the others.
+* **Early returns.** Two searching drones whose batteries would reach E_min within ``min_gap`` of
+  each other would charge together. Once the second of them is ``min_gap`` from E_min, the first
+  is sent home: the two landings are then a gap apart, at the cost of less than a gap of the
+  first one's flight. A drone is only ever sent home early, never kept out late: the energy row
+  and the E_min rule of Algorithm 1 stay the higher priority.
+
+A companion that hears no rota (no station, or a station without one) falls back to Algorithm 1.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from itertools import pairwise
+
+from gammawatch.config import Deployment
+from gammawatch.protocol import DroneState, Fsm
+from gammawatch.protocol.messages import searching
+
+
+@dataclass(frozen=True, slots=True)
+class Duty:
+    """The fleet's cycle: how long a flight, a charge and a turnaround take."""
+
+    drones: int
+    t_flight: float  # s from E_max to E_min at K_chg
+    t_charge: float  # s from E_min to E_max on a pad
+    t_turnaround: float  # s of landing and taking off
+
+    @property
+    def cycle(self) -> float:
+        return self.t_flight + self.t_charge + self.t_turnaround
+
+    @property
+    def airborne(self) -> float:
+        """``N · t_flight / (t_flight + t_charge + t_turnaround)``: the number up, on average."""
+        return self.drones * self.t_flight / self.cycle
+
+    @property
+    def min_gap(self) -> float:
+        """s between two take-offs (or two landings) of a team spread evenly over the cycle."""
+        return self.cycle / self.drones
+
+
+@dataclass(frozen=True, slots=True)
+class Calls:
+    take_off: list[str]
+    go_home: list[str]
+
+
+class RotaPlanner:
+    """Its state: when it last called a take-off (slots are ``min_gap`` apart) and the calls standing."""
+
+    @classmethod
+    def of(cls, cfg: Deployment) -> RotaPlanner:
+        q = cfg.controller
+        E_go = cfg.rota.E_go if cfg.rota.E_go is not None else q.E_max
+        duty = Duty(
+            drones=len(cfg.drones), t_flight=(E_go - q.E_min) / q.K_chg,
+            t_charge=(E_go - q.E_min) / cfg.rota.charge_rate, t_turnaround=cfg.rota.turnaround_s,
+        )
+        return cls(duty, E_min=q.E_min, E_go=E_go, K_chg=q.K_chg)
+
+    CALL_HOLD = 5.0  # s a take-off call is repeated, so that one lost message does not lose it
+
+    def __init__(self, duty: Duty, *, E_min: float, E_go: float, K_chg: float) -> None:
+        self.duty, self.E_min, self.E_go, self.K_chg = duty, E_min, E_go, K_chg
+        self.last_call = -math.inf
+        self._called: dict[str, float] = {}  # drone → when it was called up
+
+    def calls(self, now: float, team: Sequence[DroneState]) -> Calls:
+        """Who takes off and who goes home, from the latest fresh state of every drone."""
+        charging = {m.id: m for m in team if m.fsm is Fsm.CHARGING}
+        # a call stands until the drone leaves its pad, for CALL_HOLD at most
+        self._called = {d: t for d, t in self._called.items() if d in charging and now - t < self.CALL_HOLD}
+        # who searches or soon will: a drone surveilling or going home leaves the search to others
+        up = sum(1 for m in team if searching(m) or m.fsm in (Fsm.TAKING_OFF, Fsm.HOLDING)) + len(self._called)
+        ready = sorted((m for m in charging.values() if m.E >= self.E_go and m.id not in self._called), key=lambda m: -m.E)
+        # below what the fleet always sustains (⌊m⌋) a charged drone goes at once; up to ⌈m⌉, one per slot
+        slot = up < math.floor(self.duty.airborne) or now - self.last_call >= self.duty.min_gap
+        if ready and up < math.ceil(self.duty.airborne) and slot:
+            self._called[ready[0].id] = self.last_call = now
+        take_off = sorted(self._called)
+        # when each searching drone's battery reaches E_min at the drain rate, soonest first
+        empty = sorted(((m.E - self.E_min) / self.K_chg, m.id) for m in team if searching(m))
+        gap = self.duty.min_gap
+        go_home = [
+            first for (t1, first), (t2, _) in pairwise(empty) if t2 <= gap and t2 - t1 < gap
+        ][:1]  # one at a time: the gap it opens changes the next pair's
+        return Calls(take_off=take_off, go_home=go_home)
