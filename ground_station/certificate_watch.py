@@ -8,7 +8,8 @@ they move, so their ``ξ_j + (∂J/∂p_j)ᵀu_j`` goes to the searchers, shared
 rows then give the whole certificate.
 
 It is *in force* when somebody searches and every searching drone has searched with its search
-row held (no slack, solver fine) for the last ``hold_s``, from a tick with J ≥ γ on: only then
+row held (its share of ḣ_J + k h_J met, to within ``H_J_HELD``; solver fine) for the last
+``hold_s``, from a tick with J ≥ γ on: only then
 does the barrier function promise J ≥ γ. A break (a drone's row took slack, one left or joined
 the search less than ``hold_s`` ago) ends it.
 """
@@ -22,7 +23,10 @@ from collections.abc import Sequence
 from gammawatch.protocol import DroneState
 from gammawatch.protocol.messages import searching
 
-SLACK_HELD = 1e-6  # a search row's slack λ up to this counts as held (PIQP's tolerance)
+# A search row counts as held when its drone's share of ḣ_J + k h_J is met to within this
+# (J per second): the QP's soft row always gives a little (λ slightly negative, about 0.01),
+# and 0.01/s over a second is twenty times below the 0.2 the rows certify above γ.
+H_J_HELD = -0.01
 
 
 def team_sums(covering: Sequence[DroneState]) -> tuple[float | None, float | None, list[str]]:
@@ -50,7 +54,7 @@ class CertificateWatch:
                 self._since.pop(m.id, None)
                 return
             self._since.setdefault(m.id, recv)
-            if m.cert.slack_lambda > SLACK_HELD or not m.cert.solver_ok:
+            if m.cert.h_J_share < H_J_HELD or not m.cert.solver_ok:
                 self._bad[m.id] = recv
 
     def update(self, now: float, seekers: Sequence[str], J: float, gamma: float) -> bool:

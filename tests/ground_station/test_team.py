@@ -14,9 +14,10 @@ CFG = Deployment()
 
 
 def _state(id: str, *, fsm: Fsm = Fsm.AIRBORNE, delta: int = 0, xi: float = 0.0, a2: float = 0.0,
-           au: float = 0.0, slack: float = 0.0):
+           au: float = 0.0, share: float = 0.0):
+    """``share``: the drone's (∂J/∂p_i)ᵀu + ξ_i', what its search row certifies (≥ 0: held)."""
     return drone_state(CFG, id=id, fsm=fsm, delta=delta, xi=xi, a2=a2, au=au,
-                       cert=Certificate(h_J_share=0.0, slack_lambda=slack))
+                       cert=Certificate(h_J_share=share, slack_lambda=min(share, 0.0)))
 
 
 def test_drones_that_do_not_search_pass_their_terms_to_those_that_do() -> None:
@@ -61,9 +62,10 @@ def test_in_force_after_a_second_of_held_rows_from_inside_the_safe_set() -> None
     watch = CertificateWatch(hold_s=1.0)
     forces = []
     for t in np.arange(0.0, 4.0, 0.05):
-        slack = 0.2 if 2.0 <= t < 2.1 else 0.0  # d2's row gives way once
-        for d, s in (("d1", 0.0), ("d2", slack)):
-            watch.state(_state(d, slack=s), recv=t)
+        # d2's row gives way once; the QP's usual −0.005 is within what counts as held
+        share = -0.2 if 2.0 <= t < 2.1 else -0.005
+        for d, s in (("d1", -0.005), ("d2", share)):
+            watch.state(_state(d, share=s), recv=t)
         forces.append(watch.update(t, ["d1", "d2"], J=-1.0, gamma=-2.0))
     t = np.arange(0.0, 4.0, 0.05)
     assert not any(f for f, s in zip(forces, t, strict=True) if s < 0.95)  # not before a second held
