@@ -143,11 +143,17 @@ def test_spoofed_state_with_huge_seq_does_not_move_a_drone_or_hide_the_real_one(
     check.done()
 
 
+def _searching_speed(m: Mission, seconds: float) -> float:
+    """The searching drones' mean speed over the next ``seconds``, unattacked: what to compare with."""
+    time.sleep(seconds)
+    control = m.mean_speed(SEARCHING, time.time() - seconds, time.time())
+    assert control >= 0.05, f"the searching drones flew {control:.3f} m/s before any attack: nothing to compare"
+    return control
+
+
 def test_fake_tiles_globals_and_handover_do_not_stop_the_search(missions: Missions) -> None:
     m, check = missions.ready(), Checks()
-    time.sleep(8.0)
-    control = m.mean_speed(SEARCHING, time.time() - 8.0, time.time())
-    assert control >= 0.05, f"the searching drones flew {control:.3f} m/s before any attack: nothing to compare"
+    control = _searching_speed(m, 8.0)
     g = m.latest_globals()
     tiles = m.station_tiles()
     assert len(tiles) == len(m.tiling.all()), f"heard {len(tiles)} of the {len(m.tiling.all())} tiles"
@@ -197,8 +203,7 @@ def test_fake_tiles_globals_and_handover_do_not_stop_the_search(missions: Missio
 
 def test_globals_with_huge_epoch_does_not_ground_the_team(missions: Missions) -> None:
     m, check = missions.ready(), Checks()
-    time.sleep(4.0)
-    control = m.mean_speed(SEARCHING, time.time() - 4.0, time.time())
+    control = _searching_speed(m, 4.0)
     airborne = [d for d in DRONES if m.latest(d)[1].fsm is Fsm.AIRBORNE and m.altitude(d) > 1.0]
     assert airborne == list(DRONES), f"only {airborne} airborne before the attack"
     g = m.latest_globals()
