@@ -196,11 +196,12 @@ def run(args: argparse.Namespace) -> int:
                 next_status += args.status_every
             time.sleep(0.2)
     finally:
+        stopped_at = time.time()
         with contextlib.suppress(OSError):  # a closed stdout must not stop the shutdown
             print("shutting down: companions land their drones first", flush=True)
         team.stop(companions, timeout=45.0)
         team.stop(["vehicles", "ground_station"], timeout=15.0)
-    figures = figures_from_record(cfg, time.monotonic() - started)
+    figures = figures_from_record(cfg, time.monotonic() - started, stopped_at)
     print(f"  messages {drops_text(figures['drops_team'], figures['drops_station'])}", flush=True)
     print(f"  {certificate_text(cfg, figures)}", flush=True)
     print(json.dumps(figures, indent=2))

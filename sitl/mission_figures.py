@@ -96,7 +96,9 @@ def status_line(cfg: Deployment) -> str:
     return f"{head} | " + ", ".join(drones) + f" | {drops_text(team, station)}"
 
 
-def figures_from_record(cfg: Deployment, duration_s: float) -> dict:
+def figures_from_record(cfg: Deployment, duration_s: float, stopped_at: float = math.inf) -> dict:
+    """The mission figures from the record; ``stopped_at`` (wall time): when the drones were told to
+    land for good, after which charging says nothing of the rota."""
     db = _connect(cfg)
     if db is None:
         raise FileNotFoundError(f"no mission record at {cfg.ground.record_path}")
@@ -134,7 +136,7 @@ def figures_from_record(cfg: Deployment, duration_s: float) -> dict:
                 team.update(a.drops)
         team.update(series[-1][1].drops)
     ctrl = cfg.controller
-    return _certificate_figures(ticks, cfg.ground.integration_rate) | _charging_figures(by_drone, cfg.controller.E_max) | {
+    return _certificate_figures(ticks, cfg.ground.integration_rate) | _charging_figures(by_drone, cfg.controller.E_max, stopped_at) | {
         "drones": len(cfg.drones),
         "duration_s": round(duration_s, 1),
         "min_pair_distance_m": _min_pair_distance(by_drone, cfg.companion.flying_altitude),
@@ -208,11 +210,12 @@ def _certificate_figures(ticks: list, rate: float) -> dict:
     }
 
 
-def _charging_figures(by_drone: dict[str, list[tuple[float, DroneState]]], E_max: float) -> dict:
-    """The most drones on their pads charging (E < E_max) at once, after every drone flew once."""
+def _charging_figures(by_drone: dict[str, list[tuple[float, DroneState]]], E_max: float, until: float) -> dict:
+    """The most drones on their pads charging (E < E_max) at once, after every drone flew once and
+    before ``until``."""
     events = sorted(
         (recv, drone, s.fsm.value == "charging" and s.E < E_max, s.fsm.covers)
-        for drone, series in by_drone.items() for recv, s in series
+        for drone, series in by_drone.items() for recv, s in series if recv < until
     )
     charging: dict[str, bool] = {}
     flown: set[str] = set()
