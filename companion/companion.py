@@ -137,6 +137,8 @@ class Companion:
         return self.neighbours.put(s, time.monotonic())
 
     def on_rota(self, r: Rota) -> Dropped | None:
+        if self.station.epoch is None:
+            return None  # before the station's first globals: not yet knowable, and no fault
         refused = self.station.follows(r.epoch, "rota")
         if refused is None:
             self.rota, self.rota_heard = r, time.monotonic()

@@ -310,9 +310,13 @@ class SurveillanceSection(msgspec.Struct, **_STRUCT):
 
 
 class RotaSection(msgspec.Struct, **_STRUCT):
-    """The ground station's charging rota (``ground_station.rota``); off, companions fly Algorithm 1 alone."""
+    """The ground station's charging rota (``ground_station.rota``); off, companions fly Algorithm 1 alone.
 
-    enabled: bool = True
+    Off by default: measured in the demo (3 drones, one object) it kept charged drones on their
+    pads and halved the number searching (docs/design.md §7).
+    """
+
+    enabled: bool = False
     E_go: float | None = None  # a drone the rota calls takes off from this charge (None: controller.E_max)
     charge_rate: Annotated[float, msgspec.Meta(gt=0.0, le=1e9)] = 50.0  # E/s a pad charges (the demo's: 2 K_chg)
     turnaround_s: Annotated[float, msgspec.Meta(ge=0.0, le=3600.0)] = 15.0  # s of landing and taking off
