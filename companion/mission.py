@@ -47,7 +47,7 @@ class Rules:
     altitude_tolerance: float
     max_attempts: int  # a refused action is sent this many times in all
     retry_after: float  # s on the pad after a take-off failed max_attempts times
-    E_go: float  # the charge from which a drone the rota calls up takes off
+    E_go: float  # the charge from which a drone the rota calls up early takes off
 
     @classmethod
     def of(cls, cfg: Deployment) -> Rules:
@@ -56,7 +56,7 @@ class Rules:
             E_min=q.E_min, E_max=q.E_max, d_chg=q.d_chg, altitude=c.altitude, ground_timeout=c.ground_timeout,
             hold_timeout=c.hold_timeout, takeoff_timeout=c.takeoff_timeout, override_grace=c.override_grace,
             altitude_tolerance=c.altitude_tolerance, max_attempts=c.max_attempts, retry_after=c.retry_after,
-            E_go=cfg.rota.E_go if cfg.rota.E_go is not None else q.E_max,
+            E_go=cfg.rota.go_from(q.E_min, q.E_max),
         )
 
 
@@ -141,10 +141,11 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             # a take-off climbs through the mission altitude's traffic: only into clear air;
             # after take-offs that failed, only once the pad has waited retry_after
             waited = state.attempts == 0 or t - state.since >= rules.retry_after
-            # Algorithm 1 takes off at E_max; a rota, when heard, says when (from E_go)
-            charged = seen.E >= rules.E_max if seen.rota is None else seen.rota[0] and seen.E >= rules.E_go
+            # Algorithm 1 takes off at E_max; a rota, when heard, may call a drone up early (from E_go)
+            called = seen.rota is not None and seen.rota[0] and seen.E >= rules.E_go
+            charged = seen.E >= rules.E_max or called
             if charged and ground_ok and seen.pad_clear and waited:
-                why = f"charged (E = {seen.E:.0f})" + (", called up by the rota" if seen.rota else "")
+                why = f"charged (E = {seen.E:.0f})" + (", called up early by the rota" if called else "")
                 return state.to(Fsm.TAKING_OFF, t, why), Action.TAKE_OFF
         case Fsm.TAKING_OFF:
             if seen.alt >= rules.altitude - rules.altitude_tolerance:

@@ -317,9 +317,15 @@ class RotaSection(msgspec.Struct, **_STRUCT):
     """
 
     enabled: bool = False
-    E_go: float | None = None  # a drone the rota calls takes off from this charge (None: controller.E_max)
+    # a drone the rota calls up early takes off from this charge (None: 60 % of the way from
+    # controller.E_min to controller.E_max); at E_max it takes off anyway, as Algorithm 1 does
+    E_go: float | None = None
     charge_rate: Annotated[float, msgspec.Meta(gt=0.0, le=1e9)] = 50.0  # E/s a pad charges (the demo's: 2 K_chg)
     turnaround_s: Annotated[float, msgspec.Meta(ge=0.0, le=3600.0)] = 15.0  # s of landing and taking off
+
+    def go_from(self, E_min: float, E_max: float) -> float:
+        """The charge a drone called up early takes off from: ``E_go``, or 60 % from E_min to E_max."""
+        return self.E_go if self.E_go is not None else E_min + 0.6 * (E_max - E_min)
 
 
 class SimObject(msgspec.Struct, **_STRUCT):

@@ -5,16 +5,17 @@ off again nearly together (the demo: nobody airborne for 20 s, J down to −7.5)
 of one drone is ``t_flight / (t_flight + t_charge + t_turnaround)``; ``N`` drones can keep about
 ``m = N · duty`` airborne on average (docs/design.md §7). The rule, each tick:
 
-* **Take-off slots.** A charging drone with ``E ≥ E_go`` is called up only while fewer than
-  ``⌈m⌉`` drones search or climb: at once while fewer than ``⌊m⌋`` do (the team is below what it
-  always sustains), else at most one per ``min_gap`` (the cycle over N), so that the team's
-  take-offs spread over the cycle instead of bunching after a shared charge. A surveilling or
-  returning drone does not count: it has left the search to the others.
-* **Early returns.** Two searching drones whose batteries would reach E_min within ``min_gap`` of
-  each other would charge together. Once the second of them is ``min_gap`` from E_min, the first
-  is sent home: the two landings are then a gap apart, at the cost of less than a gap of the
-  first one's flight. A drone is only ever sent home early, never kept out late: the energy row
-  and the E_min rule of Algorithm 1 stay the higher priority.
+* **Early take-offs fill gaps.** Algorithm 1's take-off at E_max is kept: no charged drone is
+  ever held on its pad. While fewer than ``max(1, ⌊m⌋)`` drones search or climb (the team is
+  below what it always sustains), the rota calls up the most charged drone on a pad from
+  ``E_go`` < E_max: a shorter flight now instead of a gap, which also puts that drone's cycle
+  out of step with the others'. A surveilling or returning drone does not count: it has left
+  the search to the others.
+* **Early returns.** Two searching drones whose batteries would reach E_min within ``min_gap`` (the
+  cycle over N) of each other would charge together. When the first of them is a quarter of a
+  flight from E_min, it is sent home: the landings come apart at the cost of at most a quarter
+  of one flight. A drone is only ever sent home early, never kept out late: the energy row and
+  the E_min rule of Algorithm 1 stay the higher priority.
 
 A companion that hears no rota (no station, or a station without one) falls back to Algorithm 1.
 """
@@ -62,42 +63,36 @@ class Calls:
 
 
 class RotaPlanner:
-    """Its state: when it last called a take-off (slots are ``min_gap`` apart) and the calls standing."""
+    """Its state: the take-off calls standing (a call is repeated, so that one lost message loses nothing)."""
+
+    CALL_HOLD = 5.0  # s a take-off call stands while its drone is still on its pad
 
     @classmethod
     def of(cls, cfg: Deployment) -> RotaPlanner:
-        q = cfg.controller
-        E_go = cfg.rota.E_go if cfg.rota.E_go is not None else q.E_max
+        q, r = cfg.controller, cfg.rota
         duty = Duty(
-            drones=len(cfg.drones), t_flight=(E_go - q.E_min) / q.K_chg,
-            t_charge=(E_go - q.E_min) / cfg.rota.charge_rate, t_turnaround=cfg.rota.turnaround_s,
+            drones=len(cfg.drones), t_flight=(q.E_max - q.E_min) / q.K_chg,
+            t_charge=(q.E_max - q.E_min) / r.charge_rate, t_turnaround=r.turnaround_s,
         )
-        return cls(duty, E_min=q.E_min, E_go=E_go, K_chg=q.K_chg)
-
-    CALL_HOLD = 5.0  # s a take-off call is repeated, so that one lost message does not lose it
+        return cls(duty, E_min=q.E_min, E_go=r.go_from(q.E_min, q.E_max), K_chg=q.K_chg)
 
     def __init__(self, duty: Duty, *, E_min: float, E_go: float, K_chg: float) -> None:
         self.duty, self.E_min, self.E_go, self.K_chg = duty, E_min, E_go, K_chg
-        self.last_call = -math.inf
         self._called: dict[str, float] = {}  # drone → when it was called up
 
     def calls(self, now: float, team: Sequence[DroneState]) -> Calls:
-        """Who takes off and who goes home, from the latest fresh state of every drone."""
+        """Who takes off early and who goes home early, from the latest fresh state of every drone."""
         charging = {m.id: m for m in team if m.fsm is Fsm.CHARGING}
-        # a call stands until the drone leaves its pad, for CALL_HOLD at most
         self._called = {d: t for d, t in self._called.items() if d in charging and now - t < self.CALL_HOLD}
         # who searches or soon will: a drone surveilling or going home leaves the search to others
         up = sum(1 for m in team if searching(m) or m.fsm in (Fsm.TAKING_OFF, Fsm.HOLDING)) + len(self._called)
         ready = sorted((m for m in charging.values() if m.E >= self.E_go and m.id not in self._called), key=lambda m: -m.E)
-        # below what the fleet always sustains (⌊m⌋) a charged drone goes at once; up to ⌈m⌉, one per slot
-        slot = up < math.floor(self.duty.airborne) or now - self.last_call >= self.duty.min_gap
-        if ready and up < math.ceil(self.duty.airborne) and slot:
-            self._called[ready[0].id] = self.last_call = now
-        take_off = sorted(self._called)
+        if ready and up < max(1, math.floor(self.duty.airborne)):
+            self._called[ready[0].id] = now
         # when each searching drone's battery reaches E_min at the drain rate, soonest first
         empty = sorted(((m.E - self.E_min) / self.K_chg, m.id) for m in team if searching(m))
-        gap = self.duty.min_gap
+        quarter = self.duty.t_flight / 4.0
         go_home = [
-            first for (t1, first), (t2, _) in pairwise(empty) if t2 <= gap and t2 - t1 < gap
+            first for (t1, first), (t2, _) in pairwise(empty) if t1 <= quarter and t2 - t1 < self.duty.min_gap
         ][:1]  # one at a time: the gap it opens changes the next pair's
-        return Calls(take_off=take_off, go_home=go_home)
+        return Calls(take_off=sorted(self._called), go_home=go_home)

@@ -222,13 +222,14 @@ def test_a_refused_landing_is_asked_for_again() -> None:
     assert "attempt 6" in state.reason
 
 
-def test_with_a_rota_a_charged_drone_waits_to_be_called_up() -> None:
+def test_a_rota_calls_a_drone_up_early_and_never_holds_a_charged_one() -> None:
+    half = replace(GROUND, E=3200)  # above E_go (3000), below E_max
+    state, commands = run(State(), half, replace(half, t=1, rota=(False, False)))
+    assert state.fsm is Fsm.CHARGING and commands == [None, None]  # not called: charges on
+    state, commands = run(state, replace(half, t=2, rota=(True, False)))
+    assert state.fsm is Fsm.TAKING_OFF and commands == [Action.TAKE_OFF] and "early" in state.reason
+    # charged, whatever the rota says: Algorithm 1 takes off at E_max
     state, commands = run(State(), GROUND, replace(GROUND, t=1, rota=(False, False)))
-    assert state.fsm is Fsm.CHARGING and commands == [None, None]  # charged, not called: waits
-    state, commands = run(state, replace(GROUND, t=2, rota=(True, False)))
-    assert state.fsm is Fsm.TAKING_OFF and commands == [Action.TAKE_OFF] and "rota" in state.reason
-    # a rota no longer heard: Algorithm 1 alone, take off at E_max
-    state, commands = run(State(), GROUND, replace(GROUND, t=1, rota=None))
     assert state.fsm is Fsm.TAKING_OFF
 
 

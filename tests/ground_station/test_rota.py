@@ -22,31 +22,27 @@ def _team(**fsm_E):
     return [drone_state(CFG, id=d, fsm=f, E=E) for d, (f, E) in fsm_E.items()]
 
 
-def test_take_offs_are_called_one_per_slot_while_fewer_than_the_fleet_keeps_up() -> None:
-    rota = RotaPlanner(Duty(drones=3, t_flight=100, t_charge=50, t_turnaround=15), E_min=1500, E_go=4000, K_chg=25)
-    charged = _team(d1=(Fsm.CHARGING, 4000), d2=(Fsm.CHARGING, 4000), d3=(Fsm.CHARGING, 4000))
-    assert rota.calls(0.0, charged).take_off == ["d1"]
-    assert rota.calls(1.0, charged).take_off == ["d1"]  # the call stands (a lost message loses nothing)
-    up = _team(d1=(Fsm.TAKING_OFF, 4000), d2=(Fsm.CHARGING, 4000), d3=(Fsm.CHARGING, 4000))
-    assert rota.calls(30.0, up).take_off == []  # ⌊m⌋ = 1 is up: the next slot is min_gap = 55 s after
-    assert rota.calls(56.0, up).take_off == ["d2"]
-    fresh = RotaPlanner(rota.duty, E_min=1500, E_go=4000, K_chg=25)
-    surveilling = _team(d1=(Fsm.AIRBORNE, 3000), d2=(Fsm.CHARGING, 4000), d3=(Fsm.CHARGING, 4000))
-    surveilling[0] = drone_state(CFG, id="d1", fsm=Fsm.AIRBORNE, E=3000, delta=1)
-    fresh.last_call = 50.0  # a take-off 10 s ago
-    assert fresh.calls(60.0, surveilling).take_off == ["d2"]  # nobody searches: at once, no slot needed
-    two_up = _team(d1=(Fsm.AIRBORNE, 3000), d2=(Fsm.AIRBORNE, 3900), d3=(Fsm.CHARGING, 4000))
-    assert rota.calls(200.0, two_up).take_off == []  # ⌈3 · 100/165⌉ = 2 already up: d3 waits
-    not_charged = _team(d1=(Fsm.AIRBORNE, 3000), d2=(Fsm.CHARGING, 3900), d3=(Fsm.CHARGING, 2000))
-    assert rota.calls(300.0, not_charged).take_off == []  # below E_go
+def test_an_early_take_off_is_called_only_while_the_team_is_below_what_it_sustains() -> None:
+    rota = RotaPlanner(Duty(drones=3, t_flight=100, t_charge=50, t_turnaround=15), E_min=1500, E_go=3000, K_chg=25)
+    # ⌊3 · 100/165⌋ = 1: with nobody searching, the most charged drone on a pad from E_go is called
+    empty = _team(d1=(Fsm.CHARGING, 3100), d2=(Fsm.CHARGING, 3500), d3=(Fsm.CHARGING, 2000))
+    assert rota.calls(0.0, empty).take_off == ["d2"]
+    assert rota.calls(1.0, empty).take_off == ["d2"]  # the call stands (a lost message loses nothing)
+    climbing = _team(d1=(Fsm.CHARGING, 3100), d2=(Fsm.TAKING_OFF, 3500), d3=(Fsm.CHARGING, 2000))
+    assert rota.calls(2.0, climbing).take_off == []  # one up: nothing to fill
+    surveilling = [drone_state(CFG, id="d1", fsm=Fsm.AIRBORNE, E=3000, delta=1),
+                   *_team(d2=(Fsm.CHARGING, 3200), d3=(Fsm.CHARGING, 2000))]
+    assert rota.calls(3.0, surveilling).take_off == ["d2"]  # the one up surveils: nobody searches
+    low = _team(d1=(Fsm.CHARGING, 2900), d2=(Fsm.CHARGING, 2500), d3=(Fsm.CHARGING, 2000))
+    assert rota.calls(10.0, low).take_off == []  # nobody at E_go yet
 
 
 def test_two_drones_that_would_land_together_are_split_by_an_early_return() -> None:
-    rota = RotaPlanner(Duty(drones=3, t_flight=100, t_charge=50, t_turnaround=15), E_min=1500, E_go=4000, K_chg=25)
-    # 40 s and 48 s of flight left: they would charge together; d1 goes home now
-    team = _team(d1=(Fsm.AIRBORNE, 2500), d2=(Fsm.AIRBORNE, 2700), d3=(Fsm.CHARGING, 3000))
+    rota = RotaPlanner(Duty(drones=3, t_flight=100, t_charge=50, t_turnaround=15), E_min=1500, E_go=3000, K_chg=25)
+    # 20 s and 28 s of flight left: they would charge together; d1, a quarter flight from E_min, goes home
+    team = _team(d1=(Fsm.AIRBORNE, 2000), d2=(Fsm.AIRBORNE, 2200), d3=(Fsm.CHARGING, 3000))
     assert rota.calls(0.0, team).go_home == ["d1"]
     apart = _team(d1=(Fsm.AIRBORNE, 1600), d2=(Fsm.AIRBORNE, 3500), d3=(Fsm.CHARGING, 3000))
     assert rota.calls(0.0, apart).go_home == []  # 80 s apart: nothing to do
-    early = _team(d1=(Fsm.AIRBORNE, 3800), d2=(Fsm.AIRBORNE, 3900), d3=(Fsm.CHARGING, 3000))
-    assert rota.calls(0.0, early).go_home == []  # close, but far from E_min yet: not a whole flight lost
+    early = _team(d1=(Fsm.AIRBORNE, 2500), d2=(Fsm.AIRBORNE, 2700), d3=(Fsm.CHARGING, 3000))
+    assert rota.calls(0.0, early).go_home == []  # close, but 40 s of flight would be lost: not yet
