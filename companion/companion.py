@@ -26,6 +26,7 @@ import zenoh
 
 from gammawatch.config import Deployment
 from gammawatch.controller import CbfQp
+from gammawatch.field import Window
 from gammawatch.protocol import (
     Certificate,
     DroneState,
@@ -198,7 +199,9 @@ class Companion:
         E = energy(link.battery_percent(self.cfg.companion.battery_timeout), self.cfg.companion.E_full)
         K_chg = self.drain.update(now, E, flying=v.in_air and self.state.fsm.covers)
         p = v.p if np.all(np.isfinite(v.p)) else self.pad
-        if self.state.fsm not in (Fsm.AIRBORNE, Fsm.HOLDING) or self.phi_window(p, now) is not None:
+        # φ around the drone, cut once a tick: Algorithm 1 asks whether it is there, the QP uses it
+        phi = self.local.window(p, self.search.R, now, 2.0 * self.cfg.ground.max_age)
+        if self.state.fsm not in (Fsm.AIRBORNE, Fsm.HOLDING) or phi is not None:
             self.tiles_ok = now  # needed to search: asked after while searching or waiting to
         failed, self._failed = self._failed, None
         seen = Seen(
@@ -218,7 +221,7 @@ class Companion:
             self.start(command, link)
         alt = v.alt if math.isfinite(v.alt) else 0.0
         self.p_o = self.watcher.target(now, p, alt, self.state.fsm) if self.watcher is not None else None
-        u = self.velocity(p, E, K_chg, now)
+        u = self.velocity(p, E, K_chg, now, phi)
         if u is not None and link.commanded() and self._busy is None:
             c = self.cfg.companion
             climb = float(np.clip(c.altitude_gain * (c.altitude - v.alt), -c.max_climb, c.max_climb)) if math.isfinite(v.alt) else 0.0
@@ -234,7 +237,9 @@ class Companion:
         d = np.linalg.norm(near.positions[near.flying] - self.pad, axis=1)
         return not np.any(d < prm.d_avd + prm.avoid_margin)
 
-    def velocity(self, p: np.ndarray, E: float, K_chg: float, now: float) -> np.ndarray | None:
+    def velocity(
+        self, p: np.ndarray, E: float, K_chg: float, now: float, phi: tuple[Window, np.ndarray] | None,
+    ) -> np.ndarray | None:
         """What to fly this tick; None when the companion must not command the vehicle.
 
         A covering drone's terms of the team certificate (ξ_i, ‖a_i‖², a_iᵀu_i) are computed in
@@ -247,7 +252,6 @@ class Companion:
             return None
         g = self.globals
         near = self.neighbours.near(p, now)
-        phi = self.phi_window(p, now)
         if f is not Fsm.RETURNING and (phi is None or g is None):
             self.last_step = None
             return np.zeros(2)  # tiles not in yet (just took off, or moved fast): hover
@@ -274,10 +278,6 @@ class Companion:
         u = np.zeros(2) if f is Fsm.HOLDING else step.solution.u
         self.au = float(step.a @ u) if step.a is not None else 0.0
         return u
-
-    def phi_window(self, p: np.ndarray, now: float):
-        """φ around ``p`` from tiles received in the last two ``max_age`` (``LocalPhi.window``)."""
-        return self.local.window(p, self.search.R, now, 2.0 * self.cfg.ground.max_age)
 
     def start(self, command: Action, link: Link) -> None:
         """Run ``command``; its failure goes to Algorithm 1 on the next tick (``Seen.failed``).

@@ -205,15 +205,14 @@ class GroundStation:
 
     # --- the tick
 
-    def airborne(self, now: float) -> tuple[list[str], np.ndarray]:
-        """Ids and positions of the drones covering ground: airborne, heard from recently."""
+    def covering(self, now: float) -> list[DroneState]:
+        """The latest states of the drones covering ground (airborne, heard from recently), by id."""
         with self._lock:
             fresh = [
                 m for m, recv in self._latest.values()
                 if m.fsm.covers and now - recv <= self.cfg.ground.drone_timeout
             ]
-        fresh.sort(key=lambda m: m.id)
-        return [m.id for m in fresh], np.array([m.pos for m in fresh], dtype=float).reshape(-1, 2)
+        return sorted(fresh, key=lambda m: m.id)
 
     def J_ub(self, n: int) -> float | None:
         """The sweep bound (docs/design.md §7) for ``n`` searching drones; the box |u_x|, |u_y| ≤ u_max
@@ -256,11 +255,11 @@ class GroundStation:
     def step(self, now: float) -> Globals:
         """One integration tick at wall-clock time ``now``; returns the globals to publish."""
         self.integ.advance(max(now, self.integ.t))
-        ids, positions = self.airborne(now)
+        covering = self.covering(now)  # one reading of the states for φ, the sums and the record
+        ids = [m.id for m in covering]
+        positions = np.array([m.pos for m in covering], dtype=float).reshape(-1, 2)
         self.integ.cover(positions)
         self.positions = positions
-        with self._lock:
-            covering = [self._latest[i][0] for i in ids]
         sum_xi, sum_a2, seekers = team_sums(covering)
         J, phi_total, J_ub = self.integ.J(), self.integ.phi_total(), self.J_ub(len(seekers))
         self._apply_commands(now, J_ub)
