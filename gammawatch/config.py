@@ -64,6 +64,10 @@ class FieldSection(msgspec.Struct, **_STRUCT):
     y_max: float = 1.3
     res: float = 0.02
     origin: Origin = Origin()
+    # m: a drone this far outside Q is still believed, avoided by the others and counted as a
+    # breach (a lagging vehicle overshoots the fence, GPS wanders); beyond, its position is
+    # implausible (another field, a bad fix) and its states are refused
+    outside_slack: Annotated[float, msgspec.Meta(ge=0.0, le=100.0)] = 0.5
 
     def __post_init__(self) -> None:
         self.grid()
@@ -265,6 +269,25 @@ class GroundSection(msgspec.Struct, **_STRUCT):
             raise ConfigError(f"ground.tile_margin must be ≥ 0, got {self.tile_margin}")
 
 
+class ResponseSection(msgspec.Struct, **_STRUCT):
+    """The vehicle's velocity response as the companion identifies it (``gammawatch.response``):
+    a prior, the bounds an estimate stays within, and how long evidence counts."""
+
+    tau: Annotated[float, msgspec.Meta(gt=0.0, le=5.0)] = 0.3  # s: the prior time constant
+    tau_min: Annotated[float, msgspec.Meta(gt=0.0, le=5.0)] = 0.05
+    tau_max: Annotated[float, msgspec.Meta(gt=0.0, le=5.0)] = 1.5
+    # the prior weighs as this many seconds of a 0.1 m/s tracking error
+    prior_weight_s: Annotated[float, msgspec.Meta(gt=0.0, le=3600.0)] = 5.0
+    memory_s: Seconds = 30.0  # evidence older than this fades (e^-1)
+    max_overshoot: Share = 0.5  # the overshoot estimate never exceeds this share of u_max
+
+    def __post_init__(self) -> None:
+        if not self.tau_min <= self.tau <= self.tau_max:
+            raise ConfigError(
+                f"companion.response: tau ({self.tau:g}) must lie in [tau_min, tau_max] = [{self.tau_min:g}, {self.tau_max:g}]"
+            )
+
+
 class CompanionSection(msgspec.Struct, **_STRUCT):
     """The companion's loop and Algorithm 1's failsafe timings (``gammawatch.companion.mission.Rules``)."""
 
@@ -286,6 +309,7 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
     # s without a battery reading and the charge counts as unknown: return and land. The
     # gauge streams at 2 Hz; a stalled one must not keep a drone out on its last reading.
     battery_timeout: Seconds = 5.0
+    response: ResponseSection = ResponseSection()
 
 
 class SurveillanceSection(msgspec.Struct, **_STRUCT):

@@ -5,7 +5,9 @@ Decision ``x = (u_x, u_y, λ, μ, ν)``; minimise ``‖u‖² + λ² + μ² + ν
 * the task row (search ``(∂J/∂p_i)ᵀu + ξ_i ≥ ε_λ λ`` or surveillance, eq. 17b–c),
 * one avoidance row per neighbour within 2R (eq. 17d; ε_μ = 0 makes it hard),
 * the energy row (eq. 17e),
-* four geofence rows (hard), and the input box on u (hard).
+* four geofence rows (hard), and the speed limit on u (hard): the regular octagon inscribed in
+  the disk ‖u‖ ≤ u_max, as the box bounds on u_x, u_y and four diagonal rows, so that no
+  command is faster than u_max in any direction (docs/design.md §6).
 
 PIQP wants ``h_l ≤ G x ≤ h_u``; every row here is written ``G x ≤ h_u``. The problem is set
 up once with a fixed number of rows and only updated each step: rows that do not apply
@@ -27,6 +29,12 @@ from ..errors import ConfigError
 _U, _LAMBDA, _MU, _NU = slice(0, 2), 2, 3, 4
 _NVAR = 5
 _FENCE_ROWS = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])  # west, east, south, north
+_DIAGONALS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]]) / math.sqrt(2.0)
+# the octagon inscribed in the disk of radius u_max has its sides this far from the centre
+_APOTHEM = math.cos(math.pi / 8.0)
+# a geofence row asks at most this share of u_max back towards Q: a drone outside Q asks for
+# no more than the speed limit allows, so the row stays feasible beside the others
+_FENCE_RETURN = 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,7 +44,7 @@ class QpParams:
     eps_lambda: float = 0.05  # ε_λ: search / surveillance slack weight (soft)
     eps_mu: float = 0.0  # ε_μ: avoidance slack weight (0: hard)
     eps_nu: float = 0.01  # ε_ν: energy slack weight
-    u_max: float | None = 0.3  # box |u_x|, |u_y| ≤ u_max (m/s); None: unbounded
+    u_max: float | None = 0.3  # ‖u‖ ≤ u_max (m/s), as an inscribed octagon; None: unbounded
     d_sur: float = 0.1
     d_avd: float = 0.5
     # avoidance and geofence certify this much more than d_avd and the fence: setpoints are
@@ -129,11 +137,11 @@ class CbfQp:
 
     def __init__(self, params: QpParams) -> None:
         self.params = params
-        self.rows = 1 + params.max_neighbours + 1 + 4
+        self.rows = 1 + params.max_neighbours + 1 + 4 + (4 if params.u_max is not None else 0)
         self._G = np.zeros((self.rows, _NVAR), order="F")
         self._h_u = np.ones(self.rows)
         self._h_l = np.full(self.rows, -np.inf)
-        bound = np.inf if params.u_max is None else params.u_max
+        bound = np.inf if params.u_max is None else params.u_max * _APOTHEM
         self._x_u = np.array([bound, bound, np.inf, np.inf, np.inf])
         self._x_l = -self._x_u
         if params.eps_lambda == 0.0:
@@ -183,7 +191,19 @@ class CbfQp:
             # geofence: ±u_axis + β₄ (distance to the side) ≥ 0 for west, east, south, north
             G[r + 1 : r + 5, _U] = _FENCE_ROWS
             h[r + 1 : r + 5] = prm.beta_fence * inputs.fence
+            if prm.u_max is not None:  # outside a side: come back, at a feasible speed
+                h[r + 1 : r + 5] = np.maximum(h[r + 1 : r + 5], -_FENCE_RETURN * prm.u_max)
+        if prm.u_max is not None:
+            G[r + 5 : r + 9], h[r + 5 : r + 9] = self.speed_rows()
         return G, h
+
+    def speed_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """The octagon's four diagonal sides as rows ``G x ≤ h`` (its other four are the bounds
+        on u_x and u_y); needs ``u_max``."""
+        assert self.params.u_max is not None
+        G = np.zeros((4, _NVAR))
+        G[:, _U] = _DIAGONALS
+        return G, np.full(4, self.params.u_max * _APOTHEM)
 
     def solve(self, task: TaskRow, inputs: QpInputs) -> QpSolution:
         return self.solve_matrices(*self.matrices(task, inputs))

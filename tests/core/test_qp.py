@@ -34,10 +34,10 @@ def random_problem(rng: np.random.Generator, prm: QpParams) -> tuple[TaskRow, Qp
 
 
 def box_rows(prm: QpParams) -> tuple[np.ndarray, np.ndarray]:
-    """The input box as rows of G x ≤ h."""
+    """The bounds on u_x and u_y (the octagon's axis sides) as rows of G x ≤ h."""
     G = np.zeros((4, 5))
     G[0, 0], G[1, 0], G[2, 1], G[3, 1] = 1, -1, 1, -1
-    return G, np.full(4, prm.u_max)
+    return G, np.full(4, prm.u_max * np.cos(np.pi / 8))
 
 
 def kkt_residual(x: np.ndarray, G: np.ndarray, h: np.ndarray) -> float:
@@ -69,14 +69,14 @@ def test_solution_satisfies_kkt_and_matches_quadprog(seed: int) -> None:
     Gb, hb = box_rows(prm)
     G, h = np.vstack([G, Gb]), np.r_[h, hb]
     assert np.all(G @ x <= h + 1e-7 * (1 + np.abs(h)))  # primal feasible, hard rows included
-    assert kkt_residual(x, G, h) < 1e-6
+    assert kkt_residual(x, G, h) < 5e-6  # PIQP stops at its tolerance: ~1e-6 m/s off an optimum of 0
     # quadprog: min ½xᵀ(2I)x s.t. −G x ≥ −h; μ has no row weight (ε_μ = 0) and stays 0
     ref = quadprog.solve_qp(2 * np.eye(5) + 1e-12 * np.eye(5), np.zeros(5), -G.T, -h)[0]
     assert x @ x == pytest.approx(ref @ ref, rel=1e-5, abs=1e-8)
     np.testing.assert_allclose(sol.u, ref[:2], atol=1e-5)
     # PIQP stops on a duality gap relative to the objective: beside an energy slack of 10⁴
-    # (a drone far from its pad on a low battery) the small slacks are loose by ~1e-3
-    np.testing.assert_allclose(x[2:], ref[2:], rtol=1e-5, atol=1e-3)
+    # (a drone far from its pad on a low battery) the small slacks are loose by ~1e-7 of it
+    np.testing.assert_allclose(x[2:], ref[2:], rtol=1e-5, atol=1e-3 + 2e-7 * np.abs(ref).max())
 
 
 def test_simplified_controller_is_the_minimal_norm_law() -> None:
@@ -100,23 +100,23 @@ def test_infeasible_hard_row_brakes_and_says_so() -> None:
 
 
 def test_avoidance_holds_and_the_search_slack_gives_way() -> None:
-    """Search wants to fly east at 0.3 m/s; a neighbour sits just east at d_avd + 1 cm."""
+    """Search wants to fly east at 0.25 m/s; a neighbour sits just east at d_avd + 1 cm."""
     prm = QpParams(energy=False, fence=False)
     qp = CbfQp(prm)
     p = np.zeros(2)
-    task = TaskRow(a=np.array([1.0, 0.0]), c=-0.3)  # needs u_x ≥ 0.3
+    task = TaskRow(a=np.array([1.0, 0.0]), c=-0.25)  # needs u_x ≥ 0.25
     free = qp.solve(task, QpInputs(p=p))
     neighbour = np.array([[prm.d_avd + 0.01, 0.0]])
     hv = h_avd(p, neighbour, prm.d_avd)
     blocked = qp.solve(task, QpInputs(p=p, neighbours=neighbour, h_avd=hv))
     assert free.ok and blocked.ok
-    assert free.u[0] == pytest.approx(0.3, abs=1e-3) and abs(free.slack_lambda) < 0.1
+    assert free.u[0] == pytest.approx(0.25, abs=1e-3) and abs(free.slack_lambda) < 0.1
     # eq. 15: 2(p_i − p_j)ᵀu + β₂ h_avd ≥ 0 holds exactly (hard) ...
     assert 2 * (p - neighbour[0]) @ blocked.u + prm.beta_avd * hv[0] >= -1e-7
     assert blocked.u[0] <= prm.beta_avd * hv[0] / (2 * neighbour[0, 0]) + 1e-7
     # ... so the search row is met only through its slack: ε_λ λ ≤ aᵀu + c < 0
     assert blocked.slack_lambda < free.slack_lambda - 1.0
-    assert prm.eps_lambda * blocked.slack_lambda <= blocked.u[0] - 0.3 + 1e-7
+    assert prm.eps_lambda * blocked.slack_lambda <= blocked.u[0] - 0.25 + 1e-7
 
 
 def test_energy_outranks_search() -> None:
@@ -145,3 +145,27 @@ def test_many_neighbours_keep_the_nearest_rows() -> None:
     neighbours = np.array([[1.1, 0.0], [0.0, 0.51], [-0.6, 0.0], [0.0, -1.0]])
     G, _ = qp.matrices(TaskRow(np.zeros(2), 1.0), QpInputs(p=p, neighbours=neighbours, h_avd=h_avd(p, neighbours, prm.d_avd)))
     np.testing.assert_allclose(G[1:3, :2], -2 * (p - neighbours[[1, 2]]))
+
+
+@pytest.mark.parametrize("heading", np.linspace(0.0, 2 * np.pi, 17))
+def test_no_command_is_faster_than_u_max_in_any_direction(heading: float) -> None:
+    """The speed limit is a disk (the inscribed octagon), not the box whose diagonal is √2 u_max."""
+    prm = QpParams()
+    far = np.array([np.cos(heading), np.sin(heading)])
+    sol = CbfQp(prm).solve(TaskRow(a=far, c=-10.0), QpInputs(p=np.zeros(2)))  # wants to go far that way
+    assert sol.ok, sol.status
+    assert np.linalg.norm(sol.u) <= prm.u_max + 1e-6
+    assert np.linalg.norm(sol.u) >= prm.u_max * np.cos(np.pi / 8) - 1e-6  # and no slower than the octagon's sides
+
+
+@pytest.mark.parametrize("outside", [0.05, 0.3, 1.0])
+def test_a_drone_outside_the_fence_is_brought_back_feasibly(outside: float) -> None:
+    """Outside Q the fence row asks for a return no faster than half u_max, so the QP stays
+    feasible with the speed limit (a row of β·distance would ask 1 m/s from 1 m out) and flies back."""
+    prm = QpParams()
+    p = np.array([FIELD.x_max + outside, FIELD.y_min - outside])  # outside a corner
+    fence = fence_distances(p, FIELD, prm.fence_margin)
+    sol = CbfQp(prm).solve(TaskRow(a=np.array([1.0, -1.0]), c=0.0), QpInputs(p=p, fence=fence))
+    assert sol.ok, sol.status
+    assert sol.u[0] < 0 and sol.u[1] > 0  # back towards Q on both axes
+    assert np.linalg.norm(sol.u) <= prm.u_max + 1e-6
