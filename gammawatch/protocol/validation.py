@@ -54,9 +54,6 @@ from .tiling import Tiling
 
 _log = logging.getLogger(__name__)
 
-# A drone a little outside Q is still reported (the geofence holds it within a margin, and
-# GPS wanders); one far outside is a bad position or another field.
-POSITION_TOLERANCE = 0.5  # m
 # Clocks of the ground station and the companions are NTP-synchronised to well within this.
 MAX_CLOCK_SKEW = 0.5  # s
 _SMALL_MESSAGE = 4096  # bytes: states, detections, custody, commands are a few hundred
@@ -109,13 +106,18 @@ class Limits:
     a2: float  # ‖∂J/∂p_i‖²
     au: float  # |(∂J/∂p_i)ᵀu_i| ≤ ‖a‖ max_speed
     max_alt: float = 120.0  # m above home
+    # m: a position this far outside Q is still believed (a breach, counted by the receiver);
+    # beyond, it is implausible: another field or a bad fix (field.outside_slack)
+    outside_slack: float = 0.5
 
     @classmethod
     def of(
         cls, search: SearchParams, area: float, *, drones: Iterable[str], max_speed: float, E_max: float,
+        outside_slack: float = 0.5,
     ) -> Limits:
         return cls(
             drones=frozenset(drones), search=search_spec(search), max_speed=max_speed, E_max=E_max,
+            outside_slack=outside_slack,
             J=J_bound(area, search), xi=xi_bound(area, search), a2=a2_bound(search),
             au=math.sqrt(a2_bound(search)) * max_speed,
         )
@@ -232,7 +234,7 @@ class Validator:
         if not _finite(message):
             return Dropped(DropReason.NON_FINITE)
         for pos in spec.positions(message):
-            if not self.field.contains(np.asarray(pos), margin=-POSITION_TOLERANCE):
+            if not self.field.contains(np.asarray(pos), margin=-self.limits.outside_slack):
                 return Dropped(DropReason.OUTSIDE, f"position {pos}")
         age = self._clock() - message.t
         if age > self.max_age:

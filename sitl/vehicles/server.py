@@ -99,6 +99,15 @@ class VehicleServer:
                 v.counters.bad_packets = endpoint.bad_packets
                 v.counters.dropped_clients = endpoint.dropped_clients
 
+    def push(self, k: int, offset: tuple[float, float]) -> None:
+        """Displace vehicle ``k`` by ``offset`` (m, east and north) at once: a gust, or a GPS jump.
+
+        The autopilot does not resist it (its position estimate moves with it); what brings the
+        vehicle back is its companion's commands, as on a real one.
+        """
+        with self._lock:
+            self.vehicles[k].dynamics.position[:2] += np.asarray(offset, dtype=float)
+
     def advance(self, dt: float, steps: int = 1) -> None:
         """Lock step only: move the clock on by ``dt`` and step, ``steps`` times."""
         if not isinstance(self.clock, LockStepClock):
