@@ -423,7 +423,7 @@ class Deployment(msgspec.Struct, **_STRUCT):
         return Limits.of(
             self.search.params(), self.field.grid().area, drones=[d.id for d in self.drones],
             max_speed=self.ground.max_speed, E_max=1.1 * self.companion.E_full,  # 10 %: a gauge's overshoot
-            outside_slack=self.field.outside_slack,
+            outside_slack=self.field.outside_slack, max_tau=self.companion.response.tau_max,
         )
 
 

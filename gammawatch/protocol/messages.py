@@ -16,7 +16,8 @@ import msgspec
 from ..params import SearchParams
 
 # 2: integers bounded to int63, states carry their drops per reason and their search spec
-SCHEMA_VERSION = 2
+# 3: states carry their vehicle's response time constant (tau)
+SCHEMA_VERSION = 3
 
 # Every counter on the wire fits SQLite's INTEGER and numpy's int64: a larger one is refused
 # at decoding (as malformed), before any code can choke on it.
@@ -117,6 +118,9 @@ class DroneState(Message, frozen=True, kw_only=True):
     # by it, and the searching drones pay for it (controller.team_share)
     au: float = 0.0
     search: SearchSpec  # what this companion runs with (γ: the level it certifies)
+    # s: the time constant of its vehicle's velocity response, as its companion identifies it;
+    # the others avoid its stopping point pos + tau·vel (gammawatch.response)
+    tau: float = 0.0
     # messages this companion dropped since it started, per DropReason value
     drops: Annotated[dict[Name, Count], msgspec.Meta(max_length=32)] = {}
 

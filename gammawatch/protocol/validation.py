@@ -109,15 +109,16 @@ class Limits:
     # m: a position this far outside Q is still believed (a breach, counted by the receiver);
     # beyond, it is implausible: another field or a bad fix (field.outside_slack)
     outside_slack: float = 0.5
+    max_tau: float = 1.5  # s: the slowest velocity response a companion may identify (companion.response.tau_max)
 
     @classmethod
     def of(
         cls, search: SearchParams, area: float, *, drones: Iterable[str], max_speed: float, E_max: float,
-        outside_slack: float = 0.5,
+        outside_slack: float = 0.5, max_tau: float = 1.5,
     ) -> Limits:
         return cls(
             drones=frozenset(drones), search=search_spec(search), max_speed=max_speed, E_max=E_max,
-            outside_slack=outside_slack,
+            outside_slack=outside_slack, max_tau=max_tau,
             J=J_bound(area, search), xi=xi_bound(area, search), a2=a2_bound(search),
             au=math.sqrt(a2_bound(search)) * max_speed,
         )
@@ -266,6 +267,7 @@ class Validator:
             else f"‖a‖² = {m.a2:.3g} outside [0, {lim.a2:.3g}]" if not 0.0 <= m.a2 <= lim.a2
             else f"aᵀu = {m.au:.3g} beyond ±{lim.au:.3g}" if abs(m.au) > lim.au
             else f"loop period {m.loop_period:.3g} s" if not 0.0 <= m.loop_period <= 60.0
+            else f"tau {m.tau:.3g} s outside [0, {lim.max_tau:g}]" if not 0.0 <= m.tau <= lim.max_tau
             else None
         )
         return Dropped(DropReason.IMPLAUSIBLE, why) if why is not None else self._same_search(m.search)
