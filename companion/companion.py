@@ -48,6 +48,7 @@ from gammawatch.protocol import (
 from gammawatch.protocol.messages import Rota
 from gammawatch.protocol.session import companion_session
 from gammawatch.rate import AsyncRateLimiter, Throttle
+from gammawatch.response import ResponseEstimator
 
 from .control import SearchGlobals, Situation, Step, control_step
 from .energy import DrainEstimator, energy
@@ -102,6 +103,13 @@ class Companion:
         self.pad = np.array(self.me.pad, dtype=float)
         self.rules = Rules.of(cfg)
         self.drain = DrainEstimator(cfg.controller.K_chg)
+        r, u_max = cfg.companion.response, cfg.controller.u_max
+        self.responder = ResponseEstimator(
+            r.tau, u_max=u_max if u_max is not None else cfg.ground.max_speed, tau_min=r.tau_min, tau_max=r.tau_max,
+            prior_weight_s=r.prior_weight_s, memory_s=r.memory_s, max_overshoot=r.max_overshoot,
+            period=1.0 / cfg.companion.control_rate,
+        )
+        self._flown: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, u sent, v measured then)
         self.state = State()
         self.globals: Globals | None = None
         self.globals_heard = -math.inf  # monotonic
@@ -221,11 +229,16 @@ class Companion:
             self.start(command, link)
         alt = v.alt if math.isfinite(v.alt) else 0.0
         self.p_o = self.watcher.target(now, p, alt, self.state.fsm) if self.watcher is not None else None
-        u = self.velocity(p, E, K_chg, now, phi)
+        if self._flown is not None:  # what the velocity flown since the last tick led to
+            t0, u0, v0 = self._flown
+            self.responder.update(now - t0, u0, v0, v.vel)
+        self._flown = None
+        u = self.velocity(p, v.vel, E, K_chg, now, phi)
         if u is not None and link.commanded() and self._busy is None:
             c = self.cfg.companion
             climb = float(np.clip(c.altitude_gain * (c.altitude - v.alt), -c.max_climb, c.max_climb)) if math.isfinite(v.alt) else 0.0
             await link.fly(u, climb)
+            self._flown = (now, u.copy(), v.vel.copy())
             self.latencies.append(time.monotonic() - v.heard)
         self.follow_tiles(session, p)
         self.publish(publisher, wall, p, v, E, limiter)
@@ -238,7 +251,7 @@ class Companion:
         return not np.any(d < prm.d_avd + prm.avoid_margin)
 
     def velocity(
-        self, p: np.ndarray, E: float, K_chg: float, now: float, phi: tuple[Window, np.ndarray] | None,
+        self, p: np.ndarray, vel: np.ndarray, E: float, K_chg: float, now: float, phi: tuple[Window, np.ndarray] | None,
     ) -> np.ndarray | None:
         """What to fly this tick; None when the companion must not command the vehicle.
 
@@ -265,11 +278,11 @@ class Companion:
         last = self.last_step
         situation = Situation(
             # a silent gauge (NaN) counts as E_min: the energy row then asks for home at once
-            p=p, E=E if math.isfinite(E) else self.rules.E_min, K_chg=K_chg, pad=self.pad, avoid=near.positions[near.flying],
+            p=p, E=E if math.isfinite(E) else self.rules.E_min, K_chg=K_chg, pad=self.pad, avoid=near.stops[near.flying],
             cut=near.positions[near.covering], ties=near.ties[near.covering], phi=phi,
             target=self.pad if f is Fsm.RETURNING else None if f is Fsm.HOLDING else self.p_o,
             counted=counted, previous_xi=last.xi if last else 0.0, previous_a2=last.a2 if last else 0.0,
-            previous_au=self.previous_au,
+            previous_au=self.previous_au, v=vel, response=self.responder.value,
         )
         self.last_step = step = control_step(
             self.qp, self.field, self.search, team, situation, self.cfg.controller.certify_margin,
@@ -338,7 +351,7 @@ class Companion:
             loop_period=limiter.measured_period,
             xi=step.xi if step else 0.0, a2=step.a2 if step else 0.0, au=self.au,
             search=search_spec(self.search, self.globals.gamma if self.globals else None),
-            drops=self.drops(),
+            tau=self.responder.value.tau, drops=self.drops(),
         )
         publisher.put(encode(state))
         self.previous_au = self.au

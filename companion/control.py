@@ -18,6 +18,7 @@ from gammawatch.controller import CbfQp, QpInputs, QpParams, QpSolution, TaskRow
 from gammawatch.field import Field, Window
 from gammawatch.params import SearchParams
 from gammawatch.protocol import Certificate
+from gammawatch.response import Response
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,7 +42,7 @@ class Situation:
     E: float  # battery, in the units of E_min
     K_chg: float  # drain rate estimate (E per second)
     pad: np.ndarray
-    avoid: np.ndarray  # (k, 2): the flying drones within 2R (eq. 15, one row each)
+    avoid: np.ndarray  # (k, 2): where the flying drones within 2R come to rest (eq. 15, one row each)
     cut: np.ndarray  # (m, 2): the covering drones within 2R (they cut the Voronoi cell)
     ties: np.ndarray  # (m,) bool: their id < own id, so cells equidistant to both are theirs
     phi: tuple[Window, np.ndarray] | None  # φ around p (LocalPhi.window); None without tiles
@@ -52,6 +53,8 @@ class Situation:
     previous_xi: float = 0.0
     previous_a2: float = 0.0
     previous_au: float = 0.0
+    v: np.ndarray | None = None  # own measured velocity (2,); None: taken as still
+    response: Response = Response(0.0)  # own vehicle's, identified (τ = 0: ṗ = u)
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,13 +96,20 @@ def control_step(
         hs = h_sur(s.p, s.target, radius)
     if task is None:
         raise ValueError("nothing to do: no φ around the drone and no target")
-    hv = h_avd(s.p, s.avoid, prm.d_avd + prm.avoid_margin)
+    # avoidance and the fence are barriers on where the vehicle comes to rest, which moves as
+    # the command says even when the vehicle lags it; its overshoot widens both (response.py)
+    stop = s.p if s.v is None else s.response.stopping_point(s.p, s.v)
+    wider = s.response.margin(prm.u_max) if prm.u_max is not None else 0.0
+    hv = h_avd(stop, s.avoid, prm.d_avd + prm.avoid_margin + wider)
     hc = h_chg(s.p, s.pad, s.E, prm.E_min + s.K_chg * prm.energy_margin_s, s.K_chg, prm.k_chg, prm.d_chg)
     sol = qp.solve(
         task,
         QpInputs(
-            p=s.p, neighbours=s.avoid, h_avd=hv, pad=s.pad, h_chg=hc, K_chg=s.K_chg,
-            fence=fence_distances(s.p, field, prm.fence_margin),
+            p=s.p, neighbours=s.avoid, h_avd=hv, pad=s.pad, h_chg=hc, K_chg=s.K_chg, s=stop,
+            fence=fence_distances(stop, field, prm.fence_margin + wider),
+            # a vehicle that overshoots flies faster than told: tell it less, so that what it
+            # flies stays within u_max
+            u_max=prm.u_max / (1.0 + s.response.overshoot) if prm.u_max is not None else None,
         ),
     )
     cert = Certificate(

@@ -22,6 +22,10 @@ class Near:
     covering: np.ndarray  # (k,) bool: in the partition (airborne, covering ground)
     ties: np.ndarray  # (k,) bool: their id sorts before ours, so tied cells are theirs
     flying: np.ndarray  # (k,) bool: off the ground, so avoidance applies
+    # (k, 2): where each comes to rest (gammawatch.response): pos + tau·vel for a drone its
+    # companion flies (covering ground), its position for one a pilot, an autopilot's failsafe
+    # or a take-off moves, whose velocity no identified response explains
+    stops: np.ndarray
 
 
 class Neighbours:
@@ -59,10 +63,12 @@ class Neighbours:
         keep = np.sum((positions - p) ** 2, axis=1) <= (2.0 * self.R) ** 2
         order = sorted(np.flatnonzero(keep), key=lambda k: states[k].id)
         states, positions = [states[k] for k in order], positions[order].reshape(-1, 2)
+        lag = np.array([[s.tau * s.vel[0], s.tau * s.vel[1]] if s.fsm.covers else [0.0, 0.0] for s in states]).reshape(-1, 2)
         return Near(
             ids=tuple(s.id for s in states),
             positions=positions,
             covering=np.array([s.fsm.covers for s in states], dtype=bool),
             ties=np.array([s.id < self.own_id for s in states], dtype=bool),
             flying=np.array([s.alt > self.flying_altitude for s in states], dtype=bool),
+            stops=positions + lag,
         )

@@ -277,7 +277,7 @@ class ResponseSection(msgspec.Struct, **_STRUCT):
     tau_min: Annotated[float, msgspec.Meta(gt=0.0, le=5.0)] = 0.05
     tau_max: Annotated[float, msgspec.Meta(gt=0.0, le=5.0)] = 1.5
     # the prior weighs as this many seconds of a 0.1 m/s tracking error
-    prior_weight_s: Annotated[float, msgspec.Meta(gt=0.0, le=3600.0)] = 5.0
+    prior_weight_s: Annotated[float, msgspec.Meta(gt=0.0, le=3600.0)] = 2.0
     memory_s: Seconds = 30.0  # evidence older than this fades (e^-1)
     max_overshoot: Share = 0.5  # the overshoot estimate never exceeds this share of u_max
 

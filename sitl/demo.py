@@ -129,6 +129,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--drones", type=int, default=3, help="team size (default 3)")
     parser.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C)")
     parser.add_argument("--autopilot", choices=("builtin", "ardupilot"), default="builtin")
+    parser.add_argument(
+        "--response", choices=("first", "second"), default="first",
+        help="built-in vehicles' velocity response: first order (default) or second order with overshoot (PX4-like)",
+    )
     parser.add_argument("--config", type=Path, help="a deployment to start from (its ports and pads are replaced)")
     parser.add_argument(
         "--battery-speed", type=float, default=1.0,
@@ -178,6 +182,7 @@ def run(args: argparse.Namespace) -> int:
             "vehicles", "-m", "gammawatch.sitl", "swarm", "--autopilot", args.autopilot, "--config", str(config_path),
             "--drain", f"{drain:g}", "--charge", f"{charge:g}", "--workdir", str(workdir / "sitl"),
             "--initial-charge", ",".join(f"{c:.1f}" for c in staggered_charges(cfg)),
+            *(["--response", args.response] if args.autopilot == "builtin" else []),
         )
         for d, name in zip(cfg.drones, companions, strict=True):
             team.start(name, "-m", "gammawatch.companion", "--config", str(config_path), "--drone", d.id)

@@ -5,9 +5,10 @@ Decision ``x = (u_x, u_y, λ, μ, ν)``; minimise ``‖u‖² + λ² + μ² + ν
 * the task row (search ``(∂J/∂p_i)ᵀu + ξ_i ≥ ε_λ λ`` or surveillance, eq. 17b–c),
 * one avoidance row per neighbour within 2R (eq. 17d; ε_μ = 0 makes it hard),
 * the energy row (eq. 17e),
-* four geofence rows (hard), and the speed limit on u (hard): the regular octagon inscribed in
-  the disk ‖u‖ ≤ u_max, as the box bounds on u_x, u_y and four diagonal rows, so that no
-  command is faster than u_max in any direction (docs/design.md §6).
+* four geofence rows (hard), and the speed limit on u (hard): eight rows, the regular octagon
+  inscribed in the disk ‖u‖ ≤ u_max, so that no command is faster than u_max in any direction
+  (the paper's box lets a diagonal reach √2 u_max); a step may lower the limit for a vehicle
+  that overshoots (docs/design.md §6).
 
 PIQP wants ``h_l ≤ G x ≤ h_u``; every row here is written ``G x ≤ h_u``. The problem is set
 up once with a fixed number of rows and only updated each step: rows that do not apply
@@ -29,8 +30,9 @@ from ..errors import ConfigError
 _U, _LAMBDA, _MU, _NU = slice(0, 2), 2, 3, 4
 _NVAR = 5
 _FENCE_ROWS = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])  # west, east, south, north
-_DIAGONALS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]]) / math.sqrt(2.0)
-# the octagon inscribed in the disk of radius u_max has its sides this far from the centre
+# the outward normals of the octagon's sides, and how far they lie from the centre of the
+# disk of radius 1 it is inscribed in
+_OCTAGON = np.array([[math.cos(k * math.pi / 4.0), math.sin(k * math.pi / 4.0)] for k in range(8)])
 _APOTHEM = math.cos(math.pi / 8.0)
 # a geofence row asks at most this share of u_max back towards Q: a drone outside Q asks for
 # no more than the speed limit allows, so the row stays feasible beside the others
@@ -115,11 +117,15 @@ class QpInputs(NamedTuple):
 
     p: np.ndarray
     neighbours: np.ndarray | None = None  # (k, 2)
+    # where the avoidance rows are written from (the stopping point of gammawatch.response,
+    # with the neighbours' stopping points as ``neighbours``); p when None
+    s: np.ndarray | None = None
     h_avd: np.ndarray | None = None  # per neighbour, same order
     pad: np.ndarray | None = None
     h_chg: float | None = None
     K_chg: float | None = None  # the online estimate; the prior from QpParams when None
     fence: np.ndarray | None = None  # fence_distances(...), (west, east, south, north)
+    u_max: float | None = None  # this step's speed limit, at most QpParams.u_max (which applies when None)
 
 
 class QpSolution(NamedTuple):
@@ -137,12 +143,11 @@ class CbfQp:
 
     def __init__(self, params: QpParams) -> None:
         self.params = params
-        self.rows = 1 + params.max_neighbours + 1 + 4 + (4 if params.u_max is not None else 0)
+        self.rows = 1 + params.max_neighbours + 1 + 4 + (8 if params.u_max is not None else 0)
         self._G = np.zeros((self.rows, _NVAR), order="F")
         self._h_u = np.ones(self.rows)
         self._h_l = np.full(self.rows, -np.inf)
-        bound = np.inf if params.u_max is None else params.u_max * _APOTHEM
-        self._x_u = np.array([bound, bound, np.inf, np.inf, np.inf])
+        self._x_u = np.full(_NVAR, np.inf)
         self._x_l = -self._x_u
         if params.eps_lambda == 0.0:
             # A hard task row: pin the unused slack so the problem stays strictly convex.
@@ -174,7 +179,7 @@ class CbfQp:
             # eq. 15/17d for each neighbour: 2(p_i − p_j)ᵀu + β₂ h_avd ≥ ε_μ μ, nearest first
             order = np.argsort(h_avd)[: prm.max_neighbours]
             rows = slice(1, 1 + len(order))
-            G[rows, _U] = -2.0 * (inputs.p - neighbours[order])
+            G[rows, _U] = -2.0 * ((inputs.p if inputs.s is None else inputs.s) - neighbours[order])
             G[rows, _MU] = prm.eps_mu
             h[rows] = prm.beta_avd * h_avd[order]
         r = 1 + prm.max_neighbours
@@ -194,16 +199,10 @@ class CbfQp:
             if prm.u_max is not None:  # outside a side: come back, at a feasible speed
                 h[r + 1 : r + 5] = np.maximum(h[r + 1 : r + 5], -_FENCE_RETURN * prm.u_max)
         if prm.u_max is not None:
-            G[r + 5 : r + 9], h[r + 5 : r + 9] = self.speed_rows()
+            limit = prm.u_max if inputs.u_max is None else min(prm.u_max, inputs.u_max)
+            G[r + 5 : r + 13, _U] = _OCTAGON
+            h[r + 5 : r + 13] = limit * _APOTHEM
         return G, h
-
-    def speed_rows(self) -> tuple[np.ndarray, np.ndarray]:
-        """The octagon's four diagonal sides as rows ``G x ≤ h`` (its other four are the bounds
-        on u_x and u_y); needs ``u_max``."""
-        assert self.params.u_max is not None
-        G = np.zeros((4, _NVAR))
-        G[:, _U] = _DIAGONALS
-        return G, np.full(4, self.params.u_max * _APOTHEM)
 
     def solve(self, task: TaskRow, inputs: QpInputs) -> QpSolution:
         return self.solve_matrices(*self.matrices(task, inputs))

@@ -17,6 +17,7 @@ from gammawatch.field import Field
 
 from . import ardupilot
 from .battery import BatteryConfig
+from .dynamics import DynamicsConfig
 from .layout import DEFAULT_FIELD, Layout
 from .server import ServerConfig, VehicleServer
 from .vehicle import VehicleConfig
@@ -96,12 +97,19 @@ def add_builtin_arguments(parser: argparse.ArgumentParser) -> None:
     )
     group.add_argument("--tick-hz", type=float, default=100.0, help="simulation loop rate (default 100)")
     group.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
+    group.add_argument(
+        "--response", choices=("first", "second"), default="first",
+        help="velocity response: first order (ArduCopter-like, default) or second order with overshoot (PX4-like)",
+    )
 
 
 def serve_builtin(layout: Layout, args: argparse.Namespace, params: tuple[tuple[str, float], ...] = ()) -> int:
     """Run the built-in vehicles for ``layout`` (ArduCopter parameters ``params``) until SIGINT/SIGTERM."""
     battery = BatteryConfig(drain_mah_per_s=args.drain, charge_mah_per_s=args.charge)
-    vehicle = VehicleConfig(battery=battery, ekf_settle_s=args.ekf_settle, params=params, initial_charge=args.initial_charge)
+    vehicle = VehicleConfig(
+        dynamics=DynamicsConfig(response=args.response), battery=battery, ekf_settle_s=args.ekf_settle,
+        params=params, initial_charge=args.initial_charge,
+    )
     deployment = deployment_from_args(args)
     links = tuple(d.mavlink for d in deployment.drones) if deployment else ()
     server = VehicleServer(layout, vehicle, ServerConfig(args.base_port, args.tick_hz, args.seed, links))

@@ -33,13 +33,6 @@ def random_problem(rng: np.random.Generator, prm: QpParams) -> tuple[TaskRow, Qp
     return TaskRow(a=rng.normal(size=2) * rng.uniform(0.01, 3), c=rng.normal() * 2), inputs
 
 
-def box_rows(prm: QpParams) -> tuple[np.ndarray, np.ndarray]:
-    """The bounds on u_x and u_y (the octagon's axis sides) as rows of G x ≤ h."""
-    G = np.zeros((4, 5))
-    G[0, 0], G[1, 0], G[2, 1], G[3, 1] = 1, -1, 1, -1
-    return G, np.full(4, prm.u_max * np.cos(np.pi / 8))
-
-
 def kkt_residual(x: np.ndarray, G: np.ndarray, h: np.ndarray) -> float:
     """Stationarity of min ‖x‖² s.t. G x ≤ h, relative to ‖2x‖.
 
@@ -65,9 +58,7 @@ def test_solution_satisfies_kkt_and_matches_quadprog(seed: int) -> None:
     sol = qp.solve(task, inputs)
     assert sol.ok, sol.status
     x = np.r_[sol.u, sol.slack_lambda, sol.slack_mu, sol.slack_nu]
-    G, h = qp.matrices(task, inputs)
-    Gb, hb = box_rows(prm)
-    G, h = np.vstack([G, Gb]), np.r_[h, hb]
+    G, h = qp.matrices(task, inputs)  # the speed limit's rows included
     assert np.all(G @ x <= h + 1e-7 * (1 + np.abs(h)))  # primal feasible, hard rows included
     assert kkt_residual(x, G, h) < 5e-6  # PIQP stops at its tolerance: ~1e-6 m/s off an optimum of 0
     # quadprog: min ½xᵀ(2I)x s.t. −G x ≥ −h; μ has no row weight (ε_μ = 0) and stays 0
@@ -156,6 +147,8 @@ def test_no_command_is_faster_than_u_max_in_any_direction(heading: float) -> Non
     assert sol.ok, sol.status
     assert np.linalg.norm(sol.u) <= prm.u_max + 1e-6
     assert np.linalg.norm(sol.u) >= prm.u_max * np.cos(np.pi / 8) - 1e-6  # and no slower than the octagon's sides
+    slower = CbfQp(prm).solve(TaskRow(a=far, c=-10.0), QpInputs(p=np.zeros(2), u_max=0.2))  # an overshooting vehicle's
+    assert np.linalg.norm(slower.u) <= 0.2 + 1e-6
 
 
 @pytest.mark.parametrize("outside", [0.05, 0.3, 1.0])

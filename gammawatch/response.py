@@ -1,0 +1,103 @@
+"""The vehicle's velocity response, identified in flight, and the stopping point it gives (docs/design.md §6).
+
+The avoidance rows (eq. 15) and the geofence rows are barriers for a single integrator, ṗ = u.
+A multicopter follows a velocity setpoint through its own velocity loop: to first order
+``τ v̇ = u − v``. Then the *stopping point* ``s = p + τ v`` (where the vehicle comes to rest if
+told u = 0 now) moves exactly as ``ṡ = v + τ v̇ = u``: the rows hold for s as they were written,
+whatever the lag. And p is s low-passed (``ṗ = (s − p)/τ``), a weighted average of the past
+stopping points with positive weights, so a convex set that always holds s (Q shrunk by the
+fence margin) holds p as well.
+
+A vehicle whose loop overshoots (PX4's, underdamped) is not first order: its velocity exceeds
+anything it was told, which a first-order loop never does (its v is an average of past u).
+That excess is measured, as a share of u_max, and widens the margins by the distance it adds,
+``overshoot · u_max · τ``.
+
+``ResponseEstimator`` fits τ from commanded against measured velocity with running sums, a
+prior and exponential forgetting, as ``companion.energy.DrainEstimator`` does for the drain.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError
+
+_E0_SQ = 0.01  # (m/s)²: the prior weighs as samples of a 0.1 m/s tracking error
+
+
+@dataclass(frozen=True, slots=True)
+class Response:
+    """A vehicle's horizontal velocity response: time constant τ (s) and overshoot (share of u_max)."""
+
+    tau: float
+    overshoot: float = 0.0
+
+    def stopping_point(self, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``s = p + τ v``: where the vehicle comes to rest if told to stop now; ``ṡ = u``."""
+        return p + self.tau * v
+
+    def margin(self, u_max: float) -> float:
+        """The distance the overshoot adds beyond the stopping point (m)."""
+        return self.overshoot * u_max * self.tau
+
+
+class ResponseEstimator:
+    """τ from ``Δv = (1 − e^(−dt/τ)) (u − v)``, least squares over the horizontal samples.
+
+    Each ``update`` takes the velocity commanded over the last period, the velocity measured at
+    its start and now. Data fade with ``memory_s``; the prior (``prior_weight_s`` seconds of a
+    0.1 m/s error) does not, so a vehicle that hovers keeps its last estimate and a new one
+    starts at the prior. τ stays within ``[tau_min, tau_max]``; a delay between command and
+    effect reads as a longer τ, which is the safe side for a stopping point.
+    """
+
+    def __init__(
+        self, prior_tau: float, *, u_max: float, tau_min: float = 0.05, tau_max: float = 1.5,
+        prior_weight_s: float = 2.0, memory_s: float = 30.0, max_overshoot: float = 0.5, period: float = 0.05,
+    ) -> None:
+        if not (0 < tau_min <= prior_tau <= tau_max and math.isfinite(tau_max)):
+            raise ConfigError(f"response: need 0 < tau_min ≤ tau ≤ tau_max, got {tau_min}, {prior_tau}, {tau_max}")
+        if not (u_max > 0 and period > 0 and memory_s > 0 and prior_weight_s > 0 and 0 <= max_overshoot <= 1):
+            raise ConfigError("response: u_max, period, memory_s and prior_weight_s must be positive, max_overshoot in [0, 1]")
+        self.u_max, self.tau_min, self.tau_max = u_max, tau_min, tau_max
+        self.memory_s, self.max_overshoot = memory_s, max_overshoot
+        self.period = period  # the nominal control period: β of the fit is per period
+        samples = prior_weight_s / period
+        self._prior = (samples * _E0_SQ, samples * _E0_SQ * self._beta(prior_tau))  # (Σ eᵀe, Σ eᵀΔv)
+        self._see = self._sez = 0.0
+        self._overshoot = 0.0
+        self._commands: deque[tuple[float, float]] = deque()  # (t, ‖u‖) of the last few τ
+        self._t = 0.0
+        self.value = Response(prior_tau)
+
+    def _beta(self, tau: float) -> float:
+        return 1.0 - math.exp(-self.period / tau)
+
+    def update(self, dt: float, u: np.ndarray, v_before: np.ndarray, v_now: np.ndarray) -> Response:
+        """One period: ``u`` flown since ``v_before`` was measured, ``v_now`` measured now."""
+        if not (dt > 0 and np.all(np.isfinite(u)) and np.all(np.isfinite(v_before)) and np.all(np.isfinite(v_now))):
+            return self.value
+        self._t += dt
+        fade = math.exp(-dt / self.memory_s)
+        e = np.asarray(u, dtype=float) - v_before
+        # a sample of another length than the nominal period: scale its Δv to one period
+        dv = (v_now - v_before) * (self.period / dt)
+        self._see = fade * self._see + float(e @ e)
+        self._sez = fade * self._sez + float(e @ dv)
+        beta = (self._sez + self._prior[1]) / (self._see + self._prior[0])
+        beta = min(max(beta, self._beta(self.tau_max)), self._beta(self.tau_min))
+        tau = -self.period / math.log(1.0 - beta)
+        # overshoot: faster than any command of the last 3τ (95 % of a first-order loop's memory)
+        self._commands.append((self._t, float(np.linalg.norm(u))))
+        while self._t - self._commands[0][0] > 3.0 * tau:
+            self._commands.popleft()
+        asked = max(speed for _, speed in self._commands)
+        excess = max(0.0, float(np.linalg.norm(v_now)) - asked) / self.u_max
+        self._overshoot = min(self.max_overshoot, max(excess, self._overshoot * fade))
+        self.value = Response(tau, self._overshoot)
+        return self.value

@@ -1,0 +1,73 @@
+"""The vehicle's velocity response (gammawatch.response): identified from flight, and the
+stopping point that makes the single-integrator rows hold on a lagging vehicle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gammawatch.errors import ConfigError
+from gammawatch.response import Response, ResponseEstimator
+from gammawatch.sitl.vehicles.dynamics import Dynamics, DynamicsConfig
+
+PERIOD, TICK = 0.05, 0.01  # the companion's control period, the simulator's step
+
+
+def fly(config: DynamicsConfig, estimator: ResponseEstimator, seconds: float, seed: int = 0) -> Response:
+    """Random velocity steps (every second) flown through ``config``'s response at 20 Hz."""
+    rng = np.random.default_rng(seed)
+    d = Dynamics(config, (0.0, 0.0, 1.0), 0.0)
+    u, v_before = np.zeros(2), np.zeros(2)
+    steps = round(PERIOD / TICK)
+    for k in range(int(seconds / PERIOD)):
+        if k % 20 == 0:
+            u = rng.uniform(-0.25, 0.25, size=2)
+        v_before = d.velocity[:2].copy()
+        for _ in range(steps):
+            d.step(TICK, np.r_[u, 0.0], None)
+        estimator.update(PERIOD, u, v_before, d.velocity[:2].copy())
+    return estimator.value
+
+
+@pytest.mark.parametrize("tau", [0.15, 0.3, 0.8])
+def test_a_first_order_time_constant_is_found_from_a_wrong_prior(tau: float) -> None:
+    est = ResponseEstimator(0.5, u_max=0.3, period=PERIOD)
+    found = fly(DynamicsConfig(time_constant_s=tau, max_accel=50.0), est, 60.0)
+    assert found.tau == pytest.approx(tau, rel=0.1)  # the prior (0.5 s) still weighs a little
+    assert found.overshoot < 0.05  # a first-order loop never goes faster than it was told (but a 5 % tail)
+
+
+def test_an_underdamped_response_shows_overshoot_and_a_longer_lag() -> None:
+    est = ResponseEstimator(0.3, u_max=0.3, period=PERIOD)
+    found = fly(DynamicsConfig(response="second", damping=0.5), est, 60.0)
+    assert found.overshoot > 0.08  # ζ = 0.5 overshoots a step by 16 %
+    assert found.tau > 0.3  # its slow start reads as more lag: the stopping point leads further
+
+
+def test_the_estimate_stays_within_its_bounds_and_ignores_bad_samples() -> None:
+    est = ResponseEstimator(0.3, u_max=0.3, tau_min=0.1, tau_max=1.0, period=PERIOD)
+    for _ in range(2000):  # a vehicle that never moves however it is told: infinitely slow
+        est.update(PERIOD, np.array([0.3, 0.0]), np.zeros(2), np.zeros(2))
+    assert est.value.tau == pytest.approx(1.0)
+    before = est.value
+    assert est.update(PERIOD, np.array([np.nan, 0.0]), np.zeros(2), np.zeros(2)) == before
+    assert est.update(0.0, np.zeros(2), np.zeros(2), np.ones(2)) == before
+    with pytest.raises(ConfigError):
+        ResponseEstimator(2.0, u_max=0.3, tau_max=1.0)
+
+
+def test_the_stopping_point_moves_as_the_command_says() -> None:
+    """ṡ = u for a first-order loop: s = p + τ v advances by exactly ∫u, however v lags."""
+    tau = 0.3
+    d = Dynamics(DynamicsConfig(time_constant_s=tau, max_accel=50.0), (0.0, 0.0, 1.0), 0.0)
+    r = Response(tau)
+    s0 = r.stopping_point(d.position[:2].copy(), d.velocity[:2].copy())
+    travelled = np.zeros(2)
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        u = rng.uniform(-0.3, 0.3, size=2)
+        for _ in range(10):
+            d.step(0.001, np.r_[u, 0.0], None)
+            travelled += u * 0.001
+    s1 = r.stopping_point(d.position[:2].copy(), d.velocity[:2].copy())
+    np.testing.assert_allclose(s1 - s0, travelled, atol=2e-3)
