@@ -186,6 +186,8 @@ class Companion:
             self.watcher.start(session)
         try:
             async with Link.open(self.me.mavlink, self.cfg.field.origin) as link:
+                if self.cfg.controller.u_max is not None:
+                    await link.limit_speed(self.cfg.controller.u_max)
                 limiter = AsyncRateLimiter(self.cfg.companion.control_rate, f"{self.me.id} control")
                 while not stop.is_set():
                     await self.tick(link, session, publisher, limiter)

@@ -23,6 +23,7 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityNedYaw
+from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 from mavsdk.logging import LogLevel, log_subscribe
 from pymavlink.dialects.v20 import common as mavlink
@@ -265,6 +266,24 @@ class Link:
             if self._clock() > deadline:
                 raise RefusedError("the vehicle never reported the mode it accepted")
             await asyncio.sleep(0.05)
+
+    async def limit_speed(self, u_max: float) -> None:
+        """Set the autopilot's own horizontal speed limit to ``u_max``, where it has one; say so.
+
+        A refusal is logged, not raised: the QP's speed limit still holds, and the vehicle flies.
+        """
+        if self.quirks.speed_limit is None:
+            _log.info("%s: no autopilot parameter limits offboard velocity; the QP's %g m/s is the limit", self.quirks.name, u_max)
+            return
+        name, scale = self.quirks.speed_limit
+        param = ParamAsync(self._system)
+        try:
+            before = await param.get_param_float(name)
+            await param.set_param_float(name, u_max * scale)
+        except ParamError as exc:
+            _log.warning("%s: %s not set to %g: %s; the QP's limit still holds", self.quirks.name, name, u_max * scale, exc)
+            return
+        _log.info("%s: %s set to %g (was %g), the QP's u_max", self.quirks.name, name, u_max * scale, before)
 
     async def start_offboard(self, yaw_deg: float = 0.0) -> None:
         """Hover setpoint first: offboard.start() refuses to run without one."""

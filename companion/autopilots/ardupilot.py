@@ -14,6 +14,8 @@
   #668): never gate on them.
 * GUIDED hovers by itself ``GUID_TIMEOUT`` seconds after the last setpoint, so a companion
   that dies leaves a hovering vehicle.
+* No parameter caps a GUIDED velocity target (``WPNAV_SPEED`` is the speed of position targets
+  and RTL): the QP's speed limit is the only one.
 """
 
 from mavsdk.asyncio.plugins.telemetry import FlightMode

@@ -20,3 +20,7 @@ class Quirks:
     # the custom mode to switch to before arming, where the mode a landing leaves behind
     # does not allow arming (ArduCopter's LAND); None: the take-off command needs none
     arm_in_custom_mode: int | None
+    # the autopilot's own horizontal speed limit for the velocity setpoints it follows, set at
+    # start to the QP's u_max: (parameter, its units per m/s); None where no such parameter
+    # limits offboard velocity
+    speed_limit: tuple[str, float] | None = None

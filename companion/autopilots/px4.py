@@ -4,6 +4,8 @@
   for 0.5 s, so the companion keeps streaming them at the control rate.
 * Take-off is AUTO.TAKEOFF (``action.takeoff``), then offboard once airborne.
 * Its health flags are reliable: arming waits for them.
+* ``MPC_XY_VEL_MAX`` (m/s) caps the horizontal velocity setpoint its position controller
+  follows, offboard included: set to u_max at start.
 """
 
 from mavsdk.asyncio.plugins.telemetry import FlightMode
@@ -16,4 +18,5 @@ PX4 = Quirks(
     takeoff_retry_s=30.0,
     health_gates_arming=True,
     arm_in_custom_mode=None,
+    speed_limit=("MPC_XY_VEL_MAX", 1.0),
 )
