@@ -1,11 +1,12 @@
 """The mission record: an append-only SQLite database in WAL mode that survives kill -9.
 
 Every accepted drone state, detection, custody message and operator command, every
-integration tick (the positions that covered ground from then on, J, γ, n, ∫_Q φ, J_ub)
-and every event goes in. Zenoh callbacks only queue rows; the service's loop writes them
-in one transaction per tick, so a crash loses at most the rows of one tick. In WAL mode a
-committed transaction is in the log before ``commit`` returns, which a killed process
-cannot take back. Triggers refuse UPDATE and DELETE: the record is evidence.
+integration tick (the positions that covered ground from then on, J, γ, n, ∫_Q φ, J_ub),
+every breach of the field (its start and its end) and every event goes in. Zenoh callbacks
+only queue rows; the service's loop writes them in one transaction per tick, so a crash
+loses at most the rows of one tick. In WAL mode a committed transaction is in the log
+before ``commit`` returns, which a killed process cannot take back. Triggers refuse UPDATE
+and DELETE: the record is evidence.
 
 A write never raises: a transaction that fails (a value SQLite cannot store, a full disk)
 is written again row by row, and ``flush`` returns the rows lost, for the service to report.
@@ -23,6 +24,8 @@ import numpy as np
 
 from gammawatch.protocol import Command, Custody, Detection, DroneState
 
+from .breaches import Breach
+
 _TABLES: dict[str, tuple[str, ...]] = {
     "drone_state": ("t", "recv", "drone", "seq", "x", "y", "E", "fsm", "payload"),
     "detection": ("t", "recv", "drone", "object", "x", "y", "confidence", "payload"),
@@ -32,6 +35,11 @@ _TABLES: dict[str, tuple[str, ...]] = {
     # searching: "a,b"; in_force, over: 0/1 (ground_station.certificate_watch)
     "tick": ("t", "epoch", "n", "J", "gamma", "J_ub", "phi_total", "ids", "positions", "searching", "in_force", "over"),
     "event": ("t", "epoch", "kind", "text"),
+    # a drone outside Q (ground_station.breaches): kind "out" when a breach starts (t, x, y and
+    # outside_m of its first state outside), "in" when it ends (t, x, y of the first state of the
+    # return that held, outside_m the breach's largest, seconds its duration); count: the drone's
+    # breaches so far, this one included
+    "breach": ("t", "epoch", "drone", "kind", "x", "y", "outside_m", "seconds", "count"),
 }
 
 
@@ -101,6 +109,14 @@ class MissionRecord:
 
     def event(self, t: float, epoch: int, kind: str, text: str) -> None:
         self.append("event", t, epoch, kind, text)
+
+    def breach(self, b: Breach, epoch: int) -> None:
+        """A breach that starts (``b.back`` None: an "out" row) or ends (an "in" row)."""
+        if b.back is None:
+            self.append("breach", b.t, epoch, b.drone, "out", b.pos[0], b.pos[1], b.outside_m, None, b.count)
+        else:
+            x, y = b.back_pos or b.pos
+            self.append("breach", b.back, epoch, b.drone, "in", x, y, b.largest_m, b.duration, b.count)
 
     def flush(self) -> list[LostRow]:
         """Write every queued row in one transaction; returns the rows that could not be written.

@@ -15,6 +15,12 @@ No message ends the service: a record write that fails loses only its rows, whic
 counted, logged and reported (``Globals.record_errors``); a tick that fails is logged and
 counted, and the next one runs. A drone refused for its clock or its search parameters is
 named in the log and the record, and its clock offset in ``Globals.skew``.
+
+A drone outside Q (within ``field.outside_slack``, which the validator believes) is a breach:
+it stays in the covering set and the record as before; the station logs when it goes out and
+when it is back, records both (``breach`` table), counts them per drone (``Breaches``, also
+in the record's ``counts`` events) and names it in ``Globals.outside`` while it is out. One
+refused as beyond the slack is named in the log and the record.
 """
 
 from __future__ import annotations
@@ -56,6 +62,7 @@ from gammawatch.protocol.session import ground_session
 from gammawatch.rate import AsyncRateLimiter, Deadlines, Throttle
 
 from . import snapshot
+from .breaches import Breach, Breaches, distance_outside
 from .certificate_watch import CertificateWatch, team_sums
 from .integrator import DensityIntegrator
 from .publisher import Publisher, field_spec, local_tiles, snapshot_message
@@ -94,6 +101,7 @@ class GroundStation:
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[DroneState, float]] = {}
         self.watch = CertificateWatch()  # whether the team certificate is in force
+        self.breaches = Breaches(self.field)  # drones outside Q, from the states accepted
         self.rota = RotaPlanner.of(cfg) if cfg.rota.enabled else None
         self._skew: dict[str, tuple[float, float]] = {}  # drone → (receipt − t, wall time of the refusal)
         self._commands: deque[Command] = deque()
@@ -104,7 +112,7 @@ class GroundStation:
         self._flush()
         self.positions = np.zeros((0, 2))  # the coverage of the last tick
         self._full_cursor = 0
-        self._counts_told: tuple[dict[str, int], int] = ({}, 0)
+        self._counts_told: tuple[dict[str, int], int, dict[str, dict]] = ({}, 0, self.breaches.summary())
         self._writing: asyncio.Future | None = None
 
     # --- start, resume
@@ -171,10 +179,28 @@ class GroundStation:
             self._latest[m.id] = (m, recv)
         self.watch.state(m, recv)
         self.record.state(m, encode(m), recv)
+        if (breach := self.breaches.state(m.id, m.pos, recv)) is not None:
+            self._breach(breach)
         return None
 
+    def _breach(self, b: Breach) -> None:
+        """Say and record a breach that starts or ends: once each, never throttled (``Breaches``
+        makes one of a drone flickering across the line)."""
+        self.record.breach(b, self.epoch)
+        if b.back is None:
+            _log.warning(
+                "%s is outside Q at (%.2f, %.2f), %.2f m out (breach %d); still believed up to %g m out",
+                b.drone, *b.pos, b.outside_m, b.count, self.limits.outside_slack,
+            )
+        else:
+            _log.warning(
+                "%s is back inside Q after %.2f s (breach %d, at most %.2f m out)",
+                b.drone, b.duration, b.count, b.largest_m,
+            )
+
     def on_drop(self, kind: Kind, dropped: Dropped) -> None:
-        """Name a drone whose states are refused for its clock or its search parameters."""
+        """Name a drone whose states are refused for its clock, its search parameters or a position beyond
+        the outside slack."""
         drone = dropped.sender
         # only a listed drone is named: anyone may put a state on any key
         if kind is not Kind.STATE or drone not in self.limits.drones:
@@ -186,6 +212,11 @@ class GroundStation:
             self._warn(("clock_skew", drone), (
                 f"{drone}'s states are refused as {dropped.reason.value}: receipt − t = {dropped.age:+.3f} s, "
                 f"its clock {abs(dropped.age):.3f} s {side} the ground station's (or its states delayed)"
+            ))
+        elif dropped.reason is DropReason.OUTSIDE:
+            self._warn(("outside", drone), (
+                f"{drone}'s states are refused as outside Q by more than field.outside_slack = "
+                f"{self.limits.outside_slack:g} m: {dropped.detail}"
             ))
         elif dropped.reason is DropReason.MISMATCH:
             self._warn(("mismatch", drone), (
@@ -204,6 +235,12 @@ class GroundStation:
             self._commands.append(m)
 
     # --- the tick
+
+    def outside(self, now: float) -> dict[str, float]:
+        """The drones whose latest state, heard within ``drone_timeout``, lies outside Q: how far (m)."""
+        with self._lock:
+            fresh = [m for m, recv in self._latest.values() if now - recv <= self.cfg.ground.drone_timeout]
+        return {m.id: out for m in sorted(fresh, key=lambda m: m.id) if (out := distance_outside(self.field, m.pos)) > 0.0}
 
     def covering(self, now: float) -> list[DroneState]:
         """The latest states of the drones covering ground (airborne, heard from recently), by id."""
@@ -274,7 +311,7 @@ class GroundStation:
             J_ub=J_ub, field_spec=field_spec(self.cfg), search=search_spec(self.search, self.gamma),
             tile_cells=self.tiling.cells, paused=self.paused, drops=self.inbox.counter.as_dict(),
             record_errors=self.record_errors, skew=self.skew(now), sum_xi=sum_xi, sum_a2=sum_a2,
-            searching=seekers, in_force=in_force, over_subscribed=over,
+            searching=seekers, in_force=in_force, over_subscribed=over, outside=self.outside(now),
         )
 
     def rota_calls(self, now: float) -> Rota | None:
@@ -316,17 +353,20 @@ class GroundStation:
             self._failed("the snapshot write")
 
     def counts(self) -> dict:
-        """The station's drops per reason (and accepted) and the record's lost rows, so far."""
-        return {"drops": self.inbox.counter.as_dict(), "record_errors": self.record_errors}
+        """The station's drops per reason (and accepted), the record's lost rows and the breaches
+        per drone (count, seconds outside, largest distance outside), so far."""
+        return {"drops": self.inbox.counter.as_dict(), "record_errors": self.record_errors} | self.breaches.summary()
 
     def record_counts(self) -> None:
-        """``counts`` into the record as a ``counts`` event when a drop or a lost row was added.
+        """``counts`` into the record as a ``counts`` event when a drop, a lost row or a breach was added.
 
         The mission figures read them there while the station runs, and after a crash that
         left no ``stopped`` event.
         """
         counts = self.counts()
-        news = ({k: v for k, v in counts["drops"].items() if k != "accepted"}, self.record_errors)
+        # the breaches' seconds change while a drone is outside: an event at most every COUNTS_EVERY
+        breaches = {k: counts[k] for k in ("breaches", "outside_s", "max_outside_m")}
+        news = ({k: v for k, v in counts["drops"].items() if k != "accepted"}, self.record_errors, breaches)
         if news != self._counts_told:  # not every accepted message: only what went wrong
             self._counts_told = news
             self.record.event(self.clock(), self.epoch, "counts", json.dumps(counts))

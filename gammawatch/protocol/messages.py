@@ -217,6 +217,9 @@ class Globals(Message, frozen=True, kw_only=True):
     # every searching drone's search row held without slack for the last second, from J ≥ γ on
     in_force: bool = False
     over_subscribed: bool = False  # γ above J_ub: more than the searching team can hold
+    # drones whose latest state (heard within ground.drone_timeout) lies outside Q, and how far
+    # (m): believed up to field.outside_slack, counted as breaches (ground_station.breaches)
+    outside: Annotated[dict[Name, float], msgspec.Meta(max_length=1024)] = {}
 
 
 class Rota(Message, frozen=True, kw_only=True):
