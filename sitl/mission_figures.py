@@ -2,8 +2,9 @@
 
 Used by ``python -m gammawatch.sitl demo`` for its live status line and its final report, and by the
 tests that check a whole mission: minimum distance between flying drones, lowest battery in
-flight, time spent outside the field, share of ticks with J ≥ γ, take-offs and landings, and
-the messages dropped per reason by the team and by the station.
+flight, time spent outside the field, the breaches of the field and how far out they went,
+share of ticks with J ≥ γ, take-offs and landings, and the messages dropped per reason by the
+team and by the station.
 
 The record holds only what the station accepted (a state refused by its validator or its
 ``SenderOrder`` is not written), and every time here is the station's receipt time: a
@@ -25,6 +26,7 @@ import numpy as np
 
 from gammawatch.certificate import sweep_bound
 from gammawatch.config import Deployment
+from gammawatch.ground_station.breaches import Breaches, distance_outside, outside_text
 from gammawatch.protocol import DroneState
 
 SAMPLE_HZ = 20.0  # pair distances are compared on this common time grid
@@ -75,14 +77,20 @@ def status_line(cfg: Deployment) -> str:
         tick = db.execute("SELECT J, gamma, n, searching, in_force, over FROM tick ORDER BY rowid DESC LIMIT 1").fetchone()
         drones: list[str] = []
         team: Counter[str] = Counter()
+        outside: dict[str, float] = {}
+        field = cfg.field.grid()
         for d in cfg.drones:
             row = db.execute(
                 "SELECT fsm, E, payload FROM drone_state WHERE drone = ? ORDER BY rowid DESC LIMIT 1", (d.id,)
             ).fetchone()
             drones.append(f"{d.id} {row['fsm']} E={row['E']:.0f}" if row else f"{d.id} —")
             if row:
-                team.update(_decode_state.decode(row["payload"]).drops)  # since its companion started
+                state = _decode_state.decode(row["payload"])
+                team.update(state.drops)  # since its companion started
+                if (out := distance_outside(field, state.pos)) > 0.0:
+                    outside[d.id] = out
         station, _ = station_counts(db)
+        breaches = _breach_counts(db)
     except sqlite3.OperationalError:  # tables not created yet
         return "waiting for the ground station"
     finally:
@@ -93,7 +101,21 @@ def status_line(cfg: Deployment) -> str:
         + ("in force" if tick["in_force"] else "not in force") + (", over-subscribed" if tick["over"] else "")
         if tick else "no tick yet"
     )
-    return f"{head} | " + ", ".join(drones) + f" | {drops_text(team, station)}"
+    line = f"{head} | " + ", ".join(drones) + f" | {drops_text(team, station)}"
+    if outside or breaches:
+        shown = [outside_text(outside)] if outside else []
+        shown += ["breaches " + ", ".join(f"{k} {n}" for k, n in breaches.items())] if breaches else []
+        line += " | " + "; ".join(shown)
+    return line
+
+
+def _breach_counts(db: sqlite3.Connection) -> dict[str, int]:
+    """Breaches per drone that the station recorded (summed over its runs), from its ``breach`` table."""
+    try:
+        rows = db.execute("SELECT drone, count(*) AS n FROM breach WHERE kind = 'out' GROUP BY drone ORDER BY drone")
+        return {row["drone"]: row["n"] for row in rows}
+    except sqlite3.OperationalError:  # a record from before the table
+        return {}
 
 
 def figures_from_record(cfg: Deployment, duration_s: float, stopped_at: float = math.inf) -> dict:
@@ -119,15 +141,17 @@ def figures_from_record(cfg: Deployment, duration_s: float, stopped_at: float = 
     # way down, which "min_battery_landing" reports
     on_mission = [s for s in states if s.fsm.covers]
     landing = [s for s in states if s.fsm.value == "landing" and s.alt > cfg.companion.flying_altitude]
-    outside = 0.0
+    # the station's own rule (ground_station.breaches), replayed: any accepted state outside Q;
+    # seconds outside run from such a state to its drone's next one
+    breaches = Breaches(f)
     takeoffs: list[dict[str, Any]] = []
     landings: list[dict[str, Any]] = []
     team: Counter[str] = Counter()
     for drone, series in by_drone.items():
         series.sort(key=lambda received: received[0])
-        for (ta, a), (tb, b) in pairwise(series):
-            if a.alt > cfg.companion.flying_altitude and not f.contains(np.array(a.pos)):
-                outside += tb - ta
+        for recv, s in series:
+            breaches.state(drone, s.pos, recv)
+        for (_, a), (tb, b) in pairwise(series):
             if a.fsm != b.fsm and b.fsm.value == "taking_off":
                 takeoffs.append({"drone": drone, "t": round(tb - t0, 2)})
             if a.fsm.value == "landing" and b.fsm.value == "charging":
@@ -144,7 +168,10 @@ def figures_from_record(cfg: Deployment, duration_s: float, stopped_at: float = 
         "min_battery": min((s.E for s in on_mission), default=None),
         "min_battery_landing": min((s.E for s in landing), default=None),
         "E_min": ctrl.E_min,
-        "time_outside_field_s": round(outside, 3),
+        "time_outside_field_s": round(sum(breaches.seconds().values()), 3),
+        "breaches": sum(breaches.counts().values()),  # excursions outside Q, every drone's
+        "breaches_per_drone": breaches.counts(),
+        "max_outside_m": round(max(breaches.largest().values(), default=0.0), 4),  # the farthest outside Q
         "share_J_ge_gamma": float(np.mean([t["J"] >= t["gamma"] for t in ticks])) if ticks else None,
         "min_J": min((t["J"] for t in ticks), default=None),
         "takeoffs": sorted(takeoffs, key=lambda x: x["t"]),
