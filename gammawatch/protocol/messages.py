@@ -16,7 +16,7 @@ import msgspec
 from ..params import SearchParams
 
 # 2: integers bounded to int63, states carry their drops per reason and their search spec
-# 3: states carry their vehicle's response time constant (tau)
+# 3: states carry their vehicle's response time constant (tau); globals name the drones outside Q
 SCHEMA_VERSION = 3
 
 # Every counter on the wire fits SQLite's INTEGER and numpy's int64: a larger one is refused

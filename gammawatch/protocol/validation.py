@@ -163,6 +163,8 @@ def _finite(value: Any) -> bool:
         return all(_finite(getattr(value, name)) for name in value.__struct_fields__)
     if isinstance(value, (tuple, list)):
         return all(_finite(v) for v in value)
+    if isinstance(value, dict):
+        return all(_finite(v) for v in value.values())
     return True
 
 
@@ -289,6 +291,8 @@ class Validator:
             if g.sum_xi is not None and abs(g.sum_xi) > n * (lim.xi + lim.au)
             else f"Σ‖a‖² = {g.sum_a2:.3g} outside [0, {n} × {lim.a2:.3g}]"
             if g.sum_a2 is not None and not 0.0 <= g.sum_a2 <= n * lim.a2
+            else f"outside {g.outside} is not of listed drones within [0, {lim.outside_slack:g}] m"
+            if not lim.drones.issuperset(g.outside) or not all(0.0 <= d <= lim.outside_slack for d in g.outside.values())
             else None
         )
         return Dropped(DropReason.IMPLAUSIBLE, why) if why is not None else self._same_search(g.search)

@@ -146,6 +146,9 @@ def test_good_globals_pass():
         (dict(J=0.5), DropReason.IMPLAUSIBLE),
         (dict(phi_total=1e6), DropReason.IMPLAUSIBLE),
         (dict(airborne=["d1", "d9"], n=2), DropReason.IMPLAUSIBLE),  # d9 is not listed
+        (dict(outside={"d9": 0.1}), DropReason.IMPLAUSIBLE),  # nor here
+        (dict(outside={"d1": 7.0}), DropReason.IMPLAUSIBLE),  # beyond the outside slack: it would have been refused
+        (dict(outside={"d1": float("nan")}), DropReason.NON_FINITE),
         (dict(airborne=["d1", "d1"], n=2), DropReason.IMPLAUSIBLE),
         (dict(n=3), DropReason.IMPLAUSIBLE),
         (dict(tile_cells=TILING.cells + 1), DropReason.MISMATCH),
