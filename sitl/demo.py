@@ -1,7 +1,7 @@
 """``python -m gammawatch.sitl demo``: the whole system on this machine, one process per part.
 
-A ground station, N simulated vehicles (built-in, or ArduPilot SITL with ``--autopilot
-ardupilot``) and N companions run as separate processes talking real Zenoh and real
+A ground station, N simulated vehicles (built-in, or ArduPilot or PX4 SITL with ``--autopilot
+ardupilot|px4``) and N companions run as separate processes talking real Zenoh and real
 MAVLink on loopback, from one deployment file written to the work directory. The demo
 prints the team's state every few seconds, runs until Ctrl-C or ``--duration``, lands the
 drones, stops everything and reports the mission figures, read back from the ground
@@ -27,8 +27,9 @@ import msgspec
 from gammawatch.config import Deployment, DroneSection, dumps, load
 from gammawatch.errors import ConfigError
 
-from .mission_figures import certificate_text, drops_text, figures_from_record, status_line
+from .mission_figures import certificate_text, drops_text, figures_from_record, safety_text, status_line
 from .processes import die_with_parent
+from .vehicles import px4
 from .vehicles.layout import Layout
 
 # mAh of the simulated pack (gammawatch.sitl.swarm.MISSION_PARAMS["BATT_CAPACITY"])
@@ -128,7 +129,7 @@ class Processes:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--drones", type=int, default=3, help="team size (default 3)")
     parser.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C)")
-    parser.add_argument("--autopilot", choices=("builtin", "ardupilot"), default="builtin")
+    parser.add_argument("--autopilot", choices=("builtin", "ardupilot", "px4"), default="builtin")
     parser.add_argument(
         "--response", choices=("first", "second"), default="first",
         help="built-in vehicles' velocity response: first order (default) or second order with overshoot (PX4-like)",
@@ -158,6 +159,10 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"{workdir} already holds a mission record: choose another --workdir")
         base = load(args.config) if args.config is not None else None
         cfg = demo_deployment(args.drones, workdir, args.battery_speed, base)
+        if args.autopilot == "px4":  # PX4 SITL sends to ports of its own
+            cfg = msgspec.structs.replace(cfg, drones=tuple(
+                msgspec.structs.replace(d, mavlink=px4.connection_url(k)) for k, d in enumerate(cfg.drones)
+            ))
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -209,6 +214,7 @@ def run(args: argparse.Namespace) -> int:
     figures = figures_from_record(cfg, time.monotonic() - started, stopped_at)
     print(f"  messages {drops_text(figures['drops_team'], figures['drops_station'])}", flush=True)
     print(f"  {certificate_text(cfg, figures)}", flush=True)
+    print(f"  {safety_text(figures)}", flush=True)
     print(json.dumps(figures, indent=2))
     if args.json is not None:
         args.json.write_text(json.dumps(figures, indent=2) + "\n")

@@ -172,6 +172,11 @@ def figures_from_record(cfg: Deployment, duration_s: float, stopped_at: float = 
         "breaches": sum(breaches.counts().values()),  # excursions outside Q, every drone's
         "breaches_per_drone": breaches.counts(),
         "max_outside_m": round(max(breaches.largest().values(), default=0.0), 4),  # the farthest outside Q
+        # the vehicles' measured horizontal speed while their companions fly them, against the
+        # QP's limit, and the velocity response each companion identified (gammawatch.response)
+        "peak_speed_mps": round(max((math.hypot(*s.vel) for s in on_mission if s.alt > cfg.companion.flying_altitude), default=0.0), 4),
+        "u_max": ctrl.u_max,
+        "tau_s": {d: round(next((s.tau for _, s in reversed(series) if s.fsm.covers), 0.0), 3) for d, series in sorted(by_drone.items())},
         "share_J_ge_gamma": float(np.mean([t["J"] >= t["gamma"] for t in ticks])) if ticks else None,
         "min_J": min((t["J"] for t in ticks), default=None),
         "takeoffs": sorted(takeoffs, key=lambda x: x["t"]),
@@ -275,3 +280,15 @@ def certificate_text(cfg: Deployment, figures: dict) -> str:
             f"team can hold (at least {need} searching by the sweep bound, which is optimistic)"
         )
     return text
+
+
+def safety_text(figures: dict) -> str:
+    """What the vehicles did that the rows are there to prevent, in one line."""
+    pair = figures["min_pair_distance_m"]
+    taus = ", ".join(f"{d} {t:g} s" for d, t in figures["tau_s"].items())
+    return (
+        f"closest pair {'-' if pair is None else f'{pair:.3f} m'} (d_avd {figures['d_avd']:g}); "
+        f"outside Q {figures['time_outside_field_s']:g} s in {figures['breaches']} breach(es), at most "
+        f"{figures['max_outside_m']:g} m; peak speed {figures['peak_speed_mps']:.3f} m/s (u_max {figures['u_max']}); "
+        f"identified τ {taus or '-'}"
+    )

@@ -1,4 +1,4 @@
-"""``python -m gammawatch.sitl swarm --autopilot ardupilot|builtin --drones N``: a team of simulated copters.
+"""``python -m gammawatch.sitl swarm --autopilot builtin|ardupilot|px4 --drones N``: a team of simulated copters.
 
 Both autopilots get the same layout (homes on the drones' pads), the same mission parameters and
 the same connection scheme: vehicle ``k`` is ``tcpout://127.0.0.1:5760+10k`` for MAVSDK, or with
@@ -9,16 +9,15 @@ client of that port, ``--serial0 udpclient:127.0.0.1:P``).
 parameter file with SYSID_THISMAV = k+1) and a pad charger per drone on SITL's SERIAL1
 (TCP 5762+10k), because SITL's battery never charges by itself. ArduPilot SITL binds every
 interface: on a shared network run the whole thing inside ``unshare -n`` (as the tests do).
+
+``px4`` runs one PX4 SITL process per drone with the SIH quadcopter (``px4_swarm``).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import os
-import shutil
 import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -27,7 +26,8 @@ from urllib.parse import urlsplit
 
 from gammawatch.errors import ConfigError
 
-from .processes import die_with_parent
+from . import px4_swarm
+from .instances import Instances, SitlNotFound, find_binary
 from .vehicles import ardupilot
 from .vehicles.charger import ChargerConfig, PadCharger
 from .vehicles.cli import add_builtin_arguments, add_layout_arguments, deployment_from_args, layout_from_args, serve_builtin
@@ -57,16 +57,9 @@ source tree, the swarm also reads that tree's default copter parameters.
 Or run the built-in simulator instead: --autopilot builtin"""
 
 
-class SitlNotFound(RuntimeError):
-    pass
-
-
 def find_arducopter() -> Path:
     """The ArduCopter SITL binary: $ARDUPILOT_SITL, else ``arducopter`` on PATH."""
-    candidate = os.environ.get("ARDUPILOT_SITL") or shutil.which("arducopter")
-    if candidate and Path(candidate).is_file() and os.access(candidate, os.X_OK):
-        return Path(candidate).resolve()
-    raise SitlNotFound(NOT_FOUND)
+    return find_binary("ARDUPILOT_SITL", "arducopter", NOT_FOUND)
 
 
 def copter_defaults(binary: Path) -> list[Path]:
@@ -113,8 +106,12 @@ class ArduPilotSwarm:
         self.model = model
         self.speedup = speedup
         self.charger = charger
-        self.processes: list[subprocess.Popen] = []
+        self.instances = Instances("arducopter.log")
         self.chargers: list[PadCharger] = []
+
+    @property
+    def processes(self) -> list:
+        return self.instances.processes
 
     @property
     def urls(self) -> list[str]:
@@ -162,19 +159,7 @@ class ArduPilotSwarm:
     def start(self) -> ArduPilotSwarm:
         try:
             for k in range(len(self.layout.pads)):
-                command = self.command(k)
-                directory = self.workdir / str(k)
-                with (directory / "arducopter.log").open("wb") as log:
-                    self.processes.append(
-                        subprocess.Popen(
-                            command, cwd=directory, stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True,
-                            # PR_SET_PDEATHSIG is set in the child, between fork and exec, or not at all; from
-                            # the second vehicle on the chargers' threads run, and die_with_parent only calls
-                            # a prctl looked up beforehand, taking no lock
-                            preexec_fn=die_with_parent,  # noqa: PLW1509
-                        )
-                    )
+                self.instances.start(self.command(k), self.workdir / str(k))
                 device = f"tcp:127.0.0.1:{ardupilot.sitl_port(k, offset=ardupilot.SITL_SERIAL1_OFFSET)}"
                 initial = self.initial_charge[k] if k < len(self.initial_charge) else None
                 self.chargers.append(PadCharger(device, k, self.layout, self.charger, initial_percent=initial).start())
@@ -185,21 +170,12 @@ class ArduPilotSwarm:
 
     def failed(self) -> list[int]:
         """Instances whose process has ended."""
-        return [k for k, p in enumerate(self.processes) if p.poll() is not None]
+        return self.instances.failed()
 
     def stop(self) -> None:
         for charger in self.chargers:
             charger.stop()
-        for process in self.processes:
-            if process.poll() is None:
-                process.terminate()
-        for process in self.processes:
-            try:
-                process.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
-        self.processes.clear()
+        self.instances.stop()
         self.chargers.clear()
 
     def __enter__(self) -> ArduPilotSwarm:
@@ -210,10 +186,10 @@ class ArduPilotSwarm:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--autopilot", choices=("builtin", "ardupilot"), default="builtin")
+    parser.add_argument("--autopilot", choices=("builtin", "ardupilot", "px4"), default="builtin")
     add_layout_arguments(parser)
     add_builtin_arguments(parser)
-    group = parser.add_argument_group("ArduPilot SITL")
+    group = parser.add_argument_group("ArduPilot and PX4 SITL")
     group.add_argument("--workdir", type=Path, help="one sub-directory per instance (default: a fresh temporary one)")
     group.add_argument("--model", default="quad", choices=sorted(ardupilot.SITL_FRAMES), help="SITL frame model (default quad)")
     group.add_argument("--speedup", type=float, default=1.0, help="SITL speed-up (default 1)")
@@ -269,6 +245,8 @@ def run(args: argparse.Namespace) -> int:
         layout = layout_from_args(args)
         if args.autopilot == "builtin":
             return serve_builtin(layout, args, tuple(MISSION_PARAMS.items()))
+        if args.autopilot == "px4":
+            return px4_swarm.serve(layout, args)
         return _serve_ardupilot(layout, args)
     except (ConfigError, SitlNotFound) as error:
         print(f"sitl swarm: {error}", file=sys.stderr)

@@ -25,6 +25,9 @@ from gammawatch.ground_station.record import MissionRecord
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 
 BATTERY_SPEED = 4.0  # K_chg four times the paper's: a flight of ~25 s, a charge of ~12 s
+# the measured horizontal speed may exceed u_max by this share: what a velocity loop that
+# overshoots adds before the companion has measured it (docs/design.md §6)
+SPEED_TOLERANCE = 0.2
 
 
 def run_demo(tmp_path: Path, *extra: str, duration: float = 80.0) -> tuple[dict, subprocess.CompletedProcess]:
@@ -78,6 +81,7 @@ def check_mission(figures: dict, workdir: Path, charge_cycles: bool = True) -> N
     assert figures["min_battery"] >= figures["E_min"] - margin, (figures, margin)
     assert figures["time_outside_field_s"] == 0.0, figures
     assert figures["qp_failures"] == 0
+    assert figures["peak_speed_mps"] <= figures["u_max"] * (1 + SPEED_TOLERANCE), figures
     for drone in ("d1", "d2", "d3"):
         landed = [x["t"] for x in figures["landings"] if x["drone"] == drone]
         took_off = [x["t"] for x in figures["takeoffs"] if x["drone"] == drone]
@@ -100,6 +104,15 @@ def test_three_drones_each_charge_once_and_stay_safe(tmp_path: Path) -> None:
     assert "shutting down" in done.stdout and "J =" in done.stdout  # it showed progress
 
 
+def test_a_vehicle_that_overshoots_stays_inside_apart_and_near_its_speed(tmp_path: Path) -> None:
+    """The built-in vehicles with a second-order, underdamped response (PX4-like): the margins
+    follow the response each companion identifies, not the one they were first measured on."""
+    figures, _ = run_demo(tmp_path, "--response", "second")
+    check_mission(figures, tmp_path / "work")
+    # its lag reads as at least the true mean lag (0.3 s): the stopping point never lags the vehicle
+    assert all(tau >= 0.3 for tau in figures["tau_s"].values()), figures["tau_s"]
+
+
 def arducopter() -> str | None:
     return os.environ.get("ARDUPILOT_SITL") or shutil.which("arducopter")
 
@@ -119,3 +132,21 @@ def test_the_same_demo_against_ardupilot_sitl(tmp_path: Path) -> None:
     # SITL drains its pack by its own physics (~0.2 %/s hovering, not --battery-speed's rate),
     # and takes ~40 s to accept a take-off: 150 s show the flight, not a charging cycle
     check_mission(json.loads(out.read_text()), tmp_path / "work", charge_cycles=False)
+
+
+def px4_sitl() -> str | None:
+    return os.environ.get("PX4_SITL") or shutil.which("px4")
+
+
+@pytest.mark.px4
+@pytest.mark.skipif(px4_sitl() is None, reason="PX4 SITL not found: set PX4_SITL to build/px4_sitl_default/bin/px4 or put px4 on PATH")
+@pytest.mark.skipif(shutil.which("unshare") is None, reason="needs unshare to keep SITL in its own network namespace")
+def test_the_same_demo_against_px4_sitl(tmp_path: Path) -> None:
+    out = tmp_path / "figures.json"
+    inner = (
+        f"ip link set lo up && {sys.executable} -m sitl demo --autopilot px4 --drones 3 "
+        f"--duration 150 --battery-speed {BATTERY_SPEED:g} --workdir {tmp_path / 'work'} --json {out}"
+    )
+    done = subprocess.run(["unshare", "-rn", "sh", "-c", inner], capture_output=True, text=True, timeout=400, check=False)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    check_mission(json.loads(out.read_text()), tmp_path / "work")

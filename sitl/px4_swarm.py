@@ -1,0 +1,119 @@
+"""``swarm --autopilot px4``: one PX4 SITL process per drone, the SIH quadcopter, homes on the pads.
+
+PX4's conventions (ports, environment, battery) are in ``vehicles.px4``. Vehicle k is
+``udpin://127.0.0.1:14540+k`` for MAVSDK, fixed by PX4; with ``--config`` the deployment must
+list exactly those URLs (``demo --autopilot px4`` writes them). PX4 binds every interface: on a
+shared network run the whole thing inside ``unshare -n``, as the tests do.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+from gammawatch.errors import ConfigError
+
+from .instances import Instances, find_binary
+from .vehicles import px4
+from .vehicles.cli import deployment_from_args
+from .vehicles.layout import Layout
+
+NOT_FOUND = """\
+PX4 SITL was not found: set PX4_SITL to the px4 binary of a px4_sitl_default build
+(build/px4_sitl_default/bin/px4), or put it on PATH. PX4's developer guide describes building
+it (`make px4_sitl_default`; the SIH quadcopter needs no simulator installed).
+Or run the built-in simulator instead: --autopilot builtin"""
+
+PACK_MAH = 5000.0  # the mission's pack (swarm.MISSION_PARAMS["BATT_CAPACITY"]): --drain is in mAh/s of it
+
+
+def find_px4() -> Path:
+    """The PX4 SITL binary: $PX4_SITL, else ``px4`` on PATH."""
+    return find_binary("PX4_SITL", "px4", NOT_FOUND)
+
+
+class PX4Swarm:
+    """N PX4 SITL instances; ``with`` it, or ``start()`` and ``stop()``."""
+
+    def __init__(self, layout: Layout, binary: Path, workdir: Path, drain_mah_per_s: float, links: tuple[str, ...] = ()) -> None:
+        if not drain_mah_per_s > 0:
+            raise ConfigError(f"--drain must be positive, got {drain_mah_per_s}")
+        expected = tuple(px4.connection_url(k) for k in range(len(layout.pads)))
+        if links and links != expected:
+            raise ConfigError(
+                f"PX4 SITL instance k sends to udpin://127.0.0.1:{px4.ONBOARD_REMOTE_BASE}+k: the deployment's "
+                f"drones must have mavlink = {', '.join(expected)} (got {', '.join(links)})"
+            )
+        self.layout, self.binary, self.workdir = layout, binary, workdir
+        self.urls = list(expected)
+        self.params = px4.mission_params(drain_mah_per_s / PACK_MAH * 100.0)
+        self.instances = Instances("px4.log")
+
+    def env(self, k: int) -> dict[str, str]:
+        pad = self.layout.pads[k]
+        return px4.instance_env(self.layout.geodetic(pad.x, pad.y, 0.0), self.params)
+
+    def command(self, k: int) -> list[str]:
+        return [str(self.binary), "-i", str(k), "-d", str(px4.etc_directory(self.binary))]
+
+    def start(self) -> PX4Swarm:
+        running = [k for k in range(len(self.layout.pads)) if px4.instance_running(k)]
+        if running:
+            raise ConfigError(
+                f"PX4 SITL instance(s) {running} already run on this machine (they hold /tmp/px4_lock-<k>, "
+                "in every network namespace): stop them first"
+            )
+        try:
+            for k in range(len(self.layout.pads)):
+                directory = self.workdir / str(k)
+                directory.mkdir(parents=True, exist_ok=True)
+                for stored in directory.glob("parameters*.bson"):  # start from the airframe's, as SITL's -w does
+                    stored.unlink()
+                self.instances.start(self.command(k), directory, self.env(k))
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def failed(self) -> list[int]:
+        return self.instances.failed()
+
+    def stop(self) -> None:
+        self.instances.stop()
+
+    def __enter__(self) -> PX4Swarm:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def serve(layout: Layout, args: argparse.Namespace) -> int:
+    """Run the PX4 swarm for ``layout`` until SIGINT/SIGTERM."""
+    binary = find_px4()
+    workdir = args.workdir or Path(tempfile.mkdtemp(prefix="gammawatch-px4-"))
+    deployment = deployment_from_args(args)
+    links = tuple(d.mavlink for d in deployment.drones) if deployment else ()
+    swarm = PX4Swarm(layout, binary, workdir, args.drain, links)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"PX4 SITL {binary} (SIH quadcopter, airframe {px4.AIRFRAME_SIH_QUADX}), working directories under {workdir}", flush=True)
+    print("note: PX4 listens on every interface; run inside `unshare -n` on a shared network", flush=True)
+    print(
+        f"note: the battery drains in {swarm.params['SIM_BAT_DRAIN']:.0f} s from full while armed and is full "
+        "again when the vehicle disarms: on PX4 SITL a landing charges at once", flush=True,
+    )
+    with swarm:
+        for k, url in enumerate(swarm.urls):
+            pad = layout.pads[k]
+            print(f"vehicle {k} (sysid {k + 1}) pad ({pad.x:+.2f}, {pad.y:+.2f}): {url}", flush=True)
+        while not stop.wait(0.5):
+            if dead := swarm.failed():
+                print(f"sitl swarm: instance(s) {dead} exited; see {workdir}/<k>/px4.log", file=sys.stderr)
+                return 1
+    return 0

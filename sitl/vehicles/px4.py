@@ -1,0 +1,80 @@
+"""PX4's SITL conventions, in one place: what ``swarm --autopilot px4`` starts and sets.
+
+Checked against PX4 v1.16.0 (``ROMFS/px4fmu_common/init.d-posix/rcS`` and ``px4-rc.mavlink``,
+``src/modules/simulation/battery_simulator``), with the SIH quadcopter: PX4's own simulator
+inside the ``px4`` process, airframe 10040, no Gazebo.
+
+* Instance k runs ``px4 -i k -d <build>/etc`` in a working directory of its own; the airframe,
+  the model and the home position come from the environment (``PX4_SYS_AUTOSTART``,
+  ``PX4_SIM_MODEL``, ``PX4_HOME_LAT/LON/ALT``), any parameter from ``PX4_PARAM_<NAME>``.
+* Its onboard MAVLink link (the companion's) sends from UDP 14580+k to 127.0.0.1:14540+k:
+  MAVSDK listens there, ``udpin://127.0.0.1:14540+k``. The ports are PX4's own, fixed by the
+  instance number. PX4 binds every interface: run the swarm in its own network namespace.
+* The simulated battery drains linearly while armed, in ``SIM_BAT_DRAIN`` seconds from full, never
+  below ``SIM_BAT_MIN_PCT``, and is full again the moment the vehicle disarms: a landing is a
+  charge, instantly. There is no way to set its charge from outside, so no pad charger.
+* A running instance k holds a lock on ``/tmp/px4_lock-k`` (a path PX4 fixes), in every network
+  namespace: a second instance k on the machine refuses to start.
+"""
+
+from __future__ import annotations
+
+import fcntl
+from pathlib import Path
+
+AIRFRAME_SIH_QUADX = 10040
+SIM_MODEL = "sihsim_quadx"
+
+ONBOARD_REMOTE_BASE = 14540  # the port instance k sends its onboard link to: 14540 + k
+
+
+def connection_url(instance: int) -> str:
+    """How a companion's MAVSDK reaches PX4 SITL instance ``instance``."""
+    return f"udpin://127.0.0.1:{ONBOARD_REMOTE_BASE + instance}"
+
+
+def instance_running(instance: int) -> bool:
+    """Whether a PX4 SITL instance of this number already runs on this machine (it holds the lock)."""
+    path = Path(f"/tmp/px4_lock-{instance}")
+    if not path.exists():
+        return False
+    with path.open("a") as lock:
+        try:
+            fcntl.lockf(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return True
+        fcntl.lockf(lock, fcntl.LOCK_UN)
+    return False
+
+
+def etc_directory(binary: Path) -> Path:
+    """The ROMFS a ``px4`` binary of a build tree boots from (``build/px4_sitl_default/etc``)."""
+    return binary.parent.parent / "etc"
+
+
+def mission_params(drain_percent_per_s: float) -> dict[str, float]:
+    """What gammawatch's mission sets on every PX4 vehicle (the companion sets MPC_XY_VEL_MAX itself).
+
+    The battery drains at the mission's rate down to empty (PX4's simulator stops at 50 % by
+    default, where E_min could never be reached); PX4's battery failsafe only lands, at the
+    critical level, as a last resort, since Algorithm 1 brings drones home (the default returns
+    home at critical, which would take the vehicle from its companion).
+    """
+    return {
+        "SIM_BAT_DRAIN": 100.0 / drain_percent_per_s,
+        "SIM_BAT_MIN_PCT": 0.0,
+        "COM_LOW_BAT_ACT": 2,  # Land mode at BAT_CRIT_THR
+    }
+
+
+def instance_env(home: tuple[float, float, float], params: dict[str, float]) -> dict[str, str]:
+    """The environment of one instance: SIH quad, its home (lat, lon, alt) and its parameters."""
+    lat, lon, alt = home
+    return {
+        "PX4_SYS_AUTOSTART": str(AIRFRAME_SIH_QUADX),
+        "PX4_SIM_MODEL": SIM_MODEL,
+        "PX4_HOME_LAT": f"{lat:.8f}",
+        "PX4_HOME_LON": f"{lon:.8f}",
+        "PX4_HOME_ALT": f"{alt:.3f}",
+        **{f"PX4_PARAM_{name}": f"{value:g}" for name, value in params.items()},
+    }
