@@ -401,10 +401,11 @@ class Deployment(msgspec.Struct, **_STRUCT):
         markers = [o.id for o in self.sim.objects if o.kind == "aruco"]
         if len(set(markers)) != len(markers):
             raise ConfigError(f"sim.objects: marker ids must be unique, got {markers}")
-        if self.controller.u_max is not None and self.ground.max_speed < math.sqrt(2.0) * self.controller.u_max:
+        fastest = None if self.controller.u_max is None else (1.0 + self.companion.response.max_overshoot) * self.controller.u_max
+        if fastest is not None and self.ground.max_speed < fastest:
             raise ConfigError(
-                f"ground.max_speed ({self.ground.max_speed:g} m/s) is below what the controller flies "
-                f"(√2 × controller.u_max = {math.sqrt(2.0) * self.controller.u_max:.3g}): every state would be refused"
+                f"ground.max_speed ({self.ground.max_speed:g} m/s) is below what a vehicle may fly (controller.u_max "
+                f"× (1 + companion.response.max_overshoot) = {fastest:.3g}): its states would be refused"
             )
         if self.rota.E_go is not None and not self.controller.E_min < self.rota.E_go <= self.controller.E_max:
             raise ConfigError(

@@ -252,12 +252,11 @@ class GroundStation:
         return sorted(fresh, key=lambda m: m.id)
 
     def J_ub(self, n: int) -> float | None:
-        """The sweep bound (docs/design.md §7) for ``n`` searching drones; the box |u_x|, |u_y| ≤ u_max
-        allows speeds up to √2 u_max."""
+        """The sweep bound (docs/design.md §7) for ``n`` searching drones at the QP's speed limit u_max."""
         if n == 0 or self.u_max is None:
             return None
         s = self.search
-        return sweep_bound(self.field.area, n, s.R, math.sqrt(2.0) * self.u_max, s.b, s.rates.growth)
+        return sweep_bound(self.field.area, n, s.R, self.u_max, s.b, s.rates.growth)
 
     def _apply_commands(self, now: float, J_ub: float | None) -> None:
         with self._lock:

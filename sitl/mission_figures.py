@@ -272,7 +272,7 @@ def certificate_text(cfg: Deployment, figures: dict) -> str:
         gamma, area = s.gamma, cfg.field.grid().area
         # the sweep bound is optimistic (docs/design.md §7): a real team needs more than this
         need = next(
-            (n for n in range(1, 64) if sweep_bound(area, n, s.R, math.sqrt(2.0) * u_max, s.b, s.rates.growth) >= gamma),
+            (n for n in range(1, 64) if sweep_bound(area, n, s.R, u_max, s.b, s.rates.growth) >= gamma),
             None,
         )
         text += (
