@@ -1,7 +1,8 @@
 """PX4, as MAVSDK 4 sees it.
 
-* Offboard is PX4's own OFFBOARD mode; PX4 leaves it (to its failsafe) when setpoints stop
-  for 0.5 s, so the companion keeps streaming them at the control rate.
+* Offboard is PX4's own OFFBOARD mode; PX4 leaves it (to its failsafe, Position mode by
+  default) when setpoints stop for ``COM_OF_LOSS_T`` (1 s in v1.16 SITL), so the companion keeps
+  streaming them at the control rate.
 * Take-off is AUTO.TAKEOFF (``action.takeoff``), then offboard once airborne.
 * Its health flags are reliable: arming waits for them.
 * ``MPC_XY_VEL_MAX`` (m/s) caps the horizontal velocity setpoint its position controller
