@@ -220,7 +220,7 @@ class Link:
 
     async def take_off(self, altitude: float) -> None:
         """Arm and take off to ``altitude``, retrying while the autopilot is not ready."""
-        await self.action.set_takeoff_altitude(altitude)
+        await self.action.set_takeoff_altitude(altitude + self.quirks.takeoff_extra_m)
         deadline = self._clock() + self.quirks.takeoff_retry_s
         if self.quirks.health_gates_arming:
             async for health in self.telemetry.subscribe_health():

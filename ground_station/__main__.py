@@ -1,4 +1,7 @@
-"""``python -m gammawatch.ground_station --config FILE``: run the ground station until SIGINT or SIGTERM."""
+"""``python -m gammawatch.ground_station --config FILE``: run the ground station until SIGINT or SIGTERM.
+
+``python -m gammawatch.ground_station plan --config FILE``: the level a fleet will hold (``plan``).
+"""
 
 from __future__ import annotations
 
@@ -23,6 +26,13 @@ async def serve(cfg: Deployment) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["plan"]:
+        from . import plan
+
+        planner = argparse.ArgumentParser(prog="python -m gammawatch.ground_station plan", description=plan.__doc__.splitlines()[0])
+        plan.add_arguments(planner)
+        return plan.run(planner.parse_args(argv[1:]))
     parser = argparse.ArgumentParser(prog="python -m gammawatch.ground_station", description=__doc__.splitlines()[0])
     parser.add_argument("--config", help="deployment TOML (default: the built-in demo)")
     parser.add_argument("--log-level", default="INFO")

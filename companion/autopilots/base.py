@@ -24,3 +24,7 @@ class Quirks:
     # start to the QP's u_max: (parameter, its units per m/s); None where no such parameter
     # limits offboard velocity
     speed_limit: tuple[str, float] | None = None
+    # m asked above the mission altitude for the autopilot's own take-off: where it hovers short
+    # of its target (PX4 SITL levelled off 0.11–0.15 m below), the take-off still ends above the
+    # altitude that counts as there, and the companion's climb control takes over from it
+    takeoff_extra_m: float = 0.0

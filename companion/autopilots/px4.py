@@ -5,6 +5,8 @@
   streaming them at the control rate.
 * Take-off is AUTO.TAKEOFF (``action.takeoff``), then offboard once airborne.
 * Its health flags are reliable: arming waits for them.
+* AUTO.TAKEOFF levels off short of its target (1.05–1.09 m of 1.2 on v1.16 SITL, by MAVSDK's
+  relative altitude): the take-off asks for 0.2 m more.
 * ``MPC_XY_VEL_MAX`` (m/s) caps the horizontal velocity setpoint its position controller
   follows, offboard included: set to u_max at start.
 """
@@ -20,4 +22,5 @@ PX4 = Quirks(
     health_gates_arming=True,
     arm_in_custom_mode=None,
     speed_limit=("MPC_XY_VEL_MAX", 1.0),
+    takeoff_extra_m=0.2,
 )

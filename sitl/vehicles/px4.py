@@ -13,8 +13,9 @@ inside the ``px4`` process, airframe 10040, no Gazebo.
 * The simulated battery drains linearly while armed, in ``SIM_BAT_DRAIN`` seconds from full, never
   below ``SIM_BAT_MIN_PCT``, and is full again the moment the vehicle disarms: a landing is a
   charge, instantly. There is no way to set its charge from outside, so no pad charger.
-* SIH's estimated velocity (what MAVLink reports) is noisy in v1.16: 0.13–0.26 m/s RMS off the
-  true one, from the IMU noise SIH adds in flight; the companion's response estimate sees it.
+* SIH's estimated velocity (what MAVLink reports) is noisy in v1.16: 0.26 m/s RMS off the true
+  one with the default EKF noise settings, from the IMU noise SIH adds in flight; 0.13 with the
+  EKF told of that noise (set here). The companion's response estimate sees what remains.
 * A running instance k holds a lock on ``/tmp/px4_lock-k`` (a path PX4 fixes), in every network
   namespace: a second instance k on the machine refuses to start.
 """
@@ -67,6 +68,10 @@ def mission_params(drain_percent_per_s: float) -> dict[str, float]:
         "SIM_BAT_MIN_PCT": 0.0,
         "COM_LOW_BAT_ACT": 2,  # Land mode at BAT_CRIT_THR
         "SDLOG_MODE": -1,  # no flight log: 12 MB a minute per instance otherwise
+        # SIH's IMU noise as the EKF expects it: with v1.16's defaults its velocity estimate is
+        # 0.26 m/s RMS off the truth and a take-off drifts by a metre; with these, 0.13
+        "EKF2_ACC_NOISE": 1.0,
+        "EKF2_GYR_NOISE": 0.1,
     }
 
 
