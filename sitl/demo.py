@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import signal
 import socket
 import subprocess
@@ -139,9 +140,42 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--battery-speed", type=float, default=1.0,
         help="drain and charge this many times faster than the paper's K_chg (default 1)",
     )
+    parser.add_argument(
+        "--gamma", type=_level, default=None, metavar="auto|G",
+        help="the level to fly: G (negative), or auto for the level the planner measures this fleet holds "
+        "(python -m gammawatch.ground_station plan); default: the config's",
+    )
     parser.add_argument("--workdir", type=Path, help="logs, config and mission record (default: a new temporary one)")
     parser.add_argument("--json", type=Path, help="write the mission figures as JSON here")
     parser.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines")
+
+
+def _level(text: str) -> str | float:
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--gamma must be auto or a negative number, got {text!r}") from None
+    if not (value < 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"--gamma must be auto or a negative number, got {text!r}")
+    return value
+
+
+def with_level(cfg: Deployment, gamma: str | float | None) -> Deployment:
+    """``cfg`` flying ``gamma``: as given, the planner's level for this fleet (``auto``), or its own."""
+    if gamma is None:
+        return cfg
+    if gamma == "auto":
+        from gammawatch.ground_station.plan import measure
+
+        objects = len(cfg.sim.objects) if any(d.camera == "sim" for d in cfg.drones) else 0
+        print(f"  planning the level for {len(cfg.drones)} drones and {objects} object(s) (a fast simulation)", flush=True)
+        level = measure(cfg, objects, progress=lambda line: print(f"    {line}", flush=True))
+        print(f"  flying the planner's level γ = {level.gamma:.2f} (J ≥ it in {level.share:.1%} of the planned ticks)", flush=True)
+        gamma = round(level.gamma, 3)
+    assert isinstance(gamma, float)
+    return msgspec.structs.replace(cfg, search=msgspec.structs.replace(cfg.search, gamma=gamma))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -158,7 +192,7 @@ def run(args: argparse.Namespace) -> int:
             # a second mission in the same record would mix two missions' figures
             raise ConfigError(f"{workdir} already holds a mission record: choose another --workdir")
         base = load(args.config) if args.config is not None else None
-        cfg = demo_deployment(args.drones, workdir, args.battery_speed, base)
+        cfg = with_level(demo_deployment(args.drones, workdir, args.battery_speed, base), args.gamma)
         if args.autopilot == "px4":  # PX4 SITL sends to ports of its own
             cfg = msgspec.structs.replace(cfg, drones=tuple(
                 msgspec.structs.replace(d, mavlink=px4.connection_url(k)) for k, d in enumerate(cfg.drones)

@@ -113,6 +113,21 @@ def test_a_vehicle_that_overshoots_stays_inside_apart_and_near_its_speed(tmp_pat
     assert all(tau >= 0.3 for tau in figures["tau_s"].values()), figures["tau_s"]
 
 
+def test_the_planners_level_is_the_one_the_mission_holds(tmp_path: Path) -> None:
+    """``--gamma auto`` flies the level ``ground_station plan`` measured for this fleet: the
+    mission then keeps J ≥ γ, its certificate is in force whenever it says so, and what it
+    holds in 95 % of its ticks is within 10 % of what the planner said (issue 11)."""
+    figures, done = run_demo(tmp_path, "--gamma", "auto", duration=120.0)
+    check_mission(figures, tmp_path / "work")
+    J, gamma, _ = J_from_the_record(tmp_path / "work")
+    planned = float(gamma[0])
+    assert f"flying the planner's level γ = {planned:.2f}" in done.stdout
+    held = float(np.quantile(J[np.argmax(J < 0):], 0.05))  # from the first tick with a J of its own on
+    assert abs(held - planned) <= 0.1 * abs(planned), (held, planned)
+    assert figures["share_J_ge_gamma"] >= 0.95, figures
+    assert figures["share_in_force"] > 0.2 and figures["share_J_ge_gamma_in_force"] >= 0.999, figures
+
+
 def arducopter() -> str | None:
     return os.environ.get("ARDUPILOT_SITL") or shutil.which("arducopter")
 
