@@ -160,7 +160,7 @@ class Companion:
         return self.me.id in self.rota.take_off, self.me.id in self.rota.go_home
 
     def on_tile(self, patch: PhiPatch) -> Dropped | None:
-        return self.local.put(patch, self.station.epoch, time.monotonic())
+        return self.local.put(patch, self.station.epoch, time.monotonic(), age=self.wall() - patch.message.t)
 
     def on_drop(self, kind: Kind, dropped: Dropped) -> None:
         """Say what would otherwise be silent: the station refused for our clock, or for its parameters."""

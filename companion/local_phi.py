@@ -33,6 +33,7 @@ class _Held:
     t: float  # the station's time of it
     recv: float  # monotonic time it arrived
     phi: np.ndarray
+    age: float = 0.0  # how old it was when it arrived (s, by this receiver's wall clock)
 
 
 class LocalPhi:
@@ -45,8 +46,12 @@ class LocalPhi:
         self._tiles: dict[tuple[int, int], _Held] = {}
         self._epoch: int | None = None
 
-    def put(self, patch: PhiPatch, epoch: int | None, recv: float) -> Dropped | None:
-        """Keep ``patch`` if it is of the followed ``epoch`` and plausible; else why not."""
+    def put(self, patch: PhiPatch, epoch: int | None, recv: float, age: float = 0.0) -> Dropped | None:
+        """Keep ``patch`` if it is of the followed ``epoch`` and plausible; else why not.
+
+        ``recv``: monotonic time of arrival; ``age``: the tile's age then (receiver's wall clock
+        less its t), which the validator has already bounded by ``ground.max_age``.
+        """
         m = patch.message
         if not isinstance(m, Tile):  # a snapshot has no place among the tiles
             return Dropped(DropReason.KEY, f"a {type(m).__name__} where a tile was expected")
@@ -63,11 +68,15 @@ class LocalPhi:
                 why = self._implausible(old, patch.phi, m.t, recv, _QUANT_STEP[Quant(m.quant)])
                 if why is not None:
                     return Dropped(DropReason.IMPLAUSIBLE, why)
-            self._tiles[key] = _Held(m.t, recv, patch.phi)
+            self._tiles[key] = _Held(m.t, recv, patch.phi, age)
             return None
 
     def _implausible(self, old: _Held, phi: np.ndarray, t: float, recv: float, step: float) -> str | None:
-        span = max(0.0, min(t - old.t, recv - old.recv)) + _SPAN_SLACK
+        # the time φ can have moved in: what the station says, but no more than this receiver saw
+        # pass since the old tile was made (its arrival, plus how old it already was then: a
+        # receiver that fell behind takes a backlog of tiles in a burst, and the old one was late);
+        # a sender that stamps tiles old to gain time gains it once, not per tile (docs/design.md §10)
+        span = max(0.0, min(t - old.t, recv - old.recv + max(0.0, old.age))) + _SPAN_SLACK
         tol = 2.0 * step  # both tiles were quantised
         low = old.phi * math.exp(-self.rates.decay * span) - tol  # eq. 6, watched throughout
         high = 1.0 - (1.0 - old.phi) * math.exp(-self.rates.growth * span) + tol  # unwatched

@@ -85,6 +85,22 @@ def test_a_forged_tile_faster_than_eq_6_is_refused(forged: float) -> None:
     assert local.put(tile_patch(tiling, 0, 0, honest, t=100.05), epoch=1, recv=5.05) is None
 
 
+def test_a_backlog_of_honest_tiles_after_a_stall_is_believed() -> None:
+    """A receiver that fell 0.4 s behind takes the old tile late and the next one at once: the
+    station's 0.45 s of eq. 6 between them is believed (measured on a loaded machine: whole tiles
+    refused, the drone held for want of φ); the same change with no sign of a stall is not."""
+    tiling = Tiling(Field(-2, 2, -2, 2, 0.02), 32)
+    real = np.full(tiling.field.shape, 0.5)
+    later = real * np.exp(-1.0 * 0.45)  # watched for 0.45 s
+    stalled = LocalPhi(tiling, Rates(decay=1.0, growth=0.05))
+    assert stalled.put(tile_patch(tiling, 0, 0, real, t=100.0), epoch=1, recv=5.4, age=0.4) is None
+    assert stalled.put(tile_patch(tiling, 0, 0, later, t=100.45), epoch=1, recv=5.45, age=0.0) is None
+    prompt = LocalPhi(tiling, Rates(decay=1.0, growth=0.05))
+    assert prompt.put(tile_patch(tiling, 0, 0, real, t=100.0), epoch=1, recv=5.4, age=0.0) is None
+    refused = prompt.put(tile_patch(tiling, 0, 0, later, t=100.45), epoch=1, recv=5.45, age=0.0)
+    assert refused is not None and refused.reason is DropReason.IMPLAUSIBLE
+
+
 def state(drone: str, pos: tuple[float, float], fsm: Fsm = Fsm.AIRBORNE, alt: float = 1.2, seq: int = 1) -> DroneState:
     return DroneState(
         field="x", t=0.0, id=drone, seq=seq, pos=pos, alt=alt, vel=(0.0, 0.0), E=3000.0, fsm=fsm,
