@@ -159,8 +159,6 @@ def plan(cfg: Deployment, objects: int = 1, gamma: float | None = None, max_dron
                 bigger = with_fleet(cfg, n)
             except ConfigError:  # no room for more pads along the edge
                 break
-            if team_up(bigger) <= objects:  # nobody left to search
-                continue
             if n == len(cfg.drones) and level.gamma >= gamma:
                 fleet_for = n
                 break
