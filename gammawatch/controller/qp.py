@@ -34,9 +34,12 @@ _FENCE_ROWS = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])  # we
 # disk of radius 1 it is inscribed in
 _OCTAGON = np.array([[math.cos(k * math.pi / 4.0), math.sin(k * math.pi / 4.0)] for k in range(8)])
 _APOTHEM = math.cos(math.pi / 8.0)
-# a geofence row asks at most this share of u_max back towards Q: a drone outside Q asks for
-# no more than the speed limit allows, so the row stays feasible beside the others
-_FENCE_RETURN = 0.5
+# a hard row whose set the drone is outside of (outside Q, closer than the avoidance distance)
+# asks for a way back at no more than this share of the speed limit: as written it would ask
+# β·(how far outside), beyond what the limit allows when far enough, and an infeasible QP
+# brakes the drone where it is, outside, for good (measured: two drones stuck 0.34 m apart
+# beside a pad while a battery ran out)
+_RETURN = 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,6 +175,8 @@ class CbfQp:
         G[0, _U] = -np.asarray(task.a, dtype=float)
         G[0, _LAMBDA] = prm.eps_lambda
         h[0] = task.c
+        limit = None if prm.u_max is None else prm.u_max if inputs.u_max is None else min(prm.u_max, inputs.u_max)
+        back = math.inf if limit is None else _RETURN * limit * _APOTHEM  # the speed a way back may ask for
         neighbours, h_avd = inputs.neighbours, inputs.h_avd
         if prm.avoidance and neighbours is not None and len(neighbours):
             if h_avd is None:  # a caller that forgot it must not fly without avoidance
@@ -181,7 +186,7 @@ class CbfQp:
             rows = slice(1, 1 + len(order))
             G[rows, _U] = -2.0 * ((inputs.p if inputs.s is None else inputs.s) - neighbours[order])
             G[rows, _MU] = prm.eps_mu
-            h[rows] = prm.beta_avd * h_avd[order]
+            h[rows] = np.maximum(prm.beta_avd * h_avd[order], -back * np.linalg.norm(G[rows, _U], axis=1))
         r = 1 + prm.max_neighbours
         if prm.energy and inputs.pad is not None and inputs.h_chg is not None:
             # eq. 16/17e: −(K/k) êᵀu − K + β₃ h_chg ≥ ε_ν ν, ê the unit vector from the pad
@@ -195,11 +200,8 @@ class CbfQp:
         if prm.fence and inputs.fence is not None:
             # geofence: ±u_axis + β₄ (distance to the side) ≥ 0 for west, east, south, north
             G[r + 1 : r + 5, _U] = _FENCE_ROWS
-            h[r + 1 : r + 5] = prm.beta_fence * inputs.fence
-            if prm.u_max is not None:  # outside a side: come back, at a feasible speed
-                h[r + 1 : r + 5] = np.maximum(h[r + 1 : r + 5], -_FENCE_RETURN * prm.u_max)
-        if prm.u_max is not None:
-            limit = prm.u_max if inputs.u_max is None else min(prm.u_max, inputs.u_max)
+            h[r + 1 : r + 5] = np.maximum(prm.beta_fence * inputs.fence, -back)
+        if limit is not None:
             G[r + 5 : r + 13, _U] = _OCTAGON
             h[r + 5 : r + 13] = limit * _APOTHEM
         return G, h

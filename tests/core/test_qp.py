@@ -153,7 +153,7 @@ def test_no_command_is_faster_than_u_max_in_any_direction(heading: float) -> Non
 
 @pytest.mark.parametrize("outside", [0.05, 0.3, 1.0])
 def test_a_drone_outside_the_fence_is_brought_back_feasibly(outside: float) -> None:
-    """Outside Q the fence row asks for a return no faster than half u_max, so the QP stays
+    """Outside Q the fence row asks for a return no faster than half the speed limit, so the QP stays
     feasible with the speed limit (a row of β·distance would ask 1 m/s from 1 m out) and flies back."""
     prm = QpParams()
     p = np.array([FIELD.x_max + outside, FIELD.y_min - outside])  # outside a corner
@@ -162,3 +162,14 @@ def test_a_drone_outside_the_fence_is_brought_back_feasibly(outside: float) -> N
     assert sol.ok, sol.status
     assert sol.u[0] < 0 and sol.u[1] > 0  # back towards Q on both axes
     assert np.linalg.norm(sol.u) <= prm.u_max + 1e-6
+
+
+def test_a_drone_too_close_to_another_moves_away_instead_of_braking() -> None:
+    """0.34 m from a neighbour (d_avd 0.5): eq. 15 as written asks for 0.37 m/s apart, above u_max;
+    the row asks for half the speed limit instead, and the drone separates."""
+    prm = QpParams(energy=False, fence=False)
+    p, neighbour = np.zeros(2), np.array([[0.34, 0.0]])
+    hv = h_avd(p, neighbour, prm.d_avd + prm.avoid_margin)
+    sol = CbfQp(prm).solve(TaskRow(a=np.array([1.0, 0.0]), c=0.0), QpInputs(p=p, neighbours=neighbour, h_avd=hv))
+    assert sol.ok, sol.status
+    assert sol.u[0] < -0.1  # away from it
