@@ -64,3 +64,28 @@ class Instances:
                 process.kill()
                 process.wait()
         self.processes.clear()
+
+
+class Swarm:
+    """What a SITL swarm is to its user: ``start()``, ``failed()``, ``stop()``, or ``with`` it.
+
+    A subclass starts its ``instances`` (and anything beside them) in ``start`` and returns itself.
+    """
+
+    instances: Instances
+
+    def start(self) -> Swarm:
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        self.instances.stop()
+
+    def failed(self) -> list[int]:
+        """Instances whose process has ended."""
+        return self.instances.failed()
+
+    def __enter__(self) -> Swarm:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from gammawatch.errors import ConfigError
 
-from .instances import Instances, find_binary
+from .instances import Instances, Swarm, find_binary
 from .vehicles import px4
 from .vehicles.cli import deployment_from_args
 from .vehicles.layout import Layout
@@ -36,7 +36,7 @@ def find_px4() -> Path:
     return find_binary("PX4_SITL", "px4", NOT_FOUND)
 
 
-class PX4Swarm:
+class PX4Swarm(Swarm):
     """N PX4 SITL instances; ``with`` it, or ``start()`` and ``stop()``."""
 
     def __init__(self, layout: Layout, binary: Path, workdir: Path, drain_mah_per_s: float, links: tuple[str, ...] = ()) -> None:
@@ -78,18 +78,6 @@ class PX4Swarm:
             self.stop()
             raise
         return self
-
-    def failed(self) -> list[int]:
-        return self.instances.failed()
-
-    def stop(self) -> None:
-        self.instances.stop()
-
-    def __enter__(self) -> PX4Swarm:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
 
 def serve(layout: Layout, args: argparse.Namespace) -> int:

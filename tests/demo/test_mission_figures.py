@@ -2,29 +2,11 @@
 
 from __future__ import annotations
 
-import time
-
 from gammawatch.ground_station.service import GroundStation
-from gammawatch.protocol import Certificate, DroneState, DropReason, Fsm, Keys, Kind, encode, search_spec
+from gammawatch.protocol import DropReason, Keys, Kind, encode
 from gammawatch.sitl.demo import demo_deployment
 from gammawatch.sitl.mission_figures import figures_from_record, status_line
-
-
-class Clock:
-    def __init__(self) -> None:
-        self.t = time.time()
-
-    def __call__(self) -> float:
-        return self.t
-
-
-def _state(cfg, clock, **change) -> DroneState:
-    fields = dict(
-        field=cfg.field.grid().fingerprint(), t=clock(), id="d1", seq=1, pos=(0.0, 0.0), alt=1.2,
-        vel=(0.0, 0.0), E=3000.0, fsm=Fsm.AIRBORNE, delta=0, cert=Certificate(h_J_share=0.0),
-        loop_period=0.05, search=search_spec(cfg.search.params()),
-    )
-    return DroneState(**(fields | change))
+from helpers.states import Clock, drone_state
 
 
 def test_demo_reports_drops_per_reason(tmp_path):
@@ -35,17 +17,17 @@ def test_demo_reports_drops_per_reason(tmp_path):
     # the companions' own counts since they started, as their states carry them
     d1 = [{}, {"stale": 1}, {"stale": 2, "future": 1}]
     for seq, drops in enumerate(d1, start=1):
-        assert gs.on_state(_state(cfg, clock, id="d1", seq=seq, pos=(-1.0, 0.0), drops=drops)) is None
-        assert gs.on_state(_state(cfg, clock, id="d2", seq=seq, pos=(1.0, 0.0), drops={"mismatch": seq})) is None
+        assert gs.on_state(drone_state(cfg, clock, id="d1", seq=seq, pos=(-1.0, 0.0), drops=drops)) is None
+        assert gs.on_state(drone_state(cfg, clock, id="d2", seq=seq, pos=(1.0, 0.0), drops={"mismatch": seq})) is None
         clock.t += 0.05
     # d1's companion restarted (the station believes seq 1 again after restart_after) and counts afresh
-    restarted = _state(cfg, clock, id="d1", seq=1, pos=(-1.0, 0.0), drops={"order": 1})
+    restarted = drone_state(cfg, clock, id="d1", seq=1, pos=(-1.0, 0.0), drops={"order": 1})
     gs.record.state(restarted, encode(restarted), clock())
     # a forged d2 next to d1 is refused: the closest pair stays the real one
-    assert gs.on_state(_state(cfg, clock, id="d2", seq=10**12, pos=(-0.8, 0.0))) is not None
+    assert gs.on_state(drone_state(cfg, clock, id="d2", seq=10**12, pos=(-0.8, 0.0))) is not None
     # the station's drops: an unlisted drone twice, one undecodable message
     keys = Keys(cfg.mission)
-    stranger = encode(_state(cfg, clock, id="d9"))
+    stranger = encode(drone_state(cfg, clock, id="d9"))
     for key, payload in [(keys.state("d9"), stranger), (keys.state("d9"), stranger), (keys.state("d1"), b"\xc1")]:
         assert gs.inbox.receive(Kind.STATE, key, payload) is None
     gs.record_counts()

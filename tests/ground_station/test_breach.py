@@ -19,30 +19,14 @@ from gammawatch.ground_station.breaches import Breaches, distance_outside
 from gammawatch.ground_station.integrator import DensityIntegrator
 from gammawatch.ground_station.service import GroundStation
 from gammawatch.params import SearchParams
-from gammawatch.protocol import Certificate, DroneState, Fsm, Keys, Kind, encode, search_spec
+from gammawatch.protocol import DroneState, Fsm, Keys, Kind, encode
 from gammawatch.sitl.demo import demo_deployment
 from gammawatch.sitl.inprocess import flying_world
 from gammawatch.sitl.mission_figures import figures_from_record, status_line
+from helpers.states import Clock, drone_state
 
 FIELD = Field(-1.65, 1.65, -1.3, 1.3, 0.02)
 _decode = msgspec.msgpack.Decoder(DroneState).decode
-
-
-class Clock:
-    def __init__(self) -> None:
-        self.t = time.time()
-
-    def __call__(self) -> float:
-        return self.t
-
-
-def _state(cfg, clock, **change) -> DroneState:
-    fields = dict(
-        field=cfg.field.grid().fingerprint(), t=clock(), id="d1", seq=1, pos=(0.0, 0.0), alt=1.2,
-        vel=(0.0, 0.0), E=3000.0, fsm=Fsm.AIRBORNE, delta=0, cert=Certificate(h_J_share=0.0),
-        loop_period=0.05, search=search_spec(cfg.search.params()),
-    )
-    return DroneState(**(fields | change))
 
 
 # --- the counters
@@ -125,7 +109,7 @@ def test_the_station_counts_records_and_shows_a_breach_and_keeps_the_drone(tmp_p
     seen_outside = []
     for seq, x in enumerate(path, start=1):
         for drone, pos in (("d1", (x, 0.0)), ("d2", (-1.0, 0.0))):
-            accepted = gs.inbox.receive(Kind.STATE, keys.state(drone), encode(_state(cfg, clock, id=drone, seq=seq, pos=pos)))
+            accepted = gs.inbox.receive(Kind.STATE, keys.state(drone), encode(drone_state(cfg, clock, id=drone, seq=seq, pos=pos)))
             assert isinstance(accepted, DroneState) and gs.on_state(accepted) is None
         g = gs.step(clock())
         gs._flush()
@@ -145,7 +129,7 @@ def test_the_station_counts_records_and_shows_a_breach_and_keeps_the_drone(tmp_p
     assert gs.inbox.counter.as_dict().get("outside", 0) == 0  # within the slack: believed
     assert status_line(cfg).endswith("| breaches d1 1")  # back in: only the count is left
     # beyond the slack it is refused, and named
-    far = _state(cfg, clock, id="d1", seq=len(path) + 1, pos=(x_max + cfg.field.outside_slack + 0.1, 0.0))
+    far = drone_state(cfg, clock, id="d1", seq=len(path) + 1, pos=(x_max + cfg.field.outside_slack + 0.1, 0.0))
     assert gs.inbox.receive(Kind.STATE, keys.state("d1"), encode(far)) is None
     assert gs.inbox.counter.as_dict()["outside"] == 1
     gs.record_counts()
