@@ -235,7 +235,9 @@ class Companion:
             t0, u0, v0 = self._flown
             self.responder.update(now - t0, u0, v0, v.vel)
         self._flown = None
-        u = self.velocity(p, v.vel, E, K_chg, now, phi)
+        # an autopilot that takes off in offboard (PX4) climbs under the QP: over its pad, in Q
+        climbing = self.state.fsm is Fsm.TAKING_OFF and link.quirks.offboard_takeoff and link.commanded()
+        u = self.velocity(p, v.vel, E, K_chg, now, phi, climbing=climbing)
         if u is not None and link.commanded() and self._busy is None:
             c = self.cfg.companion
             climb = float(np.clip(c.altitude_gain * (c.altitude - v.alt), -c.max_climb, c.max_climb)) if math.isfinite(v.alt) else 0.0
@@ -254,20 +256,24 @@ class Companion:
 
     def velocity(
         self, p: np.ndarray, vel: np.ndarray, E: float, K_chg: float, now: float, phi: tuple[Window, np.ndarray] | None,
+        *, climbing: bool = False,
     ) -> np.ndarray | None:
         """What to fly this tick; None when the companion must not command the vehicle.
 
         A covering drone's terms of the team certificate (ξ_i, ‖a_i‖², a_iᵀu_i) are computed in
-        every covering state, holding included: the searching drones pay for them.
+        every covering state, holding included: the searching drones pay for them. ``climbing``:
+        a take-off in the commanded mode, held over the pad by the same rows as the way home.
         """
         f = self.state.fsm
         self.au = 0.0
-        if f not in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING):
+        if f not in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING) and not climbing:
             self.last_step = None
             return None
         g = self.globals
         near = self.neighbours.near(p, now)
-        if f is not Fsm.RETURNING and (phi is None or g is None):
+        if climbing:
+            phi = None  # it covers no ground yet: its only task is to stay over its pad
+        elif f is not Fsm.RETURNING and (phi is None or g is None):
             self.last_step = None
             return np.zeros(2)  # tiles not in yet (just took off, or moved fast): hover
         team = SearchGlobals(
@@ -282,13 +288,13 @@ class Companion:
             # a silent gauge (NaN) counts as E_min: the energy row then asks for home at once
             p=p, E=E if math.isfinite(E) else self.rules.E_min, K_chg=K_chg, pad=self.pad, avoid=near.stops[near.flying],
             cut=near.positions[near.covering], ties=near.ties[near.covering], phi=phi,
-            target=self.pad if f is Fsm.RETURNING else None if f is Fsm.HOLDING else self.p_o,
+            target=self.pad if f is Fsm.RETURNING or climbing else None if f is Fsm.HOLDING else self.p_o,
             counted=counted, previous_xi=last.xi if last else 0.0, previous_a2=last.a2 if last else 0.0,
             previous_au=self.previous_au, v=vel, response=self.responder.value,
         )
         self.last_step = step = control_step(
             self.qp, self.field, self.search, team, situation, self.cfg.controller.certify_margin,
-            home_radius=self.rules.d_chg / 2 if f is Fsm.RETURNING else None,
+            home_radius=self.rules.d_chg / 2 if f is Fsm.RETURNING or climbing else None,
         )
         u = np.zeros(2) if f is Fsm.HOLDING else step.solution.u
         self.au = float(step.a @ u) if step.a is not None else 0.0

@@ -228,7 +228,7 @@ class Link:
                     break
                 if self._clock() > deadline:
                     raise TimeoutError("the autopilot never reported a global position and home")
-        steps = [self.action.arm, self.action.takeoff]
+        steps = [self.action.arm, self._climb_in_offboard if self.quirks.offboard_takeoff else self.action.takeoff]
         if self.quirks.arm_in_custom_mode is not None:
             steps.insert(0, self._set_arming_mode)
         # the sequence starts over when any step is refused: ArduPilot arms before it has a
@@ -238,11 +238,16 @@ class Link:
                 for step in steps:
                     await step()
                 return
-            except (ActionError, RefusedError) as exc:
+            except (ActionError, OffboardError, RefusedError) as exc:
                 if self._clock() > deadline:
                     raise
                 _log.info("take-off refused at %s (%s), starting over", step.__name__, exc)
                 await asyncio.sleep(1.0)
+
+    async def _climb_in_offboard(self) -> None:
+        """Start offboard on the ground with a gentle climb; the companion's setpoints take over."""
+        await self.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, -0.3, 0.0))
+        await self.offboard.start()
 
     async def _set_arming_mode(self) -> None:
         """MAV_CMD_DO_SET_MODE to the autopilot's armable custom mode (MAVSDK has no call for it)."""

@@ -28,3 +28,7 @@ class Quirks:
     # of its target (PX4 SITL levelled off 0.11–0.15 m below), the take-off still ends above the
     # altitude that counts as there, and the companion's climb control takes over from it
     takeoff_extra_m: float = 0.0
+    # take off in the commanded mode, the companion climbing the vehicle over its pad with the
+    # QP (fence and avoidance rows included), instead of the autopilot's own take-off, during
+    # which no row applies: PX4 SITL's AUTO.TAKEOFF drifted up to 1.9 m sideways, out of Q
+    offboard_takeoff: bool = False

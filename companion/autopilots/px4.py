@@ -3,7 +3,9 @@
 * Offboard is PX4's own OFFBOARD mode; PX4 leaves it (to its failsafe, Position mode by
   default) when setpoints stop for ``COM_OF_LOSS_T`` (1 s in v1.16 SITL), so the companion keeps
   streaming them at the control rate.
-* Take-off is AUTO.TAKEOFF (``action.takeoff``), then offboard once airborne.
+* Take-off is in offboard: arm, stream a climb setpoint, start offboard, and the companion climbs
+  the vehicle over its pad with its QP. AUTO.TAKEOFF (``action.takeoff``) drifted up to 1.9 m
+  sideways on v1.16 SITL, out of Q, with no row of the QP applying.
 * Its health flags are reliable: arming waits for them.
 * AUTO.TAKEOFF levels off short of its target (1.05–1.09 m of 1.2 on v1.16 SITL, by MAVSDK's
   relative altitude): the take-off asks for 0.2 m more.
@@ -23,4 +25,5 @@ PX4 = Quirks(
     arm_in_custom_mode=None,
     speed_limit=("MPC_XY_VEL_MAX", 1.0),
     takeoff_extra_m=0.2,
+    offboard_takeoff=True,
 )
