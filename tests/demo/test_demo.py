@@ -117,7 +117,8 @@ def test_the_planners_level_is_the_one_the_mission_holds(tmp_path: Path) -> None
     """``--gamma auto`` flies the level ``ground_station plan`` measured for this fleet: the
     mission then keeps J ≥ γ, its certificate is in force whenever it says so, and what it
     holds in 95 % of its ticks is within 10 % of what the planner said (issue 11)."""
-    figures, done = run_demo(tmp_path, "--gamma", "auto", duration=120.0)
+    # as long as the planner flies its trials (three cycles): the two then see the same stretch of mission
+    figures, done = run_demo(tmp_path, "--gamma", "auto", duration=160.0)
     check_mission(figures, tmp_path / "work")
     J, gamma, _ = J_from_the_record(tmp_path / "work")
     planned = float(gamma[0])
