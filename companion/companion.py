@@ -286,11 +286,11 @@ class Companion:
         last = self.last_step
         situation = Situation(
             # a silent gauge (NaN) counts as E_min: the energy row then asks for home at once
-            p=p, E=E if math.isfinite(E) else self.rules.E_min, K_chg=K_chg, pad=self.pad, avoid=near.stops[near.flying],
+            p=p, E=E if math.isfinite(E) else self.rules.E_min, K_chg=K_chg, pad=self.pad, avoid=near.positions[near.flying],
             cut=near.positions[near.covering], ties=near.ties[near.covering], phi=phi,
             target=self.pad if f is Fsm.RETURNING or climbing else None if f is Fsm.HOLDING else self.p_o,
             counted=counted, previous_xi=last.xi if last else 0.0, previous_a2=last.a2 if last else 0.0,
-            previous_au=self.previous_au, v=vel, response=self.responder.value,
+            previous_au=self.previous_au, v=vel, response=self.responder.value, avoid_stops=near.stops[near.flying],
         )
         self.last_step = step = control_step(
             self.qp, self.field, self.search, team, situation, self.cfg.controller.certify_margin,

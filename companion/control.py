@@ -42,7 +42,7 @@ class Situation:
     E: float  # battery, in the units of E_min
     K_chg: float  # drain rate estimate (E per second)
     pad: np.ndarray
-    avoid: np.ndarray  # (k, 2): where the flying drones within 2R come to rest (eq. 15, one row each)
+    avoid: np.ndarray  # (k, 2): the flying drones within 2R (eq. 15, one row each)
     cut: np.ndarray  # (m, 2): the covering drones within 2R (they cut the Voronoi cell)
     ties: np.ndarray  # (m,) bool: their id < own id, so cells equidistant to both are theirs
     phi: tuple[Window, np.ndarray] | None  # φ around p (LocalPhi.window); None without tiles
@@ -55,6 +55,7 @@ class Situation:
     previous_au: float = 0.0
     v: np.ndarray | None = None  # own measured velocity (2,); None: taken as still
     response: Response = Response(0.0)  # own vehicle's, identified (τ = 0: ṗ = u)
+    avoid_stops: np.ndarray | None = None  # (k, 2): where those drones come to rest, same order
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,17 +97,21 @@ def control_step(
         hs = h_sur(s.p, s.target, radius)
     if task is None:
         raise ValueError("nothing to do: no φ around the drone and no target")
-    # avoidance and the fence are barriers on where the vehicle comes to rest, which moves as
-    # the command says even when the vehicle lags it; its overshoot widens both (response.py)
+    # avoidance and the fence hold on positions, and on where the vehicles come to rest, which
+    # moves as commanded however a vehicle lags; its overshoot widens the latter (response.py)
     stop = s.p if s.v is None else s.response.stopping_point(s.p, s.v)
     wider = s.response.margin(prm.u_max) if prm.u_max is not None else 0.0
-    hv = h_avd(stop, s.avoid, prm.d_avd + prm.avoid_margin + wider)
+    reach = prm.d_avd + prm.avoid_margin
+    hv = h_avd(s.p, s.avoid, reach)
+    stops = s.avoid if s.avoid_stops is None else s.avoid_stops
+    hv_stop = h_avd(stop, stops, reach + wider)
     hc = h_chg(s.p, s.pad, s.E, prm.E_min + s.K_chg * prm.energy_margin_s, s.K_chg, prm.k_chg, prm.d_chg)
     sol = qp.solve(
         task,
         QpInputs(
-            p=s.p, neighbours=s.avoid, h_avd=hv, pad=s.pad, h_chg=hc, K_chg=s.K_chg, s=stop,
-            fence=fence_distances(stop, field, prm.fence_margin + wider),
+            p=s.p, neighbours=s.avoid, h_avd=hv, pad=s.pad, h_chg=hc, K_chg=s.K_chg,
+            fence=fence_distances(s.p, field, prm.fence_margin),
+            s=stop, stops=stops, h_avd_stop=hv_stop, fence_stop=fence_distances(stop, field, prm.fence_margin + wider),
             # a vehicle that overshoots flies faster than told: tell it less, so that what it
             # flies stays within u_max
             u_max=prm.u_max / (1.0 + s.response.overshoot) if prm.u_max is not None else None,
@@ -114,7 +119,7 @@ def control_step(
     )
     cert = Certificate(
         h_J_share=float(row.a @ sol.u + row.c) if row is not None else 0.0,
-        h_avd=float(hv.min()) if len(hv) else None,
+        h_avd=float(min(hv.min(), hv_stop.min())) if len(hv) else None,
         h_chg=float(hc),
         h_sur=hs,
         slack_lambda=_finite_or_zero(sol.slack_lambda),

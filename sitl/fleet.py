@@ -207,12 +207,13 @@ def _velocity(
     )
     last = d.step
     situation = Situation(
-        p=d.p.copy(), E=d.E, K_chg=cfg.controller.K_chg, pad=d.pad, avoid=stops,
+        p=d.p.copy(), E=d.E, K_chg=cfg.controller.K_chg, pad=d.pad, avoid=np.array([o.p for o in avoid]).reshape(-1, 2),
         cut=np.array([o.p for o in cutting]).reshape(-1, 2), ties=np.array([o.id < d.id for o in cutting], dtype=bool),
         phi=(window, phi[window.slices]),
         target=d.pad if f is Fsm.RETURNING else None if f is Fsm.HOLDING else (held[0] if held else None),
         counted=counted, previous_xi=last.xi if last else 0.0, previous_a2=last.a2 if last else 0.0,
         previous_au=d.message.au if d.message is not None else 0.0, v=d.dynamics.velocity[:2].copy(), response=response,
+        avoid_stops=stops,
     )
     d.step = step = control_step(
         d.qp, grid, search, team, situation, cfg.controller.certify_margin,

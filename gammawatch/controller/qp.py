@@ -116,19 +116,26 @@ class TaskRow(NamedTuple):
 
 
 class QpInputs(NamedTuple):
-    """What one step of the QP needs beyond the task row; each part optional."""
+    """What one step of the QP needs beyond the task row; each part optional.
+
+    Avoidance and the fence are written twice when the stopping points are given: on positions
+    (the rows of eq. 15 as the paper writes them) and on stopping points (``gammawatch.response``:
+    they hold however the vehicle lags). Both must hold: the stopping point rests on a measured
+    velocity, and a noisy one (PX4 SITL's estimate) moves it where the positions show no danger.
+    """
 
     p: np.ndarray
-    neighbours: np.ndarray | None = None  # (k, 2)
-    # where the avoidance rows are written from (the stopping point of gammawatch.response,
-    # with the neighbours' stopping points as ``neighbours``); p when None
-    s: np.ndarray | None = None
+    neighbours: np.ndarray | None = None  # (k, 2) positions
     h_avd: np.ndarray | None = None  # per neighbour, same order
     pad: np.ndarray | None = None
     h_chg: float | None = None
     K_chg: float | None = None  # the online estimate; the prior from QpParams when None
-    fence: np.ndarray | None = None  # fence_distances(...), (west, east, south, north)
+    fence: np.ndarray | None = None  # fence_distances(...) of p, (west, east, south, north)
     u_max: float | None = None  # this step's speed limit, at most QpParams.u_max (which applies when None)
+    s: np.ndarray | None = None  # own stopping point
+    stops: np.ndarray | None = None  # (k, 2) the neighbours' stopping points, same order
+    h_avd_stop: np.ndarray | None = None  # h_avd between the stopping points
+    fence_stop: np.ndarray | None = None  # fence_distances(...) of s
 
 
 class QpSolution(NamedTuple):
@@ -146,7 +153,7 @@ class CbfQp:
 
     def __init__(self, params: QpParams) -> None:
         self.params = params
-        self.rows = 1 + params.max_neighbours + 1 + 4 + (8 if params.u_max is not None else 0)
+        self.rows = 1 + 2 * params.max_neighbours + 1 + 8 + (8 if params.u_max is not None else 0)
         self._G = np.zeros((self.rows, _NVAR), order="F")
         self._h_u = np.ones(self.rows)
         self._h_l = np.full(self.rows, -np.inf)
@@ -177,17 +184,23 @@ class CbfQp:
         h[0] = task.c
         limit = None if prm.u_max is None else prm.u_max if inputs.u_max is None else min(prm.u_max, inputs.u_max)
         back = math.inf if limit is None else _RETURN * limit * _APOTHEM  # the speed a way back may ask for
-        neighbours, h_avd = inputs.neighbours, inputs.h_avd
-        if prm.avoidance and neighbours is not None and len(neighbours):
-            if h_avd is None:  # a caller that forgot it must not fly without avoidance
-                raise TypeError("QpInputs: neighbours without their h_avd")
-            # eq. 15/17d for each neighbour: 2(p_i − p_j)ᵀu + β₂ h_avd ≥ ε_μ μ, nearest first
-            order = np.argsort(h_avd)[: prm.max_neighbours]
-            rows = slice(1, 1 + len(order))
-            G[rows, _U] = -2.0 * ((inputs.p if inputs.s is None else inputs.s) - neighbours[order])
-            G[rows, _MU] = prm.eps_mu
-            h[rows] = np.maximum(prm.beta_avd * h_avd[order], -back * np.linalg.norm(G[rows, _U], axis=1))
-        r = 1 + prm.max_neighbours
+        m = prm.max_neighbours
+        if prm.avoidance:
+            # eq. 15/17d for each neighbour: 2(p_i − p_j)ᵀu + β₂ h_avd ≥ ε_μ μ, nearest first; then
+            # the same between stopping points
+            for block, (own, others, h_avd) in enumerate(
+                ((inputs.p, inputs.neighbours, inputs.h_avd), (inputs.s, inputs.stops, inputs.h_avd_stop))
+            ):
+                if own is None or others is None or not len(others):
+                    continue
+                if h_avd is None:  # a caller that forgot it must not fly without avoidance
+                    raise TypeError("QpInputs: neighbours without their h_avd")
+                order = np.argsort(h_avd)[:m]
+                rows = slice(1 + block * m, 1 + block * m + len(order))
+                G[rows, _U] = -2.0 * (own - others[order])
+                G[rows, _MU] = prm.eps_mu
+                h[rows] = np.maximum(prm.beta_avd * h_avd[order], -back * np.linalg.norm(G[rows, _U], axis=1))
+        r = 1 + 2 * m
         if prm.energy and inputs.pad is not None and inputs.h_chg is not None:
             # eq. 16/17e: −(K/k) êᵀu − K + β₃ h_chg ≥ ε_ν ν, ê the unit vector from the pad
             K = prm.K_chg if inputs.K_chg is None else inputs.K_chg
@@ -197,13 +210,18 @@ class CbfQp:
                 G[r, 0], G[r, 1] = (K / prm.k_chg) * ex / dist, (K / prm.k_chg) * ey / dist
             G[r, _NU] = prm.eps_nu
             h[r] = -K + prm.beta_chg * inputs.h_chg
-        if prm.fence and inputs.fence is not None:
-            # geofence: ±u_axis + β₄ (distance to the side) ≥ 0 for west, east, south, north
-            G[r + 1 : r + 5, _U] = _FENCE_ROWS
-            h[r + 1 : r + 5] = np.maximum(prm.beta_fence * inputs.fence, -back)
+        if prm.fence:
+            # geofence: ±u_axis + β₄ (distance to the side) ≥ 0 for west, east, south, north, of p
+            # and of the stopping point
+            for block, fence in enumerate((inputs.fence, inputs.fence_stop)):
+                if fence is not None:
+                    rows = slice(r + 1 + 4 * block, r + 5 + 4 * block)
+                    G[rows, _U] = _FENCE_ROWS
+                    h[rows] = np.maximum(prm.beta_fence * fence, -back)
+        r += 8
         if limit is not None:
-            G[r + 5 : r + 13, _U] = _OCTAGON
-            h[r + 5 : r + 13] = limit * _APOTHEM
+            G[r + 1 : r + 9, _U] = _OCTAGON
+            h[r + 1 : r + 9] = limit * _APOTHEM
         return G, h
 
     def solve(self, task: TaskRow, inputs: QpInputs) -> QpSolution:

@@ -173,3 +173,21 @@ def test_a_drone_too_close_to_another_moves_away_instead_of_braking() -> None:
     sol = CbfQp(prm).solve(TaskRow(a=np.array([1.0, 0.0]), c=0.0), QpInputs(p=p, neighbours=neighbour, h_avd=hv))
     assert sol.ok, sol.status
     assert sol.u[0] < -0.1  # away from it
+
+
+def test_avoidance_holds_on_positions_and_on_stopping_points() -> None:
+    """The stopping points are far apart (a velocity, perhaps a noisy one, leads them away) while
+    the positions are 0.61 m apart: the rows on positions still hold the drone back."""
+    prm = QpParams(energy=False, fence=False)
+    reach = prm.d_avd + prm.avoid_margin
+    p, neighbour = np.zeros(2), np.array([[0.61, 0.0]])
+    s, stop = np.array([-0.5, 0.0]), np.array([[1.5, 0.0]])
+    inputs = QpInputs(
+        p=p, neighbours=neighbour, h_avd=h_avd(p, neighbour, reach),
+        s=s, stops=stop, h_avd_stop=h_avd(s, stop, reach),
+    )
+    sol = CbfQp(prm).solve(TaskRow(a=np.array([1.0, 0.0]), c=-0.25), inputs)  # search wants east
+    assert sol.ok, sol.status
+    assert sol.u[0] <= prm.beta_avd * (0.61**2 - reach**2) / (2 * 0.61) + 1e-7
+    only_stops = CbfQp(prm).solve(TaskRow(a=np.array([1.0, 0.0]), c=-0.25), inputs._replace(neighbours=None, h_avd=None))
+    assert only_stops.u[0] > 0.2  # which the stopping points alone would have let it fly
