@@ -7,8 +7,10 @@ client of that port, ``--serial0 udpclient:127.0.0.1:P``).
 
 ``ardupilot`` runs one ArduCopter SITL process per drone (``-I k``, its own working directory, a
 parameter file with SYSID_THISMAV = k+1) and a pad charger per drone on SITL's SERIAL1
-(TCP 5762+10k), because SITL's battery never charges by itself. ArduPilot SITL binds every
-interface: on a shared network run the whole thing inside ``unshare -n`` (as the tests do).
+(TCP 5762+10k): SITL's battery never charges by itself and drains as its physics draw, so the
+charger charges it on the pad at ``--charge`` and drains it in flight at ``--drain`` (mAh/s of
+BATT_CAPACITY, as the built-in simulator takes them). ArduPilot SITL binds every interface: on a
+shared network run the whole thing inside ``unshare -n`` (as the tests do).
 
 ``px4`` runs one PX4 SITL process per drone with the SIH quadcopter (``px4_swarm``).
 """
@@ -27,7 +29,7 @@ from urllib.parse import urlsplit
 from gammawatch.errors import ConfigError
 
 from . import px4_swarm
-from .instances import Instances, SitlNotFound, find_binary
+from .instances import Instances, SitlNotFound, Swarm, find_binary
 from .vehicles import ardupilot
 from .vehicles.charger import ChargerConfig, PadCharger
 from .vehicles.cli import add_builtin_arguments, add_layout_arguments, deployment_from_args, layout_from_args, serve_builtin
@@ -71,7 +73,7 @@ def copter_defaults(binary: Path) -> list[Path]:
     return []
 
 
-class ArduPilotSwarm:
+class ArduPilotSwarm(Swarm):
     """N ArduCopter SITL instances with their pads; ``with`` it, or ``start()`` and ``stop()``.
 
     The instances also end when the thread that started them dies (PR_SET_PDEATHSIG), so
@@ -168,10 +170,6 @@ class ArduPilotSwarm:
             raise
         return self
 
-    def failed(self) -> list[int]:
-        """Instances whose process has ended."""
-        return self.instances.failed()
-
     def stop(self) -> None:
         for charger in self.chargers:
             charger.stop()
@@ -207,6 +205,23 @@ def pad_charge_percent_per_s(args: argparse.Namespace) -> float:
     return args.charge / MISSION_PARAMS["BATT_CAPACITY"] * 100.0
 
 
+def flight_drain_percent_per_s(args: argparse.Namespace) -> float:
+    """The charger's drain in flight: --drain (mAh/s) over the mission's BATT_CAPACITY; 0 leaves
+    the drain to SITL's own physics."""
+    if not (math.isfinite(args.drain) and args.drain >= 0):
+        raise ConfigError(f"--drain must be >= 0 mAh/s, got {args.drain}")
+    return args.drain / MISSION_PARAMS["BATT_CAPACITY"] * 100.0
+
+
+def charger_config(args: argparse.Namespace) -> ChargerConfig:
+    """What the swarm's pad chargers do: charge at --charge (or --pad-charge), drain at --drain."""
+    return ChargerConfig(
+        percent_per_s=pad_charge_percent_per_s(args),
+        drain_percent_per_s=flight_drain_percent_per_s(args),
+        capacity_mah=MISSION_PARAMS["BATT_CAPACITY"],
+    )
+
+
 def _serve_ardupilot(layout: Layout, args: argparse.Namespace) -> int:
     if args.base_port != ardupilot.SITL_BASE_PORT:
         raise ConfigError(f"SITL instance k serves TCP {ardupilot.SITL_BASE_PORT}+10k: --base-port is for the built-in one")
@@ -214,7 +229,7 @@ def _serve_ardupilot(layout: Layout, args: argparse.Namespace) -> int:
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="gammawatch-sitl-"))
     deployment = deployment_from_args(args)
     links = tuple(d.mavlink for d in deployment.drones) if deployment else ()
-    charger = ChargerConfig(percent_per_s=pad_charge_percent_per_s(args))
+    charger = charger_config(args)
     swarm = ArduPilotSwarm(layout, binary, workdir, args.model, args.speedup, charger, links, args.initial_charge)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -223,11 +238,16 @@ def _serve_ardupilot(layout: Layout, args: argparse.Namespace) -> int:
     if not copter_defaults(binary):
         print("note: ArduPilot's copter.parm is not next to the binary: SITL runs on its built-in defaults", flush=True)
     print("note: SITL listens on every interface; run inside `unshare -n` on a shared network", flush=True)
-    print(
-        "note: SITL's battery drains as its physics draw current (ArduCopter 4.6's quad: about 0.2 %/s "
-        "hovering), not at --drain; the pad charges it at "
-        f"{charger.percent_per_s:g} %/s", flush=True,
-    )
+    capacity = f"{MISSION_PARAMS['BATT_CAPACITY']:g} mAh"
+    if charger.drain_percent_per_s > 0:
+        drain = (
+            f"drains in flight at {charger.drain_percent_per_s:g} %/s (--drain {args.drain:g} mAh/s of {capacity}), "
+            "set by the pad charger on SERIAL1; where SITL's own physics draw more (ArduCopter 4.6's quad: "
+            "about 0.2 %/s hovering), or the charger's link is lost, it drains as they draw"
+        )
+    else:
+        drain = "drains as SITL's physics draw current (ArduCopter 4.6's quad: about 0.2 %/s hovering): --drain 0"
+    print(f"note: the battery {drain}; the pad charges it at {charger.percent_per_s:g} %/s", flush=True)
     print("note: an instance on TCP boots only once its companion connects (SITL's SERIAL0 waits)", flush=True)
     with swarm:
         for k, url in enumerate(swarm.urls):
@@ -237,6 +257,11 @@ def _serve_ardupilot(layout: Layout, args: argparse.Namespace) -> int:
             if dead := swarm.failed():
                 print(f"sitl swarm: instance(s) {dead} exited; see {workdir}/<k>/arducopter.log", file=sys.stderr)
                 return 1
+        for k, c in enumerate(swarm.chargers):
+            print(
+                f"charger {k}: {c.resets_sent} BATTERY_RESETs ({c.drain_resets} in flight, {c.refused} refused), "
+                f"{c.drains_left} updates in flight left to SITL's own draw, {c.reconnects} reconnects", flush=True,
+            )
     return 0
 
 

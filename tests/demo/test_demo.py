@@ -141,13 +141,14 @@ def test_the_same_demo_against_ardupilot_sitl(tmp_path: Path) -> None:
     out = tmp_path / "figures.json"
     inner = (
         f"ip link set lo up && {sys.executable} -m sitl demo --autopilot ardupilot --drones 3 "
-        f"--duration 150 --battery-speed {BATTERY_SPEED:g} --workdir {tmp_path / 'work'} --json {out}"
+        f"--duration 180 --battery-speed {BATTERY_SPEED:g} --workdir {tmp_path / 'work'} --json {out}"
     )
     done = subprocess.run(["unshare", "-rn", "sh", "-c", inner], capture_output=True, text=True, timeout=400, check=False)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    # SITL drains its pack by its own physics (~0.2 %/s hovering, not --battery-speed's rate),
-    # and takes ~40 s to accept a take-off: 150 s show the flight, not a charging cycle
-    check_mission(json.loads(out.read_text()), tmp_path / "work", charge_cycles=False)
+    # the pad charger drains SITL's pack in flight at --battery-speed's rate (SITL's physics
+    # alone draw ~0.2 %/s) and charges it on the pad: SITL accepts a take-off only ~40 s after
+    # boot, then a flight of ~25 s, the landing and the charge take each drone round by ~100 s
+    check_mission(json.loads(out.read_text()), tmp_path / "work")
 
 
 def px4_sitl() -> str | None:
