@@ -9,7 +9,7 @@ rows then give the whole certificate.
 
 It is *in force* when somebody searches and every searching drone has searched with its search
 row held (its share of ḣ_J + k h_J met, to within ``H_J_HELD``; solver fine) for the last
-``hold_s``, from a tick with J ≥ γ on: only then
+``hold_s``, from a tick with J ≥ γ + the certified margin on: only then
 does the barrier function promise J ≥ γ. A break (a drone's row took slack, one left or joined
 the search less than ``hold_s`` ago) ends it.
 """
@@ -41,8 +41,10 @@ def team_sums(covering: Sequence[DroneState]) -> tuple[float | None, float | Non
 class CertificateWatch:
     """Fed every accepted state (any thread); ``update`` once per tick says whether it is in force."""
 
-    def __init__(self, hold_s: float = 1.0) -> None:
-        self.hold_s = hold_s
+    def __init__(self, hold_s: float = 1.0, margin: float = 0.0) -> None:
+        """``margin``: the rows certify γ + margin (``controller.certify_margin``); the certificate
+        comes into force only there, inside the set they keep."""
+        self.hold_s, self.margin = hold_s, margin
         self._lock = threading.Lock()
         self._since: dict[str, float] = {}  # when each searching drone started searching
         self._bad: dict[str, float] = {}  # when its row last took slack or its solve failed
@@ -63,7 +65,8 @@ class CertificateWatch:
                 now - self._since.get(d, math.inf) >= self.hold_s and now - self._bad.get(d, -math.inf) >= self.hold_s
                 for d in seekers
             )
-        # it comes into force only inside the safe set: from J < γ the barrier promises a
-        # return at rate k, not J ≥ γ
-        self.in_force = held and (self.in_force or J >= gamma)
+        # it comes into force only inside the safe set the rows keep, J ≥ γ + margin: from below
+        # the barrier promises a return at rate k, not to stay above (entered at J = γ − 0.001 +
+        # 0.002 in a demo, J was below γ on the next tick)
+        self.in_force = held and (self.in_force or J >= gamma + self.margin)
         return self.in_force

@@ -100,7 +100,7 @@ class GroundStation:
         self.paused = False
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[DroneState, float]] = {}
-        self.watch = CertificateWatch()  # whether the team certificate is in force
+        self.watch = CertificateWatch(margin=cfg.controller.certify_margin)  # whether the team certificate is in force
         self.breaches = Breaches(self.field)  # drones outside Q, from the states accepted
         self.rota = RotaPlanner.of(cfg) if cfg.rota.enabled else None
         self._skew: dict[str, tuple[float, float]] = {}  # drone → (receipt − t, wall time of the refusal)

@@ -108,7 +108,7 @@ def fly(cfg: Deployment, gamma: float, duration: float, *, objects: int = 1, dt:
         for k, d in enumerate(cfg.drones)
     ]
     phi = np.full(grid.shape, cfg.ground.initial_phi)
-    watch = CertificateWatch()
+    watch = CertificateWatch(margin=ctrl.certify_margin)
     rota = RotaPlanner.of(cfg) if cfg.rota.enabled else None
     covered = np.zeros(grid.shape, dtype=bool)
     spec, fingerprint = search_spec(search), grid.fingerprint()

@@ -80,3 +80,11 @@ def test_it_does_not_come_into_force_below_gamma() -> None:
         watch.state(_state("d1"), recv=t)
         force = watch.update(t, ["d1"], J=J, gamma=-2.0)
     assert force  # entered at J = −1.9 ≥ γ; a later dip to −2.1 while in force is a violation, kept
+
+
+def test_it_comes_into_force_only_above_the_certified_margin() -> None:
+    """The rows certify γ + 0.2: between γ and γ + 0.2 the drone is outside the set they keep."""
+    watch = CertificateWatch(hold_s=1.0, margin=0.2)
+    for t, J, expected in ((0.0, -1.9, False), (1.5, -1.9, False), (2.0, -1.81, False), (2.5, -1.79, True), (3.0, -1.95, True)):
+        watch.state(_state("d1"), recv=t)
+        assert watch.update(t, ["d1"], J=J, gamma=-2.0) is expected, (t, J)
