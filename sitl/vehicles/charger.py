@@ -115,7 +115,7 @@ class PadCharger:
         self.drain_resets = 0  # of them, in flight
         self.drains_left = 0  # updates in flight where the vehicle's own draw was the faster
         self.refused = 0  # BATTERY_RESETs the vehicle refused
-        self.reconnects = 0
+        self.reconnects = 0  # links it opened again (pymavlink reopens a TCP link at once if it can, uncounted)
         self._forget()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
