@@ -129,6 +129,18 @@ def test_the_planners_level_is_the_one_the_mission_holds(tmp_path: Path) -> None
     assert figures["share_in_force"] > 0.2 and figures["share_J_ge_gamma_in_force"] >= 0.999, figures
 
 
+def sitl_demo(tmp_path: Path, autopilot: str, duration: float, battery_speed: float) -> dict:
+    """``demo --autopilot AUTOPILOT`` in a network namespace of its own (SITL binds every interface)."""
+    out = tmp_path / "figures.json"
+    inner = (
+        f"ip link set lo up && {sys.executable} -m sitl demo --autopilot {autopilot} --drones 3 "
+        f"--duration {duration:g} --battery-speed {battery_speed:g} --workdir {tmp_path / 'work'} --json {out}"
+    )
+    done = subprocess.run(["unshare", "-rn", "sh", "-c", inner], capture_output=True, text=True, timeout=400, check=False)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return json.loads(out.read_text())
+
+
 def arducopter() -> str | None:
     return os.environ.get("ARDUPILOT_SITL") or shutil.which("arducopter")
 
@@ -137,18 +149,10 @@ def arducopter() -> str | None:
 @pytest.mark.skipif(arducopter() is None, reason="ArduPilot SITL not found: set ARDUPILOT_SITL or put arducopter on PATH")
 @pytest.mark.skipif(shutil.which("unshare") is None, reason="needs unshare to keep SITL in its own network namespace")
 def test_the_same_demo_against_ardupilot_sitl(tmp_path: Path) -> None:
-    # SITL binds every interface: the whole demo runs in a network namespace of its own
-    out = tmp_path / "figures.json"
-    inner = (
-        f"ip link set lo up && {sys.executable} -m sitl demo --autopilot ardupilot --drones 3 "
-        f"--duration 180 --battery-speed {BATTERY_SPEED:g} --workdir {tmp_path / 'work'} --json {out}"
-    )
-    done = subprocess.run(["unshare", "-rn", "sh", "-c", inner], capture_output=True, text=True, timeout=400, check=False)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     # the pad charger drains SITL's pack in flight at --battery-speed's rate (SITL's physics
     # alone draw ~0.2 %/s) and charges it on the pad: SITL accepts a take-off only ~40 s after
     # boot, then a flight of ~25 s, the landing and the charge take each drone round by ~100 s
-    check_mission(json.loads(out.read_text()), tmp_path / "work")
+    check_mission(sitl_demo(tmp_path, "ardupilot", 180, BATTERY_SPEED), tmp_path / "work")
 
 
 def px4_sitl() -> str | None:
@@ -159,11 +163,6 @@ def px4_sitl() -> str | None:
 @pytest.mark.skipif(px4_sitl() is None, reason="PX4 SITL not found: set PX4_SITL to build/px4_sitl_default/bin/px4 or put px4 on PATH")
 @pytest.mark.skipif(shutil.which("unshare") is None, reason="needs unshare to keep SITL in its own network namespace")
 def test_the_same_demo_against_px4_sitl(tmp_path: Path) -> None:
-    out = tmp_path / "figures.json"
-    inner = (
-        f"ip link set lo up && {sys.executable} -m sitl demo --autopilot px4 --drones 3 "
-        f"--duration 150 --battery-speed {BATTERY_SPEED:g} --workdir {tmp_path / 'work'} --json {out}"
-    )
-    done = subprocess.run(["unshare", "-rn", "sh", "-c", inner], capture_output=True, text=True, timeout=400, check=False)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    check_mission(json.loads(out.read_text()), tmp_path / "work")
+    # SIH drains in SIM_BAT_DRAIN and refills at disarm; at the paper's drain a flight lasts
+    # ~100 s, so 240 s show one landing and the take-off after it
+    check_mission(sitl_demo(tmp_path, "px4", 240, 1.0), tmp_path / "work")
