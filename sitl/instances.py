@@ -10,10 +10,13 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import sys
+import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from .processes import die_with_parent
+from .vehicles.layout import Layout
 
 
 class SitlNotFound(RuntimeError):
@@ -74,6 +77,11 @@ class Swarm:
 
     instances: Instances
 
+    @property
+    def urls(self) -> list[str]:
+        """Each vehicle's MAVLink URL for its companion, in instance order."""
+        raise NotImplementedError
+
     def start(self) -> Swarm:
         raise NotImplementedError
 
@@ -83,6 +91,17 @@ class Swarm:
     def failed(self) -> list[int]:
         """Instances whose process has ended."""
         return self.instances.failed()
+
+    def run_until(self, stop: threading.Event, layout: Layout, workdir: Path) -> int:
+        """Name each vehicle's link, then wait for ``stop``; 1 as soon as an instance has died."""
+        for k, url in enumerate(self.urls):
+            pad = layout.pads[k]
+            print(f"vehicle {k} (sysid {k + 1}) pad ({pad.x:+.2f}, {pad.y:+.2f}): {url}", flush=True)
+        while not stop.wait(0.5):
+            if dead := self.failed():
+                print(f"sitl swarm: instance(s) {dead} exited; see {workdir}/<k>/{self.instances.log_name}", file=sys.stderr)
+                return 1
+        return 0
 
     def __enter__(self) -> Swarm:
         return self.start()

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import signal
-import sys
 import tempfile
 import threading
 from pathlib import Path
@@ -49,9 +48,13 @@ class PX4Swarm(Swarm):
                 f"drones must have mavlink = {', '.join(expected)} (got {', '.join(links)})"
             )
         self.layout, self.binary, self.workdir = layout, binary, workdir
-        self.urls = list(expected)
+        self._urls = list(expected)
         self.params = px4.mission_params(drain_mah_per_s / PACK_MAH * 100.0)
         self.instances = Instances("px4.log")
+
+    @property
+    def urls(self) -> list[str]:
+        return self._urls
 
     def env(self, k: int) -> dict[str, str]:
         pad = self.layout.pads[k]
@@ -97,11 +100,4 @@ def serve(layout: Layout, args: argparse.Namespace) -> int:
         "again when the vehicle disarms: on PX4 SITL a landing charges at once", flush=True,
     )
     with swarm:
-        for k, url in enumerate(swarm.urls):
-            pad = layout.pads[k]
-            print(f"vehicle {k} (sysid {k + 1}) pad ({pad.x:+.2f}, {pad.y:+.2f}): {url}", flush=True)
-        while not stop.wait(0.5):
-            if dead := swarm.failed():
-                print(f"sitl swarm: instance(s) {dead} exited; see {workdir}/<k>/px4.log", file=sys.stderr)
-                return 1
-    return 0
+        return swarm.run_until(stop, layout, workdir)

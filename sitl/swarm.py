@@ -250,13 +250,8 @@ def _serve_ardupilot(layout: Layout, args: argparse.Namespace) -> int:
     print(f"note: the battery {drain}; the pad charges it at {charger.percent_per_s:g} %/s", flush=True)
     print("note: an instance on TCP boots only once its companion connects (SITL's SERIAL0 waits)", flush=True)
     with swarm:
-        for k, url in enumerate(swarm.urls):
-            pad = layout.pads[k]
-            print(f"vehicle {k} (sysid {k + 1}) pad ({pad.x:+.2f}, {pad.y:+.2f}): {url}", flush=True)
-        while not stop.wait(0.5):
-            if dead := swarm.failed():
-                print(f"sitl swarm: instance(s) {dead} exited; see {workdir}/<k>/arducopter.log", file=sys.stderr)
-                return 1
+        if swarm.run_until(stop, layout, workdir):
+            return 1
         for k, c in enumerate(swarm.chargers):
             print(
                 f"charger {k}: {c.resets_sent} BATTERY_RESETs ({c.drain_resets} in flight, {c.refused} refused), "

@@ -89,7 +89,10 @@ def add_builtin_arguments(parser: argparse.ArgumentParser) -> None:
     b = BatteryConfig()
     group = parser.add_argument_group("built-in simulator")
     group.add_argument("--ekf-settle", type=float, default=2.0, help="seconds before arming is allowed (default 2)")
-    group.add_argument("--drain", type=float, default=b.drain_mah_per_s, help="mAh/s in flight (default %(default)s); also what ArduPilot SITL's pad charger drains")
+    group.add_argument(
+        "--drain", type=float, default=b.drain_mah_per_s,
+        help="mAh/s in flight (default %(default)s); also what ArduPilot SITL's pad charger drains",
+    )
     group.add_argument("--charge", type=float, default=b.charge_mah_per_s, help="mAh/s on the pad (default %(default)s)")
     group.add_argument(
         "--initial-charge", type=lambda text: tuple(float(p) for p in text.split(",")), default=(),
