@@ -82,6 +82,8 @@ def check_mission(figures: dict, workdir: Path, charge_cycles: bool = True) -> N
     assert figures["time_outside_field_s"] == 0.0, figures
     assert figures["qp_failures"] == 0
     assert figures["peak_speed_mps"] <= figures["u_max"] * (1 + SPEED_TOLERANCE), figures
+    # whenever the certificate says it is in force, J ≥ γ (issue 11: in every demo and test mission)
+    assert figures["share_J_ge_gamma_in_force"] is None or figures["share_J_ge_gamma_in_force"] >= 0.999, figures
     for drone in ("d1", "d2", "d3"):
         landed = [x["t"] for x in figures["landings"] if x["drone"] == drone]
         took_off = [x["t"] for x in figures["takeoffs"] if x["drone"] == drone]
