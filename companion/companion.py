@@ -222,6 +222,7 @@ class Companion:
             pad_distance=float(np.linalg.norm(p - self.pad)), ground_age=now - self.globals_heard,
             pad_clear=self.state.fsm is not Fsm.CHARGING or self.pad_clear(now),  # asked only there
             tiles_age=now - self.tiles_ok, failed=failed, busy=self._busy is not None, rota=self.rota_calls(now),
+            takeoff_commanded=link.quirks.takeoff_commanded,
         )
         before = self.state
         self.state, command = advance(self.state, seen, self.rules)

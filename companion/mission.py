@@ -77,6 +77,9 @@ class Seen:
     tiles_age: float = 0.0  # seconds since φ around the drone was last complete and fresh
     failed: tuple[Action, str] | None = None  # an action the autopilot refused since last tick
     busy: bool = False  # an action is under way (the vehicle may be between modes for it)
+    # the autopilot climbs in the mode that follows our setpoints (ArduPilot's GUIDED take-off,
+    # PX4's offboard one): out of it in the air during a take-off, someone else has the vehicle
+    takeoff_commanded: bool = False
     # the station's charging rota, if one is heard: None (Algorithm 1 alone), or whether it
     # calls this drone up (take off) and home (return early)
     rota: tuple[bool, bool] | None = None
@@ -120,7 +123,9 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
     if seen.failed is not None:
         return _refused(state, *seen.failed, t, rules)
 
-    flying_ours = f in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING)
+    flying_ours = f in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING) or (
+        f is Fsm.TAKING_OFF and seen.takeoff_commanded and not seen.on_ground
+    )
     if flying_ours:
         if seen.commanded or seen.busy:
             # out of the commanded mode while our own command runs is not a take-over

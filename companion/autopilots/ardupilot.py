@@ -28,4 +28,5 @@ ARDUPILOT = Quirks(
     takeoff_retry_s=90.0,
     health_gates_arming=False,
     arm_in_custom_mode=4,  # GUIDED
+    takeoff_commanded=True,  # MAV_CMD_NAV_TAKEOFF climbs in GUIDED
 )

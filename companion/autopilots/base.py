@@ -32,3 +32,5 @@ class Quirks:
     # QP (fence and avoidance rows included), instead of the autopilot's own take-off, during
     # which no row applies: PX4 SITL's AUTO.TAKEOFF drifted up to 1.9 m sideways, out of Q
     offboard_takeoff: bool = False
+    # whether the take-off climbs in one of ``commanded_modes`` (then leaving it is a take-over)
+    takeoff_commanded: bool = False

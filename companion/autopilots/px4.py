@@ -26,4 +26,5 @@ PX4 = Quirks(
     speed_limit=("MPC_XY_VEL_MAX", 1.0),
     takeoff_extra_m=0.2,
     offboard_takeoff=True,
+    takeoff_commanded=True,
 )

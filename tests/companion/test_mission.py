@@ -239,3 +239,17 @@ def test_the_rota_calls_a_drone_home_early_never_late() -> None:
     # at E_min the energy rule sends it home whatever the rota says
     state, commands = run(State(fsm=Fsm.AIRBORNE), replace(AIR, E=1500, pad_distance=0.1, rota=(False, False)))
     assert state.fsm is Fsm.LANDING and commands == [Action.LAND]
+
+
+def test_a_pilot_taking_over_during_a_commanded_take_off_is_never_fought() -> None:
+    """ArduPilot climbs in GUIDED, PX4 here in offboard: out of that mode in the air, past the grace,
+    the vehicle is someone else's, and no START_OFFBOARD takes it back at the mission altitude."""
+    climbing = replace(AIR, alt=0.6, takeoff_commanded=True)
+    state, _ = run(State(), GROUND, replace(GROUND, t=0.5), replace(climbing, t=1))
+    assert state.fsm is Fsm.TAKING_OFF
+    state, commands = run(state, replace(climbing, t=2, commanded=False), replace(climbing, t=3.1, commanded=False, alt=1.2))
+    assert state.fsm is Fsm.OVERRIDDEN and commands == [None, None]
+    # while our own command runs the vehicle may be between modes: no take-over
+    between = replace(climbing, commanded=False, busy=True)
+    busy, _ = run(State(fsm=Fsm.TAKING_OFF), replace(between, t=5), replace(between, t=7))
+    assert busy.fsm is Fsm.TAKING_OFF
