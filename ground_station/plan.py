@@ -79,22 +79,14 @@ class Plan:
         return "\n".join(f"  {name:<{width}}  {value}" for name, value in rows)
 
 
-def duty_of(cfg: Deployment) -> Duty:
-    q, r = cfg.controller, cfg.rota
-    return Duty(
-        drones=len(cfg.drones), t_flight=(q.E_max - q.E_min) / q.K_chg,
-        t_charge=(q.E_max - q.E_min) / r.charge_rate, t_turnaround=r.turnaround_s,
-    )
-
-
 def team_up(cfg: Deployment) -> int:
     """The planned team: the number of drones the duty cycle keeps up, at least one."""
-    return max(1, math.floor(duty_of(cfg).airborne))
+    return max(1, math.floor(Duty.of(cfg).airborne))
 
 
 def horizon(cfg: Deployment) -> float:
     """Simulated seconds per trial: two cycles after the team is first up, and a minute at least."""
-    return max(60.0, 3.0 * duty_of(cfg).cycle)
+    return max(60.0, 3.0 * Duty.of(cfg).cycle)
 
 
 def measure(cfg: Deployment, objects: int, duration: float | None = None, progress=None) -> Level:
@@ -102,7 +94,7 @@ def measure(cfg: Deployment, objects: int, duration: float | None = None, progre
     from gammawatch.sitl.fleet import fly  # the simulator, loaded only by this command
 
     duration = duration or horizon(cfg)
-    team, searching = team_up(cfg), max(1, round(duty_of(cfg).airborne) - objects)
+    team, searching = team_up(cfg), max(1, round(Duty.of(cfg).airborne) - objects)
     s, u_max = cfg.search.params(), cfg.controller.u_max or cfg.ground.max_speed
     floor = -J_bound(cfg.field.grid().area, s)
     trial = max(sweep_bound(cfg.field.grid().area, searching, s.R, u_max, s.b, s.rates.growth), floor)
@@ -146,7 +138,7 @@ def with_fleet(cfg: Deployment, n: int) -> Deployment:
 
 
 def plan(cfg: Deployment, objects: int = 1, gamma: float | None = None, max_drones: int = 12, progress=None) -> Plan:
-    d = duty_of(cfg)
+    d = Duty.of(cfg)
     searching = max(0.0, d.airborne - objects)
     s, u_max = cfg.search.params(), cfg.controller.u_max or cfg.ground.max_speed
     area = cfg.field.grid().area
@@ -154,6 +146,8 @@ def plan(cfg: Deployment, objects: int = 1, gamma: float | None = None, max_dron
     level = measure(cfg, objects, progress=progress)
     fleet_for = None
     if gamma is not None:
+        from gammawatch.sitl.fleet import fly  # the simulator, loaded only by this command
+
         for n in range(1, max_drones + 1):
             try:
                 bigger = with_fleet(cfg, n)
@@ -162,8 +156,6 @@ def plan(cfg: Deployment, objects: int = 1, gamma: float | None = None, max_dron
             if n == len(cfg.drones) and level.gamma >= gamma:
                 fleet_for = n
                 break
-            from gammawatch.sitl.fleet import fly
-
             share = fly(bigger, gamma, horizon(bigger), objects=objects).share_held(team_up(bigger))
             if progress is not None:
                 progress(f"{n} drones at γ = {gamma:g}: J ≥ γ in {share:.1%} of ticks")
@@ -172,7 +164,7 @@ def plan(cfg: Deployment, objects: int = 1, gamma: float | None = None, max_dron
                 break
     return Plan(
         drones=len(cfg.drones), objects=objects, t_flight=d.t_flight, t_charge=d.t_charge, t_turnaround=d.t_turnaround,
-        duty=d.t_flight / d.cycle, airborne=d.airborne, searching=searching, J_ub=J_ub, level=level,
+        duty=d.duty, airborne=d.airborne, searching=searching, J_ub=J_ub, level=level,
         fleet_for=fleet_for, requested=gamma,
     )
 

@@ -41,6 +41,20 @@ class Duty:
     t_charge: float  # s from E_min to E_max on a pad
     t_turnaround: float  # s of landing and taking off
 
+    @classmethod
+    def of(cls, cfg: Deployment) -> Duty:
+        """The deployment's cycle: flight from E_max to E_min at K_chg, charge back at the pads' rate."""
+        q, r = cfg.controller, cfg.rota
+        return cls(
+            drones=len(cfg.drones), t_flight=(q.E_max - q.E_min) / q.K_chg,
+            t_charge=(q.E_max - q.E_min) / r.charge_rate, t_turnaround=r.turnaround_s,
+        )
+
+    @property
+    def duty(self) -> float:
+        """One drone's share of time in flight."""
+        return self.t_flight / self.cycle
+
     @property
     def cycle(self) -> float:
         return self.t_flight + self.t_charge + self.t_turnaround
@@ -69,12 +83,8 @@ class RotaPlanner:
 
     @classmethod
     def of(cls, cfg: Deployment) -> RotaPlanner:
-        q, r = cfg.controller, cfg.rota
-        duty = Duty(
-            drones=len(cfg.drones), t_flight=(q.E_max - q.E_min) / q.K_chg,
-            t_charge=(q.E_max - q.E_min) / r.charge_rate, t_turnaround=r.turnaround_s,
-        )
-        return cls(duty, E_min=q.E_min, E_go=r.go_from(q.E_min, q.E_max), K_chg=q.K_chg)
+        q = cfg.controller
+        return cls(Duty.of(cfg), E_min=q.E_min, E_go=cfg.rota.go_from(q.E_min, q.E_max), K_chg=q.K_chg)
 
     def __init__(self, duty: Duty, *, E_min: float, E_go: float, K_chg: float) -> None:
         self.duty, self.E_min, self.E_go, self.K_chg = duty, E_min, E_go, K_chg

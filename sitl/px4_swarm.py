@@ -27,8 +27,6 @@ PX4 SITL was not found: set PX4_SITL to the px4 binary of a px4_sitl_default bui
 it (`make px4_sitl_default`; the SIH quadcopter needs no simulator installed).
 Or run the built-in simulator instead: --autopilot builtin"""
 
-PACK_MAH = 5000.0  # the mission's pack (swarm.MISSION_PARAMS["BATT_CAPACITY"]): --drain is in mAh/s of it
-
 
 def find_px4() -> Path:
     """The PX4 SITL binary: $PX4_SITL, else ``px4`` on PATH."""
@@ -38,7 +36,9 @@ def find_px4() -> Path:
 class PX4Swarm(Swarm):
     """N PX4 SITL instances; ``with`` it, or ``start()`` and ``stop()``."""
 
-    def __init__(self, layout: Layout, binary: Path, workdir: Path, drain_mah_per_s: float, links: tuple[str, ...] = ()) -> None:
+    def __init__(
+        self, layout: Layout, binary: Path, workdir: Path, drain_mah_per_s: float, pack_mah: float, links: tuple[str, ...] = (),
+    ) -> None:
         if not drain_mah_per_s > 0:
             raise ConfigError(f"--drain must be positive, got {drain_mah_per_s}")
         expected = tuple(px4.connection_url(k) for k in range(len(layout.pads)))
@@ -49,7 +49,7 @@ class PX4Swarm(Swarm):
             )
         self.layout, self.binary, self.workdir = layout, binary, workdir
         self._urls = list(expected)
-        self.params = px4.mission_params(drain_mah_per_s / PACK_MAH * 100.0)
+        self.params = px4.mission_params(drain_mah_per_s / pack_mah * 100.0)
         self.instances = Instances("px4.log")
 
     @property
@@ -83,13 +83,13 @@ class PX4Swarm(Swarm):
         return self
 
 
-def serve(layout: Layout, args: argparse.Namespace) -> int:
-    """Run the PX4 swarm for ``layout`` until SIGINT/SIGTERM."""
+def serve(layout: Layout, args: argparse.Namespace, pack_mah: float) -> int:
+    """Run the PX4 swarm for ``layout`` until SIGINT/SIGTERM; ``--drain`` is in mAh/s of ``pack_mah``."""
     binary = find_px4()
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="gammawatch-px4-"))
     deployment = deployment_from_args(args)
     links = tuple(d.mavlink for d in deployment.drones) if deployment else ()
-    swarm = PX4Swarm(layout, binary, workdir, args.drain, links)
+    swarm = PX4Swarm(layout, binary, workdir, args.drain, pack_mah, links)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

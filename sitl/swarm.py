@@ -266,7 +266,7 @@ def run(args: argparse.Namespace) -> int:
         if args.autopilot == "builtin":
             return serve_builtin(layout, args, tuple(MISSION_PARAMS.items()))
         if args.autopilot == "px4":
-            return px4_swarm.serve(layout, args)
+            return px4_swarm.serve(layout, args, MISSION_PARAMS["BATT_CAPACITY"])
         return _serve_ardupilot(layout, args)
     except (ConfigError, SitlNotFound) as error:
         print(f"sitl swarm: {error}", file=sys.stderr)
