@@ -90,11 +90,17 @@ def control_step(
             row = team_share(row, sum_xi, sum_a2)
     task = row
     hs = None
+    u_nom = None
     if s.target is not None:
         # surveillance of p_o (eq. 14), or the way home: the same row with the pad as target
         radius = prm.d_sur if home_radius is None else home_radius
         task = surveillance_row(s.p, s.target, radius, prm.beta_sur)
         hs = h_sur(s.p, s.target, radius)
+    elif row is not None and prm.search_speed > 0.0:
+        # search at search_speed up the gradient of J (docs/design.md §3): the row still
+        # certifies J ≥ γ, the speed builds the reserve that carries J over a searcher's absence
+        norm = float(np.linalg.norm(row.a))
+        u_nom = prm.search_speed / norm * np.asarray(row.a) if norm > 1e-12 else None
     if task is None:
         raise ValueError("nothing to do: no φ around the drone and no target")
     # avoidance and the fence hold on positions, and on where the vehicles come to rest, which
@@ -115,6 +121,7 @@ def control_step(
             # a vehicle that overshoots flies faster than told: tell it less, so that what it
             # flies stays within u_max
             u_max=prm.u_max / (1.0 + s.response.overshoot) if prm.u_max is not None else None,
+            u_nom=u_nom,
         ),
     )
     cert = Certificate(

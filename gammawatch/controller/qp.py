@@ -1,6 +1,6 @@
 """The prioritised CBF-QP of one drone (eq. 17), solved with PIQP.
 
-Decision ``x = (u_x, u_y, λ, μ, ν)``; minimise ``‖u‖² + λ² + μ² + ν²`` subject to
+Decision ``x = (u_x, u_y, λ, μ, ν)``; minimise ``‖u − u_nom‖² + λ² + μ² + ν²`` subject to
 
 * the task row (search ``(∂J/∂p_i)ᵀu + ξ_i ≥ ε_λ λ`` or surveillance, eq. 17b–c),
 * one avoidance row per neighbour within 2R (eq. 17d; ε_μ = 0 makes it hard),
@@ -9,6 +9,9 @@ Decision ``x = (u_x, u_y, λ, μ, ν)``; minimise ``‖u‖² + λ² + μ² + ν
   inscribed in the disk ‖u‖ ≤ u_max, so that no command is faster than u_max in any direction
   (the paper's box lets a diagonal reach √2 u_max); a step may lower the limit for a vehicle
   that overshoots (docs/design.md §6).
+
+``u_nom`` is the paper's 0 unless a step asks for a nominal velocity (the searching drones'
+``search_speed``, docs/design.md §3): the rows certify whatever the objective prefers.
 
 PIQP wants ``h_l ≤ G x ≤ h_u``; every row here is written ``G x ≤ h_u``. The problem is set
 up once with a fixed number of rows and only updated each step: rows that do not apply
@@ -71,11 +74,17 @@ class QpParams:
     beta_fence: float = 1.0  # β₄ (1/s)
     fence_margin: float = 0.05  # Q shrunk by this for the geofence rows (m)
     max_neighbours: int = 8  # avoidance rows reserved; nearer neighbours come first
+    # m/s: a searching drone's nominal velocity, along ∂J/∂p_i (docs/design.md §3). The paper's
+    # minimum-norm QP (0) flies just enough to hold γ, so J rides on γ and falls below it
+    # whenever a searcher leaves; searching at this speed builds a reserve above γ instead
+    search_speed: float = 0.0
     avoidance: bool = True
     energy: bool = True
     fence: bool = True
 
     def __post_init__(self) -> None:
+        if not (0.0 <= self.search_speed <= (math.inf if self.u_max is None else self.u_max)):
+            raise ConfigError(f"search_speed must be in [0, u_max = {self.u_max}], got {self.search_speed}")
         for name in ("eps_lambda", "eps_mu", "eps_nu"):
             if not (getattr(self, name) >= 0):
                 raise ConfigError(f"controller.{name} must be ≥ 0, got {getattr(self, name)}")
@@ -136,6 +145,7 @@ class QpInputs(NamedTuple):
     stops: np.ndarray | None = None  # (k, 2) the neighbours' stopping points, same order
     h_avd_stop: np.ndarray | None = None  # h_avd between the stopping points
     fence_stop: np.ndarray | None = None  # fence_distances(...) of s
+    u_nom: np.ndarray | None = None  # the velocity the objective pulls towards (2,); None: 0
 
 
 class QpSolution(NamedTuple):
@@ -225,18 +235,21 @@ class CbfQp:
         return G, h
 
     def solve(self, task: TaskRow, inputs: QpInputs) -> QpSolution:
-        return self.solve_matrices(*self.matrices(task, inputs))
+        return self.solve_matrices(*self.matrices(task, inputs), u_nom=inputs.u_nom)
 
-    def solve_matrices(self, G: np.ndarray, h: np.ndarray) -> QpSolution:
+    def solve_matrices(self, G: np.ndarray, h: np.ndarray, u_nom: np.ndarray | None = None) -> QpSolution:
         """Solve with this step's ``G x ≤ h`` (from ``matrices``); brake on any failure."""
-        # a NaN or an infinity anywhere makes the sums non-finite: one cheap test for both
-        if not np.isfinite(G.sum() + h.sum()):
+        c = np.zeros(_NVAR)
+        if u_nom is not None:
+            c[_U] = -2.0 * np.asarray(u_nom, dtype=float)  # ‖u − u_nom‖² = ‖u‖² − 2 u_nomᵀu + const
+        # a NaN or an infinity anywhere makes the sums non-finite: one cheap test for all
+        if not np.isfinite(G.sum() + h.sum() + c.sum()):
             return _brake("non_finite_input")
         # Rows differ by orders of magnitude (energy is in battery units per m/s): scale each
         # to unit max-norm, which leaves the feasible set and the solution unchanged.
         scale = np.abs(G).max(axis=1)
         scale[scale == 0.0] = 1.0  # the unused rows 0·x ≤ 1 stay as they are
-        self._solver.update(G=np.asfortranarray(G / scale[:, None]), h_u=h / scale)
+        self._solver.update(c=c, G=np.asfortranarray(G / scale[:, None]), h_u=h / scale)
         status = self._solver.solve()
         result = self._solver.result
         if status != piqp.PIQP_SOLVED:
