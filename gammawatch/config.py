@@ -371,6 +371,19 @@ class SimSection(msgspec.Struct, **_STRUCT):
     seed: int = 0
 
 
+class DashboardSection(msgspec.Struct, **_STRUCT):
+    """The operator's web dashboard (``python -m gammawatch.ground_station dashboard``)."""
+
+    # the address the page is served on: loopback unless told otherwise, as the page steers drones
+    listen: str = "127.0.0.1"
+    port: Annotated[int, msgspec.Meta(ge=0, le=65535)] = 8080  # 0: any free port
+    # a file holding the operators' token (one line), read when the dashboard starts (the
+    # companions load this deployment too, and have no such file); without one every command
+    # is refused
+    token_file: str | None = None
+    push_rate: Annotated[float, msgspec.Meta(ge=1.0, le=50.0)] = 5.0  # Hz of the WebSocket push
+
+
 class Deployment(msgspec.Struct, **_STRUCT):
     mission: str = "demo"
     field: FieldSection = FieldSection()
@@ -383,6 +396,7 @@ class Deployment(msgspec.Struct, **_STRUCT):
     surveillance: SurveillanceSection = SurveillanceSection()
     rota: RotaSection = RotaSection()
     sim: SimSection = SimSection()
+    dashboard: DashboardSection = DashboardSection()
 
     def __post_init__(self) -> None:
         require_chunk("mission", self.mission)

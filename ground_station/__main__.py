@@ -1,12 +1,18 @@
 """``python -m gammawatch.ground_station --config FILE``: run the ground station until SIGINT or SIGTERM.
 
-``python -m gammawatch.ground_station plan --config FILE``: the level a fleet will hold (``plan``).
+Its other commands, each a module of this package with ``add_arguments`` and ``run``:
+
+- ``plan --config FILE``: the level a fleet will hold (``plan``);
+- ``dashboard --config FILE``: the operator's web page (``dashboard``);
+- ``command --config FILE VERB [DRONE]``: send an operator's command from a script (``command``);
+- ``report RECORD``: plots, a summary page and an MCAP file of a recorded mission (``report``).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import importlib
 import logging
 import signal
 import sys
@@ -15,6 +21,8 @@ from gammawatch.config import Deployment, load
 from gammawatch.errors import ConfigError
 
 from .service import GroundStation
+
+COMMANDS = ("plan", "dashboard", "command", "report")  # loaded only when asked for
 
 
 async def serve(cfg: Deployment) -> None:
@@ -27,12 +35,13 @@ async def serve(cfg: Deployment) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["plan"]:
-        from . import plan
-
-        planner = argparse.ArgumentParser(prog="python -m gammawatch.ground_station plan", description=plan.__doc__.splitlines()[0])
-        plan.add_arguments(planner)
-        return plan.run(planner.parse_args(argv[1:]))
+    if argv[:1] and argv[0] in COMMANDS:
+        command = importlib.import_module(f".{argv[0]}", __package__)
+        sub = argparse.ArgumentParser(
+            prog=f"python -m gammawatch.ground_station {argv[0]}", description=(command.__doc__ or "").splitlines()[0],
+        )
+        command.add_arguments(sub)
+        return command.run(sub.parse_args(argv[1:]))
     parser = argparse.ArgumentParser(prog="python -m gammawatch.ground_station", description=__doc__.splitlines()[0])
     parser.add_argument("--config", help="deployment TOML (default: the built-in demo)")
     parser.add_argument("--log-level", default="INFO")

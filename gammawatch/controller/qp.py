@@ -83,8 +83,6 @@ class QpParams:
     fence: bool = True
 
     def __post_init__(self) -> None:
-        if not (0.0 <= self.search_speed <= (math.inf if self.u_max is None else self.u_max)):
-            raise ConfigError(f"search_speed must be in [0, u_max = {self.u_max}], got {self.search_speed}")
         for name in ("eps_lambda", "eps_mu", "eps_nu"):
             if not (getattr(self, name) >= 0):
                 raise ConfigError(f"controller.{name} must be ≥ 0, got {getattr(self, name)}")
@@ -104,6 +102,8 @@ class QpParams:
             raise ConfigError(f"controller.fence_margin must be ≥ 0, got {self.fence_margin}")
         if self.max_neighbours < 0:
             raise ConfigError("controller.max_neighbours must be ≥ 0")
+        if not (0.0 <= self.search_speed <= (math.inf if self.u_max is None else self.u_max)):
+            raise ConfigError(f"controller.search_speed must lie in [0, u_max = {self.u_max}], got {self.search_speed}")
 
     @classmethod
     def simplified(cls) -> QpParams:

@@ -22,6 +22,7 @@ from .codec import CodecError, decode_phi, encode_phi, encode_phi_stack
 from .keys import Keys, Kind
 from .messages import (
     SCHEMA_VERSION,
+    Ack,
     Certificate,
     Command,
     Custody,
@@ -46,7 +47,7 @@ from .tiling import Tiling
 from .validation import DropCounter, Dropped, DropReason, Inbox, Limits, PhiPatch, Validator
 
 __all__ = [
-    "SCHEMA_VERSION", "Certificate", "CodecError", "Command", "Custody", "CustodyAction",
+    "SCHEMA_VERSION", "Ack", "Certificate", "CodecError", "Command", "Custody", "CustodyAction",
     "Detection", "DroneState", "DropCounter", "DropReason", "Dropped", "FieldSpec", "Fsm",
     "Globals", "Inbox", "Keys", "Kind", "Limits", "Message", "PhiBlock", "PhiPatch", "Quant",
     "SearchSpec", "SenderOrder", "Snapshot", "StationFollow", "Tile", "Tiling", "Validator", "Verb",

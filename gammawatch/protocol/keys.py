@@ -38,6 +38,7 @@ class Kind(StrEnum):
     DETECTION = "detection"  # (drone id,)
     CUSTODY = "custody"  # (object id,)
     COMMAND = "command"  # (verb,)
+    ACK = "ack"  # (drone id,): a companion's answer to a command
 
 
 class Keys:
@@ -82,6 +83,13 @@ class Keys:
     def detections(self) -> str:
         return f"{self.prefix}drone/*/detection"
 
+    def ack(self, drone: str) -> str:
+        return f"{self.prefix}drone/{require_chunk('drone id', drone)}/ack"
+
+    @property
+    def acks(self) -> str:
+        return f"{self.prefix}drone/*/ack"
+
     def custody(self, obj: str) -> str:
         return f"{self.prefix}object/{require_chunk('object id', obj)}/custody"
 
@@ -115,6 +123,8 @@ class Keys:
                 return Kind.STATE, (drone,)
             case ["drone", drone, "detection"] if valid_chunk(drone):
                 return Kind.DETECTION, (drone,)
+            case ["drone", drone, "ack"] if valid_chunk(drone):
+                return Kind.ACK, (drone,)
             case ["object", obj, "custody"] if valid_chunk(obj):
                 return Kind.CUSTODY, (obj,)
             case ["cmd", verb] if valid_chunk(verb):

@@ -17,7 +17,8 @@ from ..params import SearchParams
 
 # 2: integers bounded to int63, states carry their drops per reason and their search spec
 # 3: states carry their vehicle's response time constant (tau); globals name the drones outside Q
-SCHEMA_VERSION = 3
+# 4: commands LAND and TAKE_OFF name their drone, companions acknowledge commands (Ack)
+SCHEMA_VERSION = 4
 
 # Every counter on the wire fits SQLite's INTEGER and numpy's int64: a larger one is refused
 # at decoding (as malformed), before any code can choke on it.
@@ -161,11 +162,16 @@ class Custody(Message, frozen=True, kw_only=True):
 
 
 class Verb(StrEnum):
-    SET_GAMMA = "set_gamma"
-    PAUSE = "pause"
+    SET_GAMMA = "set_gamma"  # the ground station's
+    PAUSE = "pause"  # every airborne drone hovers where it is (still avoiding, still going home)
     RESUME = "resume"
-    LAND = "land"  # one drone: ``drone``
-    RETURN_ALL = "return_all"
+    LAND = "land"  # one drone (``drone``): home to its pad and land, then IDLE
+    RETURN_ALL = "return_all"  # every drone: home and land, then IDLE
+    TAKE_OFF = "take_off"  # one drone (``drone``) out of IDLE: back into Algorithm 1's cycle
+
+    @property
+    def one_drone(self) -> bool:
+        return self in (Verb.LAND, Verb.TAKE_OFF)
 
 
 class Command(Message, frozen=True, kw_only=True):
@@ -173,7 +179,21 @@ class Command(Message, frozen=True, kw_only=True):
     operator: Name
     gamma: float | None = None  # SET_GAMMA
     force: bool = False  # SET_GAMMA above what the searching team can hold: set it all the same
-    drone: Name | None = None  # LAND
+    drone: Name | None = None  # LAND, TAKE_OFF
+
+
+# --- companion → dashboard, ground: drone/<id>/ack
+
+
+class Ack(Message, frozen=True, kw_only=True):
+    """A companion's answer to a command it was sent: carried out (``ok``) or refused, and why."""
+
+    drone: Name
+    verb: Verb
+    command_t: float  # the command's own t: which command this answers
+    operator: Name
+    ok: bool
+    detail: Annotated[str, msgspec.Meta(max_length=200)] = ""
 
 
 # --- ground → all: globals

@@ -35,6 +35,7 @@ from .codec import CodecError, decode_phi
 from .keys import Keys, Kind
 from .messages import (
     SCHEMA_VERSION,
+    Ack,
     Command,
     Custody,
     Detection,
@@ -196,7 +197,11 @@ class Validator:
                 Custody, _SMALL_MESSAGE, lambda m, a: m.object == a[0], lambda m: (m.pos,),
                 lambda m: (m.sender,) if m.holder is None else (m.sender, m.holder),
             ),
-            Kind.COMMAND: _Spec(Command, _SMALL_MESSAGE, lambda m, a: m.verb.value == a[0], _no_positions),
+            Kind.COMMAND: _Spec(
+                Command, _SMALL_MESSAGE, lambda m, a: m.verb.value == a[0] and (m.drone is not None) == m.verb.one_drone,
+                _no_positions, lambda m: () if m.drone is None else (m.drone,),
+            ),
+            Kind.ACK: _Spec(Ack, _SMALL_MESSAGE, lambda m, a: m.drone == a[0], _no_positions, lambda m: (m.drone,)),
             Kind.GLOBALS: _Spec(Globals, _GLOBALS_BYTES, lambda m, a: True, _no_positions),
             Kind.ROTA: _Spec(Rota, _GLOBALS_BYTES, lambda m, a: True, _no_positions, lambda m: (*m.take_off, *m.go_home)),
             Kind.TILE: _Spec(Tile, _block_bytes(tiling.cells**2), _same_tile, _no_positions),

@@ -1,0 +1,1 @@
+"""``python -m gammawatch.ground_station dashboard --config FILE``: the operator's web dashboard."""
