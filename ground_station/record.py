@@ -1,6 +1,6 @@
 """The mission record: an append-only SQLite database in WAL mode that survives kill -9.
 
-Every accepted drone state, detection, custody message and operator command, every
+Every accepted drone state, detection, custody message, operator command and its acks, every
 integration tick (the positions that covered ground from then on, J, γ, n, ∫_Q φ, J_ub),
 every breach of the field (its start and its end) and every event goes in. Zenoh callbacks
 only queue rows; the service's loop writes them in one transaction per tick, so a crash
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gammawatch.protocol import Command, Custody, Detection, DroneState
+from gammawatch.protocol import Ack, Command, Custody, Detection, DroneState
 
 from .breaches import Breach
 
@@ -31,6 +31,8 @@ _TABLES: dict[str, tuple[str, ...]] = {
     "detection": ("t", "recv", "drone", "object", "x", "y", "confidence", "payload"),
     "custody": ("t", "recv", "object", "sender", "holder", "action", "payload"),
     "command": ("t", "recv", "verb", "operator", "payload"),
+    # a companion's answer to a command: command_t is the command's t, ok 0/1
+    "ack": ("t", "recv", "drone", "verb", "command_t", "operator", "ok", "detail", "payload"),
     # positions: float64 (n, 2) bytes of the drones that cover ground from t on; ids: "a,b,c"
     # searching: "a,b"; in_force, over: 0/1 (ground_station.certificate_watch)
     "tick": ("t", "epoch", "n", "J", "gamma", "J_ub", "phi_total", "ids", "positions", "searching", "in_force", "over"),
@@ -95,6 +97,9 @@ class MissionRecord:
 
     def command(self, m: Command, payload: bytes, recv: float) -> None:
         self.append("command", m.t, recv, m.verb.value, m.operator, payload)
+
+    def ack(self, m: Ack, payload: bytes, recv: float) -> None:
+        self.append("ack", m.t, recv, m.drone, m.verb.value, m.command_t, m.operator, int(m.ok), m.detail, payload)
 
     def tick(
         self, t: float, epoch: int, ids: Sequence[str], positions: np.ndarray,

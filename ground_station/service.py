@@ -39,6 +39,7 @@ import numpy as np
 from gammawatch.certificate import sweep_bound
 from gammawatch.config import Deployment
 from gammawatch.protocol import (
+    Ack,
     Command,
     Custody,
     Detection,
@@ -229,6 +230,9 @@ class GroundStation:
     def on_custody(self, m: Custody) -> None:
         self.record.custody(m, encode(m), self.clock())
 
+    def on_ack(self, m: Ack) -> None:
+        self.record.ack(m, encode(m), self.clock())
+
     def on_command(self, m: Command) -> None:
         self.record.command(m, encode(m), self.clock())
         with self._lock:
@@ -381,6 +385,7 @@ class GroundStation:
             session.declare_subscriber(self.keys.detections, self.inbox.callback(Kind.DETECTION, self.on_detection)),
             session.declare_subscriber(self.keys.custodies, self.inbox.callback(Kind.CUSTODY, self.on_custody)),
             session.declare_subscriber(self.keys.commands, self.inbox.callback(Kind.COMMAND, self.on_command)),
+            session.declare_subscriber(self.keys.acks, self.inbox.callback(Kind.ACK, self.on_ack)),
         ]
         queries = session.declare_queryable(self.keys.snapshot)
         publisher = Publisher(session, self.keys, self.tiling, self.quant)
