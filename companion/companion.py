@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import threading
 import time
 from collections import deque
 from collections.abc import Callable
@@ -28,7 +29,9 @@ from gammawatch.config import Deployment
 from gammawatch.controller import CbfQp
 from gammawatch.field import Window
 from gammawatch.protocol import (
+    Ack,
     Certificate,
+    Command,
     DroneState,
     Dropped,
     DropReason,
@@ -42,6 +45,7 @@ from gammawatch.protocol import (
     StationFollow,
     Tiling,
     Validator,
+    Verb,
     encode,
     search_spec,
 )
@@ -54,7 +58,7 @@ from .control import SearchGlobals, Situation, Step, control_step
 from .energy import DrainEstimator, energy
 from .link import Link
 from .local_phi import LocalPhi
-from .mission import Action, Rules, Seen, State, advance
+from .mission import Action, Orders, Rules, Seen, State, advance, obey
 from .neighbours import Neighbours
 
 _log = logging.getLogger("companion")
@@ -126,6 +130,12 @@ class Companion:
         self.watcher = watcher
         # seconds from the arrival of the pose a setpoint was computed from to its sending
         self.latencies: deque[float] = deque(maxlen=4096)
+        self._lock = threading.Lock()
+        self.orders = Orders()  # the operator's standing orders (mission.obey)
+        self._commands: deque[Command] = deque()  # taken on Zenoh's threads, obeyed by the loop
+        # the t of the latest command obeyed per kind of order: an older one (delayed, or
+        # replayed within max_age) would undo a newer one, and is dropped
+        self._obeyed_t: dict[str, float] = {}
         self.p_o: np.ndarray | None = None  # the object surveilled (Δ = 1), if any
         self.au = 0.0  # (∂J/∂p_i)ᵀu of this tick's velocity
         self.previous_au = 0.0  # and of the last state published: what the station has
@@ -159,6 +169,36 @@ class Companion:
             return None
         return self.me.id in self.rota.take_off, self.me.id in self.rota.go_home
 
+    def on_command(self, c: Command) -> Dropped | None:
+        if c.verb is Verb.SET_GAMMA or (c.verb.one_drone and c.drone != self.me.id):
+            return None  # the station's, or another drone's
+        group = "pause" if c.verb in (Verb.PAUSE, Verb.RESUME) else "home"
+        with self._lock:
+            if c.t <= self._obeyed_t.get(group, -math.inf):
+                return Dropped(DropReason.ORDER, f"{c.verb.value} of t = {c.t:.3f}, not after the last one obeyed")
+            self._obeyed_t[group] = c.t
+            self._commands.append(c)
+        return None
+
+    def obey_commands(self, session, now: float) -> None:
+        """Take the commands heard since the last tick, in order, and answer each (``Ack``)."""
+        with self._lock:
+            commands, self._commands = list(self._commands), deque()
+        for c in commands:
+            done = obey(self.state, self.orders, c.verb, now)
+            before = self.state
+            self.state, self.orders = done.state, done.orders
+            (_log.info if done.ok else _log.warning)(
+                "%s: %s by %s: %s%s", self.me.id, c.verb.value, c.operator, "" if done.ok else "refused: ", done.detail,
+            )
+            if self.state is not before:
+                _log.info("%s: %s → %s (%s)", self.me.id, before.fsm.value, self.state.fsm.value, self.state.reason)
+            ack = Ack(
+                field=self.field.fingerprint(), t=self.wall(), drone=self.me.id, verb=c.verb, command_t=c.t,
+                operator=c.operator, ok=done.ok, detail=done.detail,
+            )
+            session.put(self.keys.ack(self.me.id), encode(ack))
+
     def on_tile(self, patch: PhiPatch) -> Dropped | None:
         return self.local.put(patch, self.station.epoch, time.monotonic(), age=self.wall() - patch.message.t)
 
@@ -180,6 +220,7 @@ class Companion:
             session.declare_subscriber(self.keys.globals, self.inbox.callback(Kind.GLOBALS, self.on_globals)),
             session.declare_subscriber(self.keys.states, self.inbox.callback(Kind.STATE, self.on_state)),
             session.declare_subscriber(self.keys.rota, self.inbox.callback(Kind.ROTA, self.on_rota)),
+            session.declare_subscriber(self.keys.commands, self.inbox.callback(Kind.COMMAND, self.on_command)),
         ]
         publisher = session.declare_publisher(self.keys.state(self.me.id))
         if self.watcher is not None:
@@ -214,6 +255,7 @@ class Companion:
         if self.state.fsm not in (Fsm.AIRBORNE, Fsm.HOLDING) or phi is not None:
             self.tiles_ok = now  # needed to search: asked after while searching or waiting to
         failed, self._failed = self._failed, None
+        self.obey_commands(session, now)
         seen = Seen(
             # until the landed state is in, nothing is known of what the vehicle is doing
             t=now, link_ok=link.fresh(self.cfg.companion.link_timeout) and v.landed_known,
@@ -222,7 +264,7 @@ class Companion:
             pad_distance=float(np.linalg.norm(p - self.pad)), ground_age=now - self.globals_heard,
             pad_clear=self.state.fsm is not Fsm.CHARGING or self.pad_clear(now),  # asked only there
             tiles_age=now - self.tiles_ok, failed=failed, busy=self._busy is not None, rota=self.rota_calls(now),
-            takeoff_commanded=link.quirks.takeoff_commanded,
+            takeoff_commanded=link.quirks.takeoff_commanded, orders=self.orders,
         )
         before = self.state
         self.state, command = advance(self.state, seen, self.rules)

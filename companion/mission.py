@@ -13,6 +13,12 @@ pick up again when it is back, where it was: a drone someone else flew or landed
 IDLE) stays theirs; a battery gauge that went silent (``Seen.E`` NaN) → return and land; a
 command the autopilot refused (``Seen.failed``) → tried again up to ``max_attempts`` times,
 then the state that is safe without it, with the reason saying what failed.
+
+The operator's commands (``obey``) become standing orders that ``advance`` reads
+(``Seen.orders``): home (LAND, RETURN_ALL) flies the drone to its pad, lands it and keeps it
+IDLE until a TAKE_OFF; a pause hovers it (HOLDING) and keeps it on its pad. Neither outranks
+energy: a low battery goes home whatever the orders, and a paused drone without a ground
+station still goes home after ``hold_timeout``. A drone a pilot flies is never taken back.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ import enum
 from dataclasses import dataclass, replace
 
 from gammawatch.config import Deployment
-from gammawatch.protocol import Fsm
+from gammawatch.protocol import Fsm, Verb
 
 
 class Action(enum.Enum):
@@ -61,6 +67,14 @@ class Rules:
 
 
 @dataclass(frozen=True, slots=True)
+class Orders:
+    """The operator's standing orders for this drone (``obey``)."""
+
+    home: bool = False  # LAND or RETURN_ALL: to the pad, land and stay IDLE until TAKE_OFF
+    paused: bool = False  # PAUSE until RESUME: hover where it is; no take-off
+
+
+@dataclass(frozen=True, slots=True)
 class Seen:
     """One tick's observations."""
 
@@ -83,6 +97,7 @@ class Seen:
     # the station's charging rota, if one is heard: None (Algorithm 1 alone), or whether it
     # calls this drone up (take off) and home (return early)
     rota: tuple[bool, bool] | None = None
+    orders: Orders = Orders()
 
 
 # states someone else put the vehicle in: no link gap hands it back to Algorithm 1
@@ -149,10 +164,14 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             # Algorithm 1 takes off at E_max; a rota, when heard, may call a drone up early (from E_go)
             called = seen.rota is not None and seen.rota[0] and seen.E >= rules.E_go
             charged = seen.E >= rules.E_max or called
-            if charged and ground_ok and seen.pad_clear and waited:
+            if seen.orders.home:
+                return state.to(Fsm.IDLE, t, "the operator's land: staying on the pad"), None
+            if charged and ground_ok and seen.pad_clear and waited and not seen.orders.paused:
                 why = f"charged (E = {seen.E:.0f})" + (", called up early by the rota" if called else "")
                 return state.to(Fsm.TAKING_OFF, t, why), Action.TAKE_OFF
         case Fsm.TAKING_OFF:
+            if seen.orders.home:
+                return state.to(Fsm.LANDING, t, "the operator's land, during the take-off"), Action.LAND
             if seen.alt >= rules.altitude - rules.altitude_tolerance:
                 return state.to(Fsm.AIRBORNE, t, "at mission altitude"), Action.START_OFFBOARD
             if seen.on_ground and not seen.armed and t - state.since >= rules.takeoff_timeout:
@@ -164,6 +183,8 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             if battery_low:
                 # the energy row (soft, ε_ν) did not bring it home in time: go there now
                 return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ E_min away from the pad"), None
+            if seen.orders.home:
+                return state.to(Fsm.RETURNING, t, f"the operator's land (E = {seen.E:.0f})"), None
             if seen.rota is not None and seen.rota[1]:
                 # early only: a drone the energy rules send home goes home whatever the rota says
                 return state.to(Fsm.RETURNING, t, f"the rota calls it home early (E = {seen.E:.0f})"), None
@@ -171,6 +192,8 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
                 return state.to(Fsm.HOLDING, t, f"no ground station for {seen.ground_age:.1f} s"), None
             if not tiles_ok:
                 return state.to(Fsm.HOLDING, t, f"no φ tiles around the drone for {seen.tiles_age:.1f} s"), None
+            if seen.orders.paused:
+                return state.to(Fsm.HOLDING, t, "paused by the operator"), None
         case Fsm.RETURNING:
             # low battery or no ground station: either way the pad is where this ends
             if seen.pad_distance <= rules.d_chg:
@@ -178,12 +201,18 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
         case Fsm.HOLDING:
             if battery_low:
                 return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ E_min while holding"), None
+            if seen.orders.home:
+                return state.to(Fsm.RETURNING, t, "the operator's land"), None
+            if seen.orders.paused and ground_ok:
+                return state, None  # the pause holds while the station is there; without it, home
             if ground_ok and tiles_ok:
                 return state.to(Fsm.AIRBORNE, t, "ground station back"), None
             if t - state.since >= rules.hold_timeout:
                 return state.to(Fsm.RETURNING, t, "no ground station: going home"), None
         case Fsm.LANDING:
             if seen.on_ground and not seen.armed:
+                if seen.orders.home:
+                    return state.to(Fsm.IDLE, t, "landed on the operator's order: waiting for a take-off"), None
                 return state.to(Fsm.CHARGING, t, "landed"), None
         case Fsm.OVERRIDDEN:
             if seen.on_ground and not seen.armed:
@@ -204,3 +233,45 @@ def _refused(state: State, command: Action, why: str, t: float, rules: Rules) ->
         return state.to(Fsm.CHARGING, t, reason, attempts=attempts), None
     # START_OFFBOARD: in the air, and the vehicle will not follow our setpoints
     return state.to(Fsm.LANDING, t, f"offboard refused {attempts} times ({why}): landing"), Action.LAND
+
+
+@dataclass(frozen=True, slots=True)
+class Obeyed:
+    """What an operator's command did: the state and orders after it, and the answer (``Ack``)."""
+
+    state: State
+    orders: Orders
+    ok: bool
+    detail: str
+
+
+def obey(state: State, orders: Orders, verb: Verb, t: float) -> Obeyed:
+    """Take an operator's command for this drone (LAND and TAKE_OFF already checked to name it).
+
+    Its effect on the flight is ``advance``'s, through the orders; only TAKE_OFF acts at once,
+    handing an IDLE drone back to Algorithm 1 (on its pad: it takes off once charged).
+    """
+    f = state.fsm
+    pilot = f is Fsm.OVERRIDDEN or (f is Fsm.LINK_LOST and state.before is Fsm.OVERRIDDEN)
+    match verb:
+        case Verb.LAND | Verb.RETURN_ALL:
+            after = replace(orders, home=True)
+            if pilot:
+                return Obeyed(state, after, False, "a pilot flies it: not taken back; it stays down once landed")
+            where = {Fsm.IDLE: "already on the ground", Fsm.CHARGING: "stays on its pad", Fsm.LANDING: "landing"}
+            return Obeyed(state, after, True, where.get(f, "going home to land"))
+        case Verb.TAKE_OFF:
+            after = replace(orders, home=False)
+            if pilot:
+                return Obeyed(state, after, False, "a pilot flies it: land it first")
+            if f is Fsm.IDLE:
+                back = state.to(Fsm.CHARGING, t, "the operator's take-off: back in the mission")
+                return Obeyed(back, after, True, "back in the mission: takes off once charged" + (
+                    " (the search is paused: after the resume)" if orders.paused else ""
+                ))
+            return Obeyed(state, after, True, f"in the mission already ({f.value})")
+        case Verb.PAUSE:
+            return Obeyed(state, replace(orders, paused=True), True, "hovering" if f.covers else "no take-off until the resume")
+        case Verb.RESUME:
+            return Obeyed(state, replace(orders, paused=False), True, "searching again" if f.covers else "resumed")
+    return Obeyed(state, orders, False, f"{verb.value} is the ground station's")

@@ -9,11 +9,12 @@ from __future__ import annotations
 import asyncio
 import time
 
+import msgspec
 import numpy as np
 import pytest
 
 from gammawatch.companion.link import BATTERY_HZ
-from gammawatch.protocol import Certificate, DroneState, Fsm, encode, search_spec
+from gammawatch.protocol import Ack, Certificate, Command, DroneState, Fsm, Verb, encode, search_spec
 from gammawatch.protocol.session import companion_session
 from gammawatch.sitl.vehicles.ardupilot import CopterMode
 
@@ -169,3 +170,40 @@ async def test_mavlink_lost_is_reported_and_picked_up_again(world_factory) -> No
         await world.until(lambda: world.fsm() in (Fsm.HOLDING, Fsm.AIRBORNE), 5, "picked up again")
         await world.until(lambda: world.fsm() is Fsm.AIRBORNE, 5, "searching again")
         assert world.server.vehicles[0].mode is CopterMode.GUIDED
+
+
+async def test_operator_commands_are_carried_out_and_acknowledged(world_factory) -> None:
+    async with world_factory(listed=("d9",)) as world:  # d9: listed, with no vehicle
+        c = world.companions["d1"]
+        await world.until(lambda: world.fsm() is Fsm.AIRBORNE, 40, "airborne")
+        session = companion_session(world.cfg.zenoh)
+        acks: list[Ack] = []
+        sub = session.declare_subscriber(c.keys.acks, lambda s: acks.append(msgspec.msgpack.decode(s.payload.to_bytes(), type=Ack)))
+        field = c.field.fingerprint()
+
+        def command(verb: Verb, t: float | None = None, **kw) -> float:
+            t = time.time() if t is None else t
+            session.put(c.keys.command(verb.value), encode(Command(field=field, t=t, verb=verb, operator="ops", **kw)))
+            return t
+
+        try:
+            command(Verb.LAND, drone="d9")  # another drone's: not for d1
+            landed_at = command(Verb.LAND, drone="d1")
+            await world.until(lambda: any(a.command_t == landed_at for a in acks), 5, "an ack of the land")
+            ack = next(a for a in acks if a.command_t == landed_at)
+            assert ack.ok and ack.drone == "d1" and ack.operator == "ops" and ack.verb is Verb.LAND
+            assert all(a.command_t == landed_at for a in acks)  # d9's command went unanswered by d1
+            await world.until(lambda: world.fsm() is Fsm.IDLE, 60, "landed and idle")
+            pad = np.array(world.cfg.drones[0].pad)
+            assert np.linalg.norm(position(world) - pad) <= world.cfg.controller.d_chg + 0.05
+            assert not world.server.vehicles[0].armed
+            back = command(Verb.TAKE_OFF, drone="d1")
+            # a land older than the take-off (delayed, or replayed within max_age) cannot undo it
+            command(Verb.LAND, t=back - 0.05, drone="d1")
+            await world.until(lambda: any(a.command_t == back and a.ok for a in acks), 5, "an ack of the take-off")
+            await asyncio.sleep(1.0)
+            assert c.inbox.counter.per_reason().get("order", 0) == 1
+            assert world.fsm() in (Fsm.CHARGING, Fsm.TAKING_OFF, Fsm.AIRBORNE)  # back in Algorithm 1's cycle
+        finally:
+            sub.undeclare()
+            session.close()

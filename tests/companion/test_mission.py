@@ -7,9 +7,9 @@ from dataclasses import replace
 
 import pytest
 
-from gammawatch.companion.mission import Action, Rules, Seen, State, advance
+from gammawatch.companion.mission import Action, Orders, Rules, Seen, State, advance, obey
 from gammawatch.config import Deployment
-from gammawatch.protocol import Fsm
+from gammawatch.protocol import Fsm, Verb
 
 RULES = Rules.of(Deployment())  # E_min 1500, E_max 4000, d_chg 0.3, altitude 1.2, ground 1 s, hold 5 s
 GROUND = Seen(t=0.0, link_ok=True, on_ground=True, armed=False, commanded=False, alt=0.0, E=4000, pad_distance=0.0, ground_age=0.1)
@@ -253,3 +253,67 @@ def test_a_pilot_taking_over_during_a_commanded_take_off_is_never_fought() -> No
     between = replace(climbing, commanded=False, busy=True)
     busy, _ = run(State(fsm=Fsm.TAKING_OFF), replace(between, t=5), replace(between, t=7))
     assert busy.fsm is Fsm.TAKING_OFF
+
+
+# --- the operator's commands (mission.obey): standing orders that advance reads
+
+
+def test_the_operators_land_brings_a_searching_drone_home_and_keeps_it_idle() -> None:
+    airborne = State(fsm=Fsm.AIRBORNE)
+    done = obey(airborne, Orders(), Verb.LAND, 10.0)
+    assert done.ok and done.orders.home and done.state is airborne  # its effect is advance's
+    home = replace(AIR, t=10, orders=done.orders)
+    state, commands = run(
+        airborne, home, replace(home, t=20, pad_distance=0.1), replace(home, t=30, on_ground=True, armed=False, alt=0.0),
+        replace(home, t=40, on_ground=True, armed=False, alt=0.0, E=4000),
+    )
+    assert commands == [None, Action.LAND, None, None]
+    assert state.fsm is Fsm.IDLE and "operator" in state.reason  # charged, and still on the ground
+
+
+def test_a_drone_on_its_pad_stays_there_on_the_operators_land() -> None:
+    orders = obey(State(fsm=Fsm.CHARGING), Orders(), Verb.RETURN_ALL, 0.0).orders
+    state, commands = run(State(fsm=Fsm.CHARGING), replace(GROUND, orders=orders))
+    assert state.fsm is Fsm.IDLE and commands == [None]
+
+
+def test_the_operators_land_during_a_take_off_lands_at_once() -> None:
+    orders = obey(State(fsm=Fsm.TAKING_OFF), Orders(), Verb.LAND, 0.0).orders
+    state, commands = run(State(fsm=Fsm.TAKING_OFF), replace(AIR, alt=0.4, commanded=False, orders=orders))
+    assert state.fsm is Fsm.LANDING and commands == [Action.LAND]
+
+
+def test_the_operators_take_off_hands_an_idle_drone_back_to_algorithm_1() -> None:
+    idle = State(fsm=Fsm.IDLE)
+    assert run(idle, GROUND)[0].fsm is Fsm.IDLE  # IDLE is left only by the operator
+    done = obey(idle, Orders(home=True), Verb.TAKE_OFF, 5.0)
+    assert done.ok and not done.orders.home and done.state.fsm is Fsm.CHARGING
+    state, commands = run(done.state, replace(GROUND, t=5, E=2000, orders=done.orders), replace(GROUND, t=6, orders=done.orders))
+    assert commands == [None, Action.TAKE_OFF]  # once charged (E_max), not before
+    assert state.fsm is Fsm.TAKING_OFF
+
+
+def test_a_paused_drone_hovers_as_long_as_the_station_is_there_and_energy_still_wins() -> None:
+    orders = obey(State(fsm=Fsm.AIRBORNE), Orders(), Verb.PAUSE, 0.0).orders
+    paused = replace(AIR, orders=orders)
+    state, _ = run(State(fsm=Fsm.AIRBORNE), paused, replace(paused, t=60))  # far beyond hold_timeout
+    assert state.fsm is Fsm.HOLDING and "operator" in state.reason
+    assert run(state, replace(paused, t=61, E=1400))[0].fsm is Fsm.RETURNING  # low battery: home, paused or not
+    assert run(state, replace(paused, t=61, ground_age=10))[0].fsm is Fsm.RETURNING  # no station: the failsafe's rule
+    resumed = obey(state, orders, Verb.RESUME, 62.0).orders
+    assert run(state, replace(AIR, t=62, orders=resumed))[0].fsm is Fsm.AIRBORNE
+
+
+def test_a_paused_fleet_does_not_take_off() -> None:
+    orders = obey(State(fsm=Fsm.CHARGING), Orders(), Verb.PAUSE, 0.0).orders
+    state, commands = run(State(fsm=Fsm.CHARGING), replace(GROUND, orders=orders))
+    assert state.fsm is Fsm.CHARGING and commands == [None]
+
+
+@pytest.mark.parametrize("verb", [Verb.LAND, Verb.TAKE_OFF])
+def test_a_drone_a_pilot_flies_is_never_taken_back_by_a_command(verb: Verb) -> None:
+    overridden = State(fsm=Fsm.OVERRIDDEN)
+    done = obey(overridden, Orders(), verb, 0.0)
+    assert not done.ok and "pilot" in done.detail and done.state is overridden
+    state, commands = run(overridden, replace(AIR, commanded=False, orders=done.orders))
+    assert state.fsm is Fsm.OVERRIDDEN and commands == [None]
