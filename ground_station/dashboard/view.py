@@ -1,0 +1,254 @@
+"""What the dashboard knows of the mission: the latest validated messages, an event log, the J series.
+
+Zenoh callbacks (other threads) hand it only messages the protocol's ``Inbox`` passed, so
+nothing dropped is ever shown; it keeps each drone's latest state, the globals, the rota, the
+custody of each object, the newest coded bytes of every φ block (forwarded to the browser as
+they came) and the events an operator wants to see: take-offs and landings (read from each
+drone's FSM changes), failsafes, detections, hand-overs, drops, commands and acks.
+``frame`` is what one WebSocket push carries, from what a client has already seen.
+"""
+
+from __future__ import annotations
+
+import base64
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from gammawatch.config import Deployment
+from gammawatch.protocol import Ack, Command, Custody, CustodyAction, Detection, DroneState, DropCounter, Fsm, Globals, PhiPatch
+from gammawatch.protocol.messages import Rota
+
+EVENTS_KEPT = 500  # the log a late-opened page starts from
+SERIES_KEPT = 3000  # J samples: ten minutes at the 5 Hz the series is sampled at
+SERIES_STEP = 0.2  # s between J samples: more than a chart of minutes shows
+DETECTION_QUIET = 10.0  # s: a drone that keeps seeing the same object is said once per this
+HEADING_SPEED = 0.02  # m/s: slower, the velocity's direction is noise and the last heading stays
+
+# what a change into each FSM state is, for the log
+_FSM_EVENT = {
+    Fsm.TAKING_OFF: "take_off", Fsm.LANDING: "landing", Fsm.RETURNING: "returning",
+    Fsm.OVERRIDDEN: "failsafe", Fsm.LINK_LOST: "failsafe", Fsm.HOLDING: "failsafe",
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    id: int
+    t: float
+    kind: str
+    text: str
+
+
+def _r(x: float | None, digits: int = 4) -> float | None:
+    return None if x is None else round(x, digits)
+
+
+class MissionView:
+    """Thread-safe: callbacks write under the lock, ``frame`` reads a consistent copy."""
+
+    def __init__(self, cfg: Deployment, dashboard_drops: DropCounter, *, clock: Callable[[], float] = time.time) -> None:
+        self.cfg, self.clock, self.drops = cfg, clock, dashboard_drops
+        grid = cfg.field.grid()
+        self._cells = grid.nx * grid.ny
+        self._lock = threading.Lock()
+        self._states: dict[str, tuple[DroneState, float]] = {}  # drone → (latest state, receipt)
+        self._headings: dict[str, float] = {}
+        self._globals: Globals | None = None
+        self._rota: Rota | None = None
+        self._custody: dict[str, Custody] = {}
+        self._seen: dict[tuple[str, str], float] = {}  # (drone, object) → last detection said
+        self._blocks: dict[tuple[int, int, int, int], tuple[int, PhiPatch]] = {}  # window → (version, patch)
+        self._block_version = 0
+        self._events: deque[Event] = deque(maxlen=EVENTS_KEPT)
+        self._next_event = 1
+        self._series: deque[tuple[float, float, float, float | None]] = deque(maxlen=SERIES_KEPT)
+        self.version = 0  # bumped by every message taken: a push with nothing new is not sent
+        self._drops_told = (0, 0, 0)  # this page's, the station's and the team's drops last said
+
+    # --- the log
+
+    def event(self, kind: str, text: str, t: float | None = None) -> None:
+        with self._lock:
+            self._event(kind, text, t)
+
+    def _event(self, kind: str, text: str, t: float | None = None) -> None:
+        self._events.append(Event(self._next_event, self.clock() if t is None else t, kind, text))
+        self._next_event += 1
+        self.version += 1
+
+    # --- Zenoh callbacks (validated)
+
+    def on_state(self, m: DroneState) -> None:
+        with self._lock:
+            before = self._states.get(m.id)
+            if before is not None and before[0].t >= m.t:
+                return  # one delayed behind a newer: the newer stays
+            self._states[m.id] = (m, self.clock())
+            if math.hypot(*m.vel) >= HEADING_SPEED:
+                self._headings[m.id] = math.atan2(m.vel[1], m.vel[0])
+            self.version += 1
+            if before is None:
+                self._event("drone", f"{m.id} heard: {m.fsm.value}, E = {m.E:.0f}", m.t)
+            elif before[0].fsm is not m.fsm:
+                was = before[0].fsm
+                kind = _FSM_EVENT.get(m.fsm) or ("landed" if was is Fsm.LANDING else "airborne" if m.fsm is Fsm.AIRBORNE else "fsm")
+                self._event(kind, f"{m.id} {was.value} → {m.fsm.value} (E = {m.E:.0f})", m.t)
+
+    def on_globals(self, g: Globals) -> None:
+        with self._lock:
+            before = self._globals
+            if before is not None and (before.epoch, before.t) >= (g.epoch, g.t):
+                return
+            self._globals = g
+            self.version += 1
+            if before is None or before.epoch != g.epoch:
+                self._event("station", f"ground station epoch {g.epoch}: γ = {g.gamma:g}", g.t)
+            else:
+                if before.gamma != g.gamma:
+                    self._event("gamma", f"γ {before.gamma:g} → {g.gamma:g}", g.t)
+                if before.paused != g.paused:
+                    self._event("pause", "search paused" if g.paused else "search resumed", g.t)
+            if not self._series or g.t - self._series[-1][0] >= SERIES_STEP:
+                self._series.append((g.t, g.J, g.gamma, g.J_ub))
+
+    def on_rota(self, r: Rota) -> None:
+        with self._lock:
+            if self._rota is not None and self._rota.t >= r.t:
+                return
+            self._rota = r
+            self.version += 1
+
+    def on_custody(self, c: Custody) -> None:
+        with self._lock:
+            before = self._custody.get(c.object)
+            if before is not None and before.t > c.t:
+                return
+            self._custody[c.object] = c
+            self.version += 1
+            if before is not None and before.holder == c.holder:
+                return  # the holder's repeated claim
+            what = {
+                CustodyAction.CLAIM: f"{c.holder} claims {c.object}",
+                CustodyAction.HANDOVER: f"{c.object} handed over from {before.holder if before else c.sender} to {c.holder}",
+                CustodyAction.RELEASE: f"{c.object} released by {c.sender}",
+            }[c.action]
+            self._event(c.action.value, what, c.t)
+
+    def on_detection(self, d: Detection) -> None:
+        with self._lock:
+            key = (d.drone, d.object)
+            if d.t - self._seen.get(key, -math.inf) < DETECTION_QUIET:
+                return
+            self._seen[key] = d.t
+            self._event("detection", f"{d.drone} sees {d.object} at ({d.pos[0]:.2f}, {d.pos[1]:.2f}), confidence {d.confidence:.2f}", d.t)
+
+    def on_command(self, c: Command) -> None:
+        target = f" {c.drone}" if c.drone else ""
+        gamma = f" γ = {c.gamma:g}{' (force)' if c.force else ''}" if c.gamma is not None else ""
+        self.event("command", f"{c.verb.value}{target}{gamma} by {c.operator}", c.t)
+
+    def on_ack(self, a: Ack) -> None:
+        verdict = "done" if a.ok else "REFUSED"
+        self.event("ack", f"{a.drone}: {a.verb.value} by {a.operator} {verdict}{': ' + a.detail if a.detail else ''}", a.t)
+
+    def on_block(self, p: PhiPatch) -> None:
+        m = p.message
+        key = (m.ix0, m.iy0, m.nx, m.ny)
+        with self._lock:
+            old = self._blocks.get(key)
+            if old is not None and (old[1].message.epoch, old[1].message.t) > (m.epoch, m.t):
+                return
+            if m.nx * m.ny == self._cells:
+                self._blocks.clear()  # the whole map: every tile before it is older
+            self._block_version += 1
+            self._blocks[key] = (self._block_version, p)
+            self.version += 1
+
+    # --- housekeeping (once a second)
+
+    def note_drops(self) -> None:
+        """An event when this page, the station or a drone dropped messages since the last call."""
+        with self._lock:
+            station = sum(v for k, v in (self._globals.drops if self._globals else {}).items() if k != "accepted")
+            team = sum(sum(m.drops.values()) for m, _ in self._states.values())
+            now = (self.drops.dropped, station, team)
+            told, self._drops_told = self._drops_told, now
+            news = [f"{who} {n - was}" for who, n, was in zip(("dashboard", "station", "drones"), now, told, strict=True) if n > was]
+            if news:
+                reasons = ", ".join(f"{k} {v}" for k, v in self.drops.per_reason().items())
+                self._event("drops", "messages dropped: " + ", ".join(news) + (f" (dashboard: {reasons})" if reasons else ""))
+
+    # --- what the browser gets
+
+    def hello(self) -> dict[str, Any]:
+        """The first message of a connection: what does not change, and the J series so far."""
+        cfg, grid = self.cfg, self.cfg.field.grid()
+        f = cfg.field
+        with self._lock:
+            series = [[_r(t, 3), _r(J), _r(g), _r(ub)] for t, J, g, ub in self._series]
+        return {
+            "type": "hello", "mission": cfg.mission,
+            "field": {"x_min": f.x_min, "x_max": f.x_max, "y_min": f.y_min, "y_max": f.y_max, "res": f.res, "nx": grid.nx, "ny": grid.ny},
+            "pads": {d.id: list(d.pad) for d in cfg.drones},
+            "R": cfg.search.R, "d_avd": cfg.controller.d_avd, "E_min": cfg.controller.E_min, "E_max": cfg.controller.E_max,
+            "push_rate": cfg.dashboard.push_rate, "commands": cfg.dashboard.token_file is not None,
+            "series": series,
+        }
+
+    def frame(self, blocks_seen: int, events_seen: int) -> dict[str, Any]:
+        """One push: the team now, and the φ blocks and events newer than the client has."""
+        now = self.clock()
+        timeout = self.cfg.ground.drone_timeout
+        with self._lock:
+            states = [(m, recv, self._headings.get(m.id)) for m, recv in self._states.values()]
+            g, rota = self._globals, self._rota
+            custody = list(self._custody.values())
+            blocks = sorted((v, p) for v, p in self._blocks.values() if v > blocks_seen)
+            events = [e for e in self._events if e.id > events_seen]
+            version, block_version, last_event = self.version, self._block_version, self._next_event - 1
+        return {
+            "type": "frame", "v": version, "t": now, "blocks_seen": block_version, "events_seen": last_event,
+            "drones": [_drone(m, heading, now - recv > timeout) for m, recv, heading in sorted(states, key=lambda s: s[0].id)],
+            "globals": None if g is None else _globals(g),
+            "rota": None if rota is None else {"take_off": rota.take_off, "go_home": rota.go_home},
+            "custody": [
+                {"object": c.object, "holder": c.holder, "pos": [_r(c.pos[0]), _r(c.pos[1])], "action": c.action.value}
+                for c in custody
+            ],
+            "drops": self.drops.per_reason(),
+            "events": [{"id": e.id, "t": round(e.t, 3), "kind": e.kind, "text": e.text} for e in events],
+            "blocks": [_block(p) for _, p in blocks],
+        }
+
+
+def _drone(m: DroneState, heading: float | None, stale: bool) -> dict[str, Any]:
+    c = m.cert
+    return {
+        "id": m.id, "pos": [_r(m.pos[0]), _r(m.pos[1])], "alt": _r(m.alt, 2), "heading": _r(heading, 3),
+        "speed": _r(math.hypot(*m.vel), 3), "fsm": m.fsm.value, "E": _r(m.E, 1), "delta": m.delta, "stale": stale,
+        "cert": {
+            "h_J_share": _r(c.h_J_share), "h_avd": _r(c.h_avd), "h_chg": _r(c.h_chg), "h_sur": _r(c.h_sur),
+            "lambda": _r(c.slack_lambda), "mu": _r(c.slack_mu), "nu": _r(c.slack_nu),
+            "solver": c.solver, "ok": c.solver_ok,
+        },
+        "drops": sum(m.drops.values()),
+    }
+
+
+def _globals(g: Globals) -> dict[str, Any]:
+    return {
+        "t": round(g.t, 3), "epoch": g.epoch, "J": _r(g.J), "gamma": g.gamma, "J_ub": _r(g.J_ub), "n": g.n,
+        "searching": g.searching, "in_force": g.in_force, "over_subscribed": g.over_subscribed, "paused": g.paused,
+        "drops": sum(v for k, v in g.drops.items() if k != "accepted"), "outside": g.outside,
+    }
+
+
+def _block(p: PhiPatch) -> dict[str, Any]:
+    """A φ block as it was coded (zlib of delta-coded, byte-planed u8 / u16): the browser inflates it."""
+    m = p.message
+    return {"ix0": m.ix0, "iy0": m.iy0, "nx": m.nx, "ny": m.ny, "q": m.quant, "d": base64.b64encode(m.data).decode()}

@@ -1,0 +1,91 @@
+"""The dashboard in real headless Chromium, against a ground station fed by simulated drones.
+
+The tests share one mission and one page (``conftest``) and run in this file's order: the
+page and its redraws, a command without the token, the screenshot, then a drone landed
+from the page.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from .conftest import ARTIFACTS, DRONES, TOKEN, Mission
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
+
+# the map canvas: a checksum of its pixels and how many are the grey of "no φ yet"
+MAP_PIXELS = """() => {
+  const c = document.querySelector('#map'), d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+  let sum = 0, grey = 0;
+  for (let i = 0; i < d.length; i += 4) {
+    sum = (sum * 31 + d[i] + 7 * d[i + 1] + 13 * d[i + 2]) % 1000000007;
+    if (d[i] === 40 && d[i + 1] === 40 && d[i + 2] === 40) grey++;
+  }
+  return {sum, grey};
+}"""
+
+
+def counters(page) -> dict[str, int]:
+    return page.evaluate("() => ({frames: +document.body.dataset.frames, blocks: +(document.body.dataset.blocks || 0), "
+                         "points: window.gwChart ? window.gwChart.data[0].length : 0})")
+
+
+def test_the_page_shows_every_drone_and_redraws_the_map_and_the_chart(page) -> None:
+    page.wait_for_function(f"() => document.querySelectorAll('#drones tbody tr').length === {DRONES}", timeout=20_000)
+    page.wait_for_function("() => +(document.body.dataset.blocks || 0) > 0", timeout=10_000)
+    page.wait_for_timeout(2500)  # the snapshot or the round robin of tiles has painted every cell
+    before, pixels = counters(page), page.evaluate(MAP_PIXELS)
+    assert pixels["grey"] == 0, pixels  # no cell left without φ: every block decoded
+    page.wait_for_timeout(2000)
+    after, pixels_after = counters(page), page.evaluate(MAP_PIXELS)
+    assert after["frames"] - before["frames"] >= 6, (before, after)  # pushed at 5 Hz, one redraw each
+    assert after["blocks"] > before["blocks"], (before, after)
+    assert after["points"] > before["points"], (before, after)  # J(t) grows
+    assert pixels_after["sum"] != pixels["sum"]  # φ and the drones moved
+    assert page.text_content("#link") == "live"
+    assert page.locator("#g-J").text_content() not in ("", "–")
+    for k in range(1, DRONES + 1):
+        assert page.locator(f'#drones tr[data-drone="d{k}"]').count() == 1
+
+
+def test_a_command_without_the_token_is_refused(page, mission: Mission) -> None:
+    api = mission.url + "api/command"
+    body = {"verb": "land", "drone": "d1", "operator": "tester"}
+    assert page.request.post(api, data=body).status == 401
+    assert page.request.post(api, data=body, headers={"Authorization": "Bearer not-the-token"}).status == 401
+    assert page.request.post(api, data=body, headers={"Authorization": TOKEN}).status == 401  # no scheme
+    # the page's own button, with a wrong token kept
+    page.fill("#token", "wrong")
+    page.click("#token-save")
+    page.click('#drones tr[data-drone="d1"] button[data-verb="land"]')
+    page.wait_for_function("() => document.querySelector('#cmd-status').textContent.includes('refused')", timeout=5000)
+    page.wait_for_selector('#log li[data-kind="refused"]', timeout=5000)
+    assert page.locator('#log li[data-kind="command"]').count() == 0  # nothing went out
+
+
+def test_a_screenshot_is_saved_as_an_artefact(page) -> None:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    out = ARTIFACTS / "dashboard.png"
+    out.unlink(missing_ok=True)
+    page.screenshot(path=str(out), full_page=True)
+    data = out.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+
+
+def test_with_the_token_a_drone_lands_and_the_page_shows_it(page) -> None:
+    row = '#drones tr[data-drone="d1"]'
+    page.wait_for_selector(f'{row}[data-fsm="airborne"]', timeout=45_000)
+    page.fill("#token", TOKEN)
+    page.fill("#operator", "tester")
+    page.click("#token-save")
+    sent = time.time()
+    page.click(f'{row} button[data-verb="land"]')
+    page.wait_for_function("() => document.querySelector('#cmd-status').textContent.includes('sent')", timeout=5000)
+    # the command as the mission saw it, its ack from d1's companion, and d1 going down
+    page.wait_for_selector('#log li[data-kind="command"]:has-text("land d1 by tester")', timeout=5000)
+    page.wait_for_selector('#log li[data-kind="ack"]:has-text("d1: land by tester done")', timeout=15_000)
+    page.wait_for_selector(f'{row}[data-fsm="landing"], {row}[data-fsm="idle"]', timeout=30_000)
+    page.wait_for_selector(f'{row}[data-fsm="idle"]', timeout=40_000)
+    assert time.time() - sent < 80
