@@ -1,4 +1,6 @@
-"""``report RECORD [--out DIR] [--mcap] [--config FILE]``: plots, a summary page and an MCAP file of a recorded mission.
+"""``python -m gammawatch.ground_station report RECORD``: plots, a summary page and an MCAP file of a recorded mission.
+
+``… report RECORD [--out DIR] [--mcap] [--config FILE]``.
 
 Reads the ground station's mission record (read-only) and the deployment it flew (by default
 the ``demo.toml`` the demo writes next to it), and writes into ``--out`` (default: the record's
@@ -76,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
                 shutil.rmtree(staging, ignore_errors=True)
         finally:
             m.record.close()
-    except (ReportError, sqlite3.DatabaseError) as exc:
+    except (ReportError, sqlite3.DatabaseError, OSError) as exc:  # OSError: --out cannot be written
         print(f"report: {exc}", file=sys.stderr)
         return 2
     say(f"wrote {', '.join(p.name for p in written)} in {out}")

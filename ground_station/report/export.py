@@ -4,8 +4,11 @@ Channels (message encoding ``json``, schema encoding ``jsonschema``):
 
 - ``/drone/<id>/state``: every state the station accepted, as ``gammawatch.DroneState``
   (the wire schema, ``gammawatch.protocol.DroneState``, in JSON);
+- ``/drone/<id>/pose``: the same state's position as a ``foxglove.PoseInFrame`` at its altitude,
+  heading along its velocity: an arrow per drone in the 3-D panel, over φ;
 - ``/certificate``: every integration tick (J, γ, J_ub, who covered and searched, in force);
-- ``/events``: the station's events (kind, text);
+- ``/events``: the station's events (kind, text, epoch), as ``foxglove.Log`` messages (level
+  info, ``name`` the kind) so that they list in the Log panel;
 - ``/phi``: φ rebuilt from the record's ticks, once a second and at the last tick, as a
   ``foxglove.Grid`` (FLOAT32 cells, frame ``field``: the field's local ENU frame, its corner
   at (x_min, y_min)).
@@ -38,6 +41,7 @@ from .source import Mission
 PHI_PERIOD = 1.0  # s between φ frames: Foxglove's 3-D panel needs no more
 FRAME = "field"
 FLOAT32 = 7  # foxglove.NumericType
+INFO = 2  # foxglove.LogLevel
 
 # a message: log time (ns), channel, JSON, publish time (ns), sequence
 Message = tuple[int, int, bytes, int, int]
@@ -57,11 +61,16 @@ TICK_SCHEMA = _object(
     t=NUMBER, epoch=INTEGER, n=INTEGER, J=NUMBER, gamma=NUMBER, J_ub={"type": ["number", "null"]},
     phi_total=NUMBER, covering=STRINGS, searching=STRINGS, in_force=BOOLEAN, over_subscribed=BOOLEAN,
 )
-EVENT_SCHEMA = _object(t=NUMBER, epoch=INTEGER, kind=STRING, text=STRING)
-_XYZ = _object(x=NUMBER, y=NUMBER, z=NUMBER)
+# the foxglove schemas' fields that these messages fill (foxglove.Grid, foxglove.PoseInFrame)
+_TIME = _object(sec=INTEGER, nsec=INTEGER)
+_POSE = _object(position=_object(x=NUMBER, y=NUMBER, z=NUMBER), orientation=_object(x=NUMBER, y=NUMBER, z=NUMBER, w=NUMBER))
+EVENT_SCHEMA = {"title": "foxglove.Log"} | _object(
+    timestamp=_TIME, level=INTEGER, message=STRING, name=STRING, file=STRING, line=INTEGER,
+    t=NUMBER, epoch=INTEGER, kind=STRING,  # the record's own columns besides
+)
+POSE_SCHEMA = {"title": "foxglove.PoseInFrame"} | _object(timestamp=_TIME, frame_id=STRING, pose=_POSE)
 GRID_SCHEMA = {"title": "foxglove.Grid"} | _object(
-    timestamp=_object(sec=INTEGER, nsec=INTEGER), frame_id=STRING,
-    pose=_object(position=_XYZ, orientation=_object(x=NUMBER, y=NUMBER, z=NUMBER, w=NUMBER)),
+    timestamp=_TIME, frame_id=STRING, pose=_POSE,
     column_count=INTEGER, cell_size=_object(x=NUMBER, y=NUMBER), row_stride=INTEGER, cell_stride=INTEGER,
     fields={"type": "array", "items": _object(name=STRING, offset=INTEGER, type=INTEGER)},
     data={"type": "string", "contentEncoding": "base64"},
@@ -109,12 +118,24 @@ def phi_frames(m: Mission, times: list[float]) -> Iterator[tuple[float, np.ndarr
         phi = step_phi(phi, covered, t_next - at, search.rates)
 
 
+def _timestamp(t: float) -> dict[str, int]:
+    sec, nsec = divmod(_ns(t), 10**9)
+    return {"sec": sec, "nsec": nsec}
+
+
+def _in_frame(t: float, x: float, y: float, z: float, yaw: float = 0.0) -> dict[str, Any]:
+    """A foxglove message's timestamp, frame and pose: at (x, y, z), turned ``yaw`` about z."""
+    orientation = {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}
+    return {"timestamp": _timestamp(t), "frame_id": FRAME, "pose": {"position": {"x": x, "y": y, "z": z}, "orientation": orientation}}
+
+
+def pose_message(state: DroneState) -> dict[str, Any]:
+    return _in_frame(state.t, *state.pos, state.alt, math.atan2(state.vel[1], state.vel[0]))
+
+
 def grid_message(m: Mission, t: float, phi: np.ndarray) -> dict[str, Any]:
     f = m.cfg.field.grid()
-    sec, nsec = divmod(_ns(t), 10**9)
-    return {
-        "timestamp": {"sec": sec, "nsec": nsec}, "frame_id": FRAME,
-        "pose": {"position": {"x": f.x_min, "y": f.y_min, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+    return _in_frame(t, f.x_min, f.y_min, 0.0) | {
         "column_count": f.nx, "cell_size": {"x": f.res, "y": f.res}, "row_stride": 4 * f.nx, "cell_stride": 4,
         "fields": [{"name": "phi", "offset": 0, "type": FLOAT32}],
         # φ[iy, ix] rows run from y_min up: the grid's own row-major order from its corner
@@ -122,11 +143,14 @@ def grid_message(m: Mission, t: float, phi: np.ndarray) -> dict[str, Any]:
     }
 
 
-def _states(m: Mission, channels: dict[str, int]) -> Iterator[Message]:
+def _states(m: Mission, channels: dict[str, tuple[int, int]]) -> Iterator[Message]:
+    """Each state on its drone's state channel and its pose channel (``channels[drone]``)."""
     decode = msgspec.msgpack.Decoder(DroneState).decode
-    rows = m.record.rows("drone_state")
-    for row in sorted(rows, key=lambda r: r["recv"]):
-        yield _ns(row["recv"]), channels[row["drone"]], msgspec.json.encode(decode(row["payload"])), _ns(row["t"]), row["seq"]
+    for row in sorted(m.record.rows("drone_state"), key=lambda r: r["recv"]):
+        state, (on_state, on_pose) = decode(row["payload"]), channels[row["drone"]]
+        log_time, publish_time = _ns(row["recv"]), _ns(state.t)
+        yield log_time, on_state, msgspec.json.encode(state), publish_time, state.seq
+        yield log_time, on_pose, json.dumps(pose_message(state)).encode(), publish_time, state.seq
 
 
 def _ticks(m: Mission, channel: int) -> Iterator[Message]:
@@ -142,7 +166,10 @@ def _ticks(m: Mission, channel: int) -> Iterator[Message]:
 
 def _events(m: Mission, channel: int) -> Iterator[Message]:
     for k, row in enumerate(sorted(m.record.rows("event"), key=lambda r: r["t"])):
-        event = {"t": row["t"], "epoch": row["epoch"], "kind": row["kind"], "text": row["text"]}
+        event = {
+            "timestamp": _timestamp(row["t"]), "level": INFO, "message": row["text"], "name": row["kind"], "file": "", "line": 0,
+            "t": row["t"], "epoch": row["epoch"], "kind": row["kind"],
+        }
         yield _ns(row["t"]), channel, json.dumps(event).encode(), _ns(row["t"]), k
 
 
@@ -157,17 +184,19 @@ def write(path: Path, m: Mission) -> int:
         w = Writer(stream)
         w.start(profile="", library="gammawatch report")
 
-        def channel(topic: str, name: str, schema: dict[str, Any]) -> int:
-            sid = w.register_schema(name=name, encoding="jsonschema", data=json.dumps(schema).encode())
-            return w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        def schema(name: str, body: dict[str, Any]) -> int:
+            return w.register_schema(name=name, encoding="jsonschema", data=json.dumps(body).encode())
 
-        state = w.register_schema(name="gammawatch.DroneState", encoding="jsonschema", data=json.dumps(state_schema()).encode())
-        drones = {d: w.register_channel(topic=f"/drone/{d}/state", message_encoding="json", schema_id=state) for d in m.tracks}
+        def channel(topic: str, schema_id: int) -> int:
+            return w.register_channel(topic=topic, message_encoding="json", schema_id=schema_id)
+
+        state, pose = schema("gammawatch.DroneState", state_schema()), schema("foxglove.PoseInFrame", POSE_SCHEMA)
+        drones = {d: (channel(f"/drone/{d}/state", state), channel(f"/drone/{d}/pose", pose)) for d in m.tracks}
         sources = [
             _states(m, drones),
-            _ticks(m, channel("/certificate", "gammawatch.Tick", TICK_SCHEMA)),
-            _events(m, channel("/events", "gammawatch.Event", EVENT_SCHEMA)),
-            _phi(m, channel("/phi", "foxglove.Grid", GRID_SCHEMA), phi_frames(m, frame_times(m))),
+            _ticks(m, channel("/certificate", schema("gammawatch.Tick", TICK_SCHEMA))),
+            _events(m, channel("/events", schema("foxglove.Log", EVENT_SCHEMA))),
+            _phi(m, channel("/phi", schema("foxglove.Grid", GRID_SCHEMA)), phi_frames(m, frame_times(m))),
         ]
         written = 0
         # each source is in time order: merged, the file is too, which players read fastest

@@ -25,7 +25,7 @@ from gammawatch.sitl.mission_figures import figures_from_record
 from ..record import LostRow, MissionRecord
 
 DEPLOYMENT_NAME = "demo.toml"  # what sitl.demo writes next to the record it makes
-REQUIRED_TABLES = ("tick", "drone_state", "event", "command", "ack")
+REQUIRED_TABLES = ("tick", "drone_state", "event", "command")  # ack: only in records since schema 4
 COVERING = tuple(f.value for f in Fsm if f.covers)
 
 
@@ -123,7 +123,8 @@ def open_mission(path: Path, config: Path | None) -> Mission:
 
 
 def _read(cfg: Deployment, record: ReadOnlyRecord) -> Mission:
-    missing = [t for t in REQUIRED_TABLES if t not in record.tables()]
+    tables = record.tables()
+    missing = [t for t in REQUIRED_TABLES if t not in tables]
     if missing:
         raise ReportError(f"{record.path} is not a mission record: no table {', '.join(missing)}")
     ticks = record.rows("tick")
@@ -141,7 +142,7 @@ def _read(cfg: Deployment, record: ReadOnlyRecord) -> Mission:
     return Mission(
         cfg=cfg, record=record, ticks=ticks, t0=t0, figures=figures, tracks=_tracks(record, t0),
         charges={d.id: landed[d.id] for d in cfg.drones} | dict(landed),
-        commands=_commands(record, t0),
+        commands=_commands(record, t0, record.rows("ack") if "ack" in tables else []),
         events=dict(Counter(row["kind"] for row in record.rows("event"))),
     )
 
@@ -162,9 +163,9 @@ def _tracks(record: ReadOnlyRecord, t0: float) -> dict[str, Track]:
     }
 
 
-def _commands(record: ReadOnlyRecord, t0: float) -> list[CommandRow]:
+def _commands(record: ReadOnlyRecord, t0: float, ack_rows: list[sqlite3.Row]) -> list[CommandRow]:
     acks: dict[tuple[float, str], list[sqlite3.Row]] = {}
-    for ack in record.rows("ack"):  # an ack names the command it answers by its t and verb
+    for ack in ack_rows:  # an ack names the command it answers by its t and verb
         acks.setdefault((ack["command_t"], ack["verb"]), []).append(ack)
     commands = []
     for row in record.rows("command"):

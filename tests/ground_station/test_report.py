@@ -143,13 +143,16 @@ def test_the_mcap_reads_back_with_the_records_rows(report: tuple[Path, Path]) ->
     counts = Counter(topic for topic, _ in messages)
     per_drone = dict(_sql(record, "SELECT drone, count(*) FROM drone_state GROUP BY drone"))
     ((ticks, t_first, t_last),) = _sql(record, "SELECT count(*), min(t), max(t) FROM tick")
-    assert counts == {f"/drone/{d}/state": n for d, n in per_drone.items()} | {
+    states = {f"/drone/{d}/{what}": n for d, n in per_drone.items() for what in ("state", "pose")}
+    assert counts == states | {
         "/certificate": ticks,
         "/events": _sql(record, "SELECT count(*) FROM event")[0][0],
         "/phi": math.floor(t_last - t_first) + 1 + (0 if (t_last - t_first).is_integer() else 1),  # 1 Hz and the last tick
     }
     log_times = [message.log_time for _, message in messages]
     assert log_times == sorted(log_times)  # written in time order
+    events = [json.loads(m.data) for topic, m in messages if topic == "/events"]
+    assert [(e["name"], e["message"]) for e in events] == _sql(record, "SELECT kind, text FROM event ORDER BY t, rowid")
     first_state = next(m for topic, m in messages if topic == "/drone/d1/state")
     payload, recv = _sql(record, "SELECT payload, recv FROM drone_state WHERE drone = 'd1' ORDER BY recv, rowid LIMIT 1")[0]
     assert msgspec.json.decode(first_state.data, type=DroneState) == msgspec.msgpack.decode(payload, type=DroneState)
