@@ -11,7 +11,7 @@ import shutil
 import sys
 from pathlib import Path
 
-VIEWPORT = {"width": 1600, "height": 1000}
+WIDTH, HEIGHT = 1600, 1000  # px: the page's two columns side by side
 
 
 def chromium() -> str | None:
@@ -33,7 +33,7 @@ async def take(url: str, out: Path, after: float) -> int:
     async with async_playwright() as p:
         browser = await p.chromium.launch(executable_path=executable, headless=True, args=launch_args())
         try:
-            page = await browser.new_page(viewport=VIEWPORT)
+            page = await browser.new_page(viewport={"width": WIDTH, "height": HEIGHT})
             await page.goto(url)
             await asyncio.sleep(after)
             out.parent.mkdir(parents=True, exist_ok=True)
