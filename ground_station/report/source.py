@@ -114,7 +114,7 @@ def open_mission(path: Path, config: Path | None) -> Mission:
     record = ReadOnlyRecord(path)
     try:
         return _read(cfg, record)
-    except sqlite3.DatabaseError as exc:
+    except (sqlite3.DatabaseError, msgspec.MsgspecError) as exc:  # not SQLite, or a payload of no schema we read
         record.close()
         raise ReportError(f"{path} is not a readable mission record: {exc}") from None
     except BaseException:
@@ -141,6 +141,7 @@ def _read(cfg: Deployment, record: ReadOnlyRecord) -> Mission:
     landed = Counter(x["drone"] for x in figures["landings"])
     return Mission(
         cfg=cfg, record=record, ticks=ticks, t0=t0, figures=figures, tracks=_tracks(record, t0),
+        # every drone of the deployment, those that never charged too (and any other the record holds)
         charges={d.id: landed[d.id] for d in cfg.drones} | dict(landed),
         commands=_commands(record, t0, record.rows("ack") if "ack" in tables else []),
         events=dict(Counter(row["kind"] for row in record.rows("event"))),

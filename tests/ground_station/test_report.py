@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from gammawatch.config import Deployment, dumps, load
+from gammawatch.config import Deployment, FieldSection, dumps, load
 from gammawatch.ground_station.__main__ import main
 from gammawatch.ground_station.replay import replay
 from gammawatch.ground_station.report import export
@@ -185,6 +185,16 @@ def test_a_corrupt_record_or_no_deployment_is_an_error(tmp_path: Path, capsys: p
     assert main(["report", str(record)]) == 2
     assert f"{record} is not a readable mission record" in capsys.readouterr().err
     assert not (tmp_path / "report").exists()
+
+
+def test_a_deployment_of_another_field_is_refused(
+    report: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    record, _ = report
+    other = tmp_path / "other.toml"
+    other.write_text(dumps(Deployment(field=FieldSection(res=0.05))))
+    assert main(["report", str(record), "--config", str(other), "--out", str(tmp_path / "out")]) == 2
+    assert "the deployment's field is not the one the record's drones flew" in capsys.readouterr().err
 
 
 def test_a_report_that_fails_half_way_leaves_nothing_behind(
