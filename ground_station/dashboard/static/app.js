@@ -16,8 +16,9 @@ const FSM_COLOUR = {
   holding: "#f0605a", overridden: "#f0605a", link_lost: "#f0605a", charging: "#6cb6ff", idle: "#8a94a6",
 };
 
-// what the tests and the benchmark read: redraws, their cost, pushes received
-const stats = { frames: 0, frameMs: [], pushes: 0, pushAt: [], blocks: 0 };
+// what the tests and the benchmark read: redraws and their cost, φ blocks painted and the cost
+// of painting each push's (inflating runs off the main thread), pushes received
+const stats = { frames: 0, frameMs: [], pushes: 0, pushAt: [], blocks: 0, paintMs: [] };
 window.gwStats = stats;
 
 let hello = null;       // the connection's first message: field, pads, limits
@@ -69,6 +70,7 @@ function setLink(up) {
 function setup(h) {
   hello = h;
   $("#mission").textContent = h.mission;
+  if (!h.commands) status("commands are off: this deployment names no dashboard.token_file", "bad");
   const f = h.field;
   const canvas = document.createElement("canvas");
   canvas.width = f.nx;
@@ -121,7 +123,10 @@ async function inflate(b64) {
 
 async function applyBlocks(blocks) {
   const raws = await Promise.all(blocks.map((b) => inflate(b.d)));
+  const t0 = performance.now();
   blocks.forEach((b, k) => paintBlock(b, raws[k]));
+  stats.paintMs.push(performance.now() - t0);
+  if (stats.paintMs.length > 10000) stats.paintMs.splice(0, 5000);
   stats.blocks += blocks.length;
   phiDirty = true;
   schedule();
