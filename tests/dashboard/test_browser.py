@@ -1,8 +1,8 @@
 """The dashboard in real headless Chromium, against a ground station fed by simulated drones.
 
 The tests share one mission and one page (``conftest``) and run in this file's order: the
-page and its redraws, a command without the token, the screenshot, then a drone landed
-from the page.
+page and its redraws, a command without the token, the screenshot, a level the station
+refuses, a fleet-wide command dismissed, then a drone landed from the page and sent off again.
 """
 
 from __future__ import annotations
@@ -74,12 +74,39 @@ def test_a_screenshot_is_saved_as_an_artefact(page) -> None:
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
 
 
-def test_with_the_token_a_drone_lands_and_the_page_shows_it(page) -> None:
-    row = '#drones tr[data-drone="d1"]'
-    page.wait_for_selector(f'{row}[data-fsm="airborne"]', timeout=45_000)
+def use_token(page) -> None:
     page.fill("#token", TOKEN)
     page.fill("#operator", "tester")
     page.click("#token-save")
+
+
+def test_a_level_above_J_ub_is_kept_from_the_fleet_and_the_page_says_so(page) -> None:
+    """The station refuses γ above what the searching team can hold (unless forced): the page
+    sees γ unchanged in the globals and says why."""
+    page.wait_for_function("() => Number.isFinite(parseFloat(document.querySelector('#g-Jub').textContent))", timeout=45_000)
+    use_token(page)
+    before = page.text_content("#g-gamma")
+    page.fill("#gamma", "-0.05")  # J_ub is below −1 for two searchers on this field
+    page.once("dialog", lambda dialog: dialog.accept())
+    page.click("#gamma-form button[type=submit]")
+    page.wait_for_selector('#log li[data-kind="command"]:has-text("set_gamma γ = -0.05 by tester")', timeout=5000)
+    page.wait_for_function("() => document.querySelector('#cmd-status').textContent.includes('kept')", timeout=8000)
+    assert "above J_ub" in page.text_content("#cmd-status")
+    assert page.text_content("#g-gamma") == before
+
+
+def test_a_fleet_wide_command_asks_first(page) -> None:
+    commands = page.locator('#log li[data-kind="command"]').count()
+    page.once("dialog", lambda dialog: dialog.dismiss())
+    page.click('button[data-verb="return_all"]')
+    page.wait_for_timeout(1000)
+    assert page.locator('#log li[data-kind="command"]').count() == commands  # dismissed: nothing sent
+
+
+def test_with_the_token_a_drone_lands_and_the_page_shows_it(page) -> None:
+    row = '#drones tr[data-drone="d1"]'
+    page.wait_for_selector(f'{row}[data-fsm="airborne"]', timeout=45_000)
+    use_token(page)
     sent = time.time()
     page.click(f'{row} button[data-verb="land"]')
     page.wait_for_function("() => document.querySelector('#cmd-status').textContent.includes('sent')", timeout=5000)
@@ -89,3 +116,7 @@ def test_with_the_token_a_drone_lands_and_the_page_shows_it(page) -> None:
     page.wait_for_selector(f'{row}[data-fsm="landing"], {row}[data-fsm="idle"]', timeout=30_000)
     page.wait_for_selector(f'{row}[data-fsm="idle"]', timeout=40_000)
     assert time.time() - sent < 80
+    # and back into Algorithm 1's cycle (charging first unless full)
+    page.click(f'{row} button[data-verb="take_off"]')
+    page.wait_for_selector('#log li[data-kind="ack"]:has-text("d1: take_off by tester done")', timeout=15_000)
+    page.wait_for_selector(f'{row}:not([data-fsm="idle"])', timeout=15_000)

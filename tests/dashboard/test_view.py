@@ -1,0 +1,82 @@
+"""What the dashboard makes of the validated messages: the event log, the frames a page gets."""
+
+from __future__ import annotations
+
+import base64
+import time
+
+import numpy as np
+
+from gammawatch.config import Deployment
+from gammawatch.ground_station.dashboard.view import MissionView
+from gammawatch.protocol import (
+    Ack,
+    Custody,
+    CustodyAction,
+    DropCounter,
+    Dropped,
+    DropReason,
+    Fsm,
+    Quant,
+    Tiling,
+    Verb,
+    encode_phi,
+)
+from gammawatch.protocol.messages import Tile
+from gammawatch.protocol.validation import PhiPatch
+from helpers.hostile import drone_state
+
+
+def kinds(view: MissionView) -> list[str]:
+    return [e["kind"] for e in view.frame(0, 0)["events"]]
+
+
+def test_fsm_changes_make_take_offs_landings_and_failsafes() -> None:
+    cfg = Deployment()
+    view, t = MissionView(cfg, DropCounter()), time.time()
+    for seq, fsm in enumerate([Fsm.CHARGING, Fsm.TAKING_OFF, Fsm.AIRBORNE, Fsm.AIRBORNE, Fsm.LINK_LOST, Fsm.LANDING, Fsm.IDLE], 1):
+        view.on_state(drone_state(cfg, seq=seq, t=t + seq * 0.05, fsm=fsm, vel=(0.0, 0.1)))
+    view.on_state(drone_state(cfg, seq=99, t=t, fsm=Fsm.OVERRIDDEN))  # older than the latest: ignored
+    assert kinds(view) == ["drone", "take_off", "airborne", "failsafe", "landing", "landed"]
+    (d1,) = view.frame(0, 0)["drones"]
+    assert d1["fsm"] == "idle" and d1["heading"] == round(np.pi / 2, 3)
+
+
+def test_custody_says_claims_and_hand_overs_once() -> None:
+    cfg = Deployment()
+    view, t, field = MissionView(cfg, DropCounter()), time.time(), cfg.field.grid().fingerprint()
+    custody = lambda dt, action, sender, holder: Custody(
+        field=field, t=t + dt, object="car", sender=sender, holder=holder, action=action, pos=(0.1, 0.2),
+    )
+    view.on_custody(custody(0.0, CustodyAction.CLAIM, "d1", "d1"))
+    view.on_custody(custody(0.5, CustodyAction.CLAIM, "d1", "d1"))  # the holder's repeated claim
+    view.on_custody(custody(1.0, CustodyAction.HANDOVER, "d1", "d2"))
+    events = view.frame(0, 0)["events"]
+    assert [e["text"] for e in events] == ["d1 claims car", "car handed over from d1 to d2"]
+    assert view.frame(0, 0)["custody"] == [{"object": "car", "holder": "d2", "pos": [0.1, 0.2], "action": "handover"}]
+
+
+def test_a_frame_carries_only_what_the_page_has_not_seen() -> None:
+    cfg = Deployment()
+    drops = DropCounter()
+    view = MissionView(cfg, drops)
+    tiling = Tiling(cfg.field.grid(), cfg.ground.tile_cells)
+    w = tiling.window(1, 0)
+    phi = np.random.default_rng(0).random(w.shape)
+    data = encode_phi(phi, Quant.U16)
+    tile = Tile(field=cfg.field.grid().fingerprint(), t=time.time(), epoch=1, tx=1, ty=0, ix0=w.ix0, iy0=w.iy0,
+                nx=w.shape[1], ny=w.shape[0], quant=Quant.U16, data=data)
+    view.on_block(PhiPatch(message=tile, window=w, phi=phi))
+    view.on_ack(Ack(field=tile.field, t=time.time(), drone="d1", verb=Verb.LAND, command_t=1.0, operator="ana", ok=True))
+    first = view.frame(0, 0)
+    (block,) = first["blocks"]
+    assert base64.b64decode(block["d"]) == data  # the coded bytes as they came, for the browser to inflate
+    assert (block["ix0"], block["nx"], block["q"]) == (w.ix0, w.shape[1], "u16")
+    assert [e["text"] for e in first["events"]] == ["d1: land by ana done"]
+    again = view.frame(first["blocks_seen"], first["events_seen"])
+    assert again["blocks"] == [] and again["events"] == []
+    drops.add(Dropped(DropReason.STALE))
+    view.note_drops()
+    assert kinds(view)[-1] == "drops" and "dashboard 1" in view.frame(0, 0)["events"][-1]["text"]
+    view.note_drops()  # nothing new: nothing said
+    assert kinds(view).count("drops") == 1
