@@ -96,11 +96,11 @@ def control_step(
         radius = prm.d_sur if home_radius is None else home_radius
         task = surveillance_row(s.p, s.target, radius, prm.beta_sur)
         hs = h_sur(s.p, s.target, radius)
-    elif row is not None and prm.search_speed > 0.0:
-        # search at search_speed up the gradient of J (docs/design.md §3): the row still
+    elif row is not None and prm.search_share > 0.0 and prm.u_max is not None:
+        # search up the gradient of J at search_share of u_max (docs/design.md §3): the row still
         # certifies J ≥ γ, the speed builds the reserve that carries J over a searcher's absence
         norm = float(np.linalg.norm(row.a))
-        u_nom = prm.search_speed / norm * np.asarray(row.a) if norm > 1e-12 else None
+        u_nom = prm.search_share * prm.u_max / norm * np.asarray(row.a) if norm > 1e-12 else None
     if task is None:
         raise ValueError("nothing to do: no φ around the drone and no target")
     # avoidance and the fence hold on positions, and on where the vehicles come to rest, which

@@ -11,7 +11,7 @@ Decision ``x = (u_x, u_y, λ, μ, ν)``; minimise ``‖u − u_nom‖² + λ² +
   that overshoots (docs/design.md §6).
 
 ``u_nom`` is the paper's 0 unless a step asks for a nominal velocity (the searching drones'
-``search_speed``, docs/design.md §3): the rows certify whatever the objective prefers.
+``search_share`` of u_max, docs/design.md §3): the rows certify whatever the objective prefers.
 
 PIQP wants ``h_l ≤ G x ≤ h_u``; every row here is written ``G x ≤ h_u``. The problem is set
 up once with a fixed number of rows and only updated each step: rows that do not apply
@@ -74,10 +74,12 @@ class QpParams:
     beta_fence: float = 1.0  # β₄ (1/s)
     fence_margin: float = 0.05  # Q shrunk by this for the geofence rows (m)
     max_neighbours: int = 8  # avoidance rows reserved; nearer neighbours come first
-    # m/s: a searching drone's nominal velocity, along ∂J/∂p_i (docs/design.md §3). The paper's
-    # minimum-norm QP (0) flies just enough to hold γ, so J rides on γ and falls below it
-    # whenever a searcher leaves; searching at this speed builds a reserve above γ instead
-    search_speed: float = 0.0
+    # a searching drone's nominal velocity, as a share of u_max, along ∂J/∂p_i (docs/design.md
+    # §3). The paper's minimum-norm QP (0) flies just enough to hold γ: J rides on γ and falls
+    # below it whenever a searcher leaves, and at a lax γ the searchers hover, where they can
+    # wall a drone off from its pad (measured: one held 13 s between two of them, its battery
+    # 1300 below E_min). Searching at full speed builds a reserve above γ and keeps them moving.
+    search_share: float = 1.0
     avoidance: bool = True
     energy: bool = True
     fence: bool = True
@@ -102,14 +104,14 @@ class QpParams:
             raise ConfigError(f"controller.fence_margin must be ≥ 0, got {self.fence_margin}")
         if self.max_neighbours < 0:
             raise ConfigError("controller.max_neighbours must be ≥ 0")
-        if not (0.0 <= self.search_speed <= (math.inf if self.u_max is None else self.u_max)):
-            raise ConfigError(f"controller.search_speed must lie in [0, u_max = {self.u_max}], got {self.search_speed}")
+        if not (0.0 <= self.search_share <= 1.0):
+            raise ConfigError(f"controller.search_share must lie in [0, 1] (of u_max), got {self.search_share}")
 
     @classmethod
     def simplified(cls) -> QpParams:
         """Eq. 18: the search constraint alone, hard, ``u ∈ ℝ²``."""
         return cls(
-            eps_lambda=0.0, u_max=None, avoidance=False, energy=False, fence=False, max_neighbours=0
+            eps_lambda=0.0, u_max=None, avoidance=False, energy=False, fence=False, max_neighbours=0, search_share=0.0,
         )
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -12,18 +14,18 @@ from gammawatch.controller import CbfQp
 CFG = Deployment()
 
 
-def _step(counted: str, previous=(0.0, 0.0, 0.0)):
+def _step(counted: str, previous=(0.0, 0.0, 0.0), qp: CbfQp | None = None, sum_xi: float = 1.0):
     field, search = CFG.field.grid(), CFG.search.params()
     phi = np.random.default_rng(1).uniform(0.2, 0.9, field.shape)
     p = np.array([0.2, -0.1])
-    team = SearchGlobals(n=2, phi_total=float(phi.sum()) * field.res**2, gamma=search.gamma, sum_xi=1.0, sum_a2=0.5)
+    team = SearchGlobals(n=2, phi_total=float(phi.sum()) * field.res**2, gamma=search.gamma, sum_xi=sum_xi, sum_a2=0.5)
     w = field.window(p, search.R)
     situation = Situation(
         p=p, E=3000.0, K_chg=25.0, pad=np.array([-1.0, 0.0]), avoid=np.zeros((0, 2)), cut=np.zeros((0, 2)),
         ties=np.zeros(0, dtype=bool), phi=(w, phi[w.slices]), counted=counted,
         previous_xi=previous[0], previous_a2=previous[1], previous_au=previous[2],
     )
-    return control_step(CbfQp(CFG.controller.qp()), field, search, team, situation, CFG.controller.certify_margin)
+    return control_step(qp or CbfQp(CFG.controller.qp()), field, search, team, situation, CFG.controller.certify_margin)
 
 
 @pytest.mark.parametrize(
@@ -41,3 +43,25 @@ def test_a_searching_drone_swaps_in_its_own_terms_as_the_station_counted_them(co
     u = step.solution.u
     c = step.certificate.h_J_share - float(step.a @ u)  # the shared ξ its row certified with
     assert c == pytest.approx(step.a2 / sum_a2 * sum_xi, rel=1e-9)
+
+
+def test_a_searching_drone_flies_its_search_share_up_the_gradient_and_still_holds_its_row() -> None:
+    """J well above γ (a large shared ξ): the paper's minimum-norm QP hovers, the nominal
+    velocity flies search_share · u_max along ∂J/∂p_i; the row holds either way."""
+    u_max = CFG.controller.qp().u_max
+    paper = _step("searching", qp=CbfQp(dataclasses.replace(CFG.controller.qp(), search_share=0.0)), sum_xi=50.0)
+    assert np.linalg.norm(paper.solution.u) < 1e-6
+    for share in (0.5, 1.0):
+        step = _step("searching", qp=CbfQp(dataclasses.replace(CFG.controller.qp(), search_share=share)), sum_xi=50.0)
+        u = step.solution.u
+        # the octagon of the speed limit clips a diagonal gradient to its apothem
+        assert share * u_max * np.cos(np.pi / 8) - 1e-6 <= np.linalg.norm(u) <= share * u_max + 1e-6
+        assert float(u @ step.a) / (np.linalg.norm(u) * np.linalg.norm(step.a)) > 0.99  # along the gradient
+        assert step.certificate.h_J_share >= 0.0 and step.solution.slack_lambda == pytest.approx(0.0, abs=1e-6)
+
+
+def test_the_search_share_must_be_a_share_of_u_max() -> None:
+    from gammawatch.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="search_share"):
+        dataclasses.replace(CFG.controller.qp(), search_share=1.5)
