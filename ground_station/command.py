@@ -18,6 +18,8 @@ import sys
 import threading
 import time
 
+import zenoh
+
 from gammawatch.config import Deployment, load
 from gammawatch.errors import ConfigError
 from gammawatch.protocol import Ack, Command, Globals, Inbox, Keys, Kind, Tiling, Validator, Verb, encode
@@ -124,7 +126,12 @@ def send(cfg: Deployment, args: argparse.Namespace) -> int:
     keys = Keys(cfg.mission)
     inbox = Inbox(Validator(keys, Tiling(cfg.field.grid(), cfg.ground.tile_cells), cfg.limits(), max_age=cfg.ground.max_age))
     answers = _Answers()
-    with companion_session(cfg.zenoh) as session:
+    try:
+        session = companion_session(cfg.zenoh)
+    except zenoh.ZError as exc:
+        print(f"the ground station is not reachable on {', '.join(cfg.zenoh.listen)} ({exc}): nothing sent", file=sys.stderr)
+        return 1
+    with session:
         subs = [
             session.declare_subscriber(keys.globals, inbox.callback(Kind.GLOBALS, answers.on_globals)),
             session.declare_subscriber(keys.acks, inbox.callback(Kind.ACK, answers.on_ack)),

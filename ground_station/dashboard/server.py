@@ -30,6 +30,7 @@ from .view import MissionView
 
 _log = logging.getLogger("ground_station.dashboard")
 SNAPSHOT_TIMEOUT = 3.0  # s: a station that does not answer leaves the map to the tiles
+RETRY = 1.0  # s between attempts to reach a station that is not up yet
 
 
 def subscribe(session: zenoh.Session, keys: Keys, inbox: Inbox, view: MissionView) -> list[Any]:
@@ -55,12 +56,25 @@ def fetch_snapshot(session: zenoh.Session, keys: Keys, inbox: Inbox, view: Missi
                 return
 
 
+async def open_session(cfg: Deployment) -> zenoh.Session:
+    """A client session of the station, once it can be reached: the dashboard may start first."""
+    told = False
+    while True:
+        try:
+            return await asyncio.to_thread(companion_session, cfg.zenoh)
+        except zenoh.ZError as exc:
+            if not told:
+                _log.warning("the ground station is not reachable on %s (%s): trying every %g s", ", ".join(cfg.zenoh.listen), exc, RETRY)
+                told = True
+            await asyncio.sleep(RETRY)
+
+
 async def serve(cfg: Deployment, token: Token, port: int, screenshot: Path | None = None, after: float = 0.0) -> int:
     keys = Keys(cfg.mission)
     drops = DropCounter()
     view = MissionView(cfg, drops)
     inbox = Inbox(Validator(keys, Tiling(cfg.field.grid(), cfg.ground.tile_cells), cfg.limits(), max_age=cfg.ground.max_age), drops)
-    session = companion_session(cfg.zenoh)
+    session = await open_session(cfg)
 
     def publish(c: Command) -> None:
         session.put(keys.command(c.verb.value), encode(c))
@@ -113,4 +127,7 @@ def main(cfg: Deployment, port: int, screenshot: Path | None, after: float) -> i
     except Exception as exc:
         print(f"dashboard: {exc}", file=sys.stderr)
         return 2
-    return asyncio.run(serve(cfg, token, port, screenshot, after))
+    try:
+        return asyncio.run(serve(cfg, token, port, screenshot, after))
+    except KeyboardInterrupt:  # Ctrl-C before the server took over the signals
+        return 130
