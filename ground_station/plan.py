@@ -46,6 +46,10 @@ class Level:
     gamma: float  # the level found: the mission flown at it keeps J ≥ gamma in ≥ 95 % of its ticks
     share: float  # of ticks with J ≥ gamma, once the planned team was first up
     trials: tuple[tuple[float, float], ...]  # (trial level, share kept) in the order flown
+    # drones covering ground and searching on average, as the mission at that level flew
+    # (once the planned team was first up): the duty cycle's count, measured
+    airborne: float = math.nan
+    searching: float = math.nan
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,6 +73,7 @@ class Plan:
             ("flight, charge, turnaround", f"{self.t_flight:.0f} s, {self.t_charge:.0f} s, {self.t_turnaround:.0f} s"),
             ("duty cycle", f"{self.duty:.2f}"),
             ("up on average / searching", f"{self.airborne:.2f} / {self.searching:.2f}"),
+            ("  as flown", f"{self.level.airborne:.2f} / {self.level.searching:.2f}"),
             ("sweep bound (optimistic)", "-" if self.J_ub is None else f"{self.J_ub:.2f}"),
             ("level held (flown)", f"{self.level.gamma:.2f}, J ≥ it in {self.level.share:.1%} of ticks"),
         ]
@@ -100,8 +105,16 @@ def measure(cfg: Deployment, objects: int, duration: float | None = None, progre
     trial = max(sweep_bound(cfg.field.grid().area, searching, s.R, u_max, s.b, s.rates.growth), floor)
     trial = min(trial, -0.05)
     trials: list[tuple[float, float]] = []
+    flown: dict[float, tuple[float, float]] = {}  # trial level → (covering, searching) on average
+
+    def fly_at(level: float):
+        trace = fly(cfg, level, duration, objects=objects)
+        ticks = trace.after_team_up(team)
+        flown[level] = float(trace.airborne[ticks].mean()), float(trace.searching[ticks].mean())
+        return trace
+
     for _ in range(TRIALS):
-        trace = fly(cfg, trial, duration, objects=objects)
+        trace = fly_at(trial)
         share = trace.share_held(team)
         trials.append((trial, share))
         if progress is not None:
@@ -116,13 +129,16 @@ def measure(cfg: Deployment, objects: int, duration: float | None = None, progre
         kept = max(g for g, sh in trials if sh >= HELD)
         missed = min(g for g, sh in trials if sh < HELD and g > kept)
         trial = 0.5 * (kept + missed)
-        share = fly(cfg, trial, duration, objects=objects).share_held(team)
+        share = fly_at(trial).share_held(team)
         trials.append((trial, share))
         if progress is not None:
             progress(f"{len(cfg.drones)} drones at γ = {trial:.2f}: J ≥ γ in {share:.1%} of ticks")
     passed = [(g, sh) for g, sh in trials if sh >= HELD]
     gamma, share = max(passed) if passed else trials[-1]
-    return Level(drones=len(cfg.drones), gamma=gamma, share=share, trials=tuple(trials))
+    up, seeking = flown[gamma]
+    return Level(
+        drones=len(cfg.drones), gamma=gamma, share=share, trials=tuple(trials), airborne=up, searching=seeking,
+    )
 
 
 def with_fleet(cfg: Deployment, n: int) -> Deployment:

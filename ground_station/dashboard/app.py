@@ -12,13 +12,17 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import ipaddress
 import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import msgspec
 from starlette.applications import Starlette
+from starlette.middleware import Middleware
+from starlette.middleware.trustedhost import TrustedHostMiddleware
 from starlette.requests import Request
 from starlette.responses import FileResponse, JSONResponse, Response
 from starlette.routing import Mount, Route, WebSocketRoute
@@ -42,6 +46,15 @@ _HEADERS = {
 }
 
 
+def _ipv4_loopback(host: str) -> bool:
+    """127.0.0.0/8 or localhost: the Host header of every honest request names 127.0.0.1 or localhost."""
+    try:
+        ip = ipaddress.ip_address(host)
+    except ValueError:
+        return host == "localhost"
+    return ip.version == 4 and ip.is_loopback
+
+
 def create_app(cfg: Deployment, view: MissionView, token: Token, publish: Callable[[Command], None]) -> Starlette:
     period = 1.0 / cfg.dashboard.push_rate
     encoder = msgspec.json.Encoder()
@@ -50,6 +63,11 @@ def create_app(cfg: Deployment, view: MissionView, token: Token, publish: Callab
         return FileResponse(STATIC / "index.html", headers=_HEADERS | {"Cache-Control": "no-store"})
 
     async def push(ws: WebSocket) -> None:
+        origin = ws.headers.get("origin")
+        if origin is not None and urlsplit(origin).netloc != ws.headers.get("host"):
+            # another site's page in the operator's browser may not read the mission
+            await ws.close(code=1008)
+            return
         await ws.accept()
         await ws.send_text(encoder.encode(view.hello()).decode())
         blocks_seen = events_seen = 0
@@ -89,7 +107,10 @@ def create_app(cfg: Deployment, view: MissionView, token: Token, publish: Callab
         _log.info("command %s%s by %s from %s", c.verb.value, f" {c.drone}" if c.drone else "", c.operator, client)
         return JSONResponse({"t": c.t, "verb": c.verb.value, "drone": c.drone}, status_code=202)
 
-    return Starlette(routes=[
+    # a name that resolves to loopback must not make another site same-origin (DNS rebinding)
+    loopback = _ipv4_loopback(cfg.dashboard.listen)
+    middleware = [Middleware(TrustedHostMiddleware, allowed_hosts=["127.0.0.1", "localhost", cfg.dashboard.listen])] if loopback else []
+    return Starlette(middleware=middleware, routes=[
         Route("/", index),
         Route("/api/command", command, methods=["POST"]),
         WebSocketRoute("/ws", push),

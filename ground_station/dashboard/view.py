@@ -163,8 +163,8 @@ class MissionView:
             old = self._blocks.get(key)
             if old is not None and (old[1].message.epoch, old[1].message.t) > (m.epoch, m.t):
                 return
-            if m.nx * m.ny == self._cells:
-                self._blocks.clear()  # the whole map: every tile before it is older
+            if m.nx * m.ny == self._cells:  # the whole map: the tiles it is newer than go
+                self._blocks = {k: v for k, v in self._blocks.items() if (v[1].message.epoch, v[1].message.t) > (m.epoch, m.t)}
             self._block_version += 1
             self._blocks[key] = (self._block_version, p)
             self.version += 1

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 import uvicorn
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import connect
 
 from gammawatch.config import Deployment
 from gammawatch.errors import ConfigError
@@ -162,3 +164,21 @@ def test_the_command_line_against_a_station(tmp_path: Path) -> None:
         assert "sent pause" in done.stdout and "nobody acknowledged pause" in done.stderr
     finally:
         ground.stop()
+
+
+def test_another_site_may_neither_read_the_push_nor_rebind_a_name_to_the_page(endpoint) -> None:
+    url, sent, _ = endpoint
+    ws_url = url.replace("http://", "ws://").replace("/api/command", "/ws")
+
+    def hello(**options: object) -> str:  # the sync client: Playwright's loop may run in this thread
+        with connect(ws_url, **options) as ws:
+            return json.loads(ws.recv(timeout=5))["type"]
+
+    assert hello() == "hello"  # a script, no Origin
+    assert hello(origin=url.rsplit("/api", 1)[0]) == "hello"  # the page itself
+    with pytest.raises(InvalidStatus):
+        hello(origin="http://evil.example")
+    request = urllib.request.Request(url, data=b"{}", headers={"Host": "evil.example", "Authorization": f"Bearer {SECRET}"})
+    with pytest.raises(urllib.error.HTTPError) as refused:
+        urllib.request.urlopen(request, timeout=5)
+    assert refused.value.code == 400 and sent == []

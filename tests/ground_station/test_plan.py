@@ -29,6 +29,8 @@ def test_the_level_found_is_one_the_flown_mission_keeps(deployment) -> None:
     assert level.share >= HELD
     assert all(g > level.gamma for g in missed)  # ... and every trial above it was missed
     assert level.trials[0][0] >= level.gamma  # it started from the (optimistic) sweep bound
+    # what that mission kept up, measured: no more drones covering than the fleet, fewer searching
+    assert 0.0 < level.searching <= level.airborne <= len(deployment.drones)
 
 
 def test_the_plan_reports_the_duty_cycle_and_a_fleet_for_a_level(deployment) -> None:
