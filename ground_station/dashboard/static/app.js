@@ -395,7 +395,10 @@ async function command(body) {
   const what = `${body.verb}${body.drone ? " " + body.drone : ""}`;
   if (res.status === 202) {
     status(`${what} sent (t = ${answer.t.toFixed(3)}); the acks come in the event log`, "ok");
-    if (body.verb === "set_gamma") pendingGamma = { gamma: body.gamma, t: answer.t, force: body.force };
+    if (body.verb === "set_gamma") {
+      const J_ub = frame && frame.globals && frame.globals.J_ub !== null ? frame.globals.J_ub : undefined;
+      pendingGamma = { gamma: body.gamma, t: answer.t, force: body.force, J_ub };
+    }
   } else if (res.status === 401) {
     sessionStorage.removeItem("gw-token");
     status(`${what} refused: ${answer.error || "no valid token"}`, "bad");
@@ -406,14 +409,18 @@ async function command(body) {
 
 // the station answers set_gamma in its globals alone: it flies the new γ, or it kept the old
 function checkGamma(g) {
-  if (!pendingGamma || !g || g.t <= pendingGamma.t) return;
+  if (!pendingGamma || !g) return;
+  // the bound the station checked against: the last it published (J_ub is none while nobody searches)
+  if (g.J_ub !== null) pendingGamma.J_ub = g.J_ub;
+  if (g.t <= pendingGamma.t) return;
   if (g.gamma === pendingGamma.gamma) {
     status(`the station flies γ = ${g.gamma}`, "ok");
     pendingGamma = null;
   } else if (g.t > pendingGamma.t + 2) {
-    const above = g.J_ub !== null && pendingGamma.gamma > g.J_ub && !pendingGamma.force;
+    const bound = pendingGamma.J_ub;
+    const above = bound !== undefined && pendingGamma.gamma > bound && !pendingGamma.force;
     status(`the station kept γ = ${g.gamma}` + (above
-      ? `: ${pendingGamma.gamma} is above J_ub = ${fmt(g.J_ub)}, what the searching team can hold (tick force to set it anyway)`
+      ? `: ${pendingGamma.gamma} is above J_ub = ${fmt(bound)}, what the searching team can hold (tick force to set it anyway)`
       : " (see its record for why)"), "bad");
     pendingGamma = null;
   }
