@@ -126,6 +126,9 @@ class Companion:
         self._queued: Action | None = None  # asked for while another ran: runs next (the latest wins)
         self._failed: tuple[Action, str] | None = None  # refused since the last tick: for Algorithm 1
         self._say = Throttle(10.0)  # per kind of warning: "skew", "mismatch"
+        # (s this clock is ahead of the station's, monotonic time seen) of the latest globals
+        # refused as stale or future: Algorithm 1 then names the clock as the cause
+        self._clock_off: tuple[float, float] | None = None
         self._tile_subs: dict[tuple[int, int], zenoh.Subscriber] = {}
         self.watcher = watcher
         # seconds from the arrival of the pose a setpoint was computed from to its sending
@@ -162,6 +165,13 @@ class Companion:
         if refused is None:
             self.rota, self.rota_heard = r, time.monotonic()
         return refused
+
+    def clock_offset(self, now: float) -> float | None:
+        """How far this clock is off the station's, while its globals are refused for it (else None)."""
+        off = self._clock_off
+        if off is None or now - off[1] > self.cfg.companion.ground_timeout or now - self.globals_heard < now - off[1]:
+            return None  # none refused lately, or globals accepted since
+        return off[0]
 
     def rota_calls(self, now: float) -> tuple[bool, bool] | None:
         """(called up, called home) by a rota heard within ground_timeout; None: Algorithm 1 alone."""
@@ -204,6 +214,8 @@ class Companion:
 
     def on_drop(self, kind: Kind, dropped: Dropped) -> None:
         """Say what would otherwise be silent: the station refused for our clock, or for its parameters."""
+        if kind is Kind.GLOBALS and dropped.age is not None:
+            self._clock_off = (dropped.age, time.monotonic())
         if kind is Kind.GLOBALS and dropped.age is not None and self._say("skew"):
             _log.warning(
                 "%s: the ground station's globals refused as %s: this clock is %+.3f s off the station's",
@@ -264,7 +276,7 @@ class Companion:
             pad_distance=float(np.linalg.norm(p - self.pad)), ground_age=now - self.globals_heard,
             pad_clear=self.state.fsm is not Fsm.CHARGING or self.pad_clear(now),  # asked only there
             tiles_age=now - self.tiles_ok, failed=failed, busy=self._busy is not None, rota=self.rota_calls(now),
-            takeoff_commanded=link.quirks.takeoff_commanded, orders=self.orders,
+            takeoff_commanded=link.quirks.takeoff_commanded, orders=self.orders, clock_offset=self.clock_offset(now),
         )
         before = self.state
         self.state, command = advance(self.state, seen, self.rules)

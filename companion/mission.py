@@ -98,6 +98,9 @@ class Seen:
     # calls this drone up (take off) and home (return early)
     rota: tuple[bool, bool] | None = None
     orders: Orders = Orders()
+    # s this clock runs ahead of the ground station's (behind: negative), when its globals are
+    # being refused as stale or future for it: the station is there, and the clock is the fault
+    clock_offset: float | None = None
 
 
 # states someone else put the vehicle in: no link gap hands it back to Algorithm 1
@@ -151,6 +154,11 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             return state.to(Fsm.OVERRIDDEN, t, "the vehicle left the commanded mode: not fighting it"), None
 
     ground_ok = seen.ground_age <= rules.ground_timeout
+    # why the station is not heard: gone, or there and refused for this clock (said to the tenth
+    # of a second, so that a reason logged once is not logged again every tick)
+    cause = "no ground station" if seen.clock_offset is None else (
+        f"the station's globals are refused: this clock is {seen.clock_offset:+.1f} s off the station's (time sync)"
+    )
     tiles_ok = seen.tiles_age <= rules.ground_timeout
     # NaN when the gauge is silent: an unknown battery is treated as an empty one
     battery_low = not seen.E > rules.E_min
@@ -169,6 +177,8 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             if charged and ground_ok and seen.pad_clear and waited and not seen.orders.paused:
                 why = f"charged (E = {seen.E:.0f})" + (", called up early by the rota" if called else "")
                 return state.to(Fsm.TAKING_OFF, t, why), Action.TAKE_OFF
+            if charged and not ground_ok and state.reason != (why := f"charged, not taking off: {cause}"):
+                return replace(state, reason=why), None  # say why it waits
         case Fsm.TAKING_OFF:
             if seen.orders.home:
                 return state.to(Fsm.LANDING, t, "the operator's land, during the take-off"), Action.LAND
@@ -189,7 +199,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
                 # early only: a drone the energy rules send home goes home whatever the rota says
                 return state.to(Fsm.RETURNING, t, f"the rota calls it home early (E = {seen.E:.0f})"), None
             if not ground_ok:
-                return state.to(Fsm.HOLDING, t, f"no ground station for {seen.ground_age:.1f} s"), None
+                return state.to(Fsm.HOLDING, t, cause if seen.clock_offset is not None else f"{cause} for {seen.ground_age:.1f} s"), None
             if not tiles_ok:
                 return state.to(Fsm.HOLDING, t, f"no φ tiles around the drone for {seen.tiles_age:.1f} s"), None
             if seen.orders.paused:

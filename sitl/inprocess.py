@@ -60,9 +60,11 @@ class World:
 @contextlib.asynccontextmanager
 async def flying_world(
     tmp_path: Path, drones: int = 1, battery_speed: float = 1.0, listed: tuple[str, ...] = (),
+    clock_offset: float = 0.0,
 ) -> AsyncIterator[World]:
     """``drones`` flying drones; ``listed``: more ids the deployment lists, with no vehicle
-    and no companion, for a test to speak as."""
+    and no companion, for a test to speak as; ``clock_offset``: s the companions' wall clocks
+    run ahead of the ground station's (a Raspberry Pi has no real-time clock)."""
     flying = demo_deployment(drones, tmp_path, battery_speed)
     drain, charge = pack_rates(flying)
     vehicle = VehicleConfig(
@@ -77,7 +79,8 @@ async def flying_world(
     ground_stop, companion_stop = asyncio.Event(), asyncio.Event()
     with server:
         ground_task = asyncio.create_task(GroundStation(cfg).run(ground_stop))
-        companions = {d.id: Companion(cfg, d.id) for d in flying.drones}
+        wall = (lambda: time.time() + clock_offset) if clock_offset else time.time
+        companions = {d.id: Companion(cfg, d.id, wall=wall) for d in flying.drones}
         world = World(cfg, server, companions, ground_stop, ground_task)
         world.tasks = [asyncio.create_task(c.run(companion_stop)) for c in companions.values()]
         try:

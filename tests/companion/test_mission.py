@@ -317,3 +317,12 @@ def test_a_drone_a_pilot_flies_is_never_taken_back_by_a_command(verb: Verb) -> N
     assert not done.ok and "pilot" in done.detail and done.state is overridden
     state, commands = run(overridden, replace(AIR, commanded=False, orders=done.orders))
     assert state.fsm is Fsm.OVERRIDDEN and commands == [None]
+
+
+def test_a_clock_off_the_stations_is_named_as_the_cause_and_keeps_the_drone_on_its_pad() -> None:
+    refused = replace(GROUND, ground_age=math.inf, clock_offset=5.03)
+    state, commands = run(State(fsm=Fsm.CHARGING), refused, replace(refused, t=1))
+    assert state.fsm is Fsm.CHARGING and commands == [None, None]
+    assert "this clock is +5.0 s off the station's" in state.reason
+    state, _ = run(State(fsm=Fsm.AIRBORNE), replace(AIR, ground_age=3.0, clock_offset=-0.7))
+    assert state.fsm is Fsm.HOLDING and "-0.7 s off" in state.reason  # and the failsafe's path home, as ever
