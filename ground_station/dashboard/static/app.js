@@ -261,7 +261,9 @@ function drawHeader(f) {
   setText($("#g-gamma"), fmt(g.gamma, 2));
   setText($("#g-Jub"), fmt(g.J_ub));
   setText($("#g-n"), String(g.n));
-  setText($("#g-searching"), g.searching.join(" ") || "nobody");
+  const seekers = $("#g-searching"), names = g.searching.join(" ");
+  setText(seekers, g.searching.length > 8 ? `${g.searching.length} drones` : names || "nobody");
+  if (seekers.title !== names) seekers.title = names;
   setText($("#g-force"), g.in_force ? "in force" : g.over_subscribed ? "over-subscribed" : "not in force");
   setText($("#g-paused"), g.paused ? "PAUSED" : "running");
   const mine = Object.values(f.drops).reduce((a, b) => a + b, 0);
@@ -296,6 +298,8 @@ function setBar(bar, v, slack) {
   if (bar.el.title !== title) bar.el.title = title;
 }
 
+const byName = new Intl.Collator(undefined, { numeric: true }).compare;  // d2 before d10
+
 const BARS = ["h_J_share", "h_avd", "h_chg", "h_sur"], SLACKS = ["lambda", "mu", "nu"];
 
 function makeRow(id) {
@@ -323,7 +327,7 @@ function makeRow(id) {
     b.dataset.drone = id;
   }
   const row = { tr, fsm, delta, fill, num, bars, slacks, solver };
-  const body = $("#drones tbody"), after = [...rows.keys()].sort().find((k) => k > id);
+  const body = $("#drones tbody"), after = [...rows.keys()].sort(byName).find((k) => byName(k, id) > 0);
   body.insertBefore(tr, after ? rows.get(after).tr : null);
   rows.set(id, row);
   return row;
