@@ -54,6 +54,7 @@ from gammawatch.protocol.session import companion_session
 from gammawatch.rate import AsyncRateLimiter, Throttle
 from gammawatch.response import ResponseEstimator
 
+from .autopilots import LastLine
 from .control import SearchGlobals, Situation, Step, control_step
 from .energy import DrainEstimator, energy
 from .link import Link
@@ -62,6 +63,12 @@ from .mission import Action, Orders, Rules, Seen, State, advance, obey
 from .neighbours import Neighbours
 
 _log = logging.getLogger("companion")
+
+# the autopilot's fence lies this far beyond what the team believes (Q and field.outside_slack),
+# and its ceiling this far above the mission altitude: it catches a runaway, not a breach
+LAST_LINE_MARGIN_M = 0.5
+# the autopilot's low-battery failsafe at this share of E_min: the companion lands first
+LAST_LINE_BATTERY = 0.75
 
 
 class Watcher(Protocol):
@@ -166,6 +173,19 @@ class Companion:
             self.rota, self.rota_heard = r, time.monotonic()
         return refused
 
+    def last_line(self) -> LastLine:
+        """The autopilot's own protections for this drone (docs/design.md §11): a fence around
+        home (its pad) that holds Q and the breaches the team still believes, a ceiling, the
+        setpoint timeout after which the vehicle hovers, and battery failsafes below E_min."""
+        f, c = self.field, self.cfg.companion
+        corners = np.array([[f.x_min, f.y_min], [f.x_min, f.y_max], [f.x_max, f.y_min], [f.x_max, f.y_max]])
+        reach = float(np.linalg.norm(corners - self.pad, axis=1).max())
+        low = LAST_LINE_BATTERY * self.rules.E_min / c.E_full
+        return LastLine(
+            radius_m=reach + self.cfg.field.outside_slack + LAST_LINE_MARGIN_M, ceiling_m=c.altitude + LAST_LINE_MARGIN_M,
+            setpoint_timeout_s=c.setpoint_timeout, battery_low=low, battery_critical=low / 2.0,
+        )
+
     def clock_offset(self, now: float) -> float | None:
         """How far this clock is off the station's, while its globals are refused for it (else None)."""
         off = self._clock_off
@@ -241,6 +261,7 @@ class Companion:
             async with Link.open(self.me.mavlink, self.cfg.field.origin) as link:
                 if self.cfg.controller.u_max is not None:
                     await link.limit_speed(self.cfg.controller.u_max)
+                await link.hold_last_line(self.last_line(), apply=self.cfg.companion.autopilot_failsafes)
                 limiter = AsyncRateLimiter(self.cfg.companion.control_rate, f"{self.me.id} control")
                 while not stop.is_set():
                     await self.tick(link, session, publisher, limiter)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import logging
 import math
@@ -30,7 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gammawatch.config import Origin
 
-from .autopilots import Quirks, for_autopilot
+from .autopilots import LastLine, Quirks, for_autopilot
 
 _log = logging.getLogger(__name__)
 
@@ -109,6 +110,7 @@ class Link:
         self.direct = MavlinkDirectAsync(system)
         self.state = VehicleState()
         self._tasks: list[asyncio.Task] = []
+        self._int_params: set[str] = set()  # read as integers: set as integers
 
     @classmethod
     @contextlib.asynccontextmanager
@@ -289,6 +291,46 @@ class Link:
             _log.warning("%s: %s not set to %g: %s; the QP's limit still holds", self.quirks.name, name, u_max * scale, exc)
             return
         _log.info("%s: %s set to %g (was %g), the QP's u_max", self.quirks.name, name, u_max * scale, before)
+
+    async def hold_last_line(self, line: LastLine, apply: bool) -> dict[str, str]:
+        """Read the autopilot's geofence, failsafes and setpoint timeout (docs/design.md §11);
+        where they differ from ``line``, set them (``apply``) or log the mismatch.
+
+        Returns what happened to each parameter (``set``, ``kept``, ``differs``, ``failed``), for
+        the log and the tests. A parameter it cannot read or set is logged, never raised: the
+        companion's own rows still hold, and the vehicle flies.
+        """
+        param = ParamAsync(self._system)
+        if self.quirks.capacity_param is not None:
+            with contextlib.suppress(ParamError):
+                line = dataclasses.replace(line, capacity_mah=await self._get_param(param, self.quirks.capacity_param))
+        done: dict[str, str] = {}
+        for name, wanted in self.quirks.last_line(line).items():
+            try:
+                value = await self._get_param(param, name)
+                if math.isclose(value, wanted, rel_tol=1e-4, abs_tol=1e-6):
+                    done[name] = "kept"
+                elif apply:
+                    await (param.set_param_int(name, round(wanted)) if name in self._int_params else param.set_param_float(name, wanted))
+                    _log.info("%s: %s set to %g (was %g)", self.quirks.name, name, wanted, value)
+                    done[name] = "set"
+                else:
+                    _log.warning("%s: %s is %g, the mission's last line wants %g (not set: companion.autopilot_failsafes off)",
+                                 self.quirks.name, name, value, wanted)
+                    done[name] = "differs"
+            except ParamError as exc:
+                _log.warning("%s: %s not read or set: %s", self.quirks.name, name, exc)
+                done[name] = "failed"
+        return done
+
+    async def _get_param(self, param: ParamAsync, name: str) -> float:
+        """A parameter's value whatever its type (MAVSDK asks for int and float apart)."""
+        try:
+            return float(await param.get_param_float(name))
+        except ParamError:
+            value = float(await param.get_param_int(name))
+            self._int_params.add(name)
+            return value
 
     async def start_offboard(self, yaw_deg: float = 0.0) -> None:
         """Hover setpoint first: offboard.start() refuses to run without one."""

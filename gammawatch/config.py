@@ -371,6 +371,10 @@ class SimSection(msgspec.Struct, **_STRUCT):
     seed: int = 0
 
 
+    # the autopilot's own geofence, failsafes and setpoint timeout (docs/design.md §11) are set at
+    # start; off, they are read and a mismatch is logged (for a vehicle whose owner sets them)
+    autopilot_failsafes: bool = True
+    setpoint_timeout: Seconds = 1.0  # s without a setpoint and the autopilot stops following them: hover
 class DashboardSection(msgspec.Struct, **_STRUCT):
     """The operator's web dashboard (``python -m gammawatch.ground_station dashboard``)."""
 

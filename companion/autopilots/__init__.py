@@ -10,7 +10,7 @@ from __future__ import annotations
 from mavsdk.asyncio import Autopilot
 
 from .ardupilot import ARDUPILOT
-from .base import Quirks
+from .base import LastLine, Quirks
 from .px4 import PX4
 
 
@@ -19,4 +19,4 @@ def for_autopilot(kind: Autopilot) -> Quirks:
     return PX4 if kind == Autopilot.PX4 else ARDUPILOT
 
 
-__all__ = ["ARDUPILOT", "PX4", "Quirks", "for_autopilot"]
+__all__ = ["ARDUPILOT", "PX4", "LastLine", "Quirks", "for_autopilot"]

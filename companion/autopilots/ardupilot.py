@@ -16,11 +16,32 @@
   that dies leaves a hovering vehicle.
 * No parameter caps a GUIDED velocity target (``WPNAV_SPEED`` is the speed of position targets
   and RTL): the QP's speed limit is the only one.
+* Its circular fence is at least 30 m in radius and its ceiling at least 10 m (the parameters'
+  ranges): around a small field they only catch a runaway, and the QP's rows stay the fence.
 """
 
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 
-from .base import Quirks
+from .base import LastLine, Quirks
+
+_FENCE_MIN_RADIUS, _FENCE_MIN_CEILING = 30.0, 10.0  # m, FENCE_RADIUS's and FENCE_ALT_MAX's ranges
+
+
+def last_line(line: LastLine) -> dict[str, float]:
+    """ArduCopter 4.6's parameters for the last line (names and values: AC_Fence, AP_BattMonitor)."""
+    params = {
+        "FENCE_ENABLE": 1,
+        "FENCE_TYPE": 1 | 2,  # maximum altitude and the circle around home
+        "FENCE_ACTION": 1,  # RTL, or land where RTL cannot
+        "FENCE_RADIUS": max(_FENCE_MIN_RADIUS, line.radius_m),
+        "FENCE_ALT_MAX": max(_FENCE_MIN_CEILING, line.ceiling_m),
+        "GUID_TIMEOUT": line.setpoint_timeout_s,  # then GUIDED hovers
+        "BATT_FS_LOW_ACT": 2,  # RTL
+        "BATT_FS_CRT_ACT": 1,  # land
+    }
+    if line.capacity_mah:
+        params |= {"BATT_LOW_MAH": line.battery_low * line.capacity_mah, "BATT_CRT_MAH": line.battery_critical * line.capacity_mah}
+    return {name: float(value) for name, value in params.items()}
 
 ARDUPILOT = Quirks(
     name="ardupilot",
@@ -29,4 +50,6 @@ ARDUPILOT = Quirks(
     health_gates_arming=False,
     arm_in_custom_mode=4,  # GUIDED
     takeoff_commanded=True,  # MAV_CMD_NAV_TAKEOFF climbs in GUIDED
+    last_line=last_line,
+    capacity_param="BATT_CAPACITY",
 )

@@ -2,9 +2,23 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from mavsdk.asyncio.plugins.telemetry import FlightMode
+
+
+@dataclass(frozen=True, slots=True)
+class LastLine:
+    """What the autopilot's own protections must hold for this drone (docs/design.md §11):
+    they act when the companion cannot (dead, cut off, or wrong)."""
+
+    radius_m: float  # the circle around home (the pad) that contains Q, plus a margin
+    ceiling_m: float  # above home
+    setpoint_timeout_s: float  # velocity setpoints this old: the vehicle stops following them
+    battery_low: float  # share of a full pack: below the mission's E_min, so the companion lands first
+    battery_critical: float
+    capacity_mah: float | None = None  # the pack, as the autopilot reads it (where thresholds are in mAh)
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,3 +48,7 @@ class Quirks:
     offboard_takeoff: bool = False
     # whether the take-off climbs in one of ``commanded_modes`` (then leaving it is a take-over)
     takeoff_commanded: bool = False
+    # the autopilot's parameters for ``LastLine``: its geofence, failsafes and setpoint timeout
+    last_line: Callable[[LastLine], dict[str, float]] = lambda line: {}
+    # the parameter the pack's capacity (mAh) is read from, where ``last_line`` needs it
+    capacity_param: str | None = None

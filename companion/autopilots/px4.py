@@ -15,7 +15,21 @@
 
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 
-from .base import Quirks
+from .base import LastLine, Quirks
+
+
+def last_line(line: LastLine) -> dict[str, float]:
+    """PX4 v1.16's parameters for the last line (names, values and ranges: its parameters.json)."""
+    return {name: float(value) for name, value in {
+        "GF_ACTION": 3,  # Return mode
+        "GF_MAX_HOR_DIST": line.radius_m,  # from home
+        "GF_MAX_VER_DIST": line.ceiling_m,
+        "COM_OF_LOSS_T": line.setpoint_timeout_s,
+        "COM_OBL_RC_ACT": 5,  # offboard lost: Hold mode, as ArduPilot's GUIDED hovers
+        "COM_LOW_BAT_ACT": 3,  # Return at the critical level, land at the emergency one
+        "BAT_LOW_THR": line.battery_low,
+        "BAT_CRIT_THR": line.battery_critical,
+    }.items()}
 
 PX4 = Quirks(
     name="px4",
@@ -27,4 +41,5 @@ PX4 = Quirks(
     takeoff_extra_m=0.2,
     offboard_takeoff=True,
     takeoff_commanded=True,
+    last_line=last_line,
 )

@@ -43,6 +43,13 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("BATT_FS_CRT_ACT", mavlink.MAV_PARAM_TYPE_INT8, 0, 0, 7),
     ParamSpec("FS_GCS_ENABLE", mavlink.MAV_PARAM_TYPE_INT8, 0, 0, 7),
     ParamSpec("FS_GCS_TIMEOUT", mavlink.MAV_PARAM_TYPE_REAL32, 5.0, 2.0, 120.0),
+    # the geofence the companion sets at start (companion.autopilots.ardupilot.last_line); kept
+    # and reported like ArduCopter's, not flown: the simulated vehicle has no fence of its own
+    ParamSpec("FENCE_ENABLE", mavlink.MAV_PARAM_TYPE_INT8, 0, 0, 1),
+    ParamSpec("FENCE_TYPE", mavlink.MAV_PARAM_TYPE_INT8, 7, 0, 15),
+    ParamSpec("FENCE_ACTION", mavlink.MAV_PARAM_TYPE_INT8, 1, 0, 5),
+    ParamSpec("FENCE_RADIUS", mavlink.MAV_PARAM_TYPE_REAL32, 150, 30, 10000),  # m
+    ParamSpec("FENCE_ALT_MAX", mavlink.MAV_PARAM_TYPE_REAL32, 100, 10, 1000),  # m
 )
 _BY_NAME = {spec.name: spec for spec in SPECS}
 
