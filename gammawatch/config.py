@@ -301,6 +301,10 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
     hold_timeout: Seconds = 5.0  # s hovering without the ground station: go home
     takeoff_timeout: Seconds = 120.0  # s still on the ground after a take-off: try again
     override_grace: Seconds = 1.0  # s out of the commanded mode that is MAVSDK catching up, not a pilot
+    # the autopilot's own geofence, failsafes and setpoint timeout (docs/design.md §11) are set at
+    # start; off, they are read and a mismatch is logged (for a vehicle whose owner sets them)
+    autopilot_failsafes: bool = True
+    setpoint_timeout: Seconds = 1.0  # s without a setpoint and the autopilot stops following them: hover
     altitude_tolerance: Metres = 0.1  # m below the mission altitude that counts as there
     max_attempts: Annotated[int, msgspec.Meta(ge=1, le=100)] = 3  # a refused command is sent this often
     retry_after: Seconds = 30.0  # s on the pad after a take-off refused max_attempts times
@@ -371,10 +375,6 @@ class SimSection(msgspec.Struct, **_STRUCT):
     seed: int = 0
 
 
-    # the autopilot's own geofence, failsafes and setpoint timeout (docs/design.md §11) are set at
-    # start; off, they are read and a mismatch is logged (for a vehicle whose owner sets them)
-    autopilot_failsafes: bool = True
-    setpoint_timeout: Seconds = 1.0  # s without a setpoint and the autopilot stops following them: hover
 class DashboardSection(msgspec.Struct, **_STRUCT):
     """The operator's web dashboard (``python -m gammawatch.ground_station dashboard``)."""
 

@@ -4,7 +4,8 @@ It subscribes like any other client (a companion's session, on the station's
 ``zenoh.listen``) to the globals, the rota, the φ tiles, the drones' states, detections and
 acks, the custody messages and the commands; everything goes through the protocol's ``Inbox``
 first, so a bad message is dropped and counted, never shown. At start it ``get``s the
-station's snapshot, so the map is whole before the round robin of tiles has come by.
+station's snapshot, so the map is whole before the round robin of tiles has come by; beside
+the station it also reads what the station says only in its record (``station_log``).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from gammawatch.protocol.session import companion_session
 
 from .app import create_app
 from .auth import Token
+from .station_log import StationLog
 from .view import MissionView
 
 _log = logging.getLogger("ground_station.dashboard")
@@ -84,10 +86,13 @@ async def serve(cfg: Deployment, token: Token, port: int, screenshot: Path | Non
         create_app(cfg, view, token, publish), host=cfg.dashboard.listen, port=port, log_level="warning", lifespan="off",
     ))
 
+    station_log = StationLog(cfg.ground.record_path, view)
+
     async def housekeeping() -> None:
         await asyncio.to_thread(fetch_snapshot, session, keys, inbox, view)
         while True:
             view.note_drops()
+            await asyncio.to_thread(station_log.poll)
             await asyncio.sleep(1.0)
 
     chores = asyncio.create_task(housekeeping())

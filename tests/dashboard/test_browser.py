@@ -93,6 +93,8 @@ def test_a_level_above_J_ub_is_kept_from_the_fleet_and_the_page_says_so(page) ->
     page.wait_for_function("() => document.querySelector('#cmd-status').textContent.includes('kept')", timeout=8000)
     assert "above J_ub" in page.text_content("#cmd-status")
     assert page.text_content("#g-gamma") == before
+    # and the station's own words, from its record
+    page.wait_for_selector('#log li[data-kind="refused"]:has-text("station: γ = -0.05 by tester: above J_ub")', timeout=5000)
 
 
 def test_a_fleet_wide_command_asks_first(page) -> None:

@@ -8,7 +8,9 @@ import time
 import numpy as np
 
 from gammawatch.config import Deployment
+from gammawatch.ground_station.dashboard.station_log import StationLog
 from gammawatch.ground_station.dashboard.view import MissionView
+from gammawatch.ground_station.record import MissionRecord
 from gammawatch.protocol import (
     Ack,
     Custody,
@@ -80,3 +82,28 @@ def test_a_frame_carries_only_what_the_page_has_not_seen() -> None:
     assert kinds(view)[-1] == "drops" and "dashboard 1" in view.frame(0, 0)["events"][-1]["text"]
     view.note_drops()  # nothing new: nothing said
     assert kinds(view).count("drops") == 1
+
+
+def test_the_stations_refusals_come_from_its_record(tmp_path) -> None:
+    cfg = Deployment()
+    view = MissionView(cfg, DropCounter())
+    path = tmp_path / "mission.sqlite"
+    log = StationLog(str(path), view)
+    log.poll()  # no record yet: nothing, and no error
+    record = MissionRecord(str(path))
+    try:
+        record.event(1.0, 1, "started", "{}")
+        record.flush()
+        log.poll()  # the history before the dashboard is left out
+        record.event(2.0, 1, "refused", "γ = -0.01 by ana: above J_ub = -1.2, what the searching team can hold")
+        record.event(2.1, 1, "gamma", "γ = -1.5 by ana")  # the globals tell this one
+        record.event(2.2, 1, "clock_skew", "d2's states are refused as stale")
+        record.flush()
+        log.poll()
+        log.poll()  # each row once
+    finally:
+        record.close()
+    events = view.frame(0, 0)["events"]
+    assert [(e["kind"], e["text"][:28]) for e in events] == [
+        ("refused", "station: γ = -0.01 by ana: a"), ("station", "station: d2's states are ref"),
+    ]
