@@ -194,7 +194,7 @@ function drawMap() {
   ctx.textBaseline = "middle";
   const half = 0.08 * g.s;
   ctx.lineWidth = 1.5 * g.dpr;
-  for (const [id, [px, py]] of Object.entries(hello.pads)) {  // pads: squares, named
+  for (const [px, py] of Object.values(hello.pads)) {  // pads: squares
     ctx.strokeStyle = "#6cb6ff";
     ctx.strokeRect(g.x(px) - half, g.y(py) - half, 2 * half, 2 * half);
   }
