@@ -188,6 +188,11 @@ class TlsSection(msgspec.Struct, **_STRUCT):
 
     def __post_init__(self) -> None:
         _require_files("zenoh.tls", self)
+        if self.enable_mtls and self.root_ca_certificate is None:
+            raise ConfigError("zenoh.tls.enable_mtls needs zenoh.tls.root_ca_certificate: the CA that signs the peers' certificates")
+        for side in ("listen", "connect"):
+            if (getattr(self, f"{side}_certificate") is None) != (getattr(self, f"{side}_private_key") is None):
+                raise ConfigError(f"zenoh.tls.{side}_certificate and zenoh.tls.{side}_private_key go together")
 
 
 class AuthSection(msgspec.Struct, **_STRUCT):
@@ -203,11 +208,47 @@ class AuthSection(msgspec.Struct, **_STRUCT):
             raise ConfigError("zenoh.auth.user and zenoh.auth.password_file go together")
 
 
+class AccessSection(msgspec.Struct, **_STRUCT):
+    """Who may put and subscribe to what on the ground station (docs/security.md).
+
+    The station turns these into Zenoh's ``access_control`` (deny by default) when it opens
+    its session; the subjects are the certificates' common names. ``keys`` writes this
+    section from the deployment's mission and ``[[drones]]``: a drone added needs a
+    certificate of its own anyway, so the keys command is rerun and the two cannot drift apart.
+    """
+
+    mission: str
+    drones: tuple[str, ...]
+    ground: str = "ground"  # the station's own certificate (a shard or a recorder of the station)
+    dashboard: str = "dashboard"  # the operator's: the only one that puts commands
+
+    def __post_init__(self) -> None:
+        require_chunk("zenoh.access.mission", self.mission)
+        names = [self.ground, self.dashboard, *self.drones]
+        for name in names:
+            require_chunk("zenoh.access: the common name", name)
+        if len(set(names)) != len(names):
+            raise ConfigError(f"zenoh.access: the ground, dashboard and drone names must all differ, got {names}")
+
+
 def _require_files(section: str, struct: msgspec.Struct, skip: tuple[str, ...] = ()) -> None:
     for name in struct.__struct_fields__:
         value = getattr(struct, name)
         if name not in skip and isinstance(value, str) and not Path(value).is_file():
             raise ConfigError(f"{section}.{name}: no such file {value!r}")
+
+
+_LOOPBACK_HOSTS = ("localhost", "::1", "[::1]")
+
+
+def endpoint_host(endpoint: str) -> str:
+    """The host of a Zenoh endpoint: ``tls/192.168.1.5:7447#iface=eth0`` → ``192.168.1.5``."""
+    address = endpoint.split("/", 1)[1].split("#", 1)[0].split("?", 1)[0]
+    return address.rsplit(":", 1)[0] if ":" in address else address
+
+
+def is_loopback(host: str) -> bool:
+    return host in _LOOPBACK_HOSTS or host.startswith("127.")
 
 
 class ZenohSection(msgspec.Struct, **_STRUCT):
@@ -222,6 +263,10 @@ class ZenohSection(msgspec.Struct, **_STRUCT):
     multicast_scouting: bool = False  # on, Zenoh would look for peers on every interface
     tls: TlsSection = TlsSection()
     auth: AuthSection = AuthSection()
+    access: AccessSection | None = None  # None: no access control (loopback or insecure only)
+    # Off the loopback, anyone on the network could steer the drones without mTLS and the
+    # access control: such a deployment is refused unless this says it is meant.
+    insecure: bool = False
 
     def __post_init__(self) -> None:
         for name in ("listen", "connect"):
@@ -230,6 +275,26 @@ class ZenohSection(msgspec.Struct, **_STRUCT):
                     raise ConfigError(f"zenoh.{name}: {endpoint!r} is not an endpoint like tcp/127.0.0.1:7447")
         if not self.listen and not self.connect:
             raise ConfigError("zenoh.listen and zenoh.connect are both empty: nothing could reach the ground station")
+        if self.access is not None:
+            self._require_mtls("zenoh.access needs")
+        exposed = [e for e in self.listen + self.connect if not is_loopback(endpoint_host(e))]
+        if exposed and not self.insecure:
+            self._require_mtls(f"zenoh reaches {', '.join(exposed)}, off the loopback: that needs")
+            if self.access is None:
+                raise ConfigError(
+                    f"zenoh reaches {', '.join(exposed)}, off the loopback, without zenoh.access: any holder of a "
+                    "certificate could put anything (make the configs with `python -m gammawatch.ground_station keys`, "
+                    "or set zenoh.insecure = true)"
+                )
+
+    def _require_mtls(self, why: str) -> None:
+        plain = [e for e in self.listen + self.connect if not e.startswith("tls/")]
+        if plain or not self.tls.enable_mtls:
+            raise ConfigError(
+                f"{why} mutual TLS on every endpoint (tls/… endpoints, zenoh.tls.enable_mtls = true and the "
+                f"certificates){': not ' + ', '.join(plain) if plain else ''} — make them with "
+                "`python -m gammawatch.ground_station keys --config FILE --out DIR`, or set zenoh.insecure = true"
+            )
 
 
 class GroundSection(msgspec.Struct, **_STRUCT):

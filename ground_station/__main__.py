@@ -22,7 +22,7 @@ from gammawatch.errors import ConfigError
 
 from .service import GroundStation
 
-COMMANDS = ("plan", "dashboard", "command", "report")  # loaded only when asked for
+COMMANDS = ("plan", "dashboard", "command", "report", "keys")  # loaded only when asked for
 
 
 async def serve(cfg: Deployment) -> None:

@@ -6,6 +6,10 @@ MAVLink on loopback, from one deployment file written to the work directory. The
 prints the team's state every few seconds, runs until Ctrl-C or ``--duration``, lands the
 drones, stops everything and reports the mission figures, read back from the ground
 station's mission record.
+
+Plain, it runs without credentials on loopback, and says so. With ``--secure`` it makes fresh
+credentials in the work directory (``ground_station keys``) and every process loads its own
+role's deployment: mutual TLS on the station's endpoint and its access control (docs/security.md).
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import msgspec
 
 from gammawatch.config import Deployment, DroneSection, dumps, load
 from gammawatch.errors import ConfigError
+from gammawatch.ground_station.keys import make_credentials
 
 from .mission_figures import certificate_text, drops_text, figures_from_record, safety_text, status_line
 from .processes import die_with_parent
@@ -148,6 +153,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workdir", type=Path, help="logs, config and mission record (default: a new temporary one)")
     parser.add_argument("--json", type=Path, help="write the mission figures as JSON here")
     parser.add_argument("--status-every", type=float, default=5.0, help="seconds between status lines")
+    parser.add_argument(
+        "--secure", action="store_true",
+        help="fresh credentials in the work directory: mutual TLS and the station's access control for every process",
+    )
 
 
 def _level(text: str) -> str | float:
@@ -197,14 +206,24 @@ def run(args: argparse.Namespace) -> int:
             cfg = msgspec.structs.replace(cfg, drones=tuple(
                 msgspec.structs.replace(d, mavlink=px4.connection_url(k)) for k, d in enumerate(cfg.drones)
             ))
+        config_path = workdir / "demo.toml"
+        config_path.write_text(dumps(cfg))
+        # each process's own deployment: the one above, or its role's with its own credentials
+        configs = {name: config_path for name in ("ground", *(d.id for d in cfg.drones))}
+        if args.secure:
+            configs = make_credentials(cfg, workdir / "keys")
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    config_path = workdir / "demo.toml"
-    config_path.write_text(dumps(cfg))
     drain, charge = pack_rates(cfg)
     team = Processes(workdir)
     print(f"gammawatch demo: {args.drones} drones ({args.autopilot}), work directory {workdir}", flush=True)
+    if args.secure:
+        print(f"  secured: mutual TLS on {load(configs['ground']).zenoh.listen[0]}, the station's access control, "
+              f"fresh credentials in {workdir / 'keys'}", flush=True)
+    else:
+        print(f"  without credentials: Zenoh on loopback ({cfg.zenoh.listen[0]}), unauthenticated; --secure for mTLS "
+              "and access control", flush=True)
     stop = False
 
     def on_signal(*_: object) -> None:
@@ -216,15 +235,15 @@ def run(args: argparse.Namespace) -> int:
     companions = [f"companion-{d.id}" for d in cfg.drones]
     started = time.monotonic()
     try:
-        team.start("ground_station", "-m", "gammawatch.ground_station", "--config", str(config_path))
-        team.start(
+        team.start("ground_station", "-m", "gammawatch.ground_station", "--config", str(configs["ground"]))
+        team.start(  # the vehicles speak MAVLink only: no Zenoh, no credentials
             "vehicles", "-m", "gammawatch.sitl", "swarm", "--autopilot", args.autopilot, "--config", str(config_path),
             "--drain", f"{drain:g}", "--charge", f"{charge:g}", "--workdir", str(workdir / "sitl"),
             "--initial-charge", ",".join(f"{c:.1f}" for c in staggered_charges(cfg)),
             *(["--response", args.response] if args.autopilot == "builtin" else []),
         )
         for d, name in zip(cfg.drones, companions, strict=True):
-            team.start(name, "-m", "gammawatch.companion", "--config", str(config_path), "--drone", d.id)
+            team.start(name, "-m", "gammawatch.companion", "--config", str(configs[d.id]), "--drone", d.id)
         print(f"  config {config_path}; logs {workdir}/*.log; mission record {cfg.ground.record_path}", flush=True)
         print("  Ctrl-C lands the drones and stops everything", flush=True)
         next_status = started + args.status_every
