@@ -67,8 +67,11 @@ _log = logging.getLogger("companion")
 # the autopilot's fence lies this far beyond what the team believes (Q and field.outside_slack),
 # and its ceiling this far above the mission altitude: it catches a runaway, not a breach
 LAST_LINE_MARGIN_M = 0.5
-# the autopilot's low-battery failsafe at this share of E_min: the companion lands first
-LAST_LINE_BATTERY = 0.75
+# the autopilot's low-battery failsafe lies below E_min by this many landings' drain (a landing
+# takes half of rota.turnaround_s), and never below these shares of the pack: PX4's lowest
+# BAT_LOW_THR, and a critical level above its emergency one (5 %)
+LAST_LINE_LANDINGS = 1.5
+LAST_LINE_LOW, LAST_LINE_CRITICAL = 0.12, 0.06
 
 
 class Watcher(Protocol):
@@ -176,14 +179,16 @@ class Companion:
     def last_line(self) -> LastLine:
         """The autopilot's own protections for this drone (docs/design.md §11): a fence around
         home (its pad) that holds Q and the breaches the team still believes, a ceiling, the
-        setpoint timeout after which the vehicle hovers, and battery failsafes below E_min."""
+        setpoint timeout after which the vehicle hovers, and battery failsafes below what a
+        landing from E_min leaves, so that they never cut into the companion's own landing."""
         f, c = self.field, self.cfg.companion
         corners = np.array([[f.x_min, f.y_min], [f.x_min, f.y_max], [f.x_max, f.y_min], [f.x_max, f.y_max]])
         reach = float(np.linalg.norm(corners - self.pad, axis=1).max())
-        low = LAST_LINE_BATTERY * self.rules.E_min / c.E_full
+        landing = LAST_LINE_LANDINGS * self.cfg.controller.K_chg * self.cfg.rota.turnaround_s / 2.0
+        low = max(LAST_LINE_LOW, (self.rules.E_min - landing) / c.E_full)
         return LastLine(
             radius_m=reach + self.cfg.field.outside_slack + LAST_LINE_MARGIN_M, ceiling_m=c.altitude + LAST_LINE_MARGIN_M,
-            setpoint_timeout_s=c.setpoint_timeout, battery_low=low, battery_critical=low / 2.0,
+            setpoint_timeout_s=c.setpoint_timeout, battery_low=low, battery_critical=max(LAST_LINE_CRITICAL, low / 2.0),
         )
 
     def clock_offset(self, now: float) -> float | None:

@@ -223,12 +223,14 @@ async def test_the_autopilots_own_fence_failsafes_and_setpoint_timeout_are_set_a
         await world.until(lambda: world.fsm() is Fsm.AIRBORNE, 40, "airborne")
         params = world.server.vehicles[0].params
         cfg = world.cfg
-        E_share = cfg.controller.E_min / cfg.companion.E_full
+        landing = 1.5 * cfg.controller.K_chg * cfg.rota.turnaround_s / 2  # E a landing from E_min may cost
+        low = max(0.12, (cfg.controller.E_min - landing) / cfg.companion.E_full)
         assert params["FENCE_ENABLE"] == 1 and params["FENCE_TYPE"] == 3 and params["FENCE_ACTION"] == 1
         assert params["FENCE_RADIUS"] == 30.0  # ArduPilot's smallest circle: the field is 3.3 m across
         assert params["FENCE_ALT_MAX"] == 10.0
         assert params["GUID_TIMEOUT"] == pytest.approx(cfg.companion.setpoint_timeout)
         assert params["BATT_FS_LOW_ACT"] == 2 and params["BATT_FS_CRT_ACT"] == 1
-        # below the mission's E_min, so the companion lands first: read against the pack's capacity
-        assert params["BATT_LOW_MAH"] == pytest.approx(0.75 * E_share * params["BATT_CAPACITY"], rel=1e-4)
-        assert params["BATT_CRT_MAH"] == pytest.approx(0.5 * params["BATT_LOW_MAH"], rel=1e-4)
+        # below what a landing from E_min leaves, so the companion lands first: against the pack's capacity
+        assert low < cfg.controller.E_min / cfg.companion.E_full
+        assert params["BATT_LOW_MAH"] == pytest.approx(low * params["BATT_CAPACITY"], rel=1e-4)
+        assert params["BATT_CRT_MAH"] == pytest.approx(max(0.06, low / 2) * params["BATT_CAPACITY"], rel=1e-4)
