@@ -6,7 +6,8 @@ some charging, certificate values that move); the dashboard (a subprocess) serve
 Debian's chromium, driven by Playwright, loads it. After a warm-up the page's own figures
 are read: the time of each redraw (``performance.now()`` around it: map, chart, table,
 header), the time to paint each push's φ blocks into the map's ImageData, and the pushes it
-received per second.
+received per second; and the CPU the dashboard process used meanwhile (its validation of
+every state and tile, the frames).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+import os
 import socket
 import subprocess
 import sys
@@ -111,7 +113,13 @@ def fly(cfg: Deployment, stop: threading.Event) -> None:
             time.sleep(max(0.0, seq / STATE_RATE - (time.monotonic() - t0)))
 
 
-async def browse(url: str, warmup: float, seconds: float) -> dict:
+def cpu_seconds(pid: int) -> float:
+    """User and system CPU time a process has used (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+async def browse(url: str, warmup: float, seconds: float, dashboard_pid: int) -> dict:
     from playwright.async_api import async_playwright
 
     from gammawatch.ground_station.dashboard.screenshot import HEIGHT, WIDTH, chromium, launch_args
@@ -122,13 +130,15 @@ async def browse(url: str, warmup: float, seconds: float) -> dict:
         await page.goto(url)
         await asyncio.sleep(warmup)
         await page.evaluate("() => { for (const k of ['frameMs', 'pushAt', 'paintMs']) window.gwStats[k].length = 0; }")
+        cpu = cpu_seconds(dashboard_pid)
         await asyncio.sleep(seconds)
+        cpu = cpu_seconds(dashboard_pid) - cpu
         figures = await page.evaluate("""() => ({
             frameMs: window.gwStats.frameMs, pushAt: window.gwStats.pushAt, paintMs: window.gwStats.paintMs,
             rows: document.querySelectorAll('#drones tbody tr').length, drops: document.querySelector('#g-drops').textContent,
         })""")
         await browser.close()
-    return figures
+    return figures | {"cpu": cpu / seconds}
 
 
 def measure(drones: int, side: float, seconds: float) -> dict:
@@ -151,7 +161,7 @@ def measure(drones: int, side: float, seconds: float) -> dict:
                     [sys.executable, "-m", "gammawatch.ground_station", "dashboard", "--config", str(config)], stdout=log, stderr=log,
                 ))
             _wait_listening(cfg.dashboard.port, procs[1], "the dashboard")
-            seen = asyncio.run(browse(f"http://127.0.0.1:{cfg.dashboard.port}/", 5.0, seconds))
+            seen = asyncio.run(browse(f"http://127.0.0.1:{cfg.dashboard.port}/", 5.0, seconds, procs[1].pid))
         finally:
             stop.set()
             for proc in reversed(procs):
@@ -170,7 +180,7 @@ def measure(drones: int, side: float, seconds: float) -> dict:
         "paint_p50_ms": float(np.percentile(paint, 50)) if len(paint) else None,
         "paint_p95_ms": float(np.percentile(paint, 95)) if len(paint) else None,
         "pushes_per_s": float((len(pushes) - 1) / (pushes[-1] - pushes[0]) * 1e3) if len(pushes) > 1 else 0.0,
-        "push_rate": cfg.dashboard.push_rate, "drops": seen["drops"],
+        "push_rate": cfg.dashboard.push_rate, "drops": seen["drops"], "dashboard_cpu": seen["cpu"],
     }
 
 
@@ -184,9 +194,10 @@ def run(args: argparse.Namespace) -> int:
     ms = lambda x: "–" if x is None else f"{x:.2f}"
     print_rows(
         f"the dashboard in headless Chromium: {f['drones']} drones ({f['drones_shown']} shown), {f['cells']} cells, {f['seconds']:g} s",
-        ["redraws", "redraw p50 ms", "p95 ms", "max ms", "φ paint p50 ms", "p95 ms", "pushes/s", "push rate", "drops"],
+        ["redraws", "redraw p50 ms", "p95 ms", "max ms", "φ paint p50 ms", "p95 ms", "pushes/s", "push rate", "server CPU", "drops"],
         [[str(f["frames"]), ms(f["frame_p50_ms"]), ms(f["frame_p95_ms"]), f"{f['frame_max_ms']:.1f}",
-          ms(f["paint_p50_ms"]), ms(f["paint_p95_ms"]), f"{f['pushes_per_s']:.2f}", f"{f['push_rate']:g} Hz", f["drops"]]],
+          ms(f["paint_p50_ms"]), ms(f["paint_p95_ms"]), f"{f['pushes_per_s']:.2f}", f"{f['push_rate']:g} Hz",
+          f"{f['dashboard_cpu']:.0%}", f["drops"]]],
     )
     if args.json is not None:
         write_json(args.json, f)

@@ -97,11 +97,12 @@ function onFrame(f) {
   if (g && (series[0].length === 0 || g.t > series[0][series[0].length - 1])) pushSample(g.t, g.J, g.gamma, g.J_ub);
   logEvents(f.events);
   checkGamma(g);
-  if (f.blocks.length) {
+  if (f.blocks.length) {  // one redraw per push: once its φ is painted
     const blocks = f.blocks;
-    decoding = decoding.then(() => applyBlocks(blocks)).catch((e) => console.error("φ block", e));
+    decoding = decoding.then(() => applyBlocks(blocks)).catch((e) => console.error("φ block", e)).then(schedule);
+  } else {
+    schedule();
   }
-  schedule();
 }
 
 function pushSample(t, J, g, ub) {
@@ -129,7 +130,6 @@ async function applyBlocks(blocks) {
   if (stats.paintMs.length > 10000) stats.paintMs.splice(0, 5000);
   stats.blocks += blocks.length;
   phiDirty = true;
-  schedule();
 }
 
 function paintBlock(b, raw) {
