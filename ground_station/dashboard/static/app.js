@@ -29,7 +29,8 @@ let chart = null;
 const series = [[], [], [], []];  // t, J, γ, J_ub
 let seriesDirty = false;
 let drawPending = false;
-let decoding = Promise.resolve();  // blocks are applied in the order they came
+let decoding = false;             // φ blocks being inflated
+const queued = new Map();         // window → the newest block for it not yet inflated
 const rows = new Map();           // drone id → its table row's cells
 let pendingGamma = null;          // a set_gamma awaiting the station's globals
 
@@ -97,12 +98,8 @@ function onFrame(f) {
   if (g && (series[0].length === 0 || g.t > series[0][series[0].length - 1])) pushSample(g.t, g.J, g.gamma, g.J_ub);
   logEvents(f.events);
   checkGamma(g);
-  if (f.blocks.length) {  // one redraw per push: once its φ is painted
-    const blocks = f.blocks;
-    decoding = decoding.then(() => applyBlocks(blocks)).catch((e) => console.error("φ block", e)).then(schedule);
-  } else {
-    schedule();
-  }
+  if (f.blocks.length) queueBlocks(f.blocks);  // redrawn once its φ is painted
+  else schedule();
 }
 
 function pushSample(t, J, g, ub) {
@@ -120,6 +117,33 @@ async function inflate(b64) {
   // "deflate" is the zlib format (RFC 1950): what Python's zlib.compress writes
   const stream = new Blob([bytes]).stream().pipeThrough(new DecompressionStream("deflate"));
   return new Uint8Array(await new Response(stream).arrayBuffer());
+}
+
+// blocks that came while others were inflating wait, the newest of each window only: a slow
+// machine paints less often, it never falls behind
+function queueBlocks(blocks) {
+  for (const b of blocks) {
+    const key = `${b.ix0},${b.iy0},${b.nx},${b.ny}`;
+    queued.delete(key);  // to the end: painted in the order they came (a whole map, then tiles)
+    queued.set(key, b);
+  }
+  if (!decoding) drainBlocks();
+}
+
+async function drainBlocks() {
+  decoding = true;
+  try {
+    while (queued.size) {
+      const blocks = [...queued.values()];
+      queued.clear();
+      await applyBlocks(blocks);
+    }
+  } catch (e) {
+    console.error("φ block", e);
+  } finally {
+    decoding = false;
+    schedule();
+  }
 }
 
 async function applyBlocks(blocks) {
