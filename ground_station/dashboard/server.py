@@ -89,7 +89,10 @@ async def serve(cfg: Deployment, token: Token, port: int, screenshot: Path | Non
     station_log = StationLog(cfg.ground.record_path, view)
 
     async def housekeeping() -> None:
-        await asyncio.to_thread(fetch_snapshot, session, keys, inbox, view)
+        try:
+            await asyncio.to_thread(fetch_snapshot, session, keys, inbox, view)
+        except zenoh.ZError as exc:
+            _log.warning("no snapshot from the station (%s): the map fills from its tiles", exc)
         while True:
             view.note_drops()
             await asyncio.to_thread(station_log.poll)
