@@ -99,7 +99,8 @@ def make_credentials(cfg: Deployment, out: Path, *, force: bool = False) -> dict
         (out / f"{name}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
         path = out / f"{name}.toml"
         tls = role_tls(out, name, listens=name == access.ground)
-        zenoh = msgspec.structs.replace(cfg.zenoh, listen=listen, connect=connect, access=access, tls=tls)
+        # secured: nothing left to be insecure about, whatever the deployment said
+        zenoh = msgspec.structs.replace(cfg.zenoh, listen=listen, connect=connect, access=access, tls=tls, insecure=False)
         path.write_text(dumps(msgspec.structs.replace(cfg, zenoh=zenoh)))
         written[name] = path
     return written

@@ -1,0 +1,185 @@
+"""Authentication and access control over real Zenoh (docs/security.md).
+
+A secured ground station runs as its own process on ``tls/127.0.0.1``, with the credentials of
+``ground_station keys``. What reaches the receivers is read on their side: the station's mission
+record, and two witnesses that connect as the station would route to them: one holding the
+station's certificate (subscribed to the whole mission) and one holding d1's (subscribed to what
+a companion reads). Every payload put here is unique, so a witness tells each one apart.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import msgspec
+import pytest
+import zenoh
+
+from gammawatch.config import Deployment, load
+from gammawatch.ground_station.keys import make_credentials
+from gammawatch.protocol import Command, Keys, Verb, encode
+from gammawatch.protocol.session import companion_session
+from helpers.hostile import drone_state
+from helpers.integrity_mission import outsider_session
+from helpers.processes import GroundProcess, port_of, write_config
+
+pytestmark = pytest.mark.timeout(60)
+HEARD_WITHIN = 5.0  # s for a legitimate message to reach every receiver
+POS = (1.0, 0.5)  # inside the demo field
+
+
+@dataclass
+class Witness:
+    """A client session that keeps every (key, payload) it is sent."""
+
+    session: zenoh.Session
+    heard: list[tuple[str, bytes]] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def listen(self, *key_exprs: str) -> Witness:
+        for key_expr in key_exprs:
+            self.session.declare_subscriber(key_expr, self._on_sample)
+        return self
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            self.heard.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def payloads(self) -> set[bytes]:
+        with self.lock:
+            return {payload for _, payload in self.heard}
+
+
+@dataclass
+class Secured:
+    cfg: Deployment
+    configs: dict[str, Path]
+    keys: Keys
+    station: Witness  # holds the station's certificate
+    companion: Witness  # holds d1's
+
+    def client(self, name: str) -> zenoh.Session:
+        return companion_session(load(self.configs[name]).zenoh)
+
+    def rows(self, sql: str) -> list[tuple]:
+        with sqlite3.connect(self.cfg.ground.record_path) as db:
+            return db.execute(sql).fetchall()
+
+
+@pytest.fixture(scope="module")
+def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Secured]:
+    d = tmp_path_factory.mktemp("access")
+    cfg = load(write_config(d, "access"))
+    configs = make_credentials(cfg, d / "keys")
+    ground = GroundProcess(configs["ground"], port_of(configs["ground"]))
+    sessions: list[zenoh.Session] = []
+    try:
+        keys = Keys(cfg.mission)
+
+        def witness(name: str) -> Witness:
+            sessions.append(companion_session(load(configs[name]).zenoh))
+            return Witness(sessions[-1])
+
+        station = witness("ground").listen(f"{keys.prefix}**")
+        companion = witness("d1").listen(keys.states, keys.commands, keys.globals, keys.tiles, keys.rota, keys.custodies)
+        yield Secured(load(configs["ground"]), configs, keys, station, companion)
+    finally:
+        for s in sessions:
+            s.close()
+        assert ground.stop() == 0, ground.log.read_text()
+
+
+def _until(condition: Callable[[], bool], timeout: float = HEARD_WITHIN) -> bool:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+def _tls_client(endpoint: str, **tls: str) -> zenoh.Session:
+    config = zenoh.Config()
+    config.insert_json5("mode", '"client"')
+    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    for name, value in tls.items():
+        config.insert_json5(f"transport/link/tls/{name}", json.dumps(value))
+    return zenoh.open(config)
+
+
+def test_a_client_without_credentials_cannot_connect(secured: Secured, tmp_path: Path) -> None:
+    endpoint = secured.cfg.zenoh.listen[0]
+    assert endpoint.startswith("tls/127.0.0.1:")
+    ca = str(secured.configs["ground"].parent / "ca.pem")
+    # another CA's certificate for the same common name: a stolen name is not a credential
+    foreign = make_credentials(secured.cfg, tmp_path / "foreign")["d2"]
+    foreign_tls = load(foreign).zenoh.tls
+    attempts: dict[str, Callable[[], zenoh.Session]] = {
+        "plain tcp": lambda: outsider_session(f"tcp/{endpoint.split('/', 1)[1]}"),
+        "tls, no certificate": lambda: _tls_client(endpoint, root_ca_certificate=ca),
+        "another CA's d2": lambda: _tls_client(
+            endpoint, root_ca_certificate=ca, connect_certificate=str(foreign_tls.connect_certificate),
+            connect_private_key=str(foreign_tls.connect_private_key),
+        ),
+    }
+    for what, attempt in attempts.items():
+        with pytest.raises(zenoh.ZError):
+            attempt().close()
+            pytest.fail(f"{what}: connected to the secured station")
+
+
+def test_drone_d2_puts_only_its_own_keys_and_the_dashboard_commands(secured: Secured) -> None:
+    k, fingerprint = secured.keys, secured.cfg.field.grid().fingerprint()
+    forged = {
+        "a command": (k.command("pause"), encode(Command(field=fingerprint, t=time.time(), verb=Verb.PAUSE, operator="mallory"))),
+        "d1's state": (k.state("d1"), encode(drone_state(secured.cfg, id="d1", seq=1, pos=POS))),
+        "d1's detection": (k.detection("d1"), b"forged detection of d1"),
+        "globals": (k.globals, b"forged globals"),
+        "a phi tile": (k.tile(0, 0), b"forged tile"),
+        "the rota": (k.rota, b"forged rota"),
+    }
+    d2, dashboard = secured.client("d2"), secured.client("dashboard")
+    try:
+        time.sleep(0.5)  # the station's subscriptions reach the new clients
+        for key, payload in forged.values():
+            d2.put(key, payload)
+        # after the forgeries on the same session: once these arrived, the forgeries would have too
+        own = [encode(drone_state(secured.cfg, id="d2", seq=seq, pos=POS)) for seq in range(1, 6)]
+        for payload in own:
+            d2.put(k.state("d2"), payload)
+            time.sleep(0.05)
+        command = encode(Command(field=fingerprint, t=time.time(), verb=Verb.PAUSE, operator="operator"))
+        dashboard.put(k.command("pause"), command)
+        for w in (secured.station, secured.companion):
+            assert _until(lambda w=w: set(own) | {command} <= w.payloads()), "a legitimate message never arrived"
+        assert _until(lambda: secured.rows("SELECT count(*) FROM drone_state WHERE drone = 'd2'")[0][0] == len(own))
+        assert _until(lambda: secured.rows("SELECT operator FROM command") == [("operator",)])
+        time.sleep(0.3)
+    finally:
+        d2.close()
+        dashboard.close()
+    for w in (secured.station, secured.companion):
+        passed = [what for what, (_, payload) in forged.items() if payload in w.payloads()]
+        assert passed == [], f"d2's forgeries reached a receiver: {passed}"
+    assert secured.rows("SELECT count(*) FROM drone_state WHERE drone = 'd1'") == [(0,)]
+    assert secured.rows("SELECT count(*) FROM command WHERE operator = 'mallory'") == [(0,)]
+
+
+def test_the_station_still_serves_its_tiles_and_globals_to_a_drone(secured: Secured) -> None:
+    k = secured.keys
+    assert _until(lambda: any(key == k.globals for key, _ in secured.companion.heard))
+    assert _until(lambda: any(k.parse(key) is not None and key.startswith(f"{k.prefix}phi/tile/") for key, _ in secured.companion.heard))
+    d1 = secured.client("d1")
+    try:
+        replies = list(d1.get(k.snapshot, timeout=3.0))
+    finally:
+        d1.close()
+    assert [r.ok is not None for r in replies] == [True]  # the late joiner's snapshot
+    assert msgspec.msgpack.decode(replies[0].ok.payload.to_bytes())  # a whole message, not an error
