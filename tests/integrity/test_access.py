@@ -1,8 +1,10 @@
 """Authentication and access control over real Zenoh (docs/security.md).
 
-A secured ground station runs as its own process on ``tls/127.0.0.1``, with the credentials of
-``ground_station keys``. What reaches the receivers is read on their side: the station's mission
-record, and two witnesses that connect as the station would route to them: one holding the
+A secured ground station and d1's companion run as their own processes on ``tls/127.0.0.1``,
+with the credentials of ``ground_station keys``; the built-in vehicles of d1 and d2 run in the
+test process. What reaches the receivers is read on their side: the station's mission record
+(the states, commands and the companion's acks it accepted), the companion's drop counters (in
+its states), and two witnesses that connect as the station would route to them: one holding the
 station's certificate (subscribed to the whole mission) and one holding d1's (subscribed to what
 a companion reads). Every payload put here is unique, so a witness tells each one apart.
 """
@@ -21,16 +23,20 @@ import msgspec
 import pytest
 import zenoh
 
-from gammawatch.config import Deployment, load
+from gammawatch.config import Deployment, dumps, load
 from gammawatch.ground_station.keys import make_credentials
-from gammawatch.protocol import Command, Keys, Verb, encode
+from gammawatch.protocol import Command, DroneState, Keys, Verb, encode
 from gammawatch.protocol.session import companion_session
+from gammawatch.sitl.demo import Processes, demo_deployment
+from gammawatch.sitl.swarm import MISSION_PARAMS
+from gammawatch.sitl.vehicles import Layout, ServerConfig, VehicleConfig, VehicleServer
 from helpers.hostile import drone_state
 from helpers.integrity_mission import outsider_session
-from helpers.processes import GroundProcess, port_of, write_config
+from helpers.processes import GroundProcess, port_of
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = pytest.mark.timeout(90)
 HEARD_WITHIN = 5.0  # s for a legitimate message to reach every receiver
+COMPANION_UP = 30.0  # s for d1's companion to connect to its vehicle and be heard (2 loaded cores)
 POS = (1.0, 0.5)  # inside the demo field
 
 
@@ -67,19 +73,38 @@ class Secured:
     def client(self, name: str) -> zenoh.Session:
         return companion_session(load(self.configs[name]).zenoh)
 
-    def rows(self, sql: str) -> list[tuple]:
-        with sqlite3.connect(self.cfg.ground.record_path) as db:
-            return db.execute(sql).fetchall()
+    def rows(self, sql: str, *args: object) -> list[tuple]:
+        db = sqlite3.connect(f"file:{self.cfg.ground.record_path}?mode=ro", uri=True, timeout=5.0)
+        try:
+            return db.execute(sql, args).fetchall()
+        finally:
+            db.close()
+
+    def companion_drops(self) -> dict[str, int]:
+        """The drops per reason d1's companion reported in its latest state the station accepted."""
+        (payload,) = self.rows("SELECT payload FROM drone_state WHERE drone = 'd1' ORDER BY rowid DESC LIMIT 1")[0]
+        return msgspec.msgpack.decode(payload, type=DroneState).drops
 
 
 @pytest.fixture(scope="module")
 def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Secured]:
     d = tmp_path_factory.mktemp("access")
-    cfg = load(write_config(d, "access"))
-    configs = make_credentials(cfg, d / "keys")
+    demo = demo_deployment(2, d, speed=1.0)  # free loopback ports; d1 and d2 on their pads
+    cfg = msgspec.structs.replace(demo, mission="access", drones=tuple(
+        msgspec.structs.replace(drone, camera="none") for drone in demo.drones  # no detector to load the cores
+    ))
+    (d / "mission.toml").write_text(dumps(cfg))
+    configs = make_credentials(load(d / "mission.toml"), d / "keys")
+    vehicles = VehicleServer(
+        Layout.from_deployment(cfg), VehicleConfig(ekf_settle_s=0.5, params=tuple(MISSION_PARAMS.items())),
+        ServerConfig(links=tuple(drone.mavlink for drone in cfg.drones)),
+    )
+    vehicles.start()
     ground = GroundProcess(configs["ground"], port_of(configs["ground"]))
+    team = Processes(d)
     sessions: list[zenoh.Session] = []
     try:
+        team.start("companion-d1", "-m", "gammawatch.companion", "--config", str(configs["d1"]), "--drone", "d1")
         keys = Keys(cfg.mission)
 
         def witness(name: str) -> Witness:
@@ -92,7 +117,9 @@ def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Secured]:
     finally:
         for s in sessions:
             s.close()
+        team.stop(["companion-d1"], timeout=20.0)
         assert ground.stop() == 0, ground.log.read_text()
+        vehicles.close()
 
 
 def _until(condition: Callable[[], bool], timeout: float = HEARD_WITHIN) -> bool:
@@ -145,11 +172,14 @@ def test_drone_d2_puts_only_its_own_keys_and_the_dashboard_commands(secured: Sec
         "a phi tile": (k.tile(0, 0), b"forged tile"),
         "the rota": (k.rota, b"forged rota"),
     }
+    assert _until(lambda: secured.rows("SELECT count(*) FROM drone_state WHERE drone = 'd1'")[0][0] > 0, COMPANION_UP), \
+        "d1's companion was never heard"
     d2, dashboard = secured.client("d2"), secured.client("dashboard")
     try:
         time.sleep(0.5)  # the station's subscriptions reach the new clients
         for key, payload in forged.values():
             d2.put(key, payload)
+        forged_at = time.time()
         # after the forgeries on the same session: once these arrived, the forgeries would have too
         own = [encode(drone_state(secured.cfg, id="d2", seq=seq, pos=POS)) for seq in range(1, 6)]
         for payload in own:
@@ -161,6 +191,8 @@ def test_drone_d2_puts_only_its_own_keys_and_the_dashboard_commands(secured: Sec
             assert _until(lambda w=w: set(own) | {command} <= w.payloads()), "a legitimate message never arrived"
         assert _until(lambda: secured.rows("SELECT count(*) FROM drone_state WHERE drone = 'd2'")[0][0] == len(own))
         assert _until(lambda: secured.rows("SELECT operator FROM command") == [("operator",)])
+        # the real companion obeyed the dashboard's pause, and said so
+        assert _until(lambda: ("pause", "operator") in secured.rows("SELECT verb, operator FROM ack WHERE drone = 'd1'"))
         time.sleep(0.3)
     finally:
         d2.close()
@@ -168,8 +200,14 @@ def test_drone_d2_puts_only_its_own_keys_and_the_dashboard_commands(secured: Sec
     for w in (secured.station, secured.companion):
         passed = [what for what, (_, payload) in forged.items() if payload in w.payloads()]
         assert passed == [], f"d2's forgeries reached a receiver: {passed}"
-    assert secured.rows("SELECT count(*) FROM drone_state WHERE drone = 'd1'") == [(0,)]
+    assert secured.rows("SELECT count(*) FROM drone_state WHERE payload = ?", forged["d1's state"][1]) == [(0,)]
     assert secured.rows("SELECT count(*) FROM command WHERE operator = 'mallory'") == [(0,)]
+    assert secured.rows("SELECT count(*) FROM ack WHERE operator = 'mallory'") == [(0,)]
+    # the forged globals, tile and rota are not even msgpack: had one reached the companion, its next
+    # states would count it
+    later = "SELECT count(*) FROM drone_state WHERE drone = 'd1' AND t > ?"
+    assert _until(lambda: secured.rows(later, forged_at + 0.5)[0][0] > 0)
+    assert "malformed" not in secured.companion_drops()
 
 
 def test_the_station_still_serves_its_tiles_and_globals_to_a_drone(secured: Secured) -> None:
