@@ -117,6 +117,8 @@ if [ "$apt" = yes ]; then
         installed "$pkg" || missing="$missing $pkg"
     done
     if [ -n "$missing" ] && [ "$live" = yes ]; then
+        # the package lists may be stale or absent (a fresh image): refresh them first
+        run apt-get update
         # shellcheck disable=SC2086  # one word per package
         run apt-get install -y --no-install-recommends $missing
     elif [ -n "$missing" ]; then
@@ -170,6 +172,8 @@ fi
 # the configs name the keys' paths: readable by the service's group only
 if [ ! -d "$root/etc/gammawatch" ]; then
     run install -d -m 0750 "$root/etc/gammawatch"
+elif [ "$(stat -c %a "$root/etc/gammawatch")" != 750 ]; then
+    run chmod 0750 "$root/etc/gammawatch"
 fi
 for config in $configs; do
     file "config/$config.toml" 0640 "/etc/gammawatch/$config.toml" keep
@@ -180,6 +184,23 @@ if [ -n "$gid" ]; then
             run chown "0:$gid" "$root$path"
         fi
     done
+fi
+
+# The credentials `ground_station keys` wrote (root's, mode 0600): the service reads its key through
+# its group. The CA's key signs new certificates and belongs offline, not on a field machine.
+keys="$root/etc/gammawatch/keys"
+if [ -d "$keys" ] && [ -n "$gid" ]; then
+    for key in "$keys"/*.key "$keys"/*.pem "$keys"/*.toml; do
+        [ -f "$key" ] || continue
+        [ "$(basename "$key")" = ca.key ] && continue
+        if [ "$(stat -c %g "$key")" != "$gid" ] || [ "$(stat -c %a "$key")" != 640 ]; then
+            run chown "0:$gid" "$key"
+            run chmod 0640 "$key"
+        fi
+    done
+    if [ -f "$keys/ca.key" ]; then
+        echo "install.sh: $keys/ca.key is the CA's private key: keep it offline, not on this machine" >&2
+    fi
 fi
 
 # 5. Enable (never start) the role's units.

@@ -72,7 +72,7 @@ def _localised(template: str, tmp_path: Path) -> Path:
 def test_template_loads(template: str, tmp_path: Path) -> None:
     _secured_config_validator()
     cfg = config.load(_localised(template, tmp_path))
-    assert cfg.zenoh.secured and cfg.zenoh.tls.enable_mtls
+    assert cfg.zenoh.access is not None and cfg.zenoh.tls.enable_mtls
     assert all(e.startswith("tls/") for e in cfg.zenoh.listen)
     assert cfg.ground.record_path.startswith("/var/lib/gammawatch/")  # the units' StateDirectory
 
@@ -146,6 +146,10 @@ def test_install_dry_run_changes_nothing(tmp_path: Path) -> None:
 ])
 def test_install_into_a_root(role: str, files: dict[str, int], tmp_path: Path) -> None:
     root = _fake_root(tmp_path)
+    keys = root / "etc/gammawatch/keys"  # as `ground_station keys` leaves them: root's, 0600
+    keys.mkdir(parents=True)
+    for name in ("ca.key", "ca.pem", "d1.key", "d1.pem", "d1.toml"):
+        (keys / name).touch(mode=0o600)
     args = ("--role", role, "--drone", "d1") if role == "companion" else ("--role", role)
     result = _install(root, *args)
     assert result.returncode == 0, result.stderr
@@ -157,6 +161,10 @@ def test_install_into_a_root(role: str, files: dict[str, int], tmp_path: Path) -
         assert stat.S_IMODE(st.st_mode) == mode, rel
     gammawatch_etc = (root / "etc" / "gammawatch").stat()
     assert stat.S_IMODE(gammawatch_etc.st_mode) == 0o750 and gammawatch_etc.st_gid == int(group[2])
+    for name in ("ca.pem", "d1.key", "d1.pem", "d1.toml"):  # the service reads them through its group
+        st = (keys / name).stat()
+        assert (stat.S_IMODE(st.st_mode), st.st_gid) == (0o640, int(group[2])), name
+    assert stat.S_IMODE((keys / "ca.key").stat().st_mode) == 0o600 and "ca.key" in result.stderr  # it belongs offline
     assert (root / "etc/chrony/conf.d/gammawatch.conf").read_text() == (DEPLOY / "chrony" / f"{role}.conf").read_text()
     wants = root / "etc/systemd/system/multi-user.target.wants"
     units = ["companion@d1.service"] if role == "companion" else ["gammawatch-ground.service", "gammawatch-dashboard.service"]
