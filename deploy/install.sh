@@ -161,6 +161,8 @@ else
     file systemd/gammawatch-ground.service 0644 /etc/systemd/system/gammawatch-ground.service
     file systemd/gammawatch-dashboard.service 0644 /etc/systemd/system/gammawatch-dashboard.service
 fi
+# the units' Documentation=
+file ../docs/deploy-pi.md 0644 "$prefix/share/deploy-pi.md"
 file udev/90-gammawatch.rules 0644 /etc/udev/rules.d/90-gammawatch.rules
 file "chrony/$role.conf" 0644 /etc/chrony/conf.d/gammawatch.conf keep
 if [ "$role" = companion ]; then
@@ -175,11 +177,24 @@ if [ ! -d "$root/etc/gammawatch" ]; then
 elif [ "$(stat -c %a "$root/etc/gammawatch")" != 750 ]; then
     run chmod 0750 "$root/etc/gammawatch"
 fi
+owned=/etc/gammawatch
 for config in $configs; do
     file "config/$config.toml" 0640 "/etc/gammawatch/$config.toml" keep
+    owned="$owned /etc/gammawatch/$config.toml"
 done
+# the operators' token (dashboard.token_file): without it the dashboard refuses every command
+if [ "$role" = ground ]; then
+    token=/etc/gammawatch/dashboard.token
+    if [ ! -e "$root$token" ]; then
+        say "write a new token to $token"
+        if [ "$dry_run" = no ]; then
+            (umask 0037 && od -An -N32 -tx1 /dev/urandom | tr -d ' \n' >"$root$token")
+        fi
+    fi
+    owned="$owned $token"
+fi
 if [ -n "$gid" ]; then
-    for path in /etc/gammawatch $(for c in $configs; do echo "/etc/gammawatch/$c.toml"; done); do
+    for path in $owned; do
         if [ -e "$root$path" ] && [ "$(stat -c %g "$root$path")" != "$gid" ]; then
             run chown "0:$gid" "$root$path"
         fi

@@ -134,6 +134,7 @@ def test_install_dry_run_changes_nothing(tmp_path: Path) -> None:
         "etc/chrony/conf.d/gammawatch.conf": 0o644,
         "etc/mavlink-router/main.conf": 0o644,
         "etc/gammawatch/companion.toml": 0o640,
+        "opt/gammawatch/share/deploy-pi.md": 0o644,  # the units' Documentation=
     }),
     ("ground", {
         "etc/systemd/system/gammawatch-ground.service": 0o644,
@@ -142,6 +143,8 @@ def test_install_dry_run_changes_nothing(tmp_path: Path) -> None:
         "etc/chrony/conf.d/gammawatch.conf": 0o644,
         "etc/gammawatch/ground.toml": 0o640,
         "etc/gammawatch/dashboard.toml": 0o640,
+        "etc/gammawatch/dashboard.token": 0o640,  # dashboard.token_file: the operators' token, made once
+        "opt/gammawatch/share/deploy-pi.md": 0o644,
     }),
 ])
 def test_install_into_a_root(role: str, files: dict[str, int], tmp_path: Path) -> None:
