@@ -174,7 +174,10 @@ def test_drone_d2_puts_only_its_own_keys_and_the_dashboard_commands(secured: Sec
     }
     assert _until(lambda: secured.rows("SELECT count(*) FROM drone_state WHERE drone = 'd1'")[0][0] > 0, COMPANION_UP), \
         "d1's companion was never heard"
-    d2, dashboard = secured.client("d2"), secured.client("dashboard")
+    d2, d2_eyes, dashboard = secured.client("d2"), secured.client("d2"), secured.client("dashboard")
+    # d2 asks for the whole mission (refused) and for the globals (its right); in two sessions, as
+    # a session hands a sample to each of its subscribers that match, whichever one it came for
+    wide, allowed = Witness(d2_eyes).listen(f"{k.prefix}**"), Witness(d2).listen(k.globals)
     try:
         time.sleep(0.5)  # the station's subscriptions reach the new clients
         for key, payload in forged.values():
@@ -194,8 +197,11 @@ def test_drone_d2_puts_only_its_own_keys_and_the_dashboard_commands(secured: Sec
         # the real companion obeyed the dashboard's pause, and said so
         assert _until(lambda: ("pause", "operator") in secured.rows("SELECT verb, operator FROM ack WHERE drone = 'd1'"))
         time.sleep(0.3)
+        assert allowed.heard and {key for key, _ in allowed.heard} == {k.globals}
+        assert wide.heard == []
     finally:
         d2.close()
+        d2_eyes.close()
         dashboard.close()
     for w in (secured.station, secured.companion):
         passed = [what for what, (_, payload) in forged.items() if payload in w.payloads()]
