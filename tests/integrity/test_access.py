@@ -13,6 +13,9 @@ from __future__ import annotations
 
 import json
 import sqlite3
+import stat
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -227,3 +230,19 @@ def test_the_station_still_serves_its_tiles_and_globals_to_a_drone(secured: Secu
         d1.close()
     assert [r.ok is not None for r in replies] == [True]  # the late joiner's snapshot
     assert msgspec.msgpack.decode(replies[0].ok.payload.to_bytes())  # a whole message, not an error
+
+
+@pytest.mark.slow
+def test_the_secure_demo_flies_on_its_own_credentials(tmp_path: Path) -> None:
+    workdir, figures = tmp_path / "demo", tmp_path / "demo.json"
+    demo = subprocess.run(
+        [sys.executable, "-m", "gammawatch.sitl", "demo", "--secure", "--drones", "1", "--duration", "10",
+         "--workdir", str(workdir), "--json", str(figures)],
+        check=False, capture_output=True, text=True, timeout=75,  # its output explains a failure
+    )
+    assert demo.returncode == 0, demo.stdout + demo.stderr
+    assert "secured: mutual TLS on tls/127.0.0.1:" in demo.stdout
+    assert "Zenoh secured: mutual TLS, access control for ground, dashboard, d1" in (workdir / "ground_station.log").read_text()
+    assert stat.S_IMODE((workdir / "keys" / "d1.key").stat().st_mode) == 0o600
+    # d1 was heard through the station's access control: its take-off is in the record's figures
+    assert [t["drone"] for t in json.loads(figures.read_text())["takeoffs"]] == ["d1"]
