@@ -89,13 +89,15 @@ class Secured:
         return msgspec.msgpack.decode(payload, type=DroneState).drops
 
 
-@pytest.fixture(scope="module")
-def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Secured]:
+# the station as a peer (the demo's) and as the field's router (deploy/config/ground.toml)
+@pytest.fixture(scope="module", params=["peer", "router"])
+def secured(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Secured]:
     d = tmp_path_factory.mktemp("access")
     demo = demo_deployment(2, d, speed=1.0)  # free loopback ports; d1 and d2 on their pads
-    cfg = msgspec.structs.replace(demo, mission="access", drones=tuple(
-        msgspec.structs.replace(drone, camera="none") for drone in demo.drones  # no detector to load the cores
-    ))
+    cfg = msgspec.structs.replace(
+        demo, mission="access", zenoh=msgspec.structs.replace(demo.zenoh, mode=request.param),
+        drones=tuple(msgspec.structs.replace(drone, camera="none") for drone in demo.drones),  # no detector to load the cores
+    )
     (d / "mission.toml").write_text(dumps(cfg))
     configs = make_credentials(load(d / "mission.toml"), d / "keys")
     vehicles = VehicleServer(
