@@ -300,7 +300,7 @@ class Companion:
             on_ground=v.on_ground,
             armed=v.armed, commanded=link.commanded(), alt=v.alt, E=E,
             pad_distance=float(np.linalg.norm(p - self.pad)), ground_age=now - self.globals_heard,
-            pad_clear=self.state.fsm is not Fsm.CHARGING or self.pad_clear(now),  # asked only there
+            pad_clear=self.state.fsm is not Fsm.CHARGING or self.pad_clear(p, now),  # asked only there
             tiles_age=now - self.tiles_ok, failed=failed, busy=self._busy is not None, rota=self.rota_calls(now),
             takeoff_commanded=link.quirks.takeoff_commanded, orders=self.orders, clock_offset=self.clock_offset(now),
         )
@@ -328,11 +328,16 @@ class Companion:
         self.follow_tiles(session, p)
         self.publish(publisher, wall, p, v, E, limiter)
 
-    def pad_clear(self, now: float) -> bool:
-        """No flying drone within the certified avoidance distance of our pad."""
+    def pad_clear(self, p: np.ndarray, now: float) -> bool:
+        """No flying drone within the certified avoidance distance of this drone, where it sits.
+
+        Measured from the drone, not from its pad's centre: a drone lands anywhere within d_chg
+        of it, and from a spot 0.24 m off its pad one climbed 0.38 m from a neighbour landing on
+        the next pad (0.625 m away), which the pad's centre showed 0.61 m off.
+        """
         prm = self.qp.params
-        near = self.neighbours.near(self.pad, now)
-        d = np.linalg.norm(near.positions[near.flying] - self.pad, axis=1)
+        near = self.neighbours.near(p, now)
+        d = np.linalg.norm(near.positions[near.flying] - p, axis=1)
         return not np.any(d < prm.d_avd + prm.avoid_margin)
 
     def velocity(

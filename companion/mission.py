@@ -87,7 +87,7 @@ class Seen:
     E: float
     pad_distance: float
     ground_age: float  # seconds since the last globals of the followed ground station
-    pad_clear: bool = True  # no flying drone within the avoidance distance of our pad
+    pad_clear: bool = True  # no flying drone within the avoidance distance of the drone on its pad
     tiles_age: float = 0.0  # seconds since φ around the drone was last complete and fresh
     failed: tuple[Action, str] | None = None  # an action the autopilot refused since last tick
     busy: bool = False  # an action is under way (the vehicle may be between modes for it)

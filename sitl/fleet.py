@@ -149,7 +149,7 @@ def fly(cfg: Deployment, gamma: float, duration: float, *, objects: int = 1, dt:
             seen = Seen(
                 t=t, link_ok=True, on_ground=d.alt <= 0.0 and not d.armed, armed=d.armed, commanded=d.commanded,
                 alt=d.alt, E=d.E, pad_distance=float(np.linalg.norm(d.p - d.pad)), ground_age=0.0,
-                pad_clear=all(np.linalg.norm(o.p - d.pad) >= prm.d_avd + prm.avoid_margin for o in flying),
+                pad_clear=all(np.linalg.norm(o.p - d.p) >= prm.d_avd + prm.avoid_margin for o in flying),
                 rota=None if calls is None else (d.id in calls.take_off, d.id in calls.go_home),
             )
             d.state, action = advance(d.state, seen, rules)

@@ -1,15 +1,21 @@
-"""One control step's share of the team certificate, as the station counted the drone (issue 11)."""
+"""One control step: its share of the team certificate (issue 11), its nominal velocity, and the take-off gate."""
 
 from __future__ import annotations
 
 import dataclasses
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from gammawatch.companion.companion import Companion
 from gammawatch.companion.control import SearchGlobals, Situation, control_step
 from gammawatch.config import Deployment
 from gammawatch.controller import CbfQp
+from gammawatch.protocol import Fsm
+from gammawatch.sitl.demo import demo_deployment
+from helpers.states import Clock, drone_state
 
 CFG = Deployment()
 
@@ -65,3 +71,16 @@ def test_the_search_share_must_be_a_share_of_u_max() -> None:
 
     with pytest.raises(ConfigError, match="search_share"):
         dataclasses.replace(CFG.controller.qp(), search_share=1.5)
+
+
+def test_a_drone_takes_off_only_clear_of_flying_neighbours_measured_from_where_it_sits(tmp_path: Path) -> None:
+    """The five-drone demo: d3 sat 0.24 m off its pad and climbed 0.38 m from d2 landing on the
+    next pad, which was 0.61 m from d3's pad centre (beyond d_avd + margin = 0.6)."""
+    cfg = demo_deployment(5, tmp_path, 4.0)
+    d2, d3 = (np.array(d.pad) for d in cfg.drones[1:3])  # 0.625 m apart
+    c = Companion(cfg, "d3")
+    landing = d2 + np.array([0.015, 0.0])  # 0.61 m from d3's pad, 0.37 m from d3
+    c.neighbours.put(drone_state(cfg, Clock(), id="d2", pos=tuple(landing), alt=0.32, fsm=Fsm.LANDING), time.monotonic())
+    sits = d3 + np.array([-0.24, 0.0])
+    assert c.pad_clear(d3, time.monotonic())  # what the pad's centre showed
+    assert not c.pad_clear(sits, time.monotonic())  # where the drone is
