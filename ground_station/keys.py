@@ -71,38 +71,20 @@ def make_credentials(cfg: Deployment, out: Path, *, force: bool = False) -> dict
     out.mkdir(parents=True, exist_ok=True)
     out = out.resolve()
     ca_key = ec.generate_private_key(ec.SECP256R1())
-    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, f"gammawatch {cfg.mission} CA")])
-    ca = _signed(
-        _builder(ca_name, ca_name, ca_key.public_key())
-        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-        .add_extension(_usage(cert_sign=True), critical=True)
-        .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False),
-        ca_key,
-    )
+    ca = _ca_certificate(cfg.mission, ca_key)
     _write_key(out / "ca.key", ca_key)
     (out / "ca.pem").write_bytes(ca.public_bytes(serialization.Encoding.PEM))
     hosts = {"127.0.0.1", "localhost", *(endpoint_host(e) for e in cfg.zenoh.listen)}
     written = {}
     for name in roles(access):
         key = ec.generate_private_key(ec.SECP256R1())
-        cert = _signed(
-            _builder(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]), ca_name, key.public_key())
-            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-            .add_extension(_usage(cert_sign=False), critical=True)
-            # every role may both accept and open links: the station listens and may connect to a router
-            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
-            .add_extension(x509.SubjectAlternativeName(_alt_names(hosts)), critical=False)
-            .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False),
-            ca_key,
-        )
         _write_key(out / f"{name}.key", key)
-        (out / f"{name}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
-        path = out / f"{name}.toml"
+        (out / f"{name}.pem").write_bytes(_certificate(name, key, hosts, ca, ca_key).public_bytes(serialization.Encoding.PEM))
         tls = role_tls(out, name, listens=name == access.ground)
         # secured: nothing left to be insecure about, whatever the deployment said
         zenoh = msgspec.structs.replace(cfg.zenoh, listen=listen, connect=connect, access=access, tls=tls, insecure=False)
-        path.write_text(dumps(msgspec.structs.replace(cfg, zenoh=zenoh)))
-        written[name] = path
+        written[name] = out / f"{name}.toml"
+        written[name].write_text(dumps(msgspec.structs.replace(cfg, zenoh=zenoh)))
     return written
 
 
@@ -127,6 +109,34 @@ def role_tls(out: Path, name: str, *, listens: bool) -> TlsSection:
     )
 
 
+def _ca_certificate(mission: str, key: ec.EllipticCurvePrivateKey) -> x509.Certificate:
+    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, f"gammawatch {mission} CA")])
+    return (
+        _builder(name, name, key.public_key())
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)  # signs leaves only
+        .add_extension(_usage(cert_sign=True), critical=True)
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
+        .sign(key, hashes.SHA256())
+    )
+
+
+def _certificate(
+    name: str, key: ec.EllipticCurvePrivateKey, hosts: Iterable[str], ca: x509.Certificate, ca_key: ec.EllipticCurvePrivateKey,
+) -> x509.Certificate:
+    """``name``'s certificate: the common name the station's access control knows it by."""
+    return (
+        _builder(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]), ca.subject, key.public_key())
+        .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+        .add_extension(_usage(cert_sign=False), critical=True)
+        # every role may both accept and open links: the station listens and may connect to a router
+        .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+        # the station's address as companions dial it: TLS checks it against these names
+        .add_extension(x509.SubjectAlternativeName(_alt_names(hosts)), critical=False)
+        .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False)
+        .sign(ca_key, hashes.SHA256())
+    )
+
+
 def _builder(subject: x509.Name, issuer: x509.Name, public_key: ec.EllipticCurvePublicKey) -> x509.CertificateBuilder:
     # a minute back: a machine whose clock is slightly behind still accepts a fresh certificate
     now = datetime.datetime.now(datetime.UTC) - datetime.timedelta(minutes=1)
@@ -135,10 +145,6 @@ def _builder(subject: x509.Name, issuer: x509.Name, public_key: ec.EllipticCurve
         .serial_number(x509.random_serial_number())
         .not_valid_before(now).not_valid_after(now + datetime.timedelta(days=VALID_DAYS))
     )
-
-
-def _signed(builder: x509.CertificateBuilder, key: ec.EllipticCurvePrivateKey) -> x509.Certificate:
-    return builder.sign(key, hashes.SHA256())
 
 
 def _usage(*, cert_sign: bool) -> x509.KeyUsage:
