@@ -10,7 +10,7 @@ For a deployment (field, R, u_max, rates, battery drain and charge, pads, drones
   time, perfect information) at a trial level; the level is the J it keeps in 95 % of its ticks
   once the planned team is first up. The planner starts at the sweep bound and lowers the trial
   to what was kept until the mission keeps its own trial (docs/design.md §7);
-* with ``--gamma G``, the smallest fleet (pads along the southern edge) that holds G.
+* with ``--gamma G``, the smallest fleet (pads laid as the demo lays them) that holds G.
 
 The station itself never runs this: only the command loads the simulator.
 """
@@ -142,7 +142,7 @@ def measure(cfg: Deployment, objects: int, duration: float | None = None, progre
 
 
 def with_fleet(cfg: Deployment, n: int) -> Deployment:
-    """``cfg`` with ``n`` drones on pads along the southern edge (ids d1 … dn), as the demo lays them."""
+    """``cfg`` with ``n`` drones (ids d1 … dn) on pads laid as the demo lays them (``Layout.along_edge``)."""
     from gammawatch.sitl.vehicles.layout import Layout
 
     layout = Layout.along_edge(n, field=cfg.field.grid())

@@ -47,7 +47,7 @@ def add_layout_arguments(parser: argparse.ArgumentParser) -> None:
         type=lambda s: _floats(s, 4, "--field"),
         default=(f.x_min, f.x_max, f.y_min, f.y_max),
         metavar="XMIN,XMAX,YMIN,YMAX",
-        help="the field in local ENU metres (default %(default)s); pads go along its southern edge "
+        help="the field in local ENU metres (default %(default)s); pads go along its southern edge (then its northern) "
         "(write --field=-3,3,-2,2: a value that starts with a minus needs the =)",
     )
     parser.add_argument(

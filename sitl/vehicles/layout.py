@@ -12,10 +12,15 @@ from dataclasses import dataclass
 import pymap3d
 
 from gammawatch.config import Deployment, Origin
+from gammawatch.controller import QpParams
 from gammawatch.errors import ConfigError
 from gammawatch.field import Field
 
 DEFAULT_FIELD = Field(x_min=-2.0, x_max=2.0, y_min=-2.0, y_max=2.0, res=0.05)
+_QP = QpParams()
+# m between pads: a drone landed at the edge of its pad (d_chg) still d_avd + avoid_margin
+# from any point of the next pad (the controller's defaults)
+PAD_SPACING = _QP.d_avd + _QP.avoid_margin + _QP.d_chg
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,17 +63,36 @@ class Layout:
         origin: Origin = Origin(),
         altitude: float = 1.2,
         margin: float = 0.4,
+        spacing: float = PAD_SPACING,
     ) -> Layout:
-        """``drones`` pads evenly spaced along the field's southern edge, ``margin`` inside it."""
+        """``drones`` pads evenly spaced along the field's southern edge, ``margin`` inside it;
+        when they would come closer than ``spacing``, half of them along the northern edge.
+
+        ``spacing``: a drone lands anywhere within d_chg of its pad, and one landing or taking
+        off there is avoided at d_avd + avoid_margin: closer pads let a drone climb beside a
+        neighbour (0.38 m off, in a five-drone demo with pads 0.625 m apart) and wall drones
+        going home off their own pads.
+        """
         if drones < 1:
             raise ConfigError(f"the number of drones must be >= 1, got {drones}")
         x0, x1 = field.x_min + margin, field.x_max - margin
         if x1 < x0:
             raise ConfigError(f"the field is too narrow for pads {margin:g} m inside its edges")
-        step = (x1 - x0) / (drones - 1) if drones > 1 else 0.0
-        xs = [x0 + k * step for k in range(drones)] if drones > 1 else [(x0 + x1) / 2]
-        pads = tuple(Pad(x, field.y_min + margin) for x in xs)
-        return cls(pads=pads, field=field, origin=origin, altitude=altitude)
+
+        def row(n: int, y: float) -> list[Pad]:
+            step = (x1 - x0) / (n - 1) if n > 1 else 0.0
+            return [Pad(x0 + k * step, y) for k in range(n)] if n > 1 else [Pad((x0 + x1) / 2, y)]
+
+        def fits(n: int) -> bool:
+            return n <= 1 or (x1 - x0) / (n - 1) >= spacing
+
+        south = drones if fits(drones) else math.ceil(drones / 2)
+        if not (fits(south) and fits(drones - south)):
+            raise ConfigError(
+                f"no room for {drones} pads {spacing:g} m apart along the southern and northern edges of the field"
+            )
+        pads = row(south, field.y_min + margin) + (row(drones - south, field.y_max - margin) if drones > south else [])
+        return cls(pads=tuple(pads), field=field, origin=origin, altitude=altitude)
 
     @classmethod
     def from_deployment(cls, deployment: Deployment) -> Layout:
