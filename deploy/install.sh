@@ -165,6 +165,12 @@ fi
 file ../docs/deploy-pi.md 0644 "$prefix/share/deploy-pi.md"
 file udev/90-gammawatch.rules 0644 /etc/udev/rules.d/90-gammawatch.rules
 file "chrony/$role.conf" 0644 /etc/chrony/conf.d/gammawatch.conf keep
+# Debian's chrony.conf reads conf.d near its top and sets its own `makestep 1 3` further down; the
+# last makestep wins, so on a companion it is commented out for the snippet's to apply.
+chrony_conf="$root/etc/chrony/chrony.conf"
+if [ "$role" = companion ] && [ -f "$chrony_conf" ] && grep -q '^makestep ' "$chrony_conf"; then
+    run sed -i 's|^makestep |# gammawatch: conf.d/gammawatch.conf steps the clock instead: makestep |' "$chrony_conf"
+fi
 if [ "$role" = companion ]; then
     file mavlink-router/main.conf 0644 /etc/mavlink-router/main.conf keep
     configs="companion"

@@ -89,6 +89,22 @@ def test_templates_agree(tmp_path: Path) -> None:
     assert loaded["companion"].zenoh.tls.listen_certificate is None
 
 
+# Bookworm's /etc/chrony/chrony.conf, its directives in order
+DEBIAN_CHRONY = """confdir /etc/chrony/conf.d
+pool 2.debian.pool.ntp.org iburst
+sourcedir /run/chrony-dhcp
+sourcedir /etc/chrony/sources.d
+keyfile /etc/chrony/chrony.keys
+driftfile /var/lib/chrony/chrony.drift
+ntsdumpdir /var/lib/chrony
+logdir /var/log/chrony
+maxupdateskew 100.0
+rtcsync
+makestep 1 3
+leapsectz right/UTC
+"""
+
+
 def _fake_root(tmp_path: Path) -> Path:
     """A root with the account files useradd --prefix edits, and the groups Raspberry Pi OS has."""
     root = tmp_path / "root"
@@ -97,6 +113,8 @@ def _fake_root(tmp_path: Path) -> Path:
     (root / "etc" / "group").write_text("root:x:0:\ndialout:x:20:\nvideo:x:44:\n")
     (root / "etc" / "shadow").write_text("root:*:19000:0:99999:7:::\n")
     (root / "etc" / "gshadow").write_text("root:*::\n")
+    (root / "etc" / "chrony").mkdir()
+    (root / "etc" / "chrony" / "chrony.conf").write_text(DEBIAN_CHRONY)
     for name in ("shadow", "gshadow"):
         (root / "etc" / name).chmod(0o640)
     return root
@@ -168,6 +186,9 @@ def test_install_into_a_root(role: str, files: dict[str, int], tmp_path: Path) -
         st = (keys / name).stat()
         assert (stat.S_IMODE(st.st_mode), st.st_gid) == (0o640, int(group[2])), name
     assert stat.S_IMODE((keys / "ca.key").stat().st_mode) == 0o600 and "ca.key" in result.stderr  # it belongs offline
+    # the last makestep wins and Debian's comes after conf.d: a companion's must be the only one
+    makesteps = [line for line in (root / "etc/chrony/chrony.conf").read_text().splitlines() if line.startswith("makestep ")]
+    assert makesteps == ([] if role == "companion" else ["makestep 1 3"])
     assert (root / "etc/chrony/conf.d/gammawatch.conf").read_text() == (DEPLOY / "chrony" / f"{role}.conf").read_text()
     wants = root / "etc/systemd/system/multi-user.target.wants"
     units = ["companion@d1.service"] if role == "companion" else ["gammawatch-ground.service", "gammawatch-dashboard.service"]
@@ -208,3 +229,13 @@ def test_mavlink_router_serves_the_companion_url() -> None:
     template = (DEPLOY / "config" / "companion.toml").read_text()
     assert f'mavlink = "udpin://127.0.0.1:{port}"' in template
     assert re.search(r"^Device = /dev/serial0$", conf, re.M) and re.search(r"^Baud = 921600$", conf, re.M)
+
+
+def test_udev_rules_parse() -> None:
+    """Each rule is KEY[{attr}] OP "value" pairs (udev(7)); udevadm verify is newer than Bookworm's systemd."""
+    pair = r'[A-Z_]+(\{[^}]+\})?(==|!=|\+=|:=|=)"[^"]*"'
+    rules = [line for line in (DEPLOY / "udev" / "90-gammawatch.rules").read_text().splitlines() if line and not line.startswith("#")]
+    assert rules
+    for rule in rules:
+        assert re.fullmatch(rf"{pair}(, {pair})*", rule), rule
+        assert re.search(r'(SYMLINK\+=|GROUP=)"', rule), rule
