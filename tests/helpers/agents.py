@@ -33,7 +33,8 @@ def drones(cfg, args) -> None:
         while (elapsed := time.monotonic() - t0) < args.duration:
             for i, drone in enumerate(ids):
                 angle = 0.0 if args.hover else 0.8 * elapsed + i
-                pos = pads[i] + 0.4 * np.array([math.cos(angle), math.sin(angle)])
+                # a circle inside Q around every pad of the default deployment (d3's is 0.3 m from its edge)
+                pos = pads[i] + 0.25 * np.array([math.cos(angle), math.sin(angle)])
                 message = drone_state(cfg, id=drone, seq=seq, pos=(float(pos[0]), float(pos[1])))
                 session.put(keys.state(drone), encode(message))
             seq += 1
