@@ -472,6 +472,14 @@ class Deployment(msgspec.Struct, **_STRUCT):
         ids = [d.id for d in self.drones]
         if len(set(ids)) != len(ids):
             raise ConfigError(f"drones: ids must be unique, got {ids}")
+        access = self.zenoh.access
+        if access is not None and (access.mission != self.mission or set(access.drones) != set(ids)):
+            # the station's access rules name the mission and its drones: rules of another
+            # mission shut every drone out, and a drone missing from them flies unseen
+            raise ConfigError(
+                f"zenoh.access names mission {access.mission!r} and drones {sorted(access.drones)}, the deployment "
+                f"{self.mission!r} and {sorted(ids)}: run `ground_station keys` again for this deployment"
+            )
         grid = self.field.grid()
         for d in self.drones:
             if not grid.contains(d.pad):

@@ -5,7 +5,8 @@ Its other commands, each a module of this package with ``add_arguments`` and ``r
 - ``plan --config FILE``: the level a fleet will hold (``plan``);
 - ``dashboard --config FILE``: the operator's web page (``dashboard``);
 - ``command --config FILE VERB [DRONE]``: send an operator's command from a script (``command``);
-- ``report RECORD``: plots, a summary page and an MCAP file of a recorded mission (``report``).
+- ``report RECORD``: plots, a summary page and an MCAP file of a recorded mission (``report``);
+- ``keys --config FILE --out DIR``: a CA, each role's certificate and deployment (``keys``).
 """
 
 from __future__ import annotations
