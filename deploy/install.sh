@@ -13,6 +13,8 @@
 #
 # --root DIR installs into DIR as if it were / (a chroot or an image being built): nothing outside
 # DIR is touched, and nothing is asked of the running system (no daemon-reload, no udev reload).
+# The venv is made with --python of the machine running this: for a root of another machine's
+# Python (an image for the Pi), pass --no-python and run install.sh again inside it.
 # --dry-run prints what it would do and does nothing.
 set -eu
 
@@ -107,6 +109,22 @@ file() {
 
 changed=no
 
+# unit NAME: install the unit, its venv and docs under --prefix
+unit() {
+    dest="$root/etc/systemd/system/$1"
+    text=$(sed "s|/opt/gammawatch/|$prefix/|g" "$here/systemd/$1")
+    if [ -f "$dest" ] && [ "$(cat "$dest")" = "$text" ]; then
+        return
+    fi
+    say "install -D -m 0644 $here/systemd/$1 $dest (its paths under $prefix)"
+    if [ "$dry_run" = no ]; then
+        mkdir -p "$(dirname "$dest")"
+        printf '%s\n' "$text" >"$dest"
+        chmod 0644 "$dest"
+    fi
+    changed=yes
+}
+
 # 1. System packages: python3-venv for the venv, chrony for the field's clock (a Pi has no RTC).
 installed() {  # the package is installed in ROOT
     dpkg-query --admindir="$root/var/lib/dpkg" -W -f='${Status}' "$1" 2>/dev/null | grep -q 'ok installed'
@@ -126,7 +144,7 @@ if [ "$apt" = yes ]; then
     fi
 fi
 
-# 2. The user: a system account, no login, its groups for the serial port and the camera.
+# 2. The user: a system account, no login (the units add the groups dialout and video).
 if [ -z "$(lookup passwd "$user")" ]; then
     if [ "$live" = yes ]; then
         run useradd --system --user-group --home-dir /var/lib/gammawatch --no-create-home --shell /usr/sbin/nologin "$user"
@@ -156,10 +174,10 @@ fi
 
 # 4. The system files.
 if [ "$role" = companion ]; then
-    file systemd/companion@.service 0644 /etc/systemd/system/companion@.service
+    unit companion@.service
 else
-    file systemd/gammawatch-ground.service 0644 /etc/systemd/system/gammawatch-ground.service
-    file systemd/gammawatch-dashboard.service 0644 /etc/systemd/system/gammawatch-dashboard.service
+    unit gammawatch-ground.service
+    unit gammawatch-dashboard.service
 fi
 # the units' Documentation=
 file ../docs/deploy-pi.md 0644 "$prefix/share/deploy-pi.md"

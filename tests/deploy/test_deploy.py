@@ -239,3 +239,15 @@ def test_udev_rules_parse() -> None:
     for rule in rules:
         assert re.fullmatch(rf"{pair}(, {pair})*", rule), rule
         assert re.search(r'(SYMLINK\+=|GROUP=)"', rule), rule
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="useradd --prefix and chown need root")
+def test_install_under_another_prefix(tmp_path: Path) -> None:
+    """The units run the venv, and point to the notes, where --prefix put them."""
+    root = _fake_root(tmp_path)
+    result = _install(root, "--role", "companion", "--drone", "d1", "--prefix", "/srv/gw")
+    assert result.returncode == 0, result.stderr
+    text = (root / "etc/systemd/system/companion@.service").read_text()
+    assert "ExecStart=/srv/gw/venv/bin/python -m gammawatch.companion" in text and "/opt/gammawatch" not in text
+    assert (root / "srv/gw/share/deploy-pi.md").is_file()
+    assert text == (DEPLOY / "systemd" / "companion@.service").read_text().replace("/opt/gammawatch/", "/srv/gw/")
