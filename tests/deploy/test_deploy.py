@@ -51,11 +51,6 @@ def test_companion_unit_outlasts_the_landing() -> None:
     assert "SupplementaryGroups=dialout video" in text and not re.search(r"^PrivateDevices=", text, re.M)
 
 
-def _secured_config_validator() -> None:
-    if not hasattr(config, "AccessSection"):
-        pytest.skip("this gammawatch.config has no [zenoh.access] (issue 13's security part): the templates need it")
-
-
 def _localised(template: str, tmp_path: Path) -> Path:
     """The template with its key paths in tmp_path, where empty stand-ins exist (load checks that they do)."""
     text = (DEPLOY / "config" / f"{template}.toml").read_text()
@@ -70,7 +65,6 @@ def _localised(template: str, tmp_path: Path) -> Path:
 
 @pytest.mark.parametrize("template", TEMPLATES)
 def test_template_loads(template: str, tmp_path: Path) -> None:
-    _secured_config_validator()
     cfg = config.load(_localised(template, tmp_path))
     assert cfg.zenoh.access is not None and cfg.zenoh.tls.enable_mtls
     assert all(e.startswith("tls/") for e in cfg.zenoh.listen)
@@ -79,7 +73,6 @@ def test_template_loads(template: str, tmp_path: Path) -> None:
 
 def test_templates_agree(tmp_path: Path) -> None:
     """Every machine must share all but its own certificates: the station refuses another field or search."""
-    _secured_config_validator()
     loaded = {t: config.load(_localised(t, tmp_path)) for t in TEMPLATES}
     shared = {t: msgspec.to_builtins(cfg) for t, cfg in loaded.items()}
     for builtins in shared.values():
