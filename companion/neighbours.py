@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gammawatch.protocol import DroneState, Dropped, SenderOrder
+from gammawatch.protocol import DroneState, Dropped, Fsm, SenderOrder
 
 
 @dataclass(frozen=True, slots=True)
@@ -21,7 +21,7 @@ class Near:
     positions: np.ndarray  # (k, 2)
     covering: np.ndarray  # (k,) bool: in the partition (airborne, covering ground)
     ties: np.ndarray  # (k,) bool: their id sorts before ours, so tied cells are theirs
-    flying: np.ndarray  # (k,) bool: off the ground, so avoidance applies
+    flying: np.ndarray  # (k,) bool: off the ground or taking off, so avoidance applies
     # (k, 2): where each comes to rest (gammawatch.response): pos + tau·vel for a drone its
     # companion flies (covering ground), its position for one a pilot, an autopilot's failsafe
     # or a take-off moves, whose velocity no identified response explains
@@ -69,6 +69,8 @@ class Neighbours:
             positions=positions,
             covering=np.array([s.fsm.covers for s in states], dtype=bool),
             ties=np.array([s.id < self.own_id for s in states], dtype=bool),
-            flying=np.array([s.alt > self.flying_altitude for s in states], dtype=bool),
+            # a drone taking off is flying from the start: armed on its pad, it climbs any
+            # moment, and one that others fly over then climbs into them (measured: 0.30 m)
+            flying=np.array([s.alt > self.flying_altitude or s.fsm is Fsm.TAKING_OFF for s in states], dtype=bool),
             stops=positions + lag,
         )

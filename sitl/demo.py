@@ -43,6 +43,10 @@ PACK_MAH = 5000.0
 
 
 CHARGE_PER_DRAIN = 2.0  # the simulated pads charge twice as fast as flight drains
+# s of a take-off and a landing of the built-in vehicles, from their records (take-offs 2.1–2.6 s,
+# landings 2.9–3.7 s, in the 3- and 5-drone demos): the deployment's default (15 s, for real
+# vehicles) made the planner's fleet simulation 21 % more pessimistic than the flying mission
+BUILTIN_TURNAROUND_S = 6.0
 
 
 def pack_rates(cfg: Deployment) -> tuple[float, float]:
@@ -201,7 +205,10 @@ def run(args: argparse.Namespace) -> int:
             # a second mission in the same record would mix two missions' figures
             raise ConfigError(f"{workdir} already holds a mission record: choose another --workdir")
         base = load(args.config) if args.config is not None else None
-        cfg = with_level(demo_deployment(args.drones, workdir, args.battery_speed, base), args.gamma)
+        cfg = demo_deployment(args.drones, workdir, args.battery_speed, base)
+        if args.autopilot == "builtin":  # the rota and the planner plan with the vehicles' own turnaround
+            cfg = msgspec.structs.replace(cfg, rota=msgspec.structs.replace(cfg.rota, turnaround_s=BUILTIN_TURNAROUND_S))
+        cfg = with_level(cfg, args.gamma)
         if args.autopilot == "px4":  # PX4 SITL sends to ports of its own
             cfg = msgspec.structs.replace(cfg, drones=tuple(
                 msgspec.structs.replace(d, mavlink=px4.connection_url(k)) for k, d in enumerate(cfg.drones)

@@ -145,7 +145,7 @@ def fly(cfg: Deployment, gamma: float, duration: float, *, objects: int = 1, dt:
                         break
         # --- each companion and its vehicle
         for d in drones:
-            flying = [o for o in drones if o is not d and o.alt > comp.flying_altitude]
+            flying = [o for o in drones if o is not d and (o.alt > comp.flying_altitude or o.state.fsm is Fsm.TAKING_OFF)]
             seen = Seen(
                 t=t, link_ok=True, on_ground=d.alt <= 0.0 and not d.armed, armed=d.armed, commanded=d.commanded,
                 alt=d.alt, E=d.E, pad_distance=float(np.linalg.norm(d.p - d.pad)), ground_age=0.0,

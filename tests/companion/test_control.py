@@ -74,13 +74,24 @@ def test_the_search_share_must_be_a_share_of_u_max() -> None:
 
 
 def test_a_drone_takes_off_only_clear_of_flying_neighbours_measured_from_where_it_sits(tmp_path: Path) -> None:
-    """The five-drone demo: d3 sat 0.24 m off its pad and climbed 0.38 m from d2 landing on the
-    next pad, which was 0.61 m from d3's pad centre (beyond d_avd + margin = 0.6)."""
+    """The five-drone demo (pads 0.625 m apart then): d3 sat 0.24 m off its pad and climbed 0.38 m
+    from d2 landing by the next pad, which was 0.61 m from d3's pad centre (beyond d_avd + margin = 0.6)."""
     cfg = demo_deployment(5, tmp_path, 4.0)
-    d2, d3 = (np.array(d.pad) for d in cfg.drones[1:3])  # 0.625 m apart
     c = Companion(cfg, "d3")
-    landing = d2 + np.array([0.015, 0.0])  # 0.61 m from d3's pad, 0.37 m from d3
+    pad = np.array(cfg.drones[2].pad)
+    landing = pad + np.array([-0.61, 0.0])
     c.neighbours.put(drone_state(cfg, Clock(), id="d2", pos=tuple(landing), alt=0.32, fsm=Fsm.LANDING), time.monotonic())
-    sits = d3 + np.array([-0.24, 0.0])
-    assert c.pad_clear(d3, time.monotonic())  # what the pad's centre showed
-    assert not c.pad_clear(sits, time.monotonic())  # where the drone is
+    assert c.pad_clear(pad, time.monotonic())  # what the pad's centre showed
+    assert not c.pad_clear(pad + np.array([-0.24, 0.0]), time.monotonic())  # where the drone is
+
+
+def test_a_drone_taking_off_is_avoided_before_it_leaves_the_ground(tmp_path: Path) -> None:
+    """The five-drone demo: one flew over a neighbour's pad while it armed there, and the
+    neighbour climbed to 0.30 m of it."""
+    cfg = demo_deployment(5, tmp_path, 4.0)
+    c = Companion(cfg, "d5")
+    pad = tuple(cfg.drones[2].pad)
+    for fsm, flying in ((Fsm.CHARGING, False), (Fsm.TAKING_OFF, True)):
+        c.neighbours.put(drone_state(cfg, Clock(), id="d3", seq=1 + int(flying), pos=pad, alt=0.0, fsm=fsm), time.monotonic())
+        near = c.neighbours.near(np.array(pad) + np.array([0.0, 0.3]), time.monotonic())
+        assert list(near.flying) == [flying], fsm
