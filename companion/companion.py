@@ -115,6 +115,7 @@ class Companion:
             drone_id, self.search.R, cfg.ground.drone_timeout, order, flying_altitude=cfg.companion.flying_altitude,
         )
         self.pad = np.array(self.me.pad, dtype=float)
+        self.pads = {d.id: np.array(d.pad, dtype=float) for d in cfg.drones}
         self.rules = Rules.of(cfg)
         self.drain = DrainEstimator(cfg.controller.K_chg)
         r, u_max = cfg.companion.response, cfg.controller.u_max
@@ -369,14 +370,19 @@ class Companion:
         counted: Literal["searching", "covering", "none"] = "none" if g is None else (
             "searching" if self.me.id in g.searching else "covering" if self.me.id in g.airborne else "none"
         )
+        # the pads of neighbours going home are theirs: kept clear like a drone hovering there (a
+        # searcher over a neighbour's pad walled it off its pad, 260 below E_min when it landed)
+        reserved = np.array([self.pads[i] for i, h in zip(near.ids, near.homing, strict=True) if h]).reshape(-1, 2)
         last = self.last_step
         situation = Situation(
             # a silent gauge (NaN) counts as E_min: the energy row then asks for home at once
-            p=p, E=E if math.isfinite(E) else self.rules.E_min, K_chg=K_chg, pad=self.pad, avoid=near.positions[near.flying],
+            p=p, E=E if math.isfinite(E) else self.rules.E_min, K_chg=K_chg, pad=self.pad,
+            avoid=np.vstack([near.positions[near.flying], reserved]),
             cut=near.positions[near.covering], ties=near.ties[near.covering], phi=phi,
             target=self.pad if f is Fsm.RETURNING or climbing else None if f is Fsm.HOLDING else self.p_o,
             counted=counted, previous_xi=last.xi if last else 0.0, previous_a2=last.a2 if last else 0.0,
-            previous_au=self.previous_au, v=vel, response=self.responder.value, avoid_stops=near.stops[near.flying],
+            previous_au=self.previous_au, v=vel, response=self.responder.value,
+            avoid_stops=np.vstack([near.stops[near.flying], reserved]),
         )
         self.last_step = step = control_step(
             self.qp, self.field, self.search, team, situation, self.cfg.controller.certify_margin,

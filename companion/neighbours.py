@@ -22,6 +22,7 @@ class Near:
     covering: np.ndarray  # (k,) bool: in the partition (airborne, covering ground)
     ties: np.ndarray  # (k,) bool: their id sorts before ours, so tied cells are theirs
     flying: np.ndarray  # (k,) bool: off the ground or taking off, so avoidance applies
+    homing: np.ndarray  # (k,) bool: going home or landing, so its pad is theirs (others keep off it)
     # (k, 2): where each comes to rest (gammawatch.response): pos + tau·vel for a drone its
     # companion flies (covering ground), its position for one a pilot, an autopilot's failsafe
     # or a take-off moves, whose velocity no identified response explains
@@ -73,4 +74,5 @@ class Neighbours:
             # moment, and one that others fly over then climbs into them (measured: 0.30 m)
             flying=np.array([s.alt > self.flying_altitude or s.fsm is Fsm.TAKING_OFF for s in states], dtype=bool),
             stops=positions + lag,
+            homing=np.array([s.fsm in (Fsm.RETURNING, Fsm.LANDING) for s in states], dtype=bool),
         )

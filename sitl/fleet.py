@@ -199,7 +199,10 @@ def _velocity(
     near = [o for o in drones if o is not d and np.linalg.norm(o.p - d.p) <= 2 * search.R]
     cutting = [o for o in near if o.state.fsm.covers]
     avoid = [o for o in near if o in flying]
-    stops = np.array([response.stopping_point(o.p, o.dynamics.velocity[:2]) if o.state.fsm.covers else o.p for o in avoid]).reshape(-1, 2)
+    reserved = [o.pad for o in near if o.state.fsm in (Fsm.RETURNING, Fsm.LANDING)]  # as the companion keeps off them
+    stops = np.array(
+        [response.stopping_point(o.p, o.dynamics.velocity[:2]) if o.state.fsm.covers else o.p for o in avoid] + reserved
+    ).reshape(-1, 2)
     window = grid.window(d.p, search.R)
     held = [targets[o] for o, h in enumerate(holder) if h == d.id]
     counted: Literal["searching", "covering", "none"] = (
@@ -207,7 +210,7 @@ def _velocity(
     )
     last = d.step
     situation = Situation(
-        p=d.p.copy(), E=d.E, K_chg=cfg.controller.K_chg, pad=d.pad, avoid=np.array([o.p for o in avoid]).reshape(-1, 2),
+        p=d.p.copy(), E=d.E, K_chg=cfg.controller.K_chg, pad=d.pad, avoid=np.array([o.p for o in avoid] + reserved).reshape(-1, 2),
         cut=np.array([o.p for o in cutting]).reshape(-1, 2), ties=np.array([o.id < d.id for o in cutting], dtype=bool),
         phi=(window, phi[window.slices]),
         target=d.pad if f is Fsm.RETURNING else None if f is Fsm.HOLDING else (held[0] if held else None),

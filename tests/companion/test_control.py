@@ -95,3 +95,24 @@ def test_a_drone_taking_off_is_avoided_before_it_leaves_the_ground(tmp_path: Pat
         c.neighbours.put(drone_state(cfg, Clock(), id="d3", seq=1 + int(flying), pos=pad, alt=0.0, fsm=fsm), time.monotonic())
         near = c.neighbours.near(np.array(pad) + np.array([0.0, 0.3]), time.monotonic())
         assert list(near.flying) == [flying], fsm
+
+
+def test_the_pad_of_a_neighbour_going_home_is_kept_clear(tmp_path: Path) -> None:
+    """The five-drone demo: a searcher over d2's pad walled d2 off it, 260 below E_min when it landed."""
+    from gammawatch.companion.mission import State
+
+    cfg = demo_deployment(5, tmp_path, 4.0)
+    c = Companion(cfg, "d3")
+    c.state = State(fsm=Fsm.RETURNING)  # its QP runs without φ: only the rows matter here
+    pad2 = np.array(cfg.drones[1].pad)
+    p = pad2 + np.array([0.4, 0.0])  # d3, 0.4 m from d2's pad
+    d2 = tuple(p + np.array([0.0, 1.0]))  # d2, 1 m off
+    for seq, fsm in enumerate((Fsm.AIRBORNE, Fsm.RETURNING), start=1):
+        c.neighbours.put(drone_state(cfg, Clock(), id="d2", seq=seq, pos=d2, fsm=fsm), time.monotonic())
+        c.velocity(p, np.zeros(2), 3000.0, cfg.controller.K_chg, time.monotonic(), None)
+        reach = cfg.controller.d_avd + cfg.controller.avoid_margin
+        h_avd = c.last_step.certificate.h_avd
+        if fsm is Fsm.AIRBORNE:
+            assert h_avd == pytest.approx(1.0 - reach**2, abs=0.02)  # d2 itself, 1 m off
+        else:
+            assert h_avd == pytest.approx(0.4**2 - reach**2, abs=0.02)  # d2's pad, 0.4 m off: kept clear
