@@ -78,7 +78,10 @@ def _listening(port: int) -> bool:
     return True
 
 
-@pytest.fixture(scope="session")
+# module-scoped, not session-scoped: torn down once test_browser.py is done. Kept for the
+# session, Playwright's sync API held an event loop running on the main thread (every later
+# asyncio.run failed) and the mission's processes loaded the machine for every later test.
+@pytest.fixture(scope="module")
 def mission(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Mission]:
     if chromium() is None:
         pytest.skip("no chromium on PATH (Debian's chromium: .ci/run installs it with apt-get when CI=true)")
@@ -125,7 +128,7 @@ def mission(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Mission]:
         _kill(demo)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser(mission: Mission) -> Iterator[object]:
     from playwright.sync_api import sync_playwright
 
@@ -137,7 +140,7 @@ def browser(mission: Mission) -> Iterator[object]:
         b.close()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def page(browser, mission: Mission):
     page = browser.new_page(viewport={"width": 1600, "height": 1000})
     errors: list[str] = []
