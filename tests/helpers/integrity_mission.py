@@ -21,7 +21,6 @@ from __future__ import annotations
 import contextlib
 import json
 import socket
-import sqlite3
 import threading
 import time
 from collections import deque
@@ -39,6 +38,7 @@ from gammawatch.protocol.tiling import Tiling
 from gammawatch.sitl.demo import Processes, demo_deployment, pack_rates
 from gammawatch.sitl.swarm import MISSION_PARAMS
 from gammawatch.sitl.vehicles import BatteryConfig, Layout, ServerConfig, VehicleConfig, VehicleServer
+from helpers.record import record_rows
 
 BATTERY_SPEED = 0.25  # K_chg a quarter of the paper's: ~400 s from E_max to E_min
 SEED = 0  # the vehicles' and the camera scene's random draws
@@ -252,12 +252,8 @@ class Mission:
         return [msgspec.msgpack.decode(p, type=Tile) for p in payloads]
 
     def record(self, query: str, *args: object) -> list[tuple]:
-        """Rows of the ground station's mission record (SQLite in WAL mode: readable while it writes)."""
-        db = sqlite3.connect(f"file:{self.record_path}?mode=ro", uri=True, timeout=5.0)
-        try:
-            return db.execute(query, args).fetchall()
-        finally:
-            db.close()
+        """Rows of the ground station's mission record."""
+        return record_rows(self.record_path, query, *args)
 
     def alive(self, name: str) -> bool:
         p = self.team.processes.get(name)

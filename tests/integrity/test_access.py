@@ -12,7 +12,6 @@ a companion reads). Every payload put here is unique, so a witness tells each on
 from __future__ import annotations
 
 import json
-import sqlite3
 import stat
 import subprocess
 import sys
@@ -36,6 +35,7 @@ from gammawatch.sitl.vehicles import Layout, ServerConfig, VehicleConfig, Vehicl
 from helpers.hostile import drone_state
 from helpers.integrity_mission import outsider_session
 from helpers.processes import GroundProcess, port_of
+from helpers.record import record_rows
 
 pytestmark = pytest.mark.timeout(90)
 HEARD_WITHIN = 5.0  # s for a legitimate message to reach every receiver
@@ -77,11 +77,7 @@ class Secured:
         return companion_session(load(self.configs[name]).zenoh)
 
     def rows(self, sql: str, *args: object) -> list[tuple]:
-        db = sqlite3.connect(f"file:{self.cfg.ground.record_path}?mode=ro", uri=True, timeout=5.0)
-        try:
-            return db.execute(sql, args).fetchall()
-        finally:
-            db.close()
+        return record_rows(self.cfg.ground.record_path, sql, *args)
 
     def companion_drops(self) -> dict[str, int]:
         """The drops per reason d1's companion reported in its latest state the station accepted."""
