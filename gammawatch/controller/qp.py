@@ -65,9 +65,10 @@ class QpParams:
     K_chg: float = 25.0  # drain rate of E per second (prior; companions estimate it online)
     E_min: float = 1500.0
     # the energy row certifies E_min + K_chg · this: the gauge reports whole percents at 2 Hz
-    # and the vehicle lags its setpoints; measured in the simulated mission, a drone riding
-    # h_chg = 0 home reached d_chg up to ~1.5 s late
-    energy_margin_s: float = 2.0
+    # and the vehicle lags its setpoints (a drone riding h_chg = 0 home reached d_chg ~1.5 s
+    # late), and the way home is not the straight line the row assumes: near the pads it goes
+    # round drones over or by them (measured in the simulated missions: 1.4 to 2.7 s longer)
+    energy_margin_s: float = 5.0
     beta_sur: float = 1.0  # β₁ (1/s)
     beta_avd: float = 1.0  # β₂ (1/s)
     beta_chg: float = 1.0  # β₃ (1/s)
