@@ -238,7 +238,14 @@ class CbfQp:
         return G, h
 
     def solve(self, task: TaskRow, inputs: QpInputs) -> QpSolution:
-        return self.solve_matrices(*self.matrices(task, inputs), u_nom=inputs.u_nom)
+        G, h = self.matrices(task, inputs)
+        sol = self.solve_matrices(G, h, u_nom=inputs.u_nom)
+        if not sol.ok and inputs.u_nom is not None:
+            # the same rows with the paper's objective before braking: a solve that stopped short
+            # (PIQP's max_iter_reached, once in a CI demo, a searcher on an avoidance boundary)
+            # may converge without the nominal pull, and the rows certify either answer alike
+            sol = self.solve_matrices(G, h)
+        return sol
 
     def solve_matrices(self, G: np.ndarray, h: np.ndarray, u_nom: np.ndarray | None = None) -> QpSolution:
         """Solve with this step's ``G x ≤ h`` (from ``matrices``); brake on any failure."""

@@ -191,3 +191,18 @@ def test_avoidance_holds_on_positions_and_on_stopping_points() -> None:
     assert sol.u[0] <= prm.beta_avd * (0.61**2 - reach**2) / (2 * 0.61) + 1e-7
     only_stops = CbfQp(prm).solve(TaskRow(a=np.array([1.0, 0.0]), c=-0.25), inputs._replace(neighbours=None, h_avd=None))
     assert only_stops.u[0] > 0.2  # which the stopping points alone would have let it fly
+
+
+def test_a_solve_that_fails_with_the_nominal_velocity_is_tried_with_the_papers_objective_before_braking() -> None:
+    qp = CbfQp(QpParams())
+    real = qp.solve_matrices
+    asked: list[object] = []
+
+    def stalls_with_a_pull(G, h, u_nom=None):  # as PIQP's max_iter_reached did, once in a CI demo
+        asked.append(u_nom)
+        return real(G, h, u_nom=np.full(2, np.nan)) if u_nom is not None else real(G, h)
+
+    qp.solve_matrices = stalls_with_a_pull  # type: ignore[method-assign]
+    sol = qp.solve(TaskRow(np.array([1.0, 0.0]), 0.0), QpInputs(p=np.zeros(2), u_nom=np.array([0.3, 0.0])))
+    assert len(asked) == 2 and asked[1] is None  # the nominal pull, then none
+    assert sol.ok and sol.status == "solved"
