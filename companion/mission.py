@@ -154,11 +154,6 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             return state.to(Fsm.OVERRIDDEN, t, "the vehicle left the commanded mode: not fighting it"), None
 
     ground_ok = seen.ground_age <= rules.ground_timeout
-    # why the station is not heard: gone, or there and refused for this clock (said to the tenth
-    # of a second, so that a reason logged once is not logged again every tick)
-    cause = "no ground station" if seen.clock_offset is None else (
-        f"the station's globals are refused: this clock is {seen.clock_offset:+.1f} s off the station's (time sync)"
-    )
     tiles_ok = seen.tiles_age <= rules.ground_timeout
     # NaN when the gauge is silent: an unknown battery is treated as an empty one
     battery_low = not seen.E > rules.E_min
@@ -177,7 +172,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             if charged and ground_ok and seen.pad_clear and waited and not seen.orders.paused:
                 why = f"charged (E = {seen.E:.0f})" + (", called up early by the rota" if called else "")
                 return state.to(Fsm.TAKING_OFF, t, why), Action.TAKE_OFF
-            if charged and not ground_ok and state.reason != (why := f"charged, not taking off: {cause}"):
+            if charged and not ground_ok and state.reason != (why := f"charged, not taking off: {_no_station(seen)}"):
                 return replace(state, reason=why), None  # say why it waits
         case Fsm.TAKING_OFF:
             if seen.orders.home:
@@ -199,7 +194,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
                 # early only: a drone the energy rules send home goes home whatever the rota says
                 return state.to(Fsm.RETURNING, t, f"the rota calls it home early (E = {seen.E:.0f})"), None
             if not ground_ok:
-                return state.to(Fsm.HOLDING, t, cause if seen.clock_offset is not None else f"{cause} for {seen.ground_age:.1f} s"), None
+                return state.to(Fsm.HOLDING, t, _no_station(seen, since=True)), None
             if not tiles_ok:
                 return state.to(Fsm.HOLDING, t, f"no φ tiles around the drone for {seen.tiles_age:.1f} s"), None
             if seen.orders.paused:
@@ -230,6 +225,15 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             if seen.commanded and not seen.on_ground:
                 return state.to(Fsm.HOLDING, t, "command handed back"), None
     return state, None
+
+
+def _no_station(seen: Seen, since: bool = False) -> str:
+    """Why the station is not heard: gone, or there and refused for this clock (said to the tenth
+    of a second, so that a reason logged once is not logged again every tick). Built only when a
+    transition says it, not every control tick."""
+    if seen.clock_offset is None:
+        return f"no ground station for {seen.ground_age:.1f} s" if since else "no ground station"
+    return f"the station's globals are refused: this clock is {seen.clock_offset:+.1f} s off the station's (time sync)"
 
 
 def _refused(state: State, command: Action, why: str, t: float, rules: Rules) -> tuple[State, Action | None]:
