@@ -16,6 +16,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "vehicles": ("gammawatch.sitl.vehicles.cli", "built-in simulated ArduCopters on loopback TCP, laid out like SITL"),
     "swarm": ("gammawatch.sitl.swarm", "a team of simulated copters: ArduPilot SITL instances or the built-in ones"),
     "demo": ("gammawatch.sitl.demo", "the whole system: ground station, vehicles and companions as processes"),
+    "soak": ("gammawatch.sitl.soak", "the demo's mission for an hour: memory per process, drops, restarts and crashes"),
     "bench": ("gammawatch.sitl.bench", "benchmarks: print figures measured side by side"),
 }
 

@@ -128,6 +128,7 @@ def figures_from_record(cfg: Deployment, duration_s: float, stopped_at: float = 
         ticks = db.execute("SELECT t, J, gamma, searching, in_force, over FROM tick ORDER BY rowid").fetchall()
         rows = db.execute("SELECT recv, payload FROM drone_state ORDER BY rowid").fetchall()
         station, record_errors = station_counts(db)
+        station_runs = db.execute("SELECT count(DISTINCT epoch) FROM event").fetchone()[0]
     finally:
         db.close()
     states = [_decode_state.decode(r["payload"]) for r in rows]
@@ -147,6 +148,7 @@ def figures_from_record(cfg: Deployment, duration_s: float, stopped_at: float = 
     takeoffs: list[dict[str, Any]] = []
     landings: list[dict[str, Any]] = []
     team: Counter[str] = Counter()
+    restarts: Counter[str] = Counter()
     for drone, series in by_drone.items():
         series.sort(key=lambda received: received[0])
         for recv, s in series:
@@ -158,6 +160,7 @@ def figures_from_record(cfg: Deployment, duration_s: float, stopped_at: float = 
                 landings.append({"drone": drone, "t": round(tb - t0, 2)})
             if b.seq < a.seq:  # its companion restarted and counts afresh: a's are that run's drops
                 team.update(a.drops)
+                restarts[drone] += 1
         team.update(series[-1][1].drops)
     ctrl = cfg.controller
     return _certificate_figures(ticks, cfg.ground.integration_rate) | _charging_figures(by_drone, cfg.controller.E_max, stopped_at) | {
@@ -184,6 +187,8 @@ def figures_from_record(cfg: Deployment, duration_s: float, stopped_at: float = 
         "messages_dropped": sum(team.values()) + sum(station.values()),
         "drops_team": dict(sorted(team.items())),  # per reason, every companion's since it started
         "drops_station": dict(sorted(station.items())),
+        # the station's runs after its first (each a new epoch), each companion's after its first
+        "restarts": {"station": max(0, station_runs - 1), "companions": dict(sorted(restarts.items()))},
         "record_errors": record_errors,  # rows the station's record lost: no figure above saw them
         "loop_period_p99_ms": float(np.percentile([s.loop_period for s in states], 99) * 1e3) if states else None,
         "qp_failures": sum(1 for s in states if not s.cert.solver_ok),
