@@ -14,6 +14,7 @@ from ..errors import ConfigError
 
 ROOT = "pss"
 _CHUNK = re.compile(r"[A-Za-z0-9_-]{1,64}")
+_INDEX = re.compile(r"[0-9]{1,10}")  # a tile's index on a key: tiles of a grid fit int32
 
 
 def valid_chunk(text: str) -> bool:
@@ -111,7 +112,9 @@ class Keys:
             return None
         parts = key[len(self.prefix) :].split("/")
         match parts:
-            case ["phi", "tile", tx, ty] if tx.isdigit() and ty.isdigit():
+            # ASCII digits only: str.isdigit() also takes "²", which int() refuses, and int() refuses
+            # more than 4300 digits
+            case ["phi", "tile", tx, ty] if _INDEX.fullmatch(tx) and _INDEX.fullmatch(ty):
                 return Kind.TILE, (tx, ty)
             case ["globals"]:
                 return Kind.GLOBALS, ()
