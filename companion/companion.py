@@ -111,11 +111,12 @@ class Companion:
         order = SenderOrder(
             rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after,
         )
-        self.neighbours = Neighbours(
-            drone_id, self.search.R, cfg.ground.drone_timeout, order, flying_altitude=cfg.companion.flying_altitude,
-        )
         self.pad = np.array(self.me.pad, dtype=float)
         self.pads = {d.id: np.array(d.pad, dtype=float) for d in cfg.drones}
+        self.neighbours = Neighbours(
+            drone_id, self.search.R, cfg.ground.drone_timeout, order, flying_altitude=cfg.companion.flying_altitude,
+            coast_s=cfg.companion.setpoint_timeout, pads=self.pads,
+        )
         self.rules = Rules.of(cfg)
         self.drain = DrainEstimator(cfg.controller.K_chg)
         r, u_max = cfg.companion.response, cfg.controller.u_max

@@ -3,6 +3,14 @@
 Freshness and order are the receiver's: a state is kept only as its sender's plausible next
 (``SenderOrder``), expires ``max_age`` after it arrived, and is carried forward along its
 velocity for the time since it arrived.
+
+A drone last heard in the air that falls silent does not expire: its companion may have died or
+its link been cut, and its vehicle is still up there. Its autopilot flies the last setpoint for
+``coast_s`` (the setpoint timeout) and then hovers; later its companion (without the station) or
+its own failsafe may take it home. So it stays an obstacle at the point of that way home, from
+where it hovers to its pad, nearest to this drone, and its pad stays reserved, until it is heard
+again. Measured in the fault tests: a searcher flew to 0.09 m of a vehicle hovering after its
+companion was killed, and one to 0.05 m of a drone going home while its Zenoh link was cut.
 """
 
 from __future__ import annotations
@@ -27,15 +35,20 @@ class Near:
     # companion flies (covering ground), its position for one a pilot, an autopilot's failsafe
     # or a take-off moves, whose velocity no identified response explains
     stops: np.ndarray
+    silent: np.ndarray  # (k,) bool: last heard in the air, not since max_age: where it may be
 
 
 class Neighbours:
     def __init__(
         self, own_id: str, R: float, max_age: float, order: SenderOrder, *, flying_altitude: float = 0.2,
+        coast_s: float = 1.0, pads: dict[str, np.ndarray] | None = None,
     ) -> None:
-        """``flying_altitude``: above it a drone is in the air, and avoidance applies to it."""
+        """``flying_altitude``: above it a drone is in the air, and avoidance applies to it;
+        ``coast_s``: how long a vehicle flies its last setpoint before it hovers; ``pads``: where
+        each drone goes home to."""
         self.own_id, self.R, self.max_age, self.order = own_id, R, max_age, order
-        self.flying_altitude = flying_altitude
+        self.flying_altitude, self.coast_s = flying_altitude, coast_s
+        self.pads = {k: np.asarray(v, dtype=float) for k, v in (pads or {}).items()}
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[DroneState, float]] = {}
 
@@ -56,23 +69,41 @@ class Neighbours:
         the time since its state arrived: a state is a control period or more old when used.
         """
         with self._lock:
-            heard = [(s, now - recv) for s, recv in self._latest.values() if now - recv <= self.max_age]
+            heard = [
+                (s, now - recv) for s, recv in self._latest.values() if now - recv <= self.max_age or s.alt > self.flying_altitude
+            ]
         states = [s for s, _ in heard]
-        positions = np.array(
-            [(s.pos[0] + s.vel[0] * age, s.pos[1] + s.vel[1] * age) for s, age in heard], dtype=float,
-        ).reshape(-1, 2)
+        silent = np.array([age > self.max_age for _, age in heard], dtype=bool)
+        coast = np.array([min(age, self.coast_s) if age > self.max_age else age for _, age in heard]).reshape(-1, 1)
+        positions = (np.array([s.pos for s in states], dtype=float).reshape(-1, 2)
+                     + np.array([s.vel for s in states], dtype=float).reshape(-1, 2) * coast)
+        for k in np.flatnonzero(silent):
+            positions[k] = self._way_home(states[k].id, positions[k], p)
         keep = np.sum((positions - p) ** 2, axis=1) <= (2.0 * self.R) ** 2
         order = sorted(np.flatnonzero(keep), key=lambda k: states[k].id)
-        states, positions = [states[k] for k in order], positions[order].reshape(-1, 2)
-        lag = np.array([[s.tau * s.vel[0], s.tau * s.vel[1]] if s.fsm.covers else [0.0, 0.0] for s in states]).reshape(-1, 2)
+        states, positions, silent = [states[k] for k in order], positions[order].reshape(-1, 2), silent[order]
+        lag = np.array([
+            [s.tau * s.vel[0], s.tau * s.vel[1]] if s.fsm.covers and not quiet else [0.0, 0.0]
+            for s, quiet in zip(states, silent, strict=True)
+        ]).reshape(-1, 2)
         return Near(
             ids=tuple(s.id for s in states),
             positions=positions,
-            covering=np.array([s.fsm.covers for s in states], dtype=bool),
+            covering=np.array([s.fsm.covers for s in states], dtype=bool) & ~silent,
             ties=np.array([s.id < self.own_id for s in states], dtype=bool),
             # a drone taking off is flying from the start: armed on its pad, it climbs any
             # moment, and one that others fly over then climbs into them (measured: 0.30 m)
-            flying=np.array([s.alt > self.flying_altitude or s.fsm is Fsm.TAKING_OFF for s in states], dtype=bool),
+            flying=np.array([s.alt > self.flying_altitude or s.fsm is Fsm.TAKING_OFF for s in states], dtype=bool) | silent,
             stops=positions + lag,
-            homing=np.array([s.fsm in (Fsm.RETURNING, Fsm.LANDING) for s in states], dtype=bool),
+            homing=np.array([s.fsm in (Fsm.RETURNING, Fsm.LANDING) for s in states], dtype=bool) | silent,
+            silent=silent,
         )
+
+    def _way_home(self, drone: str, hover: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """The point nearest ``p`` of the segment from ``hover`` to ``drone``'s pad (``hover`` if no pad is known)."""
+        pad = self.pads.get(drone)
+        if pad is None:
+            return hover
+        d = pad - hover
+        span = float(d @ d)
+        return hover + d * (float(np.clip((p - hover) @ d / span, 0.0, 1.0)) if span > 0 else 0.0)

@@ -35,7 +35,7 @@ from .rota import Duty
 
 HELD = 0.95  # the share of ticks a level must be kept in
 TRIALS = 8  # trial levels at most, per fleet, on the way down
-REFINE = 2  # trials between the level kept and the one missed above it
+REFINE = 4  # trials between the level kept and the one missed above it: 1/16 of the gap is left
 
 
 @dataclass(frozen=True, slots=True)

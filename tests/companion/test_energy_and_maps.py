@@ -122,7 +122,23 @@ def test_neighbours_beyond_2R_are_ignored() -> None:
     assert near.ids == ("d1", "d4")
     assert list(near.covering) == [True, False] and list(near.flying) == [True, False]
     assert list(near.ties) == [True, False]  # "d1" < "d2": tied cells are d1's
-    assert table.near(np.zeros(2), now=2.0).ids == ()  # stale
+    later = table.near(np.zeros(2), now=2.0)  # stale: d4 on the ground goes, d1 in the air stays where it may be
+    assert later.ids == ("d1",) and list(later.silent) == [True] and list(later.flying) == [True]
+    assert list(later.covering) == [False] and list(later.homing) == [True]
+
+
+def test_a_silent_neighbour_is_kept_on_its_way_home_nearest_to_us() -> None:
+    table = Neighbours("d2", R=0.6, max_age=1.0, order=SenderOrder(rate=20.0, max_speed=5.0, restart_after=2.0),
+                       coast_s=1.0, pads={"d1": np.array([1.0, 0.0])})
+    moving = DroneState(**{**{f: getattr(state("d1", (0.0, 0.0)), f) for f in DroneState.__struct_fields__}, "vel": (0.0, 0.1)})
+    table.put(moving, received=0.0)
+    # heard 30 s ago: it flew its last setpoint 1 s (to (0, 0.1)), and may be anywhere from there to its pad
+    near = table.near(np.array([0.5, 0.5]), now=30.0)
+    assert near.ids == ("d1",) and near.silent[0]
+    np.testing.assert_allclose(near.positions[0], [0.46 / 1.01, 0.1 - 0.046 / 1.01])  # the segment's point nearest (0.5, 0.5)
+    np.testing.assert_allclose(table.near(np.array([-1.0, 0.5]), now=30.0).positions[0], [0.0, 0.1])
+    table.put(state("d1", (0.2, 0.0), seq=2), received=30.5)  # heard again: fresh, where it says
+    assert not table.near(np.zeros(2), now=30.6).silent[0]
 
 
 def test_a_neighbour_entry_expires_by_the_receivers_clock_whatever_its_t() -> None:
@@ -130,7 +146,7 @@ def test_a_neighbour_entry_expires_by_the_receivers_clock_whatever_its_t() -> No
     future = DroneState(**{**{f: getattr(state("d2", (0.3, 0.0)), f) for f in DroneState.__struct_fields__}, "t": 1e12})
     assert table.put(future, received=0.0) is None
     assert table.near(np.zeros(2), now=0.5).ids == ("d2",)
-    assert table.near(np.zeros(2), now=1.5).ids == ()  # a second after it arrived, gone
+    assert list(table.near(np.zeros(2), now=1.5).silent) == [True]  # a second after it arrived, no longer fresh
 
 
 def test_a_spoofed_state_with_a_huge_seq_neither_moves_nor_hides_the_real_neighbour() -> None:

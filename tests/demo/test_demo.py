@@ -118,9 +118,7 @@ def test_a_vehicle_that_overshoots_stays_inside_apart_and_near_its_speed(tmp_pat
 def test_the_planners_level_is_the_one_the_mission_holds(tmp_path: Path) -> None:
     """``--gamma auto`` flies the level ``ground_station plan`` measured for this fleet: the
     mission then keeps J ≥ γ, its certificate is in force whenever it says so, and what it
-    holds in 95 % of its ticks is what the planner said: never less, and more by no more than
-    15 % (issue 11 asks 10 %: measured, the flying mission held 7 % better than planned in one run
-    and 10–11 % in four CI runs; the planner's staggered take-offs differ from the flying team's)."""
+    holds in 95 % of its ticks is within 10 % of what the planner said (issue 11)."""
     # as long as the planner flies its trials (three cycles): the two then see the same stretch of mission
     figures, done = run_demo(tmp_path, "--gamma", "auto", duration=160.0)
     check_mission(figures, tmp_path / "work")
@@ -134,7 +132,7 @@ def test_the_planners_level_is_the_one_the_mission_holds(tmp_path: Path) -> None
     finally:
         record.close()
     held = float(np.quantile(J[np.argmax(up):], 0.05))
-    assert planned <= held <= planned + 0.15 * abs(planned), (held, planned)
+    assert abs(held - planned) <= 0.10 * abs(planned), (held, planned)
     assert figures["share_J_ge_gamma"] >= 0.95, figures
     assert figures["share_in_force"] > 0.2 and figures["share_J_ge_gamma_in_force"] >= 0.999, figures
 
