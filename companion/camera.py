@@ -17,6 +17,7 @@ both to put what it sees on the field.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from importlib.metadata import entry_points
 from typing import Protocol
@@ -43,14 +44,18 @@ class Capture(Protocol):  # what cv2.VideoCapture and a simulated camera both of
 
 
 class CaptureSource:
-    """A ``cv2.VideoCapture``-like camera; ``pose()`` says where the frame just read was taken."""
+    """A ``cv2.VideoCapture``-like camera; ``pose_at(t)`` says where the drone was at monotonic
+    time ``t``: a frame is placed with the pose of its exposure, ``latency`` s before its read."""
 
-    def __init__(self, capture: Capture, pose: Callable[[], Pose | None]) -> None:
-        self.capture, self.pose = capture, pose
+    def __init__(
+        self, capture: Capture, pose_at: Callable[[float], Pose | None], latency: float = 0.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.capture, self.pose_at, self.latency, self.clock = capture, pose_at, latency, clock
 
     def grab(self) -> tuple[np.ndarray, Pose] | None:
         ok, frame = self.capture.read()
-        pose = self.pose()
+        pose = self.pose_at(self.clock() - self.latency)
         if not ok or frame is None or pose is None or not above_ground(pose):
             return None
         return frame, pose
@@ -76,8 +81,11 @@ def registered(name: str) -> Opener | None:
 
 def open_camera(
     spec: str, cfg: Deployment, pose: Callable[[], Pose | None], camera: CameraConfig = CameraConfig(),
+    *, pose_at: Callable[[float], Pose | None] | None = None, latency: float = 0.0,
 ) -> Source | None:
-    """The source ``spec`` names (None for ``"none"``); ``pose()``: the drone's latest pose."""
+    """The source ``spec`` names (None for ``"none"``); ``pose()``: the drone's latest pose,
+    ``pose_at(t)`` its pose at monotonic time ``t`` (default: the latest), ``latency``: s from a
+    frame's exposure to its read."""
     if spec == "none":
         return None
     opener = None if spec.isdigit() or "/" in spec else registered(spec)
@@ -89,4 +97,4 @@ def open_camera(
     # a detector slower than the camera must get the newest frame, not one queued long ago
     # whose pose no longer matches (backends that do not buffer ignore this)
     capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)
-    return CaptureSource(capture, pose)
+    return CaptureSource(capture, pose_at or (lambda _t: pose()), latency)

@@ -28,7 +28,7 @@ from collections.abc import Callable
 import numpy as np
 import zenoh
 
-from gammawatch.camera import CameraModel, Pose
+from gammawatch.camera import CameraModel, Pose, PoseHistory
 from gammawatch.config import Deployment
 from gammawatch.protocol import (
     Custody,
@@ -49,7 +49,9 @@ from gammawatch.protocol import (
 
 from .camera import open_camera
 from .custody import Ledger
-from .detector import DetectorThread, MarkerDetector, Sighting
+from .debounce import Debounce
+from .detector import DetectorThread, Sighting
+from .detectors import make_detector
 
 _log = logging.getLogger(__name__)
 
@@ -74,13 +76,19 @@ class Surveillance:
         self.timing = t = cfg.surveillance  # thresholds and timings, documented in the config
         self.ledger = Ledger(drone_id, t.hold_timeout, max_jump=t.handover_jump)
         self._lock = threading.Lock()
-        self._pose: Pose | None = None
-        self._sightings: dict[str, tuple[Sighting, float]] = {}  # object → latest confident one, when
+        self.poses = PoseHistory(rate=cfg.companion.control_rate)  # where each frame was taken
+        self._sightings: dict[str, tuple[Sighting, float]] = {}  # object → latest confident one, when in view
         self._team: dict[str, tuple[DroneState, float]] = {}  # drone → latest state, when heard
         self._beat = -float("inf")  # monotonic time of the last heartbeat
-        model = CameraModel()
-        source = open_camera(drones[drone_id].camera, cfg, self.pose, model.config)
-        self.detector = None if source is None else DetectorThread(source, MarkerDetector(model), self.on_sightings)
+        me, section = drones[drone_id], drones[drone_id].detector
+        self.min_confidence = t.min_confidence if section.min_confidence is None else section.min_confidence
+        self.debounce = Debounce(section.confirm_k, section.confirm_m)
+        self.detector = None
+        if me.camera != "none":
+            model = CameraModel(me.camera_model.model())
+            detector = make_detector(section, model)
+            source = open_camera(me.camera, cfg, self.poses.latest, model.config, pose_at=self.poses.at, latency=me.camera_model.latency_s)
+            self.detector = None if source is None else DetectorThread(source, detector, model, self.on_sightings)
         self._session: zenoh.Session | None = None
         self._subs: list[zenoh.Subscriber] = []
         self._detections: zenoh.Publisher | None = None
@@ -98,9 +106,9 @@ class Surveillance:
         if self.detector is not None:
             self.detector.start()
 
-    def target(self, now: float, p: np.ndarray, alt: float, fsm: Fsm) -> np.ndarray | None:
+    def target(self, now: float, p: np.ndarray, alt: float, fsm: Fsm, heading: float = 0.0) -> np.ndarray | None:
+        self.poses.add(now, (float(p[0]), float(p[1]), float(alt), float(heading)))  # the camera turns with the drone
         with self._lock:
-            self._pose = (float(p[0]), float(p[1]), float(alt), 0.0)  # the gimbal holds the camera north-up
             held = self.ledger.held_by(self.me, now)
             if not held and fsm is Fsm.AIRBORNE:
                 held = self._claim_in_view(now)
@@ -113,7 +121,9 @@ class Surveillance:
             return self._follow(keep, now)
 
     def drops(self) -> dict[str, int]:
-        return self.inbox.counter.per_reason()
+        """The messages dropped, and what the detector said that was refused (``detector_<reason>``)."""
+        refused = {} if self.detector is None else {f"detector_{k}": n for k, n in self.detector.refused.items() if n}
+        return self.inbox.counter.per_reason() | refused
 
     def close(self) -> None:
         if self.detector is not None:
@@ -128,19 +138,23 @@ class Surveillance:
     # --- what the camera and the others say (other threads)
 
     def pose(self) -> Pose | None:
-        with self._lock:
-            return self._pose
+        return self.poses.latest()
 
     def on_sightings(self, sightings: list[Sighting]) -> None:
+        """One frame's sightings: the confident ones count towards the debounce; an object in view
+        keeps its last position through the frames that missed it, and is reported when seen."""
         now, wall = time.monotonic(), self.wall()
-        confident = [s for s in sightings if s.confidence >= self.timing.min_confidence and self.field.contains(s.pos)]
+        confident = {s.object: s for s in sightings if s.confidence >= self.min_confidence and self.field.contains(s.pos)}
         with self._lock:
-            for s in confident:
-                self._sightings[s.object] = (s, now)
+            in_view = self.debounce.frame(set(confident))
+            for obj in in_view:
+                seen = confident.get(obj) or self._sightings.get(obj, (None, now))[0]
+                if seen is not None:
+                    self._sightings[obj] = (seen, now)
         publisher = self._detections
         if publisher is None:
             return
-        for s in confident:
+        for s in (confident[obj] for obj in in_view if obj in confident):
             publisher.put(encode(Detection(
                 field=self.fingerprint, t=wall, drone=self.me, object=s.object, pos=s.pos, confidence=s.confidence,
             )))

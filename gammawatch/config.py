@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import msgspec
 
+from .camera import CameraConfig, read_calibration
 from .controller import QpParams
 from .errors import ConfigError
 from .field import Field
@@ -153,6 +154,124 @@ class ControllerSection(msgspec.Struct, **_STRUCT):
         return QpParams(**_values(QpParams, self))
 
 
+_CAM = CameraConfig()
+Pixels = Annotated[int, msgspec.Meta(ge=16, le=8192)]
+Byte = Annotated[int, msgspec.Meta(ge=0, le=255)]
+Hsv = tuple[Byte, Byte, Byte]
+
+
+class CameraSection(msgspec.Struct, **_STRUCT):
+    """A drone's camera (``gammawatch.camera``): size and rate; intrinsics from the footprint, given
+    outright (``focal``, ``centre``, ``distortion``) or read from an OpenCV calibration file
+    (``python -m gammawatch.companion calibrate`` writes one; its size, K and distortion win);
+    the mounting offset and the tilt towards the nose; how long a frame takes from exposure to read."""
+
+    width: Pixels = _CAM.width
+    height: Pixels = _CAM.height
+    fps: Hz = _CAM.fps
+    footprint_w: Metres = _CAM.footprint_w
+    footprint_h: Metres = _CAM.footprint_h
+    at_altitude: Metres = _CAM.at_altitude
+    focal: tuple[float, float] | None = None  # (fx, fy) pixels
+    centre: tuple[float, float] | None = None  # (cx, cy) pixels
+    distortion: tuple[float, ...] = ()  # k1 k2 p1 p2 [k3 [k4 k5 k6]]
+    calibration: str | None = None
+    mount: tuple[float, float, float] = _CAM.mount  # m: forward, right, down of the drone's position
+    tilt_deg: float = _CAM.tilt_deg
+    # s from exposure to read: the frame is placed with the pose this long before its read
+    latency_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
+
+    def __post_init__(self) -> None:
+        if self.calibration is not None and (self.focal or self.centre or self.distortion):
+            raise ConfigError("camera_model: give calibration or focal/centre/distortion, not both")
+        self.model()
+
+    def model(self) -> CameraConfig:
+        given = CameraConfig(**_values(CameraConfig, self))
+        return given if self.calibration is None else read_calibration(self.calibration, given)
+
+
+class DetectorBase(msgspec.Struct, tag_field="kind", **_STRUCT):
+    """What every detector takes: the confidence a sighting needs (None: surveillance.min_confidence)
+    and the debounce, ``confirm_k`` of the last ``confirm_m`` frames before an object counts as in
+    view, and as many frames without it before it no longer does."""
+
+    min_confidence: Share | None = None
+    confirm_k: Annotated[int, msgspec.Meta(ge=1, le=100)] = 3
+    confirm_m: Annotated[int, msgspec.Meta(ge=1, le=100)] = 5
+
+    def __post_init__(self) -> None:
+        if self.confirm_k > self.confirm_m:
+            raise ConfigError(f"detector.confirm_k ({self.confirm_k}) must not exceed detector.confirm_m ({self.confirm_m})")
+
+
+class ArucoSection(DetectorBase, tag="aruco"):
+    """ArUco markers of DICT_4X4_50; each is called ``aruco-<id>``."""
+
+
+class AprilTagSection(DetectorBase, tag="apriltag"):
+    """AprilTags of the 36h11 family (OpenCV's aruco module); each is called ``apriltag-<id>``."""
+
+
+class NamedSection(DetectorBase):
+    """A detector of one object, which every drone calls ``object``."""
+
+    object: str = "object"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        require_chunk("detector.object", self.object)
+
+
+class ColourSection(NamedSection, tag="colour"):
+    """A blob of colour between two HSV corners (OpenCV's H 0..179), of a size on the ground."""
+
+    object: str = "colour"
+    hsv_low: Hsv = (5, 150, 150)  # hi-vis orange
+    hsv_high: Hsv = (22, 255, 255)
+    min_area_m2: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 0.01
+    max_area_m2: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 0.5
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not all(lo <= hi for lo, hi in zip(self.hsv_low, self.hsv_high, strict=True)) or self.hsv_high[0] > 179:
+            raise ConfigError(f"detector.hsv_low {self.hsv_low} must lie below hsv_high {self.hsv_high} (H ≤ 179)")
+        if self.min_area_m2 >= self.max_area_m2:
+            raise ConfigError(f"detector.min_area_m2 ({self.min_area_m2:g}) must be below max_area_m2 ({self.max_area_m2:g})")
+
+
+class TemplateSection(NamedSection, tag="template"):
+    """A reference picture (a photo of the target lying flat) matched by ORB features and a homography."""
+
+    object: str = "picture"
+    picture: str = ""
+    min_matches: Annotated[int, msgspec.Meta(ge=4, le=10000)] = 15  # RANSAC inliers
+    features: Annotated[int, msgspec.Meta(ge=100, le=100000)] = 1500  # ORB features per frame
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not Path(self.picture).is_file():
+            raise ConfigError(f"detector.picture: no such file {self.picture!r} (the reference picture of the target)")
+
+
+class OnnxSection(NamedSection, tag="onnx"):
+    """An ONNX model run by OpenCV's DNN module: input ``size`` (w, h) RGB scaled to 0..1, output a
+    score map (1×1×H×W) whose peak above ``score`` is the object."""
+
+    object: str = "onnx"
+    model: str = ""
+    size: tuple[Pixels, Pixels] = (160, 120)
+    score: Share = 0.5
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not Path(self.model).is_file():
+            raise ConfigError(f"detector.model: no such file {self.model!r} (the ONNX model; nothing is downloaded)")
+
+
+Detector = ArucoSection | AprilTagSection | ColourSection | TemplateSection | OnnxSection
+
+
 class DroneSection(msgspec.Struct, **_STRUCT):
     id: str
     pad: tuple[float, float]  # charging pad in the field frame (m)
@@ -160,6 +279,8 @@ class DroneSection(msgspec.Struct, **_STRUCT):
     # "none", a device index, a stream URL or path, or a registered source such as "sim" (see
     # gammawatch.companion.camera). No camera unless asked: a real vehicle never flies the simulated one.
     camera: str = "none"
+    camera_model: CameraSection = CameraSection()
+    detector: Detector = ArucoSection()
 
     def __post_init__(self) -> None:
         require_chunk("drones.id", self.id)
@@ -422,15 +543,37 @@ class RotaSection(msgspec.Struct, **_STRUCT):
         return self.E_go if self.E_go is not None else E_min + 0.6 * (E_max - E_min)
 
 
+MARKER_IDS = {"aruco": 50, "apriltag": 587}  # DICT_4X4_50, DICT_APRILTAG_36h11
+
+
 class SimObject(msgspec.Struct, **_STRUCT):
-    """An object on the simulated ground: an ArUco marker (side ``size``) or a car (length ``size``)."""
+    """An object on the simulated ground: an ArUco marker or an AprilTag (side ``size``), a
+    coloured patch (a hi-vis vest: ``size`` its length, half as wide), a reference picture lying
+    flat (``size`` its width) or a car (length ``size``)."""
 
     x: float
     y: float
-    kind: Literal["aruco", "car"] = "aruco"
-    id: Annotated[int, msgspec.Meta(ge=0, le=49)] = 0  # the DICT_4X4_50 marker; drones call it "aruco-<id>"
+    kind: Literal["aruco", "apriltag", "colour", "picture", "car"] = "aruco"
+    id: Annotated[int, msgspec.Meta(ge=0, le=586)] = 0  # a marker's id; drones call it "<kind>-<id>"
     size: Annotated[float, msgspec.Meta(gt=0.0, le=2.0)] = 0.2
     yaw_deg: float = 0.0  # the marker's top edge or the car's nose, from north clockwise
+    colour: tuple[int, int, int] = (255, 110, 0)  # RGB of a colour patch or a car (hi-vis orange)
+    picture: str | None = None  # the picture file of a "picture"
+    # what drones call a colour patch, picture or car (their detector's ``object``; default its kind)
+    name: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind in MARKER_IDS and self.id >= MARKER_IDS[self.kind]:
+            raise ConfigError(f"sim.objects: the {self.kind} dictionary has ids 0..{MARKER_IDS[self.kind] - 1}, got {self.id}")
+        if self.kind == "picture" and (self.picture is None or not Path(self.picture).is_file()):
+            raise ConfigError(f"sim.objects: a picture needs picture = a file, got {self.picture!r}")
+        if not all(0 <= c <= 255 for c in self.colour):
+            raise ConfigError(f"sim.objects: colour is RGB 0..255, got {self.colour}")
+
+    @property
+    def object(self) -> str:
+        """The object id drones give it."""
+        return f"{self.kind}-{self.id}" if self.kind in MARKER_IDS else self.name or self.kind
 
 
 class SimSection(msgspec.Struct, **_STRUCT):
@@ -490,9 +633,9 @@ class Deployment(msgspec.Struct, **_STRUCT):
                 raise ConfigError(
                     f"sim.objects: the {o.kind} at ({o.x}, {o.y}) lies outside the field (list [[sim.objects]] inside it)"
                 )
-        markers = [o.id for o in self.sim.objects if o.kind == "aruco"]
+        markers = [o.object for o in self.sim.objects]
         if len(set(markers)) != len(markers):
-            raise ConfigError(f"sim.objects: marker ids must be unique, got {markers}")
+            raise ConfigError(f"sim.objects: marker ids and names must be unique, got {markers}")
         fastest = None if self.controller.u_max is None else (1.0 + self.companion.response.max_overshoot) * self.controller.u_max
         if fastest is not None and self.ground.max_speed < fastest:
             raise ConfigError(

@@ -12,7 +12,8 @@ import pytest
 
 from gammawatch.camera import CameraModel
 from gammawatch.companion.camera import open_camera
-from gammawatch.companion.detector import DetectorThread, MarkerDetector, Sighting, squareness
+from gammawatch.companion.detector import DetectorThread, Sighting
+from gammawatch.companion.detectors.markers import MarkerDetector, squareness
 from gammawatch.config import Deployment, SimObject, SimSection, loads
 from gammawatch.errors import ConfigError
 from gammawatch.sitl.camera import GroundObject, Scene, SceneConfig
@@ -33,7 +34,7 @@ def scene() -> Scene:
 )
 def test_a_marker_in_view_is_placed_within_a_centimetre(scene: Scene, pose) -> None:
     model = CameraModel()
-    seen = MarkerDetector(model).detect(scene.render(model, pose), pose)
+    seen = _sightings(model, scene.render(model, pose), pose)
     visible = [m for m in MARKERS if _in_view(model, m, pose)]
     assert {s.object for s in seen} == {f"aruco-{m.marker_id}" for m in visible} and visible
     for s in seen:
@@ -46,7 +47,7 @@ def test_bare_ground_shows_nothing(scene: Scene) -> None:
     model = CameraModel()
     pose = (-1.2, 0.9, 1.2, 0.0)
     assert not any(_in_view(model, m, pose) for m in MARKERS)
-    assert MarkerDetector(model).detect(scene.render(model, pose), pose) == []
+    assert _sightings(model, scene.render(model, pose), pose) == []
 
 
 def test_a_skewed_quad_is_less_confident_than_a_square() -> None:
@@ -61,7 +62,7 @@ def test_the_sim_source_runs_the_detector_at_the_camera_rate_off_the_callers_thr
     pose = (0.75, 0.45, 1.2, 0.0)
     source = open_camera("sim", cfg, lambda: pose)
     seen: list[list[Sighting]] = []
-    thread = DetectorThread(source, MarkerDetector(CameraModel()), seen.append)
+    thread = DetectorThread(source, MarkerDetector(None, CameraModel()), CameraModel(), seen.append)
     thread.start()
     started = time.monotonic()
     while len(seen) < 10 and time.monotonic() - started < 10:
@@ -83,10 +84,16 @@ def test_a_video_opens_as_a_camera_like_a_device_or_a_stream(scene: Scene, tmp_p
     source = open_camera(str(video), Deployment(), lambda: pose)
     frame, at = source.grab()
     source.close()
-    (seen,) = MarkerDetector(model).detect(frame, at)
+    (seen,) = _sightings(model, frame, at)
     assert seen.object == "aruco-0" and np.hypot(seen.pos[0] - 0.8, seen.pos[1] - 0.5) < 0.01  # through JPEG
     with pytest.raises(ConfigError, match="does not open"):
         open_camera(str(tmp_path / "missing.avi"), Deployment(), lambda: pose)
+
+
+def _sightings(model: CameraModel, frame: np.ndarray, pose) -> list[Sighting]:
+    """What the ArUco detector finds, placed on the field as the detector thread places it."""
+    detector = MarkerDetector(None, model)
+    return DetectorThread(None, detector, model, print).place(detector.detect(frame, pose), frame, pose)  # type: ignore[arg-type]
 
 
 def _in_view(model: CameraModel, marker: GroundObject, pose) -> bool:
@@ -108,7 +115,7 @@ def _in_view(model: CameraModel, marker: GroundObject, pose) -> bool:
             "[[sim.objects]]\nx = 9.0\ny = 0.0",
             "outside the field",
         ),
-        ("[[sim.objects]]\nx = 0.0\ny = 0.0\n[[sim.objects]]\nx = 0.5\ny = 0.0", "marker ids must be unique"),
+        ("[[sim.objects]]\nx = 0.0\ny = 0.0\n[[sim.objects]]\nx = 0.5\ny = 0.0", "marker ids and names must be unique"),
     ],
 )
 def test_a_bad_sim_scene_is_a_clear_config_error(toml: str, names: str) -> None:
