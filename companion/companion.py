@@ -61,6 +61,7 @@ from .link import Link
 from .local_phi import LocalPhi
 from .mission import Action, Orders, Rules, Seen, State, advance, obey
 from .neighbours import Neighbours
+from .telemetry import Intake, TelemetryLimits
 
 _log = logging.getLogger("companion")
 
@@ -81,6 +82,11 @@ class Watcher(Protocol):
 
     def target(self, now: float, p: np.ndarray, alt: float, fsm: Fsm) -> np.ndarray | None:
         """p_o while this drone holds an object (Δ = 1), else None; called every tick."""
+
+    def telemetry_limits(self) -> TelemetryLimits:
+        """The autopilot's readings believed: those of a state the others would believe (``Deployment.limits``)."""
+        lim = self.cfg.limits()
+        return TelemetryLimits(max_speed=lim.max_speed, max_alt=lim.max_alt, max_percent=100.0 * lim.E_max / self.cfg.companion.E_full)
 
     def drops(self) -> dict[str, int]:
         """The messages it dropped so far, per ``DropReason`` value."""
@@ -143,6 +149,7 @@ class Companion:
         self._clock_off: tuple[float, float] | None = None
         self._tile_subs: dict[tuple[int, int], zenoh.Subscriber] = {}
         self.watcher = watcher
+        self.intake: Intake | None = None  # the link's, once it is open
         # seconds from the arrival of the pose a setpoint was computed from to its sending
         self.latencies: deque[float] = deque(maxlen=4096)
         self._lock = threading.Lock()
@@ -265,7 +272,8 @@ class Companion:
         if self.watcher is not None:
             self.watcher.start(session)
         try:
-            async with Link.open(self.me.mavlink, self.cfg.field.origin) as link:
+            async with Link.open(self.me.mavlink, self.cfg.field.origin, limits=self.telemetry_limits()) as link:
+                self.intake = link.intake
                 if self.cfg.controller.u_max is not None:
                     await link.limit_speed(self.cfg.controller.u_max)
                 await link.hold_last_line(self.last_line(), apply=self.cfg.companion.autopilot_failsafes)
@@ -457,9 +465,15 @@ class Companion:
         publisher.put(encode(state))
         self.previous_au = self.au
 
+    def telemetry_limits(self) -> TelemetryLimits:
+        """The autopilot's readings believed: those of a state the others would believe (``Deployment.limits``)."""
+        lim = self.cfg.limits()
+        return TelemetryLimits(max_speed=lim.max_speed, max_alt=lim.max_alt, max_percent=100.0 * lim.E_max / self.cfg.companion.E_full)
+
     def drops(self) -> dict[str, int]:
-        """What this companion dropped so far, per reason: its own inbox and its watcher's."""
-        drops = self.inbox.counter.per_reason()
+        """What this companion dropped so far, per reason: its own inbox, its autopilot's telemetry
+        (``telemetry_…``) and its watcher's."""
+        drops = self.inbox.counter.per_reason() | (self.intake.per_reason() if self.intake is not None else {})
         for reason, count in (self.watcher.drops() if self.watcher is not None else {}).items():
             drops[reason] = drops.get(reason, 0) + count
         return drops

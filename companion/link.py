@@ -19,7 +19,6 @@ from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-import pymap3d
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
@@ -32,6 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gammawatch.config import Origin
 
 from .autopilots import LastLine, Quirks, for_autopilot
+from .telemetry import Intake, TelemetryLimits
 
 _log = logging.getLogger(__name__)
 
@@ -89,26 +89,17 @@ class VehicleState:
         return self.landed in (LandedState.IN_AIR, LandedState.TAKING_OFF, LandedState.LANDING)
 
 
-# A reported position farther than this from the field's origin is not a position of ours.
-PLAUSIBLE_RANGE_M = 20_000.0
-
-
-def plausible(lat: float, lon: float, origin: Origin) -> bool:
-    """A fix near the mission, not the 0°, 0° an autopilot reports before its first fix."""
-    if not (math.isfinite(lat) and math.isfinite(lon)) or (lat == 0.0 and lon == 0.0):
-        return False
-    e, n, _ = pymap3d.geodetic2enu(lat, lon, origin.alt, origin.lat, origin.lon, origin.alt)
-    return math.hypot(e, n) <= PLAUSIBLE_RANGE_M
-
-
 class Link:
     """One autopilot over one MAVSDK connection. Use ``async with Link.open(...)``."""
 
-    def __init__(self, mavsdk: Mavsdk, system, quirks: Quirks, origin: Origin, clock: Callable[[], float]) -> None:
-        self._mavsdk, self._system, self.quirks, self._origin, self._clock = mavsdk, system, quirks, origin, clock
+    def __init__(
+        self, mavsdk: Mavsdk, system, quirks: Quirks, origin: Origin, clock: Callable[[], float], limits: TelemetryLimits,
+    ) -> None:
+        self._mavsdk, self._system, self.quirks, self._clock = mavsdk, system, quirks, clock
         self.telemetry, self.action, self.offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
         self.direct = MavlinkDirectAsync(system)
         self.state = VehicleState()
+        self.intake = Intake(self.state, origin, clock, limits)  # what the autopilot says, checked
         self._tasks: list[asyncio.Task] = []
         self._int_params: set[str] = set()  # read as integers: set as integers
 
@@ -116,6 +107,7 @@ class Link:
     @contextlib.asynccontextmanager
     async def open(
         cls, url: str, origin: Origin, *, timeout: float = 30.0, clock: Callable[[], float] = time.monotonic,
+        limits: TelemetryLimits = TelemetryLimits(),
     ) -> AsyncIterator[Link]:
         """Connect to the first autopilot on ``url`` (udpin://, udpout://, tcpout://, serial://)."""
         route_mavsdk_logging()
@@ -126,7 +118,7 @@ class Link:
             if system is None:
                 raise ConnectionError(f"no autopilot answered on {url} within {timeout:g} s")
             quirks = for_autopilot(await system.autopilot_type())
-            link = cls(mavsdk, system, quirks, origin, clock)
+            link = cls(mavsdk, system, quirks, origin, clock, limits)
             _log.info("connected to %s on %s", quirks.name, url)
             await link.request_telemetry()
             link._start_streams()
@@ -152,39 +144,11 @@ class Link:
     # --- telemetry
 
     def _start_streams(self) -> None:
-        t, s = self.telemetry, self.state
-
-        def position(pos) -> None:
-            if not plausible(pos.latitude_deg, pos.longitude_deg, self._origin):
-                return  # no fix yet (ArduPilot SITL reports 0, 0 until it has GPS), or garbage
-            e, n, _ = pymap3d.geodetic2enu(
-                pos.latitude_deg, pos.longitude_deg, pos.absolute_altitude_m,
-                self._origin.lat, self._origin.lon, self._origin.alt,
-            )
-            s.p = np.array([e, n], dtype=float)
-            s.alt = float(pos.relative_altitude_m)
-            s.heard = self._clock()
-
-        def velocity(v) -> None:
-            s.vel = np.array([v.east_m_s, v.north_m_s], dtype=float)
-
-        def battery(b) -> None:
-            s.battery_percent = float(b.remaining_percent)
-            s.battery_heard = self._clock()
-
-        def landed(x) -> None:
-            s.landed = x
-
-        def armed(x) -> None:
-            s.armed = bool(x)
-
-        def mode(x) -> None:
-            s.mode = x
-
+        t, intake = self.telemetry, self.intake
         streams = (
-            (t.subscribe_position, position), (t.subscribe_velocity_ned, velocity),
-            (t.subscribe_battery, battery), (t.subscribe_landed_state, landed),
-            (t.subscribe_armed, armed), (t.subscribe_flight_mode, mode),
+            (t.subscribe_position, intake.position), (t.subscribe_velocity_ned, intake.velocity),
+            (t.subscribe_battery, intake.battery), (t.subscribe_landed_state, intake.landed),
+            (t.subscribe_armed, intake.armed), (t.subscribe_flight_mode, intake.mode),
         )
         self._tasks = [asyncio.create_task(self._follow(sub, on)) for sub, on in streams]
         self._tasks.append(asyncio.create_task(self._watch_connection()))
@@ -230,7 +194,9 @@ class Link:
                     break
                 if self._clock() > deadline:
                     raise TimeoutError("the autopilot never reported a global position and home")
-        steps = [self.action.arm, self._climb_in_offboard if self.quirks.offboard_takeoff else self.action.takeoff]
+        # offboard before arming: PX4 refuses to arm in the mode a landing leaves (AUTO.LAND, or
+        # OFFBOARD once the setpoints stopped), "Resolve system health failures first"
+        steps = [self._climb_in_offboard, self.action.arm] if self.quirks.offboard_takeoff else [self.action.arm, self.action.takeoff]
         if self.quirks.arm_in_custom_mode is not None:
             steps.insert(0, self._set_arming_mode)
         # the sequence starts over when any step is refused: ArduPilot arms before it has a
