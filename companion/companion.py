@@ -83,11 +83,6 @@ class Watcher(Protocol):
     def target(self, now: float, p: np.ndarray, alt: float, fsm: Fsm) -> np.ndarray | None:
         """p_o while this drone holds an object (Δ = 1), else None; called every tick."""
 
-    def telemetry_limits(self) -> TelemetryLimits:
-        """The autopilot's readings believed: those of a state the others would believe (``Deployment.limits``)."""
-        lim = self.cfg.limits()
-        return TelemetryLimits(max_speed=lim.max_speed, max_alt=lim.max_alt, max_percent=100.0 * lim.E_max / self.cfg.companion.E_full)
-
     def drops(self) -> dict[str, int]:
         """The messages it dropped so far, per ``DropReason`` value."""
 
