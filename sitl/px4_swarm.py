@@ -9,6 +9,7 @@ shared network run the whole thing inside ``unshare -n``, as the tests do.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import tempfile
 import threading
@@ -50,6 +51,9 @@ class PX4Swarm(Swarm):
         self.layout, self.binary, self.workdir = layout, binary, workdir
         self._urls = list(expected)
         self.params = px4.mission_params(drain_mah_per_s / pack_mah * 100.0)
+        # the user's own PX4_PARAM_<NAME> win over the mission's (a flight log, a tuning to try): PX4
+        # reads the environment, so only the launcher's defaults for the others are passed
+        self.overrides = px4.user_params(os.environ)
         self.instances = Instances("px4.log")
 
     @property
@@ -58,7 +62,8 @@ class PX4Swarm(Swarm):
 
     def env(self, k: int) -> dict[str, str]:
         pad = self.layout.pads[k]
-        return px4.instance_env(self.layout.geodetic(pad.x, pad.y, 0.0), self.params)
+        params = {name: value for name, value in self.params.items() if name not in self.overrides}
+        return px4.instance_env(self.layout.geodetic(pad.x, pad.y, 0.0), params)
 
     def command(self, k: int) -> list[str]:
         return [str(self.binary), "-i", str(k), "-d", str(px4.etc_directory(self.binary))]
@@ -99,5 +104,8 @@ def serve(layout: Layout, args: argparse.Namespace, pack_mah: float) -> int:
         f"note: the battery drains in {swarm.params['SIM_BAT_DRAIN']:.0f} s from full while armed and is full "
         "again when the vehicle disarms: on PX4 SITL a landing charges at once", flush=True,
     )
+    for name, value in swarm.overrides.items():
+        print(f"note: {name} = {value} from the environment (PX4_PARAM_{name}), not the mission's "
+              f"{swarm.params.get(name, 'PX4 default')}", flush=True)
     with swarm:
         return swarm.run_until(stop, layout, workdir)

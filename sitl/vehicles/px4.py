@@ -13,9 +13,9 @@ inside the ``px4`` process, airframe 10040, no Gazebo.
 * The simulated battery drains linearly while armed, in ``SIM_BAT_DRAIN`` seconds from full, never
   below ``SIM_BAT_MIN_PCT``, and is full again the moment the vehicle disarms: a landing is a
   charge, instantly. There is no way to set its charge from outside, so no pad charger.
-* SIH's estimated velocity (what MAVLink reports) is noisy in v1.16: 0.26 m/s RMS off the true
-  one with the default EKF noise settings, from the IMU noise SIH adds in flight; 0.13 with the
-  EKF told of that noise (set here). The companion's response estimate sees what remains.
+* SIH's estimated velocity (what MAVLink reports) is noisy in v1.16, from the IMU noise SIH adds
+  to every sample in flight: 0.15 m/s RMS off the truth at PX4's 200 Hz, 0.08 at the 1000 Hz set
+  here (``mission_params``). The companion's response estimate sees what remains.
 * A running instance k holds a lock on ``/tmp/px4_lock-k`` (a path PX4 fixes), in every network
   namespace: a second instance k on the machine refuses to start.
 """
@@ -23,11 +23,13 @@ inside the ``px4`` process, airframe 10040, no Gazebo.
 from __future__ import annotations
 
 import fcntl
+from collections.abc import Mapping
 from pathlib import Path
 
 AIRFRAME_SIH_QUADX = 10040
 SIM_MODEL = "sihsim_quadx"
 
+PARAM_PREFIX = "PX4_PARAM_"  # PX4's rcS sets any parameter from an environment variable so named
 ONBOARD_REMOTE_BASE = 14540  # the port instance k sends its onboard link to: 14540 + k
 
 
@@ -68,11 +70,25 @@ def mission_params(drain_percent_per_s: float) -> dict[str, float]:
         "SIM_BAT_MIN_PCT": 0.0,
         "COM_LOW_BAT_ACT": 2,  # Land mode at BAT_CRIT_THR
         "SDLOG_MODE": -1,  # no flight log: 12 MB a minute per instance otherwise
-        # SIH's IMU noise as the EKF expects it: with v1.16's defaults its velocity estimate is
-        # 0.26 m/s RMS off the truth and a take-off drifts by a metre; with these, 0.13
+        # SIH adds the same noise to every IMU sample whatever the rate (accelerometer 0.5, 1.7,
+        # 1.4 m/s² on x, y, z in flight), so the velocity the EKF integrates wanders as
+        # 1/sqrt(rate): at 1000 Hz instead of 200 it is 0.076 m/s RMS off SIH's truth instead of
+        # 0.150, and the vehicle truly flew at most 0.30 m/s instead of 0.47 (u_max 0.3, one drone,
+        # ulog against vehicle_local_position_groundtruth). In lockstep SIH steps at the lower of
+        # the two rates. It costs CPU: 18 % of a core per instance instead of 6 %
+        "IMU_INTEG_RATE": 1000,
+        "IMU_GYRO_RATEMAX": 1000,
+        # the EKF told of that noise: with v1.16's defaults (0.35, 0.015) a take-off drifted by a
+        # metre. SIH's GPS reports a speed accuracy of 0.4 m/s for a noise of 0.06-0.16, which the
+        # EKF takes over EKF2_GPS_V_NOISE: the accelerometer's is set high, at its range's top
         "EKF2_ACC_NOISE": 1.0,
         "EKF2_GYR_NOISE": 0.1,
     }
+
+
+def user_params(environ: Mapping[str, str]) -> dict[str, str]:
+    """The parameters the user's environment sets (``PX4_PARAM_<NAME>``), as PX4 will read them."""
+    return {key.removeprefix(PARAM_PREFIX): value for key, value in environ.items() if key.startswith(PARAM_PREFIX)}
 
 
 def instance_env(home: tuple[float, float, float], params: dict[str, float]) -> dict[str, str]:
@@ -84,5 +100,5 @@ def instance_env(home: tuple[float, float, float], params: dict[str, float]) -> 
         "PX4_HOME_LAT": f"{lat:.8f}",
         "PX4_HOME_LON": f"{lon:.8f}",
         "PX4_HOME_ALT": f"{alt:.3f}",
-        **{f"PX4_PARAM_{name}": f"{value:g}" for name, value in params.items()},
+        **{f"{PARAM_PREFIX}{name}": f"{value:g}" for name, value in params.items()},
     }

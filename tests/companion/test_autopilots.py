@@ -13,6 +13,7 @@ def test_px4_gets_the_circle_the_ceiling_and_battery_shares_within_its_parameter
     p = PX4.last_line(LINE)
     assert p["GF_MAX_HOR_DIST"] == 3.6 and p["GF_MAX_VER_DIST"] == 1.7 and p["GF_ACTION"] == 3  # return
     assert p["COM_OF_LOSS_T"] == 1.0 and p["COM_OBL_RC_ACT"] == 5  # offboard lost: hold
+    assert p["MPC_XY_VEL_ALL"] < 0  # else PX4 overwrites MPC_XY_VEL_MAX (u_max) with it
     # v1.16's ranges (parameters.json): BAT_LOW_THR 0.12..0.5, BAT_CRIT_THR 0.05..0.5, critical below low
     assert 0.12 <= p["BAT_LOW_THR"] <= 0.5 and 0.05 <= p["BAT_CRIT_THR"] < p["BAT_LOW_THR"]
 
