@@ -73,7 +73,7 @@ def _children(pid: int) -> list[int]:
     return found
 
 
-def _usage(pid: int) -> tuple[float, float] | None:
+def usage(pid: int) -> tuple[float, float] | None:
     """(resident memory in MB, CPU seconds so far), None for a process gone or a zombie (exited,
     not yet reaped)."""
     try:
@@ -145,13 +145,13 @@ class Sampler(threading.Thread):
         next_progress = self.started + self.progress_every
         while (now := time.monotonic()) < self.until:
             elapsed = now - self.started
-            usage = {name: (pid, u) for name, pid in mission_processes(os.getpid()).items() if (u := _usage(pid)) is not None}
-            alive = {name: pid for name, (pid, _) in usage.items()}
+            seen = {name: (pid, u) for name, pid in mission_processes(os.getpid()).items() if (u := usage(pid)) is not None}
+            alive = {name: pid for name, (pid, _) in seen.items()}
             with self._lock:
                 for name, pid in last.items():
                     if alive.get(name) != pid:
                         self.vanished.append({"process": name, "pid": pid, "t": round(elapsed, 1)})
-                for name, (pid, (mb, cpu)) in usage.items():
+                for name, (pid, (mb, cpu)) in seen.items():
                     s = self.series.setdefault(name, Series())
                     s.t.append(elapsed)
                     s.mb.append(mb)
