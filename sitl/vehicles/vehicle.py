@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -35,6 +35,9 @@ class VehicleConfig:
     # state of charge (%) of vehicle k at start, overriding battery.initial_mah; a team whose
     # packs start apart does not all go to charge at once
     initial_charge: tuple[float, ...] = ()
+    # vehicle k's pack drains in flight this many times faster than battery.drain_mah_per_s
+    # (a worn pack, or a deployment whose K_chg is wrong): the companion is not told
+    drain_scale: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.ekf_settle_s) and self.ekf_settle_s >= 0):
@@ -44,6 +47,8 @@ class VehicleConfig:
         Parameters(dict(self.params))  # validates the overrides now, with a clear error
         if not all(math.isfinite(c) and 0 <= c <= 100 for c in self.initial_charge):
             raise ConfigError(f"initial charges must be percentages in 0..100, got {self.initial_charge}")
+        if not all(math.isfinite(k) and k > 0 for k in self.drain_scale):
+            raise ConfigError(f"drain scales must be positive, got {self.drain_scale}")
 
 
 # 1/s: how hard a hovering vehicle pulls back to its hold point, and a climbing one slows
@@ -98,7 +103,8 @@ class Vehicle:
         self.last_update = now
         self.ekf_ready_at = now + config.ekf_settle_s
         self.dynamics = Dynamics(config.dynamics, (self.pad.x, self.pad.y, 0.0), self.pad.yaw_deg)
-        self.battery = Battery(config.battery)
+        scale = config.drain_scale[instance] if instance < len(config.drain_scale) else 1.0
+        self.battery = Battery(replace(config.battery, drain_mah_per_s=scale * config.battery.drain_mah_per_s))
         if instance < len(config.initial_charge):
             self.battery.reset(config.initial_charge[instance])
         self.battery.set_capacity(self.params["BATT_CAPACITY"])
