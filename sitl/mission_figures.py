@@ -30,6 +30,7 @@ from gammawatch.ground_station.breaches import Breaches, distance_outside, outsi
 from gammawatch.protocol import DroneState
 
 SAMPLE_HZ = 20.0  # pair distances are compared on this common time grid
+RECORD_SILENT_S = 5.0  # s without a tick before the end: the record stopped, not just the last flush
 _decode_state = msgspec.msgpack.Decoder(DroneState)
 
 
@@ -190,6 +191,9 @@ def figures_from_record(cfg: Deployment, duration_s: float, stopped_at: float = 
         # the station's runs after its first (each a new epoch), each companion's after its first
         "restarts": {"station": max(0, station_runs - 1), "companions": dict(sorted(restarts.items()))},
         "record_errors": record_errors,  # rows the station's record lost: no figure above saw them
+        # s from the record's last tick to the end of the mission: a record that stopped (its disk
+        # full) says so here, since neither its lost rows nor its own note of them are in it
+        "record_silent_s": round(stopped_at - ticks[-1]["t"], 1) if ticks and math.isfinite(stopped_at) else None,
         "loop_period_p99_ms": float(np.percentile([s.loop_period for s in states], 99) * 1e3) if states else None,
         "qp_failures": sum(1 for s in states if not s.cert.solver_ok),
     }
@@ -291,9 +295,11 @@ def safety_text(figures: dict) -> str:
     """What the vehicles did that the rows are there to prevent, in one line."""
     pair = figures["min_pair_distance_m"]
     taus = ", ".join(f"{d} {t:g} s" for d, t in figures["tau_s"].items())
+    silent = figures.get("record_silent_s")
+    stopped = f"; the record stopped {silent:g} s before the end (its disk?)" if silent is not None and silent > RECORD_SILENT_S else ""
     return (
         f"closest pair {'-' if pair is None else f'{pair:.3f} m'} (d_avd {figures['d_avd']:g}); "
         f"outside Q {figures['time_outside_field_s']:g} s in {figures['breaches']} breach(es), at most "
         f"{figures['max_outside_m']:g} m; peak speed {figures['peak_speed_mps']:.3f} m/s (u_max {figures['u_max']}); "
-        f"identified τ {taus or '-'}"
+        f"identified τ {taus or '-'}{stopped}"
     )

@@ -26,6 +26,8 @@ from gammawatch.protocol.messages import Rota
 EVENTS_KEPT = 500  # the log a late-opened page starts from
 SERIES_KEPT = 3000  # J samples: ten minutes at the 5 Hz the series is sampled at
 SERIES_STEP = 0.2  # s between J samples: more than a chart of minutes shows
+# s between two notes of rows the station's record keeps losing: a full disk loses every tick's
+RECORD_NOTE_EVERY = 10.0
 DETECTION_QUIET = 10.0  # s: a drone that keeps seeing the same object is said once per this
 HEADING_SPEED = 0.02  # m/s: slower, the velocity's direction is noise and the last heading stays
 
@@ -65,6 +67,7 @@ class MissionView:
         self._blocks: dict[tuple[int, int, int, int], tuple[int, PhiPatch]] = {}  # window → (version, patch)
         self._block_version = 0
         self._events: deque[Event] = deque(maxlen=EVENTS_KEPT)
+        self._record_noted = (0, -math.inf)  # the station's lost rows last noted, and when (its t)
         self._next_event = 1
         self._series: deque[tuple[float, float, float, float | None]] = deque(maxlen=SERIES_KEPT)
         self.version = 0  # bumped by every message taken: a push with nothing new is not sent
@@ -113,8 +116,23 @@ class MissionView:
                     self._event("gamma", f"γ {before.gamma:g} → {g.gamma:g}", g.t)
                 if before.paused != g.paused:
                     self._event("pause", "search paused" if g.paused else "search resumed", g.t)
+            self._note_record_errors(before, g)
             if not self._series or g.t - self._series[-1][0] >= SERIES_STEP:
                 self._series.append((g.t, g.J, g.gamma, g.J_ub))
+
+    def _note_record_errors(self, before: Globals | None, g: Globals) -> None:
+        """Say that the station's record loses rows, from its globals: the record's own event
+        for it cannot be read back when what fails is the record's disk (a full one loses them all)."""
+        noted, at = self._record_noted
+        if before is None or before.epoch != g.epoch:
+            noted, at = 0, -math.inf
+        if g.record_errors > noted and g.t - at >= RECORD_NOTE_EVERY:
+            self._event(
+                "station", f"station: its mission record lost {g.record_errors - noted} row(s) ({g.record_errors} since it "
+                "started): the record's disk or file fails, see the station's log; the mission goes on", g.t,
+            )
+            noted, at = g.record_errors, g.t
+        self._record_noted = (noted, at)
 
     def on_rota(self, r: Rota) -> None:
         with self._lock:

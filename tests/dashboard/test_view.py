@@ -6,10 +6,12 @@ import base64
 import time
 
 import numpy as np
+from msgspec.structs import replace
 
 from gammawatch.config import Deployment
 from gammawatch.ground_station.dashboard.station_log import StationLog
 from gammawatch.ground_station.dashboard.view import MissionView
+from gammawatch.ground_station.publisher import field_spec
 from gammawatch.ground_station.record import MissionRecord
 from gammawatch.protocol import (
     Ack,
@@ -23,8 +25,9 @@ from gammawatch.protocol import (
     Tiling,
     Verb,
     encode_phi,
+    search_spec,
 )
-from gammawatch.protocol.messages import Tile
+from gammawatch.protocol.messages import Globals, Tile
 from gammawatch.protocol.validation import PhiPatch
 from helpers.hostile import drone_state
 
@@ -107,3 +110,17 @@ def test_the_stations_refusals_come_from_its_record(tmp_path) -> None:
     assert [(e["kind"], e["text"][:28]) for e in events] == [
         ("refused", "station: γ = -0.01 by ana: a"), ("station", "station: d2's states are ref"),
     ]
+
+
+def test_rows_the_station_record_loses_are_told_from_its_globals_every_10_s_at_most() -> None:
+    """A full disk loses the record's own note of its lost rows: the globals say it instead."""
+    cfg = Deployment()
+    view = MissionView(cfg, DropCounter())
+    g = Globals(
+        field=cfg.field.grid().fingerprint(), t=100.0, epoch=1, n=0, airborne=[], phi_total=1.0, area=1.0, J=0.0, gamma=-1.0,
+        J_ub=None, field_spec=field_spec(cfg), search=search_spec(cfg.search.params()), tile_cells=32, paused=False,
+    )
+    for t, lost in ((100.0, 0), (100.05, 3), (100.1, 9), (110.2, 40)):
+        view.on_globals(replace(g, t=t, record_errors=lost))
+    told = [e for e in view.frame(0, 0)["events"] if "record" in e["text"]]
+    assert [(e["t"], "lost 3 row(s)" in e["text"] or "lost 37 row(s)" in e["text"]) for e in told] == [(100.05, True), (110.2, True)]
