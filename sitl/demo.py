@@ -106,10 +106,12 @@ class Processes:
     workdir: Path
     processes: dict[str, subprocess.Popen] = field(default_factory=dict)
 
-    def start(self, name: str, *args: str) -> None:
-        log = (self.workdir / f"{name}.log").open("wb")
+    def start(self, name: str, *args: str, prefix: tuple[str, ...] = (), env: dict[str, str] | None = None) -> None:
+        """``python args`` as ``name`` (its log ``name.log``); ``prefix``: a launcher it runs under
+        (``nsenter …``), ``env``: its environment instead of this one's."""
+        log = (self.workdir / f"{name}.log").open("ab")  # a restart carries the log on
         self.processes[name] = subprocess.Popen(
-            [sys.executable, *args], stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+            [*prefix, sys.executable, *args], stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env,
             # die_with_parent only calls a prctl looked up beforehand, taking no lock (sitl.processes)
             preexec_fn=die_with_parent,  # noqa: PLW1509
         )
