@@ -1,4 +1,7 @@
-"""``python -m gammawatch.companion --config FILE --drone ID``: fly one drone until SIGINT/SIGTERM, then land it."""
+"""``python -m gammawatch.companion --config FILE --drone ID``: fly one drone until SIGINT/SIGTERM, then land it.
+
+``python -m gammawatch.companion calibrate --folder DIR --out FILE.yaml``: the camera's calibration file.
+"""
 
 from __future__ import annotations
 
@@ -16,6 +19,11 @@ from .surveillance import Surveillance
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["calibrate"]:  # the camera's calibration file (companion.calibrate)
+        from .calibrate import main as calibrate
+
+        return calibrate(argv[1:])
     parser = argparse.ArgumentParser(prog="python -m gammawatch.companion", description=__doc__)
     parser.add_argument("--config", required=True, help="the deployment's TOML file")
     parser.add_argument("--drone", required=True, help="this drone's id in the config")

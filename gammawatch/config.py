@@ -680,7 +680,7 @@ def dumps(deployment: Deployment) -> str:
     def without_none(value: Any) -> Any:  # a tree of msgspec.to_builtins: dicts, lists and scalars
         if isinstance(value, dict):
             return {k: without_none(v) for k, v in value.items() if v is not None}
-        if isinstance(value, list):
+        if isinstance(value, list | tuple):  # tuples of tables too: the drones, the sim objects
             return [without_none(v) for v in value]
         return value
 

@@ -33,7 +33,7 @@ from gammawatch.config import Deployment, DroneSection, dumps, load
 from gammawatch.errors import ConfigError
 from gammawatch.ground_station.keys import make_credentials
 
-from .mission_figures import certificate_text, drops_text, figures_from_record, safety_text, status_line
+from .mission_figures import certificate_text, custody_text, drops_text, figures_from_record, safety_text, status_line
 from .processes import die_with_parent
 from .vehicles import px4
 from .vehicles.layout import Layout
@@ -77,10 +77,11 @@ def demo_deployment(drones: int, workdir: Path, speed: float, base: Deployment |
         # the rota plans with the pads' real charge rate
         rota=msgspec.structs.replace(base.rota, charge_rate=CHARGE_PER_DRAIN * ctrl.K_chg),
         drones=tuple(
-            # the demo flies the simulator's camera by name: a deployment without the key has none
+            # the demo flies the simulator's camera by name: a deployment without the key has none;
+            # each drone keeps the camera model and detector of the given deployment's first drone
             DroneSection(
                 id=f"d{k + 1}", pad=(pad.x, pad.y), mavlink=f"udpin://127.0.0.1:{free_port(socket.SOCK_DGRAM)}",
-                camera="sim",
+                camera="sim", camera_model=base.drones[0].camera_model, detector=base.drones[0].detector,
             )
             for k, pad in enumerate(layout.pads)
         ),
@@ -277,6 +278,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"  messages {drops_text(figures['drops_team'], figures['drops_station'])}", flush=True)
     print(f"  {certificate_text(cfg, figures)}", flush=True)
     print(f"  {safety_text(figures)}", flush=True)
+    if figures.get("detection_time_s"):
+        print(f"  custody: {custody_text(figures)}", flush=True)
     print(json.dumps(figures, indent=2))
     if args.json is not None:
         args.json.write_text(json.dumps(figures, indent=2) + "\n")

@@ -164,7 +164,8 @@ def figures_from_record(cfg: Deployment, duration_s: float, stopped_at: float = 
                 restarts[drone] += 1
         team.update(series[-1][1].drops)
     ctrl = cfg.controller
-    return _certificate_figures(ticks, cfg.ground.integration_rate) | _charging_figures(by_drone, cfg.controller.E_max, stopped_at) | {
+    objects_and_certificate = custody_figures(cfg) | _certificate_figures(ticks, cfg.ground.integration_rate)
+    return objects_and_certificate | _charging_figures(by_drone, cfg.controller.E_max, stopped_at) | {
         "drones": len(cfg.drones),
         "duration_s": round(duration_s, 1),
         "min_pair_distance_m": _min_pair_distance(by_drone, cfg.companion.flying_altitude),
@@ -303,3 +304,117 @@ def safety_text(figures: dict) -> str:
         f"{figures['max_outside_m']:g} m; peak speed {figures['peak_speed_mps']:.3f} m/s (u_max {figures['u_max']}); "
         f"identified τ {taus or '-'}{stopped}"
     )
+
+
+def custody_figures(cfg: Deployment) -> dict:
+    """How well the team found and held each simulated object, against its true position (``[sim]``).
+
+    Per object: ``detection_time_s``, its first detection after the mission's first tick;
+    ``localisation_error_m``, the median and p95 distance of every detection the station accepted
+    from where the object truly lies; ``custody_share``, the share of time from the first detection
+    to the end that some drone held it (its custody messages: a claim or hand-over, lapsing
+    ``surveillance.hold_timeout`` after its last claim) while within d_sur + that p95 error of it;
+    ``custody_gaps``, the stretches it was not (count, longest); ``handovers``; and
+    ``double_custody_s``, the time two drones held it at once. Empty without a simulated camera.
+    """
+    if not any(d.camera == "sim" for d in cfg.drones):
+        return {}
+    db = _connect(cfg)
+    if db is None:
+        raise FileNotFoundError(f"no mission record at {cfg.ground.record_path}")
+    try:
+        t0, t_end = db.execute("SELECT min(t), max(t) FROM tick").fetchone()
+        detections = db.execute("SELECT recv, object, x, y FROM detection ORDER BY recv").fetchall()
+        custody = db.execute("SELECT recv, object, sender, holder, action FROM custody ORDER BY recv").fetchall()
+        rows = db.execute("SELECT recv, drone, x, y FROM drone_state ORDER BY recv").fetchall()
+    finally:
+        db.close()
+    tracks: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for drone in {r["drone"] for r in rows}:
+        mine = [r for r in rows if r["drone"] == drone]
+        tracks[drone] = (np.array([r["recv"] for r in mine]), np.array([(r["x"], r["y"]) for r in mine]))
+    figures: dict[str, dict] = {k: {} for k in (
+        "detection_time_s", "localisation_error_m", "custody_share", "custody_gaps", "handovers", "double_custody_s",
+    )}
+    hold_timeout, d_sur = cfg.surveillance.hold_timeout, cfg.controller.d_sur
+    for o in cfg.sim.objects:
+        seen = [r for r in detections if r["object"] == o.object]
+        if not seen or t0 is None:
+            figures["detection_time_s"][o.object] = None
+            continue
+        errors = np.hypot([r["x"] - o.x for r in seen], [r["y"] - o.y for r in seen])
+        p95 = float(np.percentile(errors, 95))
+        first = seen[0]["recv"]
+        grid = np.arange(first, t_end, 1.0 / SAMPLE_HZ)
+        holds = _holds([r for r in custody if r["object"] == o.object], grid, hold_timeout)
+        near = np.zeros(len(grid), dtype=bool)
+        for drone, held in holds.items():
+            if drone in tracks:
+                t, xy = tracks[drone]
+                k = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, len(t) - 1)
+                near |= held & (np.hypot(xy[k, 0] - o.x, xy[k, 1] - o.y) <= d_sur + p95)
+        gaps = _runs(~near) / SAMPLE_HZ
+        figures["detection_time_s"][o.object] = round(first - t0, 2)
+        figures["localisation_error_m"][o.object] = {"median": round(float(np.median(errors)), 4), "p95": round(p95, 4)}
+        figures["custody_share"][o.object] = round(float(near.mean()), 4) if len(grid) else None
+        figures["custody_gaps"][o.object] = {"count": len(gaps), "longest_s": round(float(gaps.max(initial=0.0)), 2)}
+        figures["handovers"][o.object] = sum(1 for r in custody if r["object"] == o.object and r["action"] == "handover")
+        together = np.sum(list(holds.values()), axis=0) if holds else np.zeros(len(grid))
+        figures["double_custody_s"][o.object] = round(float(np.sum(together >= 2)) / SAMPLE_HZ, 2)
+    return figures
+
+
+def _holds(messages: list, grid: np.ndarray, hold_timeout: float) -> dict[str, np.ndarray]:
+    """Per drone, whether it held the object at each grid time, by the custody messages: a drone
+    holds from its claim or a hand-over to it until it hands over or releases, or its claims stop
+    for ``hold_timeout`` (the ledger's rule)."""
+    spans: dict[str, list[tuple[float, float]]] = {}
+    open_since: dict[str, tuple[float, float]] = {}  # holder → (start, last claim or hand-over)
+
+    def close(drone: str, end: float) -> None:
+        start, last = open_since.pop(drone)
+        spans.setdefault(drone, []).append((start, min(end, last + hold_timeout)))
+
+    for m in messages:
+        t, sender, holder, action = m["recv"], m["sender"], m["holder"], m["action"]
+        for drone in [d for d, (_, last) in open_since.items() if t > last + hold_timeout]:
+            close(drone, t)
+        if action == "claim":
+            start = open_since.get(sender, (t, t))[0]
+            open_since[sender] = (start, t)
+        elif sender in open_since:  # a hand-over or release ends the sender's hold
+            close(sender, t)
+        if action == "handover" and holder is not None:
+            open_since[holder] = (open_since.get(holder, (t, t))[0], t)
+    for drone in list(open_since):
+        close(drone, np.inf)
+    held = {}
+    for drone, intervals in spans.items():
+        mask = np.zeros(len(grid), dtype=bool)
+        for start, end in intervals:
+            mask |= (grid >= start) & (grid < end)
+        held[drone] = mask
+    return held
+
+
+def _runs(mask: np.ndarray) -> np.ndarray:
+    """The lengths (samples) of the runs of True in ``mask``."""
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
+
+
+def custody_text(figures: dict) -> str:
+    """The custody figures in one line per object."""
+    lines = []
+    for obj, found in figures.get("detection_time_s", {}).items():
+        if found is None:
+            lines.append(f"{obj}: never detected")
+            continue
+        err, gaps = figures["localisation_error_m"][obj], figures["custody_gaps"][obj]
+        lines.append(
+            f"{obj}: found at {found:g} s, held {figures['custody_share'][obj]:.1%} of the time since, "
+            f"{figures['handovers'][obj]} hand-over(s), {gaps['count']} gap(s) (longest {gaps['longest_s']:g} s), "
+            f"two holders {figures['double_custody_s'][obj]:g} s, localisation error median {err['median'] * 100:.1f} cm "
+            f"p95 {err['p95'] * 100:.1f} cm"
+        )
+    return "; ".join(lines)
