@@ -63,6 +63,7 @@ class GroundProcess:
                 return
             except OSError:
                 time.sleep(0.05)
+        self.kill()  # no caller holds it yet to stop it: a station left running outlives the test run
         raise TimeoutError("the ground station never listened")
 
     def stop(self, sig: signal.Signals = signal.SIGTERM) -> int:
