@@ -80,8 +80,9 @@ class Watcher(Protocol):
 
     def start(self, session) -> None: ...
 
-    def target(self, now: float, p: np.ndarray, alt: float, fsm: Fsm) -> np.ndarray | None:
-        """p_o while this drone holds an object (Δ = 1), else None; called every tick."""
+    def target(self, now: float, p: np.ndarray, alt: float, fsm: Fsm, heading: float = 0.0) -> np.ndarray | None:
+        """p_o while this drone holds an object (Δ = 1), else None; called every tick with the
+        vehicle's heading (deg from north, NaN unknown)."""
 
     def drops(self) -> dict[str, int]:
         """The messages it dropped so far, per ``DropReason`` value."""
@@ -316,7 +317,7 @@ class Companion:
         if command is not None:
             self.start(command, link)
         alt = v.alt if math.isfinite(v.alt) else 0.0
-        self.p_o = self.watcher.target(now, p, alt, self.state.fsm) if self.watcher is not None else None
+        self.p_o = self.watcher.target(now, p, alt, self.state.fsm, heading=v.heading) if self.watcher is not None else None
         if self._flown is not None:  # what the velocity flown since the last tick led to
             t0, u0, v0 = self._flown
             self.responder.update(now - t0, u0, v0, v.vel)

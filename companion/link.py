@@ -75,6 +75,7 @@ class VehicleState:
     armed: bool = False
     mode: FlightMode = FlightMode.UNKNOWN
     heard: float = -math.inf
+    heading: float = math.nan  # deg from north, clockwise (GLOBAL_POSITION_INT's hdg): the camera turns with it
 
     @property
     def landed_known(self) -> bool:
@@ -149,6 +150,7 @@ class Link:
             (t.subscribe_position, intake.position), (t.subscribe_velocity_ned, intake.velocity),
             (t.subscribe_battery, intake.battery), (t.subscribe_landed_state, intake.landed),
             (t.subscribe_armed, intake.armed), (t.subscribe_flight_mode, intake.mode),
+            (t.subscribe_heading, intake.heading),
         )
         self._tasks = [asyncio.create_task(self._follow(sub, on)) for sub, on in streams]
         self._tasks.append(asyncio.create_task(self._watch_connection()))

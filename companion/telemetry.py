@@ -98,6 +98,14 @@ class Intake:
         s.heard = self.clock()
         return None
 
+    def heading(self, h: Any) -> None:
+        # unknown (NaN): refused, and the camera's frames go unplaced (a pose needs a heading)
+        deg = h.heading_deg
+        if not _finite(deg):
+            return self._refuse(Refusal.NON_FINITE)
+        self.state.heading = float(deg) % 360.0
+        return None
+
     def velocity(self, v: Any) -> None:
         north, east, down = v.north_m_s, v.east_m_s, v.down_m_s
         if not _finite(north, east, down):

@@ -40,6 +40,15 @@ class Frames:
     def close(self) -> None: ...
 
 
+class Still:
+    """A camera (``cv2.VideoCapture``-like) that always has a frame."""
+
+    def read(self):
+        return True, FRAME
+
+    def release(self) -> None: ...
+
+
 class Garbage:
     """A detector gone wrong: NaN pixels, wild confidences, ids no key takes, pixels off the frame,
     things that are not reports, a frame of too many, exceptions; and one honest report per frame."""
@@ -114,14 +123,7 @@ def test_a_frame_is_placed_with_the_pose_of_its_time_not_the_latest() -> None:
     for k in range(21):  # 1 m/s east over a second, turning 10°/s through north
         history.add(k * 0.05, (k * 0.05, 0.0, 1.2, (355.0 + k * 0.5) % 360))
     now = [1.0]
-
-    class Camera:  # a frame that took 0.3 s from exposure to read
-        def read(self):
-            return True, FRAME
-
-        def release(self) -> None: ...
-
-    source = CaptureSource(Camera(), history.at, latency=0.3, clock=lambda: now[0])
+    source = CaptureSource(Still(), history.at, latency=0.3, clock=lambda: now[0])  # 0.3 s from exposure to read
     _, pose = source.grab()
     assert pose == pytest.approx((0.7, 0.0, 1.2, 2.0))
     assert history.latest() == pytest.approx((1.0, 0.0, 1.2, 5.0))
@@ -180,3 +182,21 @@ def test_the_detector_thread_does_not_hold_the_callers_thread() -> None:
     assert time.monotonic() - started < 0.5
     release.set()
     thread.close()
+
+
+def test_the_heading_comes_from_telemetry_and_an_unknown_one_places_no_frame() -> None:
+    from types import SimpleNamespace
+
+    from gammawatch.companion.link import VehicleState
+    from gammawatch.companion.telemetry import Intake
+    from gammawatch.config import Origin
+
+    state = VehicleState()
+    intake = Intake(state, Origin(), time.monotonic)
+    intake.heading(SimpleNamespace(heading_deg=math.nan))
+    assert math.isnan(state.heading) and intake.per_reason() == {"telemetry_non_finite": 1}
+    intake.heading(SimpleNamespace(heading_deg=93.5))
+    assert state.heading == 93.5
+    history = PoseHistory()
+    history.add(0.0, (0.0, 0.0, 1.2, math.nan))
+    assert CaptureSource(Still(), history.at, clock=lambda: 0.0).grab() is None
