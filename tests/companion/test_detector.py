@@ -106,7 +106,9 @@ def _in_view(model: CameraModel, marker: GroundObject, pose) -> bool:
 @pytest.mark.parametrize(
     "toml, names",
     [
-        ("[[sim.objects]]\nx = 0.0\ny = 0.0\nid = 50", "$.sim.objects[0].id"),
+        ("[[sim.objects]]\nx = 0.0\ny = 0.0\nid = 50", "the aruco dictionary has ids 0..49, got 50 - at `$.sim.objects[0]`"),
+        ("[[sim.objects]]\nx = 0.0\ny = 0.0\nkind = 'apriltag'\nid = 587", "$.sim.objects[0].id"),
+        ("[[sim.objects]]\nx = 0.0\ny = 0.0\nkind = 'picture'", "a picture needs picture = a file"),
         ("[[sim.objects]]\nx = 0.0\ny = 0.0\nkind = 'tree'", "$.sim.objects[0].kind"),
         ("[[sim.objects]]\nx = 0.0\ny = 0.0\nsize = 0.0", "$.sim.objects[0].size"),
         # checked when a drone flies the simulated camera (without one, [sim] means nothing)
