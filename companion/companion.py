@@ -194,6 +194,7 @@ class Companion:
         return LastLine(
             radius_m=reach + self.cfg.field.outside_slack + LAST_LINE_MARGIN_M, ceiling_m=c.altitude + LAST_LINE_MARGIN_M,
             setpoint_timeout_s=c.setpoint_timeout, battery_low=low, battery_critical=max(LAST_LINE_CRITICAL, low / 2.0),
+            altitude_m=c.altitude,
         )
 
     def clock_offset(self, now: float) -> float | None:

@@ -19,6 +19,7 @@ class LastLine:
     battery_low: float  # share of a full pack: below the mission's E_min, so the companion lands first
     battery_critical: float
     capacity_mah: float | None = None  # the pack, as the autopilot reads it (where thresholds are in mAh)
+    altitude_m: float | None = None  # the mission's, above home: where the autopilot's own return flies
 
 
 @dataclass(frozen=True, slots=True)

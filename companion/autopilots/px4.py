@@ -42,7 +42,18 @@ def last_line(line: LastLine) -> dict[str, float]:
         "COM_LOW_BAT_ACT": 3,  # Return at the critical level, land at the emergency one
         "BAT_LOW_THR": line.battery_low,
         "BAT_CRIT_THR": line.battery_critical,
-    }.items()}
+    }.items()} | _return_altitude(line)
+
+
+def _return_altitude(line: LastLine) -> dict[str, float]:
+    """Where Return flies: near home PX4 climbs to twice its distance from it, capped at home +
+    ``RTL_RETURN_ALT`` (``RTL::calculate_return_alt_from_cone_half_angle``), and loiters at
+    ``RTL_DESCEND_ALT`` before it lands: at the defaults (60, 30 m) SITL drones rose to 3.6-3.8 m
+    under a ceiling of 1.7 m. At the mission altitude both stay under the ceiling."""
+    if line.altitude_m is None:
+        return {}
+    return {"RTL_RETURN_ALT": line.altitude_m, "RTL_DESCEND_ALT": line.altitude_m}
+
 
 PX4 = Quirks(
     name="px4",

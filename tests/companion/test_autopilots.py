@@ -6,7 +6,9 @@ import pytest
 
 from gammawatch.companion.autopilots import ARDUPILOT, PX4, LastLine
 
-LINE = LastLine(radius_m=3.6, ceiling_m=1.7, setpoint_timeout_s=1.0, battery_low=0.28, battery_critical=0.14, capacity_mah=5000.0)
+LINE = LastLine(
+    radius_m=3.6, ceiling_m=1.7, setpoint_timeout_s=1.0, battery_low=0.28, battery_critical=0.14, capacity_mah=5000.0, altitude_m=1.2,
+)
 
 
 def test_px4_gets_the_circle_the_ceiling_and_battery_shares_within_its_parameters_ranges() -> None:
@@ -14,6 +16,8 @@ def test_px4_gets_the_circle_the_ceiling_and_battery_shares_within_its_parameter
     assert p["GF_MAX_HOR_DIST"] == 3.6 and p["GF_MAX_VER_DIST"] == 1.7 and p["GF_ACTION"] == 3  # return
     assert p["COM_OF_LOSS_T"] == 1.0 and p["COM_OBL_RC_ACT"] == 5  # offboard lost: hold
     assert p["MPC_XY_VEL_ALL"] < 0  # else PX4 overwrites MPC_XY_VEL_MAX (u_max) with it
+    # Return flies at the mission's altitude, under the ceiling, not at twice its distance from home
+    assert p["RTL_RETURN_ALT"] == p["RTL_DESCEND_ALT"] == 1.2 < p["GF_MAX_VER_DIST"]
     # v1.16's ranges (parameters.json): BAT_LOW_THR 0.12..0.5, BAT_CRIT_THR 0.05..0.5, critical below low
     assert 0.12 <= p["BAT_LOW_THR"] <= 0.5 and 0.05 <= p["BAT_CRIT_THR"] < p["BAT_LOW_THR"]
 
