@@ -314,8 +314,10 @@ def custody_figures(cfg: Deployment) -> dict:
     from where the object truly lies; ``custody_share``, the share of time from the first detection
     to the end that some drone held it (its custody messages: a claim or hand-over, lapsing
     ``surveillance.hold_timeout`` after its last claim) while within d_sur + that p95 error of it;
-    ``custody_gaps``, the stretches it was not (count, longest); ``handovers``; and
-    ``double_custody_s``, the time two drones held it at once. Empty without a simulated camera.
+    ``custody_gaps``, the stretches it was not (count, longest); ``handovers``;
+    ``double_custody_s``, the time two drones held it at once; and ``held_share``, the share of
+    that time some drone held it wherever it flew (what custody alone did, the proximity aside).
+    Empty without a simulated camera.
     """
     if not any(d.camera == "sim" for d in cfg.drones):
         return {}
@@ -334,7 +336,7 @@ def custody_figures(cfg: Deployment) -> dict:
         mine = [r for r in rows if r["drone"] == drone]
         tracks[drone] = (np.array([r["recv"] for r in mine]), np.array([(r["x"], r["y"]) for r in mine]))
     figures: dict[str, dict] = {k: {} for k in (
-        "detection_time_s", "localisation_error_m", "custody_share", "custody_gaps", "handovers", "double_custody_s",
+        "detection_time_s", "localisation_error_m", "custody_share", "custody_gaps", "handovers", "double_custody_s", "held_share",
     )}
     hold_timeout, d_sur = cfg.surveillance.hold_timeout, cfg.controller.d_sur
     for o in cfg.sim.objects:
@@ -361,6 +363,7 @@ def custody_figures(cfg: Deployment) -> dict:
         figures["handovers"][o.object] = sum(1 for r in custody if r["object"] == o.object and r["action"] == "handover")
         together = np.sum(list(holds.values()), axis=0) if holds else np.zeros(len(grid))
         figures["double_custody_s"][o.object] = round(float(np.sum(together >= 2)) / SAMPLE_HZ, 2)
+        figures["held_share"][o.object] = round(float(np.mean(together >= 1)), 4) if len(grid) else None
     return figures
 
 
@@ -412,7 +415,8 @@ def custody_text(figures: dict) -> str:
             continue
         err, gaps = figures["localisation_error_m"][obj], figures["custody_gaps"][obj]
         lines.append(
-            f"{obj}: found at {found:g} s, held {figures['custody_share'][obj]:.1%} of the time since, "
+            f"{obj}: found at {found:g} s, held within d_sur + its error {figures['custody_share'][obj]:.1%} of the time "
+            f"since (by some drone anywhere {figures['held_share'][obj]:.1%}), "
             f"{figures['handovers'][obj]} hand-over(s), {gaps['count']} gap(s) (longest {gaps['longest_s']:g} s), "
             f"two holders {figures['double_custody_s'][obj]:g} s, localisation error median {err['median'] * 100:.1f} cm "
             f"p95 {err['p95'] * 100:.1f} cm"

@@ -68,5 +68,6 @@ def test_custody_figures_follow_the_holders_and_the_truth(tmp_path) -> None:
     # the stray, d2's 0.3 s flight over to the object it was handed, and the release
     assert f["custody_gaps"]["aruco-3"] == {"count": 3, "longest_s": pytest.approx(5.0, abs=0.1)}
     assert f["handovers"]["aruco-3"] == 1 and f["double_custody_s"]["aruco-3"] == 0.0
+    assert f["held_share"]["aruco-3"] == pytest.approx(13.0 / 18.0, abs=0.01)  # 2–15 s, wherever the holder was
     assert "aruco-3: found at 2" in custody_text(f)
     assert start < clock.t
