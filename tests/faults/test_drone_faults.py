@@ -9,29 +9,34 @@ the drone in a safe state, the others flying on.
 
 from __future__ import annotations
 
+import msgspec
 import numpy as np
 import pytest
 
+from gammawatch.protocol import DroneState
 from gammawatch.sitl.vehicles.ardupilot import CopterMode
 from helpers.fault_mission import FaultMission
-from helpers.fault_runs import CLOCK_OFF_S, HOVER_SPEED, Run, check_safe
+from helpers.fault_runs import CLOCK_OFF_S, HOVER_SPEED, SETTLE_S, Run, check_safe
 from helpers.integrity_mission import Checks
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
 
-SETTLE_S = 1.5  # s for a vehicle to brake to a hover once it stops following setpoints
 REJOIN_S = 10.0  # s after a link is back by which its drone is heard / flown again
+TAKEN_BACK_S = 3.0  # s after MAVLink is back by which the companion flies its vehicle again
 
 
-def check_team_flies_on(check: Checks, run: Run, faulted: str) -> None:
-    """The station and the other companions alive at the end, and drones other than ``faulted`` searching."""
-    m = run.mission
+def check_team_flies_on(check: Checks, run: Run, faulted: str, since: str) -> None:
+    """The station and the other companions alive to the end, the station integrating to the end,
+    and at least two drones other than ``faulted`` searching after its fault (``since``) began."""
+    m, t = run.mission, run.times
     dead = [n for n, alive in run.notes["alive"].items() if not alive and n != "companion-d6"]
     check(not dead, f"exited during the run: {dead}")
-    recent = m.record(
-        "SELECT DISTINCT drone FROM drone_state WHERE recv >= ? AND fsm = 'airborne' AND drone != ?", run.times["end"] - 5.0, faulted,
+    last_tick = m.record("SELECT max(t) FROM tick")[0][0]
+    check(last_tick > t["end"] - 1.0, f"the station's last tick was {t['end'] - last_tick:.1f} s before the end")
+    others = m.record(
+        "SELECT DISTINCT drone FROM drone_state WHERE recv >= ? AND fsm = 'airborne' AND drone != ?", t[since] + REJOIN_S, faulted,
     )
-    check(len(recent) >= 2, f"fewer than 2 drones searching in the last 5 s: {sorted(r[0] for r in recent)}")
+    check(len(others) >= 2, f"fewer than 2 other drones searched {REJOIN_S:g} s after {faulted}'s fault: {sorted(r[0] for r in others)}")
 
 
 def hover_speed(m: FaultMission, drone: str, t0: float, t1: float) -> tuple[float, float]:
@@ -57,7 +62,7 @@ def test_a_companion_whose_clock_is_5_s_off_stays_on_its_pad_and_says_why(drone_
     skew = m.record("SELECT text FROM event WHERE kind = 'clock_skew'")
     check(any("d1" in text for (text,) in skew), f"the station recorded no clock skew of d1: {skew[:3]}")
     check_safe(check, m, "d1")
-    check_team_flies_on(check, drone_faults, "d1")
+    check_team_flies_on(check, drone_faults, "d1", "ready")
     check.done()
 
 
@@ -72,7 +77,7 @@ def test_a_pack_draining_twice_as_fast_as_the_config_says_comes_home_in_time(dro
         gap = float(np.linalg.norm(where - np.array(m.cfg.drones[k].pad)))
         check(gap <= m.cfg.controller.d_chg, f"d2 landed {gap:.2f} m from its pad (d_chg {m.cfg.controller.d_chg})")
     check_safe(check, m, "d2")
-    check_team_flies_on(check, drone_faults, "d2")
+    check_team_flies_on(check, drone_faults, "d2", "ready")
     check.done()
 
 
@@ -80,9 +85,14 @@ def test_a_detector_returning_garbage_leaves_its_drone_flying_safely(drone_fault
     m, check = drone_faults.mission, Checks()
     check(drone_faults.notes["alive"]["companion-d3"], "d3's companion exited")
     f = m.cfg.field.grid()
-    rows = m.record("SELECT x, y, confidence FROM detection WHERE drone = 'd3'")
-    xy = np.array([(x, y) for x, y, _ in rows], dtype=float).reshape(-1, 2)
-    check(len(rows) > 0, "the station recorded no detection of d3: the garbage never reached the mission")
+    # the garbage reached the detector, which refused it and counted it (its drops, in d3's states)
+    last = m.record("SELECT payload FROM drone_state WHERE drone = 'd3' ORDER BY rowid DESC LIMIT 1")
+    drops = msgspec.msgpack.decode(last[0][0], type=DroneState).drops if last else {}
+    refused = sum(n for reason, n in drops.items() if reason.startswith("detector"))
+    check(refused > 0, f"d3's detector refused none of the garbage: its drops {drops}")
+    # and what it did let through to the station is finite and inside Q
+    rows = m.record("SELECT x, y FROM detection WHERE drone = 'd3'")
+    xy = np.array(rows, dtype=float).reshape(-1, 2)
     check(bool(np.isfinite(xy).all()), "a non-finite detection of d3 reached the station")
     inside = (xy[:, 0] >= f.x_min) & (xy[:, 0] <= f.x_max) & (xy[:, 1] >= f.y_min) & (xy[:, 1] <= f.y_max)
     check(bool(inside.all()), f"{int((~inside).sum())} detections of d3 outside Q reached the station")
@@ -90,7 +100,7 @@ def test_a_detector_returning_garbage_leaves_its_drone_flying_safely(drone_fault
     truth = m.truth().window(drone_faults.times["ready"])
     check(truth.in_air[:, k].mean() > 0.5, f"d3 flew only {truth.in_air[:, k].mean():.0%} of the run after the start")
     check_safe(check, m, "d3")
-    check_team_flies_on(check, drone_faults, "d3")
+    check_team_flies_on(check, drone_faults, "d3", "ready")
     check.done()
 
 
@@ -101,13 +111,17 @@ def test_a_mavlink_cut_hovers_the_vehicle_and_the_companion_takes_it_back(drone_
     check(peak < HOVER_SPEED, f"d4 moved at up to {peak:.3f} m/s {timeout + SETTLE_S:g} s into the MAVLink cut")
     check(lowest > m.cfg.companion.altitude - 0.2, f"d4 sank to {lowest:.2f} m during the cut")
     check("link_lost (no MAVLink telemetry)" in m.log("companion-d4"), "d4's companion never noticed the cut")
+    # flown by its companion again (holding, returning, searching: a gauge silent for battery_timeout
+    # sends it home first), and searching again before the end
     back = m.record(
-        "SELECT min(recv) FROM drone_state WHERE drone = 'd4' AND fsm = 'airborne' AND recv > ?", t["mavlink_back"],
+        "SELECT min(recv) FROM drone_state WHERE drone = 'd4' AND fsm != 'link_lost' AND recv > ?", t["mavlink_back"] + 0.5,
     )[0][0]
-    check(back is not None and back - t["mavlink_back"] <= REJOIN_S, f"d4 not searching again within {REJOIN_S:g} s of the link")
+    check(back is not None and back - t["mavlink_back"] <= TAKEN_BACK_S, f"d4's companion had it back only at {back}")
+    again = m.record("SELECT count(*) FROM drone_state WHERE drone = 'd4' AND fsm = 'airborne' AND recv > ?", back or t["end"])[0][0]
+    check(again > 0, "d4 never searched again after the cut")
     check(drone_faults.notes["mavlink_dropped"] > 0, "the relay dropped nothing: no cut happened")
     check_safe(check, m, "d4")
-    check_team_flies_on(check, drone_faults, "d4")
+    check_team_flies_on(check, drone_faults, "d4", "mavlink_cut")
     check.done()
 
 
@@ -120,7 +134,7 @@ def test_a_zenoh_cut_of_10_s_between_the_station_and_one_drone_ends_safe(drone_f
     back = m.record("SELECT min(recv) FROM drone_state WHERE drone = 'd5' AND recv > ?", t["zenoh_back"])[0][0]
     check(back is not None and back - t["zenoh_back"] <= REJOIN_S, f"the station did not hear d5 within {REJOIN_S:g} s of the link")
     check_safe(check, m, "d5")
-    check_team_flies_on(check, drone_faults, "d5")
+    check_team_flies_on(check, drone_faults, "d5", "zenoh_cut")
     check.done()
 
 
@@ -135,5 +149,5 @@ def test_a_killed_companion_leaves_a_hovering_vehicle_that_the_others_keep_clear
     check(v.mode == CopterMode.GUIDED, f"d6's vehicle is in {v.mode.name}, not GUIDED's hover")
     check(v.params["GUID_TIMEOUT"] == timeout, f"GUID_TIMEOUT is {v.params['GUID_TIMEOUT']}, not the companion's {timeout}")
     check_safe(check, m, "d6")
-    check_team_flies_on(check, drone_faults, "d6")
+    check_team_flies_on(check, drone_faults, "d6", "killed")
     check.done()

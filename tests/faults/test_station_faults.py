@@ -10,7 +10,7 @@ import pytest
 from msgspec.structs import replace
 
 from gammawatch.sitl.mission_figures import RECORD_SILENT_S, figures_from_record, safety_text
-from helpers.fault_runs import HOVER_SPEED, STATION_DOWN_S, Run, check_safe
+from helpers.fault_runs import HOVER_SPEED, SETTLE_S, Run, check_safe
 from helpers.integrity_mission import Checks
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
@@ -21,22 +21,26 @@ TOLD_WITHIN_S = 5.0  # s from the record's last row to the operator's being told
 def test_the_station_killed_and_restarted_the_companions_hover_then_rejoin_on_the_recorded_phi(station_faults: Run) -> None:
     m, t, check = station_faults.mission, station_faults.times, Checks()
     check(station_faults.notes["kill_status"] == -9, f"the station ended {station_faults.notes['kill_status']}, not by SIGKILL")
-    truth = m.truth().window(t["killed"] + m.cfg.companion.ground_timeout + 1.5, t["restarted"])
+    # the new station serves from its "resumed" event on; the drones hover meanwhile, and those
+    # it keeps waiting longer than hold_timeout go home (Algorithm 1)
+    resumed = m.record("SELECT t, epoch, text FROM event WHERE kind = 'resumed'")
+    back = resumed[0][0] if resumed else np.nan
+    c = m.cfg.companion
+    hover_until = min(back, t["killed"] + c.ground_timeout + c.hold_timeout)
+    truth = m.truth().window(t["killed"] + c.ground_timeout + SETTLE_S, hover_until)
     for k, d in enumerate(m.drones):
         peak = float(truth.speed(k).max()) if len(truth.t) > 1 else float("nan")
         check(peak < HOVER_SPEED, f"{d} moved at up to {peak:.3f} m/s while the station was down: not hovering")
-        check(bool(truth.in_air[:, k].all()), f"{d} left the air while the station was down ({STATION_DOWN_S:g} s)")
-    resumed = m.record("SELECT epoch, text FROM event WHERE kind = 'resumed'")
+        check(bool(truth.in_air[:, k].all()), f"{d} left the air while it should hover for the station")
     check(len(resumed) == 1, f"the restarted station did not resume from its snapshot once: {resumed}")
     if resumed:
-        epoch, info = resumed[0][0], json.loads(resumed[0][1])
+        epoch, info = resumed[0][1], json.loads(resumed[0][2])
         check(info["snapshot_epoch"] == epoch - 1, f"resumed from epoch {info['snapshot_epoch']}'s snapshot, not {epoch - 1}'s")
         before = m.record("SELECT phi_total FROM tick WHERE epoch = ? ORDER BY rowid DESC LIMIT 1", epoch - 1)[0][0]
         after = m.record("SELECT phi_total FROM tick WHERE epoch = ? ORDER BY rowid LIMIT 1", epoch)[0][0]
         # φ only regrows while nobody is heard; a fresh map would start from φ₀ = 0
         check(after >= 0.9 * before > 0, f"∫φ {after:.3f} after the restart, {before:.3f} before the kill: φ not restored")
-    rejoined = t["rejoined"] - t["restarted"]
-    check(rejoined < 30.0, f"the team searched again {rejoined:.1f} s after the restart")
+    check("not_rejoined" not in station_faults.notes, station_faults.notes.get("not_rejoined", ""))
     for d in m.drones:
         check_safe(check, m, d)
     check.done()

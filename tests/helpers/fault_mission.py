@@ -56,22 +56,23 @@ def with_plugins(env: dict[str, str]) -> dict[str, str]:
 
 @dataclass(frozen=True)
 class Truth:
-    """The vehicles' own state: ``t`` (n,) wall, ``pos`` (n, k, 3), ``E`` (n, k) as the config's
+    """The vehicles' own state: ``t`` (n,) wall, ``pos`` and ``vel`` (n, k, 3), ``E`` (n, k) as the config's
     E (pack share × E_full), ``in_air`` (n, k), ``mode`` (n, k) ArduCopter custom mode."""
 
     t: np.ndarray
     pos: np.ndarray
+    vel: np.ndarray
     E: np.ndarray
     in_air: np.ndarray
     mode: np.ndarray
 
     def window(self, t0: float, t1: float = np.inf) -> Truth:
         keep = (self.t >= t0) & (self.t <= t1)
-        return Truth(self.t[keep], self.pos[keep], self.E[keep], self.in_air[keep], self.mode[keep])
+        return Truth(self.t[keep], self.pos[keep], self.vel[keep], self.E[keep], self.in_air[keep], self.mode[keep])
 
     def speed(self, k: int) -> np.ndarray:
-        """Horizontal speed of vehicle ``k`` between samples (m/s), (n-1,)."""
-        return np.linalg.norm(np.diff(self.pos[:, k, :2], axis=0), axis=1) / np.maximum(np.diff(self.t), 1e-6)
+        """Horizontal speed of vehicle ``k`` (m/s), the simulator's own, (n,)."""
+        return np.linalg.norm(self.vel[:, k, :2], axis=1)
 
 
 @dataclass(frozen=True)
@@ -176,7 +177,7 @@ class FaultMission:
         self.server: VehicleServer | None = None
         self.record_path = Path(cfg.ground.record_path)  # as this process reads it
         self.record_elsewhere: Path | None = None  # the record's path in another namespace, seen from here
-        self._truth: deque[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=int(SAMPLE_HZ * 900))
+        self._truth: deque[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=int(SAMPLE_HZ * 900))
         self._sampling = threading.Event()
         self._sampler: threading.Thread | None = None
         self.station_prefix: tuple[str, ...] = ()
@@ -247,6 +248,7 @@ class FaultMission:
             self._truth.append((
                 time.time(),
                 np.array([v.dynamics.position for v in vs], dtype=float),
+                np.array([v.dynamics.velocity for v in vs], dtype=float),
                 np.array([v.battery.remaining_mah / v.battery.capacity_mah * E_full for v in vs]),
                 np.array([v.phase != Phase.ON_GROUND for v in vs]),
                 np.array([int(v.mode) for v in vs]),
@@ -256,8 +258,8 @@ class FaultMission:
         rows, k = list(self._truth), len(self.drones)
         return Truth(
             np.array([r[0] for r in rows]), np.array([r[1] for r in rows]).reshape(-1, k, 3),
-            np.array([r[2] for r in rows]).reshape(-1, k), np.array([r[3] for r in rows]).reshape(-1, k),
-            np.array([r[4] for r in rows]).reshape(-1, k),
+            np.array([r[2] for r in rows]).reshape(-1, k, 3), np.array([r[3] for r in rows]).reshape(-1, k),
+            np.array([r[4] for r in rows]).reshape(-1, k), np.array([r[5] for r in rows]).reshape(-1, k),
         )
 
     def safety(self, of: str | None = None, t0: float = -np.inf, t1: float = np.inf) -> Safety:

@@ -9,7 +9,7 @@ d2    its pack drains twice as fast as the config's K_chg says
 d3    its camera hands the detector garbage (``plugins/fault_cameras.py``)
 d4    MAVLink cut between its companion and its vehicle for ``MAVLINK_CUT_S``
 d5    Zenoh cut between its companion and the station for ``ZENOH_CUT_S``
-d6    its companion killed (SIGKILL): nobody commands its vehicle any more
+d6    its companion killed (SIGKILL) once d5 is back: nobody commands its vehicle any more
 ====  ==========================================================================
 
 ``station_faults``: three drones; the station is killed (SIGKILL) and started again on the
@@ -42,6 +42,9 @@ ZENOH_CUT_S = 10.0
 STAGGER_S = 2.0  # s between the faults of the drones
 AFTER_S = 20.0  # s the mission flies on after the last fault ended
 READY_TIMEOUT_S = 90.0
+# s for the team to search again under the restarted station: those the restart took longer than
+# hold_timeout went home and take off again charged
+REJOIN_TIMEOUT_S = 60.0
 STATION_DOWN_S = 3.0  # s between the kill and the restart: longer than restart_after, shorter than hold_timeout
 
 
@@ -96,15 +99,17 @@ def fly_drone_faults(workdir: Path) -> Run:
         time.sleep(STAGGER_S)
         run.times["zenoh_cut"] = time.time()
         zenoh_relay.cut()
-        time.sleep(STAGGER_S)
-        run.times["killed"] = time.time()
-        run.notes["kill_status"] = m.kill("companion-d6")
         time.sleep(max(0.0, run.times["mavlink_cut"] + MAVLINK_CUT_S - time.time()))
         run.times["mavlink_back"] = time.time()
         mavlink_relay.restore()
         time.sleep(max(0.0, run.times["zenoh_cut"] + ZENOH_CUT_S - time.time()))
         run.times["zenoh_back"] = time.time()
         zenoh_relay.restore()
+        # once d5 hears the team again: each test is of one fault, and a drone cut off cannot know
+        # where a neighbour killed meanwhile hovers (it flew on after the cut began)
+        time.sleep(STAGGER_S)
+        run.times["killed"] = time.time()
+        run.notes["kill_status"] = m.kill("companion-d6")
         time.sleep(AFTER_S)
         run.times["end"] = time.time()
         run.notes["alive"] = {name: m.alive(name) for name in m.team.processes}
@@ -150,9 +155,13 @@ def _fly_station_faults(workdir: Path, disk: TmpfsNamespace) -> Run:
         time.sleep(STATION_DOWN_S)
         run.times["restarted"] = restarted = time.time()
         m.start_station()
-        run.times["rejoined"] = m.wait_until(
-            "the team airborne again under the new station", lambda: all(m.airborne(d, since=restarted) for d in m.drones), 30.0,
-        )
+        try:
+            run.times["rejoined"] = m.wait_until(
+                "the team airborne again under the new station", lambda: all(m.airborne(d, since=restarted) for d in m.drones),
+                REJOIN_TIMEOUT_S,
+            )
+        except TimeoutError as exc:  # the test says so; the disk-full fault still flies
+            run.notes["not_rejoined"] = str(exc)[:3000]
         time.sleep(STAGGER_S)
         run.notes["free_before_fill"] = disk.free_bytes()
         run.times["disk_full"] = time.time()
@@ -169,6 +178,7 @@ def _fly_station_faults(workdir: Path, disk: TmpfsNamespace) -> Run:
 
 
 HOVER_SPEED = 0.05  # m/s: a vehicle slower than this is hovering
+SETTLE_S = 1.5  # s for a vehicle to brake to a hover once it stops following setpoints
 
 
 def floor_E(m: FaultMission) -> float:
