@@ -26,7 +26,7 @@ from typing import Protocol
 
 import numpy as np
 
-from gammawatch.camera import CameraModel, Pose
+from gammawatch.camera import CameraModel, Pose, above_ground
 from gammawatch.protocol.keys import valid_chunk
 
 from .camera import Source
@@ -107,6 +107,9 @@ class DetectorThread:
         """The believable reports of one frame, on the field; the others counted in ``refused``."""
         if not isinstance(found, list | tuple) or len(found) > MAX_FOUND:
             self.refused["not_a_list"] += 1
+            return []
+        if not above_ground(pose):  # a source's pose of NaNs or below the ground places nothing
+            self.refused["pose"] += len(found)
             return []
         height, width = frame.shape[:2]
         sightings = []

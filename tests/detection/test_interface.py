@@ -89,6 +89,13 @@ def test_garbage_from_a_detector_is_refused_counted_and_never_stops_detection() 
     assert sum(1 for r in reports if r) == 8
 
 
+def test_reports_of_a_frame_without_a_believable_pose_are_refused() -> None:
+    thread = DetectorThread(Frames(0), Garbage(), CameraModel(), print)  # type: ignore[arg-type]
+    for pose in [(math.nan, 0.0, 1.2, 0.0), (0.0, 0.0, -1.2, 0.0), (0.0, 0.0, 1.2, math.inf)]:
+        assert thread.place([Found("t", (1.0, 1.0), 0.9)], FRAME, pose) == []
+    assert thread.refused["pose"] == 3
+
+
 def test_a_frame_of_too_many_reports_is_refused_whole() -> None:
     thread = DetectorThread(Frames(0), Garbage(), CameraModel(), print)  # type: ignore[arg-type]
     assert thread.place([Found("t", (1.0, 1.0), 0.9)] * 65, FRAME, POSE) == []
