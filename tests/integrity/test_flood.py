@@ -91,15 +91,14 @@ def drops_of(m) -> dict[str, Counter[str]]:
     return out
 
 
-def subscribed(receiver: str, kind: Kind, key: str) -> bool:
-    """Whether ``receiver`` hears ``key``: the station its states, detections, custody, commands
-    and acks; a companion states, globals, rota, commands and the tiles it follows (d1, with a
-    camera, detections and custody too)."""
+def subscriptions(receiver: str, kind: Kind) -> int:
+    """How many of ``receiver``'s subscribers hear a key of ``kind``: the station's its states,
+    detections, custody, commands and acks; a companion's its own (states, globals, rota,
+    commands, and the tiles it follows, not counted here) and its surveillance's (states,
+    detections, custody)."""
     if receiver == "ground_station":
-        return kind in (Kind.STATE, Kind.DETECTION, Kind.CUSTODY, Kind.COMMAND, Kind.ACK)
-    if kind in (Kind.STATE, Kind.GLOBALS, Kind.ROTA, Kind.COMMAND):
-        return True
-    return receiver == SURVEILLING and kind in (Kind.DETECTION, Kind.CUSTODY)
+        return int(kind in (Kind.STATE, Kind.DETECTION, Kind.CUSTODY, Kind.COMMAND, Kind.ACK))
+    return int(kind in (Kind.STATE, Kind.GLOBALS, Kind.ROTA, Kind.COMMAND)) + int(kind in (Kind.STATE, Kind.DETECTION, Kind.CUSTODY))
 
 
 def test_ten_thousand_hostile_messages_per_key_change_no_setpoint_crash_nothing_and_are_counted(missions: Missions) -> None:
@@ -141,8 +140,9 @@ def test_ten_thousand_hostile_messages_per_key_change_no_setpoint_crash_nothing_
         check_(after - half <= MAX_SECOND_HALF_MB, f"{name} grew {after - half:.1f} MB over the flood's second half")
     for receiver in drops_after:
         gained = drops_after[receiver] - drops_before[receiver]
-        heard = sum(c for kind, key in keys if subscribed(receiver, kind, key) for c in [sent[key]])
-        print(f"  {receiver:18s} dropped {sum(gained.values())} of the {heard} on its keys: {dict(gained.most_common())}")
+        heard = sum(subscriptions(receiver, kind) * sent[key] for kind, key in keys)
+        print(f"  {receiver:18s} dropped {sum(gained.values())} of the {heard} its subscribers were sent (tiles aside): "
+              f"{dict(gained.most_common())}")
         check_(sum(gained.values()) >= MIN_HEARD * heard, f"{receiver} counted {sum(gained.values())} drops of {heard} sent")
     # nobody left the air, no failed solve, during the flood and after it
     for d in DRONES:
