@@ -38,7 +38,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 PER_KEY = 10_000
 RATE = 2000.0  # messages/s over all keys: 170 000 in 85 s
 HONEST_S = 8.0  # s of the mission before the flood, to compare with
-MAX_SECOND_HALF_MB = 10.0  # RSS a process may gain over the flood's second half (85 000 messages)
+# RSS a process may gain over the flood's second half (85 000 messages) whatever it gained in the
+# first: less than this is noise of the allocator; more must be at most half the first half's
+LEVEL_MB = 10.0
 MAX_HOVER_MOVE = 0.15  # m: d1 hovers over its marker within d_sur = 0.1 m, give or take the detection
 SEED = 13
 # every receiver hears at least this share of what was put on its keys: Zenoh delivers best
@@ -136,8 +138,11 @@ def test_ten_thousand_hostile_messages_per_key_change_no_setpoint_crash_nothing_
         print(f"  {name:18s} RSS {before:6.1f} → {half:6.1f} half-way → {after:6.1f} MB after ({after - before:+.1f}, "
               f"{after - half:+.1f} in the second half)")
         # bounded: what grows with the messages (a leak) grows as much in the second half as in
-        # the first; buffers and the allocator's arenas fill once
-        check_(after - half <= MAX_SECOND_HALF_MB, f"{name} grew {after - half:.1f} MB over the flood's second half")
+        # the first; buffers and the allocator's arenas fill once, so the growth levels off
+        check_(
+            after - half <= max(LEVEL_MB, 0.5 * (half - before)),
+            f"{name} grew {after - half:.1f} MB over the flood's second half ({half - before:.1f} in the first): not levelling off",
+        )
     for receiver in drops_after:
         gained = drops_after[receiver] - drops_before[receiver]
         heard = sum(subscriptions(receiver, kind) * sent[key] for kind, key in keys)
