@@ -101,6 +101,11 @@ class Seen:
     # s this clock runs ahead of the ground station's (behind: negative), when its globals are
     # being refused as stale or future for it: the station is there, and the clock is the fault
     clock_offset: float | None = None
+    # E a landing drains beyond what the config's K_chg says (the measured drain's excess over a
+    # landing's time), kept above E_min: a pack draining faster than the deployment says still
+    # lands with the reserve the autopilot's failsafe is set below (the fault tests: a pack at
+    # twice the config's drain landed at 1200, 75 below that failsafe, from E_min over its pad)
+    landing_reserve: float = 0.0
 
 
 # states someone else put the vehicle in: no link gap hands it back to Algorithm 1
@@ -156,7 +161,8 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
     ground_ok = seen.ground_age <= rules.ground_timeout
     tiles_ok = seen.tiles_age <= rules.ground_timeout
     # NaN when the gauge is silent: an unknown battery is treated as an empty one
-    battery_low = not seen.E > rules.E_min
+    battery_low = not seen.E > rules.E_min + seen.landing_reserve
+    low = "E_min" + (f" + {seen.landing_reserve:.0f} for a landing at the drain measured" if seen.landing_reserve > 0 else "")
     match f:
         case Fsm.CHARGING | Fsm.IDLE if not seen.on_ground:
             return state.to(Fsm.OVERRIDDEN, t, "airborne without our take-off"), None
@@ -184,10 +190,10 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
                 return state.to(Fsm.CHARGING, t, "the take-off never happened"), None
         case Fsm.AIRBORNE:
             if battery_low and seen.pad_distance <= rules.d_chg:
-                return state.to(Fsm.LANDING, t, f"E = {seen.E:.0f} ≤ E_min over the pad"), Action.LAND
+                return state.to(Fsm.LANDING, t, f"E = {seen.E:.0f} ≤ {low} over the pad"), Action.LAND
             if battery_low:
                 # the energy row (soft, ε_ν) did not bring it home in time: go there now
-                return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ E_min away from the pad"), None
+                return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ {low} away from the pad"), None
             if seen.orders.home:
                 return state.to(Fsm.RETURNING, t, f"the operator's land (E = {seen.E:.0f})"), None
             if seen.rota is not None and seen.rota[1]:
@@ -205,7 +211,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
                 return state.to(Fsm.LANDING, t, "over the pad"), Action.LAND
         case Fsm.HOLDING:
             if battery_low:
-                return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ E_min while holding"), None
+                return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ {low} while holding"), None
             if seen.orders.home:
                 return state.to(Fsm.RETURNING, t, "the operator's land"), None
             if seen.orders.paused and ground_ok:

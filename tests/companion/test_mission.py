@@ -60,6 +60,15 @@ def test_no_take_off_without_the_ground_station() -> None:
     assert state.fsm is Fsm.CHARGING
 
 
+def test_a_pack_draining_faster_than_the_config_keeps_its_landing_above_E_min() -> None:
+    airborne = State(fsm=Fsm.AIRBORNE)
+    state, commands = run(airborne, replace(AIR, E=1600, pad_distance=0.2, landing_reserve=150.0))
+    assert state.fsm is Fsm.LANDING and commands == [Action.LAND]
+    assert "E_min + 150 for a landing at the drain measured" in state.reason
+    state, commands = run(airborne, replace(AIR, E=1700, pad_distance=0.2, landing_reserve=150.0))
+    assert state.fsm is Fsm.AIRBORNE and commands == [None]
+
+
 def test_low_battery_over_the_pad_lands_then_charges() -> None:
     airborne = State(fsm=Fsm.AIRBORNE)
     state, commands = run(airborne, replace(AIR, E=1500, pad_distance=0.2))
