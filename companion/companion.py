@@ -310,7 +310,7 @@ class Companion:
             pad_clear=self.state.fsm is not Fsm.CHARGING or self.pad_clear(p, now),  # asked only there
             tiles_age=now - self.tiles_ok, failed=failed, busy=self._busy is not None, rota=self.rota_calls(now),
             takeoff_commanded=link.quirks.takeoff_commanded, orders=self.orders, clock_offset=self.clock_offset(now),
-            landing_reserve=max(0.0, K_chg - self.cfg.controller.K_chg) * self.cfg.rota.turnaround_s / 2.0,
+            landing=link.landing(), landing_reserve=max(0.0, K_chg - self.cfg.controller.K_chg) * self.cfg.rota.turnaround_s / 2.0,
         )
         before = self.state
         self.state, command = advance(self.state, seen, self.rules)

@@ -318,3 +318,7 @@ class Link:
     def commanded(self) -> bool:
         """Whether the vehicle is in the mode that follows our setpoints."""
         return self.state.mode in self.quirks.commanded_modes
+
+    def landing(self) -> bool:
+        """Whether the vehicle is in the landing mode ``land`` puts it in (ArduPilot's LAND, PX4's AUTO.LAND)."""
+        return self.state.mode is FlightMode.LAND

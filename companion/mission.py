@@ -106,6 +106,8 @@ class Seen:
     # lands with the reserve the autopilot's failsafe is set below (the fault tests: a pack at
     # twice the config's drain landed at 1200, 75 below that failsafe, from E_min over its pad)
     landing_reserve: float = 0.0
+    # in the autopilot's landing mode, the one our LAND action puts it in
+    landing: bool = False
 
 
 # states someone else put the vehicle in: no link gap hands it back to Algorithm 1
@@ -142,6 +144,10 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             return state.to(state.before, t, f"MAVLink back: still {state.before.value}"), None
         if seen.on_ground:
             return state.to(Fsm.CHARGING, t, "MAVLink back, on the ground"), None
+        if state.before is Fsm.LANDING and seen.landing:
+            # our landing goes on: a telemetry gap during it had read as a take-over, and the
+            # drone then sat IDLE on its pad for good (a 600 s five-drone demo under load)
+            return state.to(Fsm.LANDING, t, "MAVLink back: still landing"), None
         return state.to(Fsm.HOLDING if seen.commanded else Fsm.OVERRIDDEN, t, "MAVLink back, in the air"), None
     if seen.failed is not None:
         return _refused(state, *seen.failed, t, rules)

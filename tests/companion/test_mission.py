@@ -152,6 +152,18 @@ def test_mavlink_lost_is_reported_and_picked_up(fsm: Fsm) -> None:
     assert back_ground.fsm is on_ground and commands == [None]
 
 
+def test_a_telemetry_gap_during_our_landing_is_not_a_take_over() -> None:
+    """Still in the landing mode when the link is back: the landing goes on, then charging;
+    out of it (someone switched mode meanwhile), the vehicle is someone else's."""
+    lost, _ = run(State(fsm=Fsm.LANDING), replace(AIR, link_ok=False))
+    state, _ = run(lost, replace(AIR, t=1, commanded=False, landing=True))
+    assert state.fsm is Fsm.LANDING
+    state, _ = run(state, replace(GROUND, t=3))
+    assert state.fsm is Fsm.CHARGING
+    state, _ = run(lost, replace(AIR, t=1, commanded=False))
+    assert state.fsm is Fsm.OVERRIDDEN
+
+
 def test_a_drone_someone_else_landed_stays_down_after_a_link_gap() -> None:
     """Today: IDLE → LINK_LOST → CHARGING → TAKING_OFF at E_max, without the operator."""
     state, commands = run(
