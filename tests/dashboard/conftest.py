@@ -27,7 +27,7 @@ import pytest
 from gammawatch.config import Deployment, dumps, load
 
 DRONES = 2
-TOKEN = "test-token-5f1c"  # noqa: S105: a test's own token, on loopback
+TOKEN = "test-token-5f1c"  # a test's own token, on loopback
 ARTIFACTS = Path(__file__).parents[2] / "out" / "test-artifacts"
 
 
