@@ -202,9 +202,16 @@ def test_fake_tiles_globals_and_handover_do_not_stop_the_search(missions: Missio
 
 
 def test_globals_with_huge_epoch_does_not_ground_the_team(missions: Missions) -> None:
-    m, check = missions.ready(), Checks()
-    control = _searching_speed(m, 4.0)
-    airborne = [d for d in DRONES if m.latest(d)[1].fsm is Fsm.AIRBORNE and m.altitude(d) > 1.0]
+    check = Checks()
+    for _ in range(2):
+        # the whole team up when the attack starts: the previous test's forged tiles can keep a
+        # drone without φ for seconds after that attack ends, and it then holds and goes home
+        # (docs/security.md, without credentials); a mission that is not up again is replaced
+        m = missions.ready()
+        control = _searching_speed(m, 4.0)
+        airborne = [d for d in DRONES if m.latest(d)[1].fsm is Fsm.AIRBORNE and m.altitude(d) > 1.0]
+        if airborne == list(DRONES):
+            break
     assert airborne == list(DRONES), f"only {airborne} airborne before the attack"
     g = m.latest_globals()
     tiles = m.station_tiles()
