@@ -24,12 +24,20 @@ class DrainEstimator:
     start as one more, so the estimate moves to the measured slope as evidence accumulates
     and whole-percent steps average out. A landing ends a window (charging is not draining)
     but not the evidence.
+
+    The blend may make a drain look faster than measured, never slower: once the window spans
+    ``trusted_span_s`` the estimate is at least the measured slope. Algorithm 1's reserves and
+    the energy row read it, and a prior that lags a pack draining twice as fast as the config
+    says had it land from E_min + 80 where E_min + 150 was needed (the fault tests: 1275 aloft,
+    the autopilot's own failsafe level).
     """
 
-    def __init__(self, prior: float, window_s: float = 30.0, prior_weight_s: float = 20.0) -> None:
+    def __init__(
+        self, prior: float, window_s: float = 30.0, prior_weight_s: float = 20.0, trusted_span_s: float = 10.0,
+    ) -> None:
         if not (prior > 0 and math.isfinite(prior)):
             raise ValueError(f"the K_chg prior must be a positive rate, got {prior!r}")
-        self.prior, self.window_s, self.prior_weight_s = prior, window_s, prior_weight_s
+        self.prior, self.window_s, self.prior_weight_s, self.trusted_span_s = prior, window_s, prior_weight_s, trusted_span_s
         self._samples: deque[tuple[float, float]] = deque()  # (t − t0, E)
         # running sums of the window (n, Σt, ΣE, Σt², ΣtE): a tick costs O(1), not O(window)
         self._sums = [0, 0.0, 0.0, 0.0, 0.0]
@@ -72,6 +80,7 @@ class DrainEstimator:
         measured = max(slope, 0.0)
         w = self._flown
         blended = (self.prior * self.prior_weight_s + measured * w) / (self.prior_weight_s + w)
+        trusted = measured if span >= self.trusted_span_s else 0.0
         # never below a tenth of the prior: a stalled gauge must not promise endless flight
-        self._last = max(blended, 0.1 * self.prior)
+        self._last = max(blended, trusted, 0.1 * self.prior)
         return self._last

@@ -34,6 +34,22 @@ def test_drain_estimate_moves_from_the_prior_to_the_measured_rate() -> None:
         DrainEstimator(prior=0.0)
 
 
+def test_drain_estimate_is_never_below_a_measured_slope_once_the_window_spans_ten_seconds() -> None:
+    """A pack draining twice as fast as the prior: the blend alone says 77/s after 23 s of flight
+    (the fault tests' d2), which left its landing 70 short of the reserve it needed."""
+    est = DrainEstimator(prior=50.0)
+    seen = []
+    for k in range(231):  # 23 s at 10 Hz of a true drain of 100/s, in whole percents of 4000
+        t = k / 10
+        seen.append(est.update(t, 40.0 * math.floor((4000.0 - 100.0 * t) / 40.0), flying=True))
+    assert 95.0 < est.value < 105.0
+    assert max(seen[:95]) < 80.0  # under 10 s of evidence, the blend with the prior (it damps whole-percent steps)
+    stalled = DrainEstimator(prior=50.0)
+    for k in range(300):  # a gauge stuck at one value: the blend, never a promise of endless flight
+        stalled.update(k / 10, 2000.0, flying=True)
+    assert 5.0 <= stalled.value < 50.0
+
+
 def tile_patch(tiling: Tiling, tx: int, ty: int, phi: np.ndarray, t: float, epoch: int = 1) -> PhiPatch:
     w = tiling.window(tx, ty)
     block = Tile(field="x", t=t, epoch=epoch, tx=tx, ty=ty, ix0=w.ix0, iy0=w.iy0, nx=w.shape[1], ny=w.shape[0], quant=Quant.U16, data=b"")
