@@ -31,7 +31,7 @@ lint: $(VENV)/.installed-test
 	for p in companion ground_station sitl; do ln -s "$$PWD/$$p" $(TYPECHECK)/gammawatch/$$p; done
 	cd $(TYPECHECK) && $(abspath $(PY)) -m mypy --config-file $(CURDIR)/pyproject.toml -p gammawatch
 
-# Two workers, each taking whole files (a file's missions share module fixtures): the
-# missions mostly wait on real time, not on a core.
+# Two workers, each taking whole files (a file's missions share module fixtures), the heaviest
+# missions all on one of them (tests/conftest.py): the missions mostly wait on real time.
 test: lint
-	$(PY) -m pytest -n 2 --dist loadfile
+	$(PY) -m pytest -n 2 --dist loadgroup
