@@ -3,7 +3,8 @@
 Decision ``x = (u_x, u_y, λ, μ, ν)``; minimise ``‖u − u_nom‖² + λ² + μ² + ν²`` subject to
 
 * the task row (search ``(∂J/∂p_i)ᵀu + ξ_i ≥ ε_λ λ`` or surveillance, eq. 17b–c),
-* one avoidance row per neighbour within 2R (eq. 17d; ε_μ = 0 makes it hard),
+* one avoidance row per neighbour within 2R (eq. 17d; ε_μ = 0 makes it hard; when the hard
+  rows admit no velocity, it alone gets a slack: ``CbfQp.solve``),
 * the energy row (eq. 17e),
 * four geofence rows (hard), and the speed limit on u (hard): eight rows, the regular octagon
   inscribed in the disk ‖u‖ ≤ u_max, so that no command is faster than u_max in any direction
@@ -43,6 +44,12 @@ _APOTHEM = math.cos(math.pi / 8.0)
 # brakes the drone where it is, outside, for good (measured: two drones stuck 0.34 m apart
 # beside a pad while a battery ran out)
 _RETURN = 0.5
+# When the hard rows admit no velocity, avoidance gives way before the fence: its rows get this
+# slack weight (ε_μ of eq. 17d) for one more solve, 5 times below the search's ε_λ so that the
+# search gives way first. On PX4 SITL every failed solve was a pair inside d_avd at Q's edge,
+# where the two ways back and the fence do not fit, and braking there meant drifting outward at
+# the velocity estimate's bias (docs/px4.md)
+_RELAX_MU = 0.01
 
 
 @dataclass(frozen=True, slots=True)
@@ -152,7 +159,7 @@ class QpInputs(NamedTuple):
 
 
 class QpSolution(NamedTuple):
-    u: np.ndarray  # the velocity to fly (zero when the solver failed: brake)
+    u: np.ndarray  # the velocity to fly (zero when no solve succeeded: brake)
     slack_lambda: float
     slack_mu: float
     slack_nu: float
@@ -238,6 +245,14 @@ class CbfQp:
         return G, h
 
     def solve(self, task: TaskRow, inputs: QpInputs) -> QpSolution:
+        """Eq. 17; when its hard rows admit no velocity, the least relaxed avoidance instead.
+
+        The relaxed answer keeps the fence and the speed limit hard and is reported as a failure
+        (``ok`` False, status ``avoidance_relaxed``, its relaxation in ``slack_mu``): the
+        certificate did not hold, but the drone still moves away from its neighbours as far as
+        the fence lets it, where braking would leave it to the vehicle's drift. Only when that
+        fails too, or an input is not finite, does it brake.
+        """
         G, h = self.matrices(task, inputs)
         sol = self.solve_matrices(G, h, u_nom=inputs.u_nom)
         if not sol.ok and inputs.u_nom is not None:
@@ -245,7 +260,14 @@ class CbfQp:
             # (PIQP's max_iter_reached, once in a CI demo, a searcher on an avoidance boundary)
             # may converge without the nominal pull, and the rows certify either answer alike
             sol = self.solve_matrices(G, h)
-        return sol
+        avoid = slice(1, 1 + 2 * self.params.max_neighbours)
+        used = np.abs(G[avoid, _U]).sum(axis=1) > 0.0
+        if sol.ok or sol.status == "non_finite_input" or self.params.eps_mu > 0.0 or not used.any():
+            return sol
+        relaxed = G.copy()
+        relaxed[avoid, _MU] = np.where(used, _RELAX_MU, 0.0)
+        given = self.solve_matrices(relaxed, h)
+        return given._replace(ok=False, status="avoidance_relaxed") if given.ok else sol
 
     def solve_matrices(self, G: np.ndarray, h: np.ndarray, u_nom: np.ndarray | None = None) -> QpSolution:
         """Solve with this step's ``G x ≤ h`` (from ``matrices``); brake on any failure."""

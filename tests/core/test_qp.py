@@ -90,6 +90,27 @@ def test_infeasible_hard_row_brakes_and_says_so() -> None:
     assert not nan.ok and nan.status == "non_finite_input" and np.array_equal(nan.u, np.zeros(2))
 
 
+def test_a_pair_inside_d_avd_at_the_fence_gives_way_to_the_fence_rather_than_braking() -> None:
+    """East edge 1 cm away, a neighbour 0.4 m west (inside d_avd): the way back east asks
+    u_x ≥ 0.11, the fence u_x ≤ 0.01. Hard, eq. 17 has no answer; braking would leave the drone
+    to its vehicle's drift (outward, on PX4). Avoidance gives way, the fence does not."""
+    prm = QpParams(energy=False)
+    qp = CbfQp(prm)
+    p = np.array([2.0 - prm.fence_margin - 0.01, 0.0])
+    neighbour = np.array([[p[0] - 0.4, 0.0]])
+    inputs = QpInputs(p=p, neighbours=neighbour, h_avd=h_avd(p, neighbour, prm.d_avd), fence=fence_distances(p, FIELD, prm.fence_margin))
+    sol = qp.solve(TaskRow(a=np.array([0.0, 1.0]), c=-0.1), inputs)  # the search wants north at 0.1
+    assert not sol.ok and sol.status == "avoidance_relaxed"
+    x = np.r_[sol.u, sol.slack_lambda, sol.slack_mu, sol.slack_nu]
+    G, h = qp.matrices(TaskRow(a=np.array([0.0, 1.0]), c=-0.1), inputs)
+    fence_and_box = slice(2 + 2 * prm.max_neighbours, None)
+    assert np.all(G[fence_and_box] @ x <= h[fence_and_box] + 1e-7)  # hard still
+    assert sol.u[0] == pytest.approx(0.01, abs=1e-4)  # away from the neighbour, as far as the fence lets it
+    assert 2 * (p - neighbour[0]) @ sol.u > 0.0  # the pair opens
+    assert sol.slack_mu < 0.0  # by how much avoidance was relaxed (its row: ... ≥ ε μ)
+    assert sol.u[1] == pytest.approx(0.1, abs=1e-3)  # along the edge nothing conflicts: the search still gets its way
+
+
 def test_avoidance_holds_and_the_search_slack_gives_way() -> None:
     """Search wants to fly east at 0.25 m/s; a neighbour sits just east at d_avd + 1 cm."""
     prm = QpParams(energy=False, fence=False)
