@@ -14,6 +14,7 @@ next states (``SenderOrder``), globals and tiles only from the ground station fo
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 import math
 import threading
@@ -52,7 +53,7 @@ from gammawatch.protocol import (
 from gammawatch.protocol.messages import Rota
 from gammawatch.protocol.session import companion_session
 from gammawatch.rate import AsyncRateLimiter, Throttle
-from gammawatch.response import ResponseEstimator
+from gammawatch.response import ResponseEstimator, VelocityError
 
 from .autopilots import LastLine
 from .control import SearchGlobals, Situation, Step, control_step
@@ -127,6 +128,7 @@ class Companion:
             prior_weight_s=r.prior_weight_s, memory_s=r.memory_s, max_overshoot=r.max_overshoot,
             period=1.0 / cfg.companion.control_rate,
         )
+        self.velocity_error = VelocityError(r.velocity_error_window_s, r.max_velocity_error)
         self._flown: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, u sent, v measured then)
         self.state = State()
         self.globals: Globals | None = None
@@ -295,6 +297,10 @@ class Companion:
         E = energy(link.battery_percent(self.cfg.companion.battery_timeout), self.cfg.companion.E_full)
         K_chg = self.drain.update(now, E, flying=v.in_air and self.state.fsm.covers)
         p = v.p if np.all(np.isfinite(v.p)) else self.pad
+        if v.in_air:
+            self.velocity_error.update(v.heard, v.p, v.vel)  # at the pose's own time
+        else:
+            self.velocity_error.reset()
         # φ around the drone, cut once a tick: Algorithm 1 asks whether it is there, the QP uses it
         phi = self.local.window(p, self.search.R, now, 2.0 * self.cfg.ground.max_age)
         if self.state.fsm not in (Fsm.AIRBORNE, Fsm.HOLDING) or phi is not None:
@@ -388,7 +394,8 @@ class Companion:
             cut=near.positions[near.covering], ties=near.ties[near.covering], phi=phi,
             target=self.pad if f is Fsm.RETURNING or climbing else None if f is Fsm.HOLDING else self.p_o,
             counted=counted, previous_xi=last.xi if last else 0.0, previous_a2=last.a2 if last else 0.0,
-            previous_au=self.previous_au, v=vel, response=self.responder.value,
+            previous_au=self.previous_au, v=vel,
+            response=dataclasses.replace(self.responder.value, velocity_error=self.velocity_error.value),
             avoid_stops=np.vstack([near.stops[near.flying], reserved]),
         )
         self.last_step = step = control_step(

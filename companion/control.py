@@ -121,7 +121,7 @@ def control_step(
             # a vehicle that overshoots flies faster than told: tell it less, so that what it
             # flies stays within u_max
             u_max=prm.u_max / (1.0 + s.response.overshoot) if prm.u_max is not None else None,
-            u_nom=u_nom,
+            u_nom=u_nom, velocity_error=s.response.velocity_error,
         ),
     )
     cert = Certificate(

@@ -15,6 +15,13 @@ That excess is measured, as a share of u_max, and widens the margins by the dist
 
 ``ResponseEstimator`` fits τ from commanded against measured velocity with running sums, a
 prior and exponential forgetting, as ``companion.energy.DrainEstimator`` does for the drain.
+
+A velocity loop regulates the vehicle's *estimate* of its velocity to the command, so a biased
+estimate (PX4 SITL's wanders by 0.02–0.12 m/s, docs/px4.md) is flown as ``u − b``.
+``VelocityError`` measures that bias from the telemetry alone: the reported velocity's integral
+over a window against the position's own motion over it. Its size δ tightens each hard row by
+what a velocity error of δ can do to it (an input-to-state safe barrier: ‖∇h‖ δ, i.e. δ for a
+fence row and 2‖p_i − p_j‖ δ for eq. 15), so the drone keeps δ/β further in.
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ class Response:
 
     tau: float
     overshoot: float = 0.0
+    velocity_error: float = 0.0  # δ (m/s): how far the true velocity may lie from the reported one
 
     def stopping_point(self, p: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``s = p + τ v``: where the vehicle comes to rest if told to stop now; ``ṡ = u``."""
@@ -100,4 +108,48 @@ class ResponseEstimator:
         excess = max(0.0, float(np.linalg.norm(v_now)) - asked) / self.u_max
         self._overshoot = min(self.max_overshoot, max(excess, self._overshoot * fade))
         self.value = Response(tau, self._overshoot)
+        return self.value
+
+
+class VelocityError:
+    """δ = ‖(∫v dt − Δp) / T‖ over the last ``window_s``: the reported velocity's drift from the
+    position's motion, at most ``limit``.
+
+    A bias of the velocity estimate shows as the difference; the position estimate's own noise
+    σ adds about √2 σ / T (0.01 m/s for SITL's 2 cm over 3 s; GPS's metres saturate at
+    ``limit``, which is then a fixed margin). Until half a window is in, δ keeps its last value
+    (0 at first). ``reset`` on the ground: a landing ends the window.
+    """
+
+    def __init__(self, window_s: float = 3.0, limit: float = 0.1) -> None:
+        if not (window_s > 0 and math.isfinite(window_s) and 0 <= limit < math.inf):
+            raise ConfigError(f"velocity error: need window_s > 0 and limit ≥ 0, got {window_s}, {limit}")
+        self.window_s, self.limit = window_s, limit
+        self._samples: deque[tuple[float, np.ndarray, np.ndarray]] = deque()  # (t, p, ∫v dt since the window began)
+        self._last_v = np.zeros(2)
+        self.value = 0.0
+
+    def reset(self) -> None:
+        self._samples.clear()
+
+    def update(self, t: float, p: np.ndarray, v: np.ndarray) -> float:
+        if not (math.isfinite(t) and np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+            return self.value
+        v = np.asarray(v, dtype=float)[:2]
+        if self._samples:
+            t_prev, _, integral = self._samples[-1]
+            if t <= t_prev:
+                return self.value
+            integral = integral + 0.5 * (v + self._last_v) * (t - t_prev)  # trapezoid
+        else:
+            integral = np.zeros(2)
+        self._samples.append((t, np.asarray(p, dtype=float)[:2].copy(), integral))
+        self._last_v = v
+        while t - self._samples[0][0] > self.window_s:
+            self._samples.popleft()
+        t0, p0, integral0 = self._samples[0]
+        span = t - t0
+        if span >= 0.5 * self.window_s:
+            bias = ((integral - integral0) - (self._samples[-1][1] - p0)) / span
+            self.value = min(self.limit, float(np.linalg.norm(bias)))
         return self.value

@@ -156,6 +156,9 @@ class QpInputs(NamedTuple):
     h_avd_stop: np.ndarray | None = None  # h_avd between the stopping points
     fence_stop: np.ndarray | None = None  # fence_distances(...) of s
     u_nom: np.ndarray | None = None  # the velocity the objective pulls towards (2,); None: 0
+    # δ (m/s): a bound on the vehicle's velocity error (gammawatch.response.VelocityError); each
+    # avoidance and fence row asks ‖∇h‖ δ more while the drone is inside its set
+    velocity_error: float = 0.0
 
 
 class QpSolution(NamedTuple):
@@ -219,7 +222,9 @@ class CbfQp:
                 rows = slice(1 + block * m, 1 + block * m + len(order))
                 G[rows, _U] = -2.0 * (own - others[order])
                 G[rows, _MU] = prm.eps_mu
-                h[rows] = np.maximum(prm.beta_avd * h_avd[order], -back * np.linalg.norm(G[rows, _U], axis=1))
+                grad = np.linalg.norm(G[rows, _U], axis=1)
+                # the velocity error tightens the row; a way back still asks at most `back`
+                h[rows] = np.maximum(prm.beta_avd * h_avd[order] - grad * inputs.velocity_error, -back * grad)
         r = 1 + 2 * m
         if prm.energy and inputs.pad is not None and inputs.h_chg is not None:
             # eq. 16/17e: −(K/k) êᵀu − K + β₃ h_chg ≥ ε_ν ν, ê the unit vector from the pad
@@ -237,7 +242,7 @@ class CbfQp:
                 if fence is not None:
                     rows = slice(r + 1 + 4 * block, r + 5 + 4 * block)
                     G[rows, _U] = _FENCE_ROWS
-                    h[rows] = np.maximum(prm.beta_fence * fence, -back)
+                    h[rows] = np.maximum(prm.beta_fence * fence - inputs.velocity_error, -back)
         r += 8
         if limit is not None:
             G[r + 1 : r + 9, _U] = _OCTAGON

@@ -111,6 +111,28 @@ def test_a_pair_inside_d_avd_at_the_fence_gives_way_to_the_fence_rather_than_bra
     assert sol.u[1] == pytest.approx(0.1, abs=1e-3)  # along the edge nothing conflicts: the search still gets its way
 
 
+def test_a_velocity_error_keeps_the_drone_that_much_further_from_the_fence_and_its_neighbours() -> None:
+    """The rows ask ‖∇h‖ δ more (input-to-state safe): what a vehicle flying u − b with ‖b‖ ≤ δ needs."""
+    prm = QpParams(energy=False)
+    qp = CbfQp(prm)
+    p = np.array([2.0 - prm.fence_margin - 0.1, 0.0])  # 0.1 m inside the shrunk field, search pulling east
+    east = TaskRow(a=np.array([1.0, 0.0]), c=-0.25)
+    fence = fence_distances(p, FIELD, prm.fence_margin)
+    for delta in (0.0, 0.04):
+        sol = qp.solve(east, QpInputs(p=p, fence=fence, velocity_error=delta))
+        assert sol.ok and sol.u[0] == pytest.approx(prm.beta_fence * 0.1 - delta, abs=1e-5)
+    neighbour = np.array([[-0.7, 0.0]])  # 0.7 m west, search pulling west
+    hv = h_avd(np.zeros(2), neighbour, prm.d_avd)
+    for delta in (0.0, 0.04):
+        west = TaskRow(a=np.array([-1.0, 0.0]), c=-0.25)
+        sol = qp.solve(west, QpInputs(p=np.zeros(2), neighbours=neighbour, h_avd=hv, velocity_error=delta))
+        closing = -sol.u[0]  # eq. 15: 2·0.7·u_x + β₂ h ≥ 2·0.7·δ
+        assert sol.ok and closing == pytest.approx((prm.beta_avd * hv[0] - 2 * 0.7 * delta) / (2 * 0.7), abs=1e-5)
+    # outside its set, a way back asks no more than without it: the problem stays feasible
+    outside = fence_distances(np.array([2.1, 0.0]), FIELD, prm.fence_margin)
+    assert qp.solve(east, QpInputs(p=np.array([2.1, 0.0]), fence=outside, velocity_error=0.1)).ok
+
+
 def test_avoidance_holds_and_the_search_slack_gives_way() -> None:
     """Search wants to fly east at 0.25 m/s; a neighbour sits just east at d_avd + 1 cm."""
     prm = QpParams(energy=False, fence=False)

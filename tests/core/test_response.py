@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from gammawatch.errors import ConfigError
-from gammawatch.response import Response, ResponseEstimator
+from gammawatch.response import Response, ResponseEstimator, VelocityError
 from gammawatch.sitl.vehicles.dynamics import Dynamics, DynamicsConfig
 
 PERIOD, TICK = 0.05, 0.01  # the companion's control period, the simulator's step
@@ -71,3 +71,29 @@ def test_the_stopping_point_moves_as_the_command_says() -> None:
             travelled += u * 0.001
     s1 = r.stopping_point(d.position[:2].copy(), d.velocity[:2].copy())
     np.testing.assert_allclose(s1 - s0, travelled, atol=2e-3)
+
+
+def wander(bias: np.ndarray, sigma: float, seconds: float, seed: int = 0) -> VelocityError:
+    """A vehicle flying circles at 0.25 m/s whose reported velocity is off by ``bias`` and whose
+    reported position has noise ``sigma``, sampled at 20 Hz with jittered arrival times."""
+    rng = np.random.default_rng(seed)
+    est = VelocityError(window_s=3.0, limit=0.1)
+    t = 0.0
+    for _ in range(int(seconds * 20)):
+        t += rng.uniform(0.04, 0.06)
+        true_p = 0.25 / 0.5 * np.array([np.sin(0.5 * t), -np.cos(0.5 * t)])
+        true_v = 0.25 * np.array([np.cos(0.5 * t), np.sin(0.5 * t)])
+        est.update(t, true_p + rng.normal(0.0, sigma, 2) if sigma else true_p, true_v + bias)
+    return est
+
+
+def test_the_velocity_error_is_the_reported_velocitys_drift_from_the_positions_motion() -> None:
+    assert wander(np.zeros(2), 0.0, 10.0).value < 0.002  # unbiased: nothing, trapezoid error aside
+    assert wander(np.array([0.03, -0.04]), 0.0, 10.0).value == pytest.approx(0.05, abs=0.003)  # PX4 SITL's size
+    assert wander(np.zeros(2), 0.02, 10.0).value < 0.03  # SITL's 2 cm of position noise: ~√2 σ / T
+    assert wander(np.array([0.3, 0.0]), 0.0, 10.0).value == 0.1  # bounded: at most the configured limit
+    est = wander(np.array([0.05, 0.0]), 0.0, 1.0)
+    assert est.value == 0.0  # half a window in at least before it says anything
+    est.update(float("nan"), np.zeros(2), np.zeros(2))  # bad samples change nothing
+    with pytest.raises(ConfigError):
+        VelocityError(window_s=0.0)
