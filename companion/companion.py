@@ -316,6 +316,7 @@ class Companion:
             pad_clear=self.state.fsm is not Fsm.CHARGING or self.pad_clear(p, now),  # asked only there
             tiles_age=now - self.tiles_ok, failed=failed, busy=self._busy is not None, rota=self.rota_calls(now),
             takeoff_commanded=link.quirks.takeoff_commanded, orders=self.orders, clock_offset=self.clock_offset(now),
+            speed=float(np.hypot(*v.vel[:2])) if np.all(np.isfinite(v.vel[:2])) else math.inf,
             landing=link.landing(), landing_reserve=max(0.0, K_chg - self.cfg.controller.K_chg) * self.cfg.rota.turnaround_s / 2.0,
         )
         before = self.state
@@ -400,7 +401,7 @@ class Companion:
         )
         self.last_step = step = control_step(
             self.qp, self.field, self.search, team, situation, self.cfg.controller.certify_margin,
-            home_radius=self.rules.d_chg / 2 if f is Fsm.RETURNING or climbing else None,
+            home_radius=self.rules.home_radius if f is Fsm.RETURNING or climbing else None,
         )
         u = np.zeros(2) if f is Fsm.HOLDING else step.solution.u
         self.au = float(step.a @ u) if step.a is not None else 0.0

@@ -55,6 +55,18 @@ class Rules:
     retry_after: float  # s on the pad after a take-off failed max_attempts times
     E_go: float  # the charge from which a drone the rota calls up early takes off
 
+    @property
+    def home_radius(self) -> float:
+        """The way home (and a take-off in the commanded mode) converges within this of the pad's
+        centre, so that it crosses ``d_chg / 2``, where the landing starts: the autopilot's landing
+        drifts on (PX4 SITL: 0.2–0.3 m), and one begun at d_chg by a pad 0.4 m from Q's edge
+        came down outside Q."""
+        return self.d_chg / 4.0
+
+    def lands_here(self, seen: Seen) -> bool:
+        """Over the pad for a landing: within d_chg / 2, or within d_chg and settled there."""
+        return seen.pad_distance <= self.d_chg / 2.0 or (seen.pad_distance <= self.d_chg and seen.speed <= SETTLED_SPEED)
+
     @classmethod
     def of(cls, cfg: Deployment) -> Rules:
         c, q = cfg.companion, cfg.controller
@@ -98,6 +110,7 @@ class Seen:
     # calls this drone up (take off) and home (return early)
     rota: tuple[bool, bool] | None = None
     orders: Orders = Orders()
+    speed: float = 0.0  # measured horizontal speed (m/s)
     # s this clock runs ahead of the ground station's (behind: negative), when its globals are
     # being refused as stale or future for it: the station is there, and the clock is the fault
     clock_offset: float | None = None
@@ -112,6 +125,9 @@ class Seen:
 
 # states someone else put the vehicle in: no link gap hands it back to Algorithm 1
 _NOT_OURS = (Fsm.OVERRIDDEN, Fsm.IDLE)
+# m/s: a drone within d_chg of its pad this slow has come as near as its rows let it (a
+# neighbour over the pad, a fence beside it): it lands there rather than wait
+SETTLED_SPEED = 0.05
 
 
 @dataclass(frozen=True, slots=True)
@@ -195,7 +211,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
                 # the autopilot refused it all along: back to the pad's rules, which retry
                 return state.to(Fsm.CHARGING, t, "the take-off never happened"), None
         case Fsm.AIRBORNE:
-            if battery_low and seen.pad_distance <= rules.d_chg:
+            if battery_low and rules.lands_here(seen):
                 return state.to(Fsm.LANDING, t, f"E = {seen.E:.0f} ≤ {low} over the pad"), Action.LAND
             if battery_low:
                 # the energy row (soft, ε_ν) did not bring it home in time: go there now
@@ -213,7 +229,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
                 return state.to(Fsm.HOLDING, t, "paused by the operator"), None
         case Fsm.RETURNING:
             # low battery or no ground station: either way the pad is where this ends
-            if seen.pad_distance <= rules.d_chg:
+            if rules.lands_here(seen):
                 return state.to(Fsm.LANDING, t, "over the pad"), Action.LAND
         case Fsm.HOLDING:
             if battery_low:

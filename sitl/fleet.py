@@ -151,6 +151,7 @@ def fly(cfg: Deployment, gamma: float, duration: float, *, objects: int = 1, dt:
                 alt=d.alt, E=d.E, pad_distance=float(np.linalg.norm(d.p - d.pad)), ground_age=0.0,
                 pad_clear=all(np.linalg.norm(o.p - d.p) >= prm.d_avd + prm.avoid_margin for o in flying),
                 rota=None if calls is None else (d.id in calls.take_off, d.id in calls.go_home),
+                speed=float(np.linalg.norm(d.dynamics.velocity[:2])),
             )
             d.state, action = advance(d.state, seen, rules)
             if action is Action.TAKE_OFF:
@@ -220,7 +221,7 @@ def _velocity(
     )
     d.step = step = control_step(
         d.qp, grid, search, team, situation, cfg.controller.certify_margin,
-        home_radius=rules.d_chg / 2 if f is Fsm.RETURNING else None,
+        home_radius=rules.home_radius if f is Fsm.RETURNING else None,
     )
     u = np.zeros(2) if f is Fsm.HOLDING else step.solution.u
     d.au = float(step.a @ u) if step.a is not None else 0.0

@@ -86,6 +86,22 @@ def test_low_battery_away_from_the_pad_returns_first() -> None:
     assert state.fsm is Fsm.LANDING and commands == [Action.LAND]
 
 
+def test_the_landing_starts_within_half_d_chg_or_where_the_drone_has_settled() -> None:
+    """The autopilot's landing drifts on (PX4: 0.2–0.3 m): one begun at d_chg came down outside Q.
+    Within d_chg and still moving, it flies on towards the pad; settled there (as near as its rows
+    let it come), it lands."""
+    assert RULES.home_radius < RULES.d_chg / 2  # the way home crosses d_chg / 2
+    returning = State(fsm=Fsm.RETURNING)
+    for distance, speed, lands in ((0.25, 0.12, False), (0.14, 0.12, True), (0.25, 0.03, True), (0.31, 0.0, False)):
+        state, commands = run(returning, replace(AIR, E=1400, pad_distance=distance, speed=speed))
+        assert (state.fsm is Fsm.LANDING) is lands and commands == [Action.LAND if lands else None], (distance, speed)
+    # low on charge over the pad while searching: the same rule, else home first
+    state, commands = run(State(fsm=Fsm.AIRBORNE), replace(AIR, E=1490, pad_distance=0.25, speed=0.2))
+    assert state.fsm is Fsm.RETURNING and commands == [None]
+    state, commands = run(State(fsm=Fsm.AIRBORNE), replace(AIR, E=1490, pad_distance=0.1, speed=0.2))
+    assert state.fsm is Fsm.LANDING and commands == [Action.LAND]
+
+
 def test_ground_station_lost_hover_then_return_then_land() -> None:
     state, _ = run(State(fsm=Fsm.AIRBORNE), replace(AIR, t=10, ground_age=1.5))
     assert state.fsm is Fsm.HOLDING
