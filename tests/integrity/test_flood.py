@@ -33,7 +33,7 @@ from gammawatch.sitl.soak import usage
 from helpers.flood import DEFECTS, Flood, check, flooded_keys
 from helpers.integrity_mission import DRONES, SEARCHING, SURVEILLING, Checks, Missions
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
+pytestmark = [pytest.mark.slow, pytest.mark.solo, pytest.mark.timeout(420)]
 
 PER_KEY = 10_000
 RATE = 2000.0  # messages/s over all keys: 170 000 in 85 s
