@@ -81,9 +81,12 @@ class Watcher(Protocol):
 
     def start(self, session) -> None: ...
 
-    def target(self, now: float, p: np.ndarray, alt: float, fsm: Fsm, heading: float = 0.0) -> np.ndarray | None:
+    def target(
+        self, now: float, p: np.ndarray, alt: float, fsm: Fsm, heading: float = 0.0, *, leaving: bool = False,
+    ) -> np.ndarray | None:
         """p_o while this drone holds an object (Δ = 1), else None; called every tick with the
-        vehicle's heading (deg from north, NaN unknown)."""
+        vehicle's heading (deg from north, NaN unknown). ``leaving``: its battery calls it home
+        soon, so it hands its object over now and claims none."""
 
     def drops(self) -> dict[str, int]:
         """The messages it dropped so far, per ``DropReason`` value."""
@@ -326,7 +329,9 @@ class Companion:
         if command is not None:
             self.start(command, link)
         alt = v.alt if math.isfinite(v.alt) else 0.0
-        self.p_o = self.watcher.target(now, p, alt, self.state.fsm, heading=v.heading) if self.watcher is not None else None
+        self.p_o = self.watcher.target(
+            now, p, alt, self.state.fsm, heading=v.heading, leaving=self.energy_calls(K_chg),
+        ) if self.watcher is not None else None
         if self._flown is not None:  # what the velocity flown since the last tick led to
             t0, u0, v0 = self._flown
             self.responder.update(now - t0, u0, v0, v.vel)
@@ -342,6 +347,20 @@ class Companion:
             self.latencies.append(time.monotonic() - v.heard)
         self.follow_tiles(session, p)
         self.publish(publisher, wall, p, v, E, limiter)
+
+    def energy_calls(self, K_chg: float) -> bool:
+        """The energy row (eq. 16) will pull this drone home within ``surveillance.handover_lead_s``.
+
+        With u = 0 the row asks β₃ h_chg ≥ K: it binds once h_chg < K/β₃, and h_chg falls at K a
+        second. A holder hovering over its object was pulled off it by that row while still
+        AIRBORNE, and the object was nobody's to watch until Algorithm 1 sent it home and it
+        handed over (custody held 34–71 % of the time); handing over this much earlier lets the
+        heir arrive while the holder still watches.
+        """
+        step, prm = self.last_step, self.qp.params
+        if step is None or step.certificate.h_chg is None:
+            return False
+        return step.certificate.h_chg <= K_chg * (1.0 / prm.beta_chg + self.cfg.surveillance.handover_lead_s)
 
     def pad_clear(self, p: np.ndarray, now: float) -> bool:
         """No flying drone within the certified avoidance distance of this drone, where it sits.

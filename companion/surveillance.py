@@ -6,7 +6,8 @@ the ledger (``custody``), whether this drone surveils an object:
 * it claims a confident sighting of an object nobody holds, if it holds nothing yet;
 * while it holds one and is AIRBORNE it repeats its claim as a heartbeat, follows the
   object with its own sightings, and returns the object's position (Δ = 1);
-* when it leaves AIRBORNE (going to charge, holding, a pilot took over) it hands the object
+* when it leaves AIRBORNE (going to charge, holding, a pilot took over), or its energy row will
+  soon call it home (``leaving``: ``surveillance.handover_lead_s`` ahead), it hands the object
   to the nearest drone it hears searching (AIRBORNE, Δ = 0, holding nothing), or releases it
   when there is none; the new holder flies to the last known position until its own camera
   finds the object there, and releases it if it does not within ``surveillance.lost_after``.
@@ -106,13 +107,16 @@ class Surveillance:
         if self.detector is not None:
             self.detector.start()
 
-    def target(self, now: float, p: np.ndarray, alt: float, fsm: Fsm, heading: float = 0.0) -> np.ndarray | None:
+    def target(
+        self, now: float, p: np.ndarray, alt: float, fsm: Fsm, heading: float = 0.0, *, leaving: bool = False,
+    ) -> np.ndarray | None:
         self.poses.add(now, (float(p[0]), float(p[1]), float(alt), float(heading)))  # the camera turns with the drone
+        watching = fsm is Fsm.AIRBORNE and not leaving  # leaving: the energy row calls it home soon
         with self._lock:
             held = self.ledger.held_by(self.me, now)
-            if not held and fsm is Fsm.AIRBORNE:
+            if not held and watching:
                 held = self._claim_in_view(now)
-            keep = held[0] if held and fsm is Fsm.AIRBORNE else None
+            keep = held[0] if held and watching else None
             for obj in held:
                 if obj != keep:  # charging, or handed a second object: one drone, one object
                     self._pass_on(obj, now)

@@ -55,6 +55,7 @@ class Drone:
     fsm: Fsm = Fsm.AIRBORNE
     p_o: np.ndarray | None = None
     seq: int = 0
+    leaving: bool = False  # its energy row calls it home soon
 
 
 @dataclass
@@ -67,7 +68,7 @@ class Team:
     def tick(self) -> None:
         now, wall = time.monotonic(), time.time()
         for d in self.drones.values():
-            d.p_o = d.watcher.target(now, np.array(d.p), 1.2, d.fsm)
+            d.p_o = d.watcher.target(now, np.array(d.p), 1.2, d.fsm, leaving=d.leaving)
             d.seq += 1
             d.session.put(Keys(self.cfg.mission).state(d.id), encode(DroneState(
                 field=self.cfg.field.grid().fingerprint(), t=wall, id=d.id, seq=d.seq, pos=d.p, alt=1.2,
@@ -153,6 +154,17 @@ def test_the_holder_going_to_charge_hands_over_to_the_nearest_searching_drone() 
         assert t.run(3.0, lambda: t.agreed() == "d3")
         assert all(d.watcher.inbox.counter.dropped == 0 for d in t.drones.values()), [
             d.watcher.inbox.counter.as_dict() for d in t.drones.values()]
+
+
+def test_a_holder_its_energy_row_will_soon_call_home_hands_over_while_still_watching() -> None:
+    """Still AIRBORNE over the object, in view of it: it hands over and claims it no more, so the
+    heir arrives before the energy row pulls the holder off (custody had gaps there)."""
+    with team({"d1": MARKER, "d2": (0.8, -0.3)}) as t:
+        assert t.run(5.0, lambda: t.agreed() == "d1")
+        t.drones["d1"].leaving = True
+        assert t.run(3.0, lambda: t.agreed() == "d2")
+        t.run(1.0)  # d1 still sees the object below it, and leaves it to d2
+        assert t.agreed() == "d2" and t.surveilling() == ["d2"]
 
 
 def test_a_holder_with_nobody_to_take_over_releases_the_object() -> None:
