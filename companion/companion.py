@@ -26,6 +26,7 @@ from typing import Literal, Protocol
 import numpy as np
 import zenoh
 
+from gammawatch.certificate import energy_binds_within
 from gammawatch.config import Deployment
 from gammawatch.controller import CbfQp
 from gammawatch.field import Window
@@ -349,18 +350,17 @@ class Companion:
         self.publish(publisher, wall, p, v, E, limiter)
 
     def energy_calls(self, K_chg: float) -> bool:
-        """The energy row (eq. 16) will pull this drone home within ``surveillance.handover_lead_s``.
+        """The energy row will pull this drone home within ``surveillance.handover_lead_s``.
 
-        With u = 0 the row asks β₃ h_chg ≥ K: it binds once h_chg < K/β₃, and h_chg falls at K a
-        second. A holder hovering over its object was pulled off it by that row while still
-        AIRBORNE, and the object was nobody's to watch until Algorithm 1 sent it home and it
-        handed over (custody held 34–71 % of the time); handing over this much earlier lets the
-        heir arrive while the holder still watches.
+        A holder hovering over its object was pulled off it by that row while still AIRBORNE,
+        and the object was nobody's to watch until Algorithm 1 sent it home and it handed over
+        (custody held 34–71 % of the time); handing over this much earlier lets the heir arrive
+        while the holder still watches.
         """
-        step, prm = self.last_step, self.qp.params
+        step = self.last_step
         if step is None or step.certificate.h_chg is None:
             return False
-        return step.certificate.h_chg <= K_chg * (1.0 / prm.beta_chg + self.cfg.surveillance.handover_lead_s)
+        return energy_binds_within(step.certificate.h_chg, K_chg, self.qp.params.beta_chg, self.cfg.surveillance.handover_lead_s)
 
     def pad_clear(self, p: np.ndarray, now: float) -> bool:
         """No flying drone within the certified avoidance distance of this drone, where it sits.

@@ -30,6 +30,7 @@ import numpy as np
 import zenoh
 
 from gammawatch.camera import CameraModel, Pose, PoseHistory
+from gammawatch.certificate import energy_binds_within
 from gammawatch.config import Deployment
 from gammawatch.protocol import (
     Custody,
@@ -75,6 +76,9 @@ class Surveillance:
             rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after,
         )
         self.timing = t = cfg.surveillance  # thresholds and timings, documented in the config
+        # (K_chg, β₃, lead): a drone whose energy row binds this soon is no heir (the prior K_chg:
+        # each drone's own estimate is its companion's)
+        self._leaving = (cfg.controller.K_chg, cfg.controller.beta_chg, t.handover_lead_s)
         self.ledger = Ledger(drone_id, t.hold_timeout, max_jump=t.handover_jump)
         self._lock = threading.Lock()
         self.poses = PoseHistory(rate=cfg.companion.control_rate)  # where each frame was taken
@@ -254,6 +258,9 @@ class Surveillance:
             (float(np.hypot(s.pos[0] - pos[0], s.pos[1] - pos[1])), s.id)
             for s, heard in self._team.values()
             if now - heard <= self.drone_timeout and s.fsm is Fsm.AIRBORNE and s.delta == 0 and s.id not in busy
+            # not one its energy row calls home soon too: the two handed the object to and fro
+            # at 20 Hz (162 hand-overs in a demo) while both went home
+            and not (s.cert.h_chg is not None and energy_binds_within(s.cert.h_chg, *self._leaving))
         ]
         return min(searching)[1] if searching else None
 

@@ -80,6 +80,15 @@ def h_chg(
     return E - E_min - (K_chg / k_chg) * (float(np.linalg.norm(np.asarray(p) - pad)) - d_chg)
 
 
+def energy_binds_within(h_chg: float, K_chg: float, beta_chg: float, lead_s: float) -> bool:
+    """Whether the energy row (eq. 16) pulls the drone home within ``lead_s``.
+
+    With u = 0 the row asks ``β₃ h_chg ≥ K_chg``: it binds once ``h_chg < K_chg/β₃``, and h_chg
+    falls by K_chg a second. A holder hovering over its object is pulled off it from then on.
+    """
+    return h_chg <= K_chg * (1.0 / beta_chg + lead_s)
+
+
 def fence_distances(p: np.ndarray, field: Field, margin: float) -> np.ndarray:
     """Distance from ``p`` to each side of Q shrunk by ``margin``: (west, east, south, north)."""
     x, y = float(p[0]), float(p[1])

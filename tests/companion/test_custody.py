@@ -56,6 +56,7 @@ class Drone:
     p_o: np.ndarray | None = None
     seq: int = 0
     leaving: bool = False  # its energy row calls it home soon
+    h_chg: float | None = None  # what its state says of its energy row (eq. 10)
 
 
 @dataclass
@@ -72,7 +73,7 @@ class Team:
             d.seq += 1
             d.session.put(Keys(self.cfg.mission).state(d.id), encode(DroneState(
                 field=self.cfg.field.grid().fingerprint(), t=wall, id=d.id, seq=d.seq, pos=d.p, alt=1.2,
-                vel=(0.0, 0.0), E=3000.0, fsm=d.fsm, delta=int(d.p_o is not None), cert=Certificate(h_J_share=0.0),
+                vel=(0.0, 0.0), E=3000.0, fsm=d.fsm, delta=int(d.p_o is not None), cert=Certificate(h_J_share=0.0, h_chg=d.h_chg),
                 loop_period=TICK, search=search_spec(self.cfg.search.params()),
             )))
         self.log.append({k: self.holder(d.watcher) for k, d in self.drones.items()})
@@ -165,6 +166,18 @@ def test_a_holder_its_energy_row_will_soon_call_home_hands_over_while_still_watc
         assert t.run(3.0, lambda: t.agreed() == "d2")
         t.run(1.0)  # d1 still sees the object below it, and leaves it to d2
         assert t.agreed() == "d2" and t.surveilling() == ["d2"]
+
+
+def test_no_drone_whose_energy_row_calls_it_home_soon_is_an_heir() -> None:
+    """Two such drones handed the object to and fro at 20 Hz while both went home."""
+    with team({"d1": MARKER, "d2": (0.8, -0.3), "d3": (-0.8, 0.5)}) as t:
+        assert t.run(5.0, lambda: t.agreed() == "d1")
+        t.drones["d2"].h_chg = 10.0  # nearer, but its row binds within the lead
+        t.run(0.5)
+        t.drones["d1"].leaving = True
+        assert t.run(3.0, lambda: t.agreed() == "d3")
+        t.run(1.0)
+        assert t.agreed() == "d3"
 
 
 def test_a_holder_with_nobody_to_take_over_releases_the_object() -> None:
