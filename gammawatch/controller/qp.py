@@ -4,7 +4,7 @@ Decision ``x = (u_x, u_y, λ, μ, ν)``; minimise ``‖u − u_nom‖² + λ² +
 
 * the task row (search ``(∂J/∂p_i)ᵀu + ξ_i ≥ ε_λ λ`` or surveillance, eq. 17b–c),
 * one avoidance row per neighbour within 2R (eq. 17d; ε_μ = 0 makes it hard; when the hard
-  rows admit no velocity, it alone gets a slack: ``CbfQp.solve``),
+  rows admit no velocity, its way back is eased to no closing: ``CbfQp.solve``),
 * the energy row (eq. 17e),
 * four geofence rows (hard), and the speed limit on u (hard): eight rows, the regular octagon
   inscribed in the disk ‖u‖ ≤ u_max, so that no command is faster than u_max in any direction
@@ -44,12 +44,13 @@ _APOTHEM = math.cos(math.pi / 8.0)
 # brakes the drone where it is, outside, for good (measured: two drones stuck 0.34 m apart
 # beside a pad while a battery ran out)
 _RETURN = 0.5
-# When the hard rows admit no velocity, avoidance gives way before the fence: its rows get this
-# slack weight (ε_μ of eq. 17d) for one more solve, 5 times below the search's ε_λ so that the
-# search gives way first. On PX4 SITL every failed solve was a pair inside d_avd at Q's edge,
-# where the two ways back and the fence do not fit, and braking there meant drifting outward at
-# the velocity estimate's bias (docs/px4.md)
-_RELAX_MU = 0.01
+# When the hard rows admit no velocity, the ways back of the pairs inside the avoidance distance
+# ask these shares of their speed in turn, the last none: such a pair must still not close
+# (hard), while the fence and the speed limit stay as they were. On PX4 SITL every failed solve
+# was a pair inside d_avd at Q's edge, where the two ways back and the fence do not fit, and
+# braking there meant drifting outward at the velocity estimate's bias (docs/px4.md). A slack on
+# the avoidance rows instead let a strong task row (the way home) drive a drone at its neighbour.
+_WAY_BACK_SHARES = (0.5, 0.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -223,8 +224,7 @@ class CbfQp:
                 G[rows, _U] = -2.0 * (own - others[order])
                 G[rows, _MU] = prm.eps_mu
                 grad = np.linalg.norm(G[rows, _U], axis=1)
-                # the velocity error tightens the row; a way back still asks at most `back`
-                h[rows] = np.maximum(prm.beta_avd * h_avd[order] - grad * inputs.velocity_error, -back * grad)
+                h[rows] = np.maximum(_tightened(prm.beta_avd * h_avd[order], grad * inputs.velocity_error), -back * grad)
         r = 1 + 2 * m
         if prm.energy and inputs.pad is not None and inputs.h_chg is not None:
             # eq. 16/17e: −(K/k) êᵀu − K + β₃ h_chg ≥ ε_ν ν, ê the unit vector from the pad
@@ -242,7 +242,7 @@ class CbfQp:
                 if fence is not None:
                     rows = slice(r + 1 + 4 * block, r + 5 + 4 * block)
                     G[rows, _U] = _FENCE_ROWS
-                    h[rows] = np.maximum(prm.beta_fence * fence - inputs.velocity_error, -back)
+                    h[rows] = np.maximum(_tightened(prm.beta_fence * fence, inputs.velocity_error), -back)
         r += 8
         if limit is not None:
             G[r + 1 : r + 9, _U] = _OCTAGON
@@ -250,13 +250,13 @@ class CbfQp:
         return G, h
 
     def solve(self, task: TaskRow, inputs: QpInputs) -> QpSolution:
-        """Eq. 17; when its hard rows admit no velocity, the least relaxed avoidance instead.
+        """Eq. 17; when its hard rows admit no velocity, eased ways back instead (``_WAY_BACK_SHARES``).
 
-        The relaxed answer keeps the fence and the speed limit hard and is reported as a failure
-        (``ok`` False, status ``avoidance_relaxed``, its relaxation in ``slack_mu``): the
-        certificate did not hold, but the drone still moves away from its neighbours as far as
-        the fence lets it, where braking would leave it to the vehicle's drift. Only when that
-        fails too, or an input is not finite, does it brake.
+        The eased answer keeps the fence and the speed limit as they were, and every pair inside
+        the avoidance distance at least not closing; it is reported as a failure (``ok`` False,
+        status ``avoidance_relaxed``): the certificate did not hold, but the drone still flies
+        what the fence lets it, where braking would leave it to the vehicle's drift. Only when
+        that fails too, or an input is not finite, does it brake.
         """
         G, h = self.matrices(task, inputs)
         sol = self.solve_matrices(G, h, u_nom=inputs.u_nom)
@@ -266,13 +266,16 @@ class CbfQp:
             # may converge without the nominal pull, and the rows certify either answer alike
             sol = self.solve_matrices(G, h)
         avoid = slice(1, 1 + 2 * self.params.max_neighbours)
-        used = np.abs(G[avoid, _U]).sum(axis=1) > 0.0
-        if sol.ok or sol.status == "non_finite_input" or self.params.eps_mu > 0.0 or not used.any():
+        inside = h[avoid] < 0.0  # the rows asking a way back (a pair inside the certified distance)
+        if sol.ok or sol.status == "non_finite_input" or not inside.any():
             return sol
-        relaxed = G.copy()
-        relaxed[avoid, _MU] = np.where(used, _RELAX_MU, 0.0)
-        given = self.solve_matrices(relaxed, h)
-        return given._replace(ok=False, status="avoidance_relaxed") if given.ok else sol
+        for share in _WAY_BACK_SHARES:
+            eased = h.copy()
+            eased[avoid] = np.where(inside, share * h[avoid], h[avoid])
+            given = self.solve_matrices(G, eased)
+            if given.ok:
+                return given._replace(ok=False, status="avoidance_relaxed")
+        return sol
 
     def solve_matrices(self, G: np.ndarray, h: np.ndarray, u_nom: np.ndarray | None = None) -> QpSolution:
         """Solve with this step's ``G x ≤ h`` (from ``matrices``); brake on any failure."""
@@ -298,6 +301,12 @@ class CbfQp:
             u=np.array(x[_U]), slack_lambda=float(x[_LAMBDA]), slack_mu=float(x[_MU]),
             slack_nu=float(x[_NU]), status="solved", ok=True, iterations=int(info.iter),
         )
+
+
+def _tightened(bh: np.ndarray | float, by: np.ndarray | float) -> np.ndarray:
+    """A hard row's right side ``β h`` asking ``by`` more (``‖∇h‖ δ``) while inside its set, but
+    never below 0 there: u = 0 stays feasible wherever it was, and outside nothing changes."""
+    return np.maximum(np.asarray(bh) - by, np.minimum(bh, 0.0))
 
 
 def _brake(status: str, iterations: int = 0) -> QpSolution:

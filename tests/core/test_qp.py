@@ -9,6 +9,7 @@ from scipy.optimize import nnls
 
 from gammawatch.certificate import fence_distances, h_avd, h_chg
 from gammawatch.controller import CbfQp, QpInputs, QpParams, TaskRow
+from gammawatch.controller.tasks import surveillance_row
 from gammawatch.field import Field
 
 FIELD = Field(-2, 2, -2, 2, 0.02)
@@ -93,22 +94,28 @@ def test_infeasible_hard_row_brakes_and_says_so() -> None:
 def test_a_pair_inside_d_avd_at_the_fence_gives_way_to_the_fence_rather_than_braking() -> None:
     """East edge 1 cm away, a neighbour 0.4 m west (inside d_avd): the way back east asks
     u_x ≥ 0.11, the fence u_x ≤ 0.01. Hard, eq. 17 has no answer; braking would leave the drone
-    to its vehicle's drift (outward, on PX4). Avoidance gives way, the fence does not."""
+    to its vehicle's drift (outward, on PX4). The way back is eased, the fence is not, and the pair
+    never closes, whatever the task row pulls towards."""
     prm = QpParams(energy=False)
     qp = CbfQp(prm)
     p = np.array([2.0 - prm.fence_margin - 0.01, 0.0])
     neighbour = np.array([[p[0] - 0.4, 0.0]])
     inputs = QpInputs(p=p, neighbours=neighbour, h_avd=h_avd(p, neighbour, prm.d_avd), fence=fence_distances(p, FIELD, prm.fence_margin))
-    sol = qp.solve(TaskRow(a=np.array([0.0, 1.0]), c=-0.1), inputs)  # the search wants north at 0.1
-    assert not sol.ok and sol.status == "avoidance_relaxed"
-    x = np.r_[sol.u, sol.slack_lambda, sol.slack_mu, sol.slack_nu]
-    G, h = qp.matrices(TaskRow(a=np.array([0.0, 1.0]), c=-0.1), inputs)
     fence_and_box = slice(2 + 2 * prm.max_neighbours, None)
-    assert np.all(G[fence_and_box] @ x <= h[fence_and_box] + 1e-7)  # hard still
-    assert sol.u[0] == pytest.approx(0.01, abs=1e-4)  # away from the neighbour, as far as the fence lets it
-    assert 2 * (p - neighbour[0]) @ sol.u > 0.0  # the pair opens
-    assert sol.slack_mu < 0.0  # by how much avoidance was relaxed (its row: ... ≥ ε μ)
+    north = TaskRow(a=np.array([0.0, 1.0]), c=-0.1)  # the search wants north at 0.1: along the edge
+    home = surveillance_row(p, np.array([-1.0, 0.0]), prm.d_chg / 4, prm.beta_sur)  # the way home: west, through the neighbour
+    for task in (north, home):
+        sol = qp.solve(task, inputs)
+        assert not sol.ok and sol.status == "avoidance_relaxed"
+        x = np.r_[sol.u, sol.slack_lambda, sol.slack_mu, sol.slack_nu]
+        G, h = qp.matrices(task, inputs)
+        assert np.all(G[fence_and_box] @ x <= h[fence_and_box] + 1e-7)  # hard still
+        assert sol.u[0] <= 0.01 + 1e-6  # the fence
+        assert 2 * (p - neighbour[0]) @ sol.u >= -1e-6  # the pair does not close, however the task pulls
+    sol = qp.solve(north, inputs)
+    assert -1e-6 <= sol.u[0] <= 0.01 + 1e-6  # the way back eased to none (half of it does not fit beside the fence)
     assert sol.u[1] == pytest.approx(0.1, abs=1e-3)  # along the edge nothing conflicts: the search still gets its way
+    assert np.linalg.norm(qp.solve(home, inputs).u) < 0.02  # home through the neighbour: nothing, rather than closing
 
 
 def test_a_velocity_error_keeps_the_drone_that_much_further_from_the_fence_and_its_neighbours() -> None:
@@ -128,9 +135,14 @@ def test_a_velocity_error_keeps_the_drone_that_much_further_from_the_fence_and_i
         sol = qp.solve(west, QpInputs(p=np.zeros(2), neighbours=neighbour, h_avd=hv, velocity_error=delta))
         closing = -sol.u[0]  # eq. 15: 2·0.7·u_x + β₂ h ≥ 2·0.7·δ
         assert sol.ok and closing == pytest.approx((prm.beta_avd * hv[0] - 2 * 0.7 * delta) / (2 * 0.7), abs=1e-5)
-    # outside its set, a way back asks no more than without it: the problem stays feasible
+    # outside its set, a way back asks no more than without it, and inside, u = 0 stays feasible:
+    # neighbours at the certified distance on both sides and δ at its cap still solve
     outside = fence_distances(np.array([2.1, 0.0]), FIELD, prm.fence_margin)
     assert qp.solve(east, QpInputs(p=np.array([2.1, 0.0]), fence=outside, velocity_error=0.1)).ok
+    both = np.array([[-prm.d_avd, 0.0], [prm.d_avd, 0.0]])
+    hv = h_avd(np.zeros(2), both, prm.d_avd)
+    sol = qp.solve(east, QpInputs(p=np.zeros(2), neighbours=both, h_avd=hv, velocity_error=0.1))
+    assert sol.ok and abs(sol.u[0]) < 1e-4
 
 
 def test_avoidance_holds_and_the_search_slack_gives_way() -> None:
