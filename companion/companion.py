@@ -331,7 +331,7 @@ class Companion:
             self.start(command, link)
         alt = v.alt if math.isfinite(v.alt) else 0.0
         self.p_o = self.watcher.target(
-            now, p, alt, self.state.fsm, heading=v.heading, leaving=self.energy_calls(K_chg),
+            now, p, alt, self.state.fsm, heading=v.heading, leaving=self.energy_calls(),
         ) if self.watcher is not None else None
         if self._flown is not None:  # what the velocity flown since the last tick led to
             t0, u0, v0 = self._flown
@@ -349,7 +349,7 @@ class Companion:
         self.follow_tiles(session, p)
         self.publish(publisher, wall, p, v, E, limiter)
 
-    def energy_calls(self, K_chg: float) -> bool:
+    def energy_calls(self) -> bool:
         """The energy row will pull this drone home within ``surveillance.handover_lead_s``.
 
         A holder hovering over its object was pulled off it by that row while still AIRBORNE,
@@ -357,10 +357,11 @@ class Companion:
         (custody held 34–71 % of the time); handing over this much earlier lets the heir arrive
         while the holder still watches.
         """
-        step = self.last_step
+        step, c = self.last_step, self.cfg
         if step is None or step.certificate.h_chg is None:
             return False
-        return energy_binds_within(step.certificate.h_chg, K_chg, self.qp.params.beta_chg, self.cfg.surveillance.handover_lead_s)
+        # the config's K_chg, as the others judge an heir by this h_chg: the same verdict on both sides
+        return energy_binds_within(step.certificate.h_chg, c.controller.K_chg, c.controller.beta_chg, c.surveillance.handover_lead_s)
 
     def pad_clear(self, p: np.ndarray, now: float) -> bool:
         """No flying drone within the certified avoidance distance of this drone, where it sits.

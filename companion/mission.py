@@ -24,6 +24,7 @@ station still goes home after ``hold_timeout``. A drone a pilot flies is never t
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, replace
 
 from gammawatch.config import Deployment
@@ -110,7 +111,7 @@ class Seen:
     # calls this drone up (take off) and home (return early)
     rota: tuple[bool, bool] | None = None
     orders: Orders = Orders()
-    speed: float = 0.0  # measured horizontal speed (m/s)
+    speed: float = math.inf  # measured horizontal speed (m/s); unknown: not settled
     # s this clock runs ahead of the ground station's (behind: negative), when its globals are
     # being refused as stale or future for it: the station is there, and the clock is the fault
     clock_offset: float | None = None

@@ -115,12 +115,14 @@ class Surveillance:
         self, now: float, p: np.ndarray, alt: float, fsm: Fsm, heading: float = 0.0, *, leaving: bool = False,
     ) -> np.ndarray | None:
         self.poses.add(now, (float(p[0]), float(p[1]), float(alt), float(heading)))  # the camera turns with the drone
-        watching = fsm is Fsm.AIRBORNE and not leaving  # leaving: the energy row calls it home soon
+        watching = fsm is Fsm.AIRBORNE
         with self._lock:
             held = self.ledger.held_by(self.me, now)
-            if not held and watching:
+            if not held and watching and not leaving:  # leaving: the energy row calls it home soon
                 held = self._claim_in_view(now)
             keep = held[0] if held and watching else None
+            if keep is not None and leaving and self._nearest_searching(np.array(self.ledger.own(keep).pos), now) is not None:
+                keep = None  # an heir is there: it takes over while we still watch; else we watch on
             for obj in held:
                 if obj != keep:  # charging, or handed a second object: one drone, one object
                     self._pass_on(obj, now)

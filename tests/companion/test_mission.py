@@ -13,7 +13,7 @@ from gammawatch.protocol import Fsm, Verb
 
 RULES = Rules.of(Deployment())  # E_min 1500, E_max 4000, d_chg 0.3, altitude 1.2, ground 1 s, hold 5 s
 GROUND = Seen(t=0.0, link_ok=True, on_ground=True, armed=False, commanded=False, alt=0.0, E=4000, pad_distance=0.0, ground_age=0.1)
-AIR = replace(GROUND, on_ground=False, armed=True, commanded=True, alt=1.2, E=3000, pad_distance=1.0)
+AIR = replace(GROUND, on_ground=False, armed=True, commanded=True, alt=1.2, E=3000, pad_distance=1.0, speed=0.0)  # hovering
 
 
 def run(state: State, *seen: Seen) -> tuple[State, list[Action | None]]:
@@ -91,6 +91,7 @@ def test_the_landing_starts_within_half_d_chg_or_where_the_drone_has_settled() -
     Within d_chg and still moving, it flies on towards the pad; settled there (as near as its rows
     let it come), it lands."""
     assert RULES.home_radius < RULES.d_chg / 2  # the way home crosses d_chg / 2
+    assert GROUND.speed == float("inf")  # a caller that says nothing of its speed is not settled
     returning = State(fsm=Fsm.RETURNING)
     for distance, speed, lands in ((0.25, 0.12, False), (0.14, 0.12, True), (0.25, 0.03, True), (0.31, 0.0, False)):
         state, commands = run(returning, replace(AIR, E=1400, pad_distance=distance, speed=speed))

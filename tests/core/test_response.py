@@ -94,6 +94,7 @@ def test_the_velocity_error_is_the_reported_velocitys_drift_from_the_positions_m
     assert wander(np.array([0.3, 0.0]), 0.0, 10.0).value == 0.1  # bounded: at most the configured limit
     est = wander(np.array([0.05, 0.0]), 0.0, 1.0)
     assert est.value == 0.0  # half a window in at least before it says anything
-    est.update(float("nan"), np.zeros(2), np.zeros(2))  # bad samples change nothing
+    assert est.update(float("nan"), np.zeros(2), np.zeros(2)) == 0.0  # bad samples change nothing
+    assert est.update(2.0, np.array([np.inf, 0.0]), np.zeros(2)) == 0.0
     with pytest.raises(ConfigError):
         VelocityError(window_s=0.0)
