@@ -16,10 +16,11 @@ import sys
 import threading
 import time
 
+import msgspec
 import numpy as np
 
 from gammawatch.config import load
-from gammawatch.protocol import Inbox, Keys, Kind, Tiling, Validator, encode
+from gammawatch.protocol import Globals, Inbox, Keys, Kind, Tiling, Validator, encode
 from gammawatch.protocol.session import companion_session
 from helpers.hostile import batch, drone_state
 
@@ -79,15 +80,26 @@ def late(cfg, args) -> None:
 
 
 def hostile(cfg, args) -> None:
+    """Send the batch, then wait until the station's globals count as many drops as it holds (up to
+    10 s): on a loaded machine the station stopped half a second after the batch had not counted
+    all of it yet. What never reached it still shows as missing in the test."""
     keys = Keys(cfg.mission)
-    up = threading.Event()
+    up, counted = threading.Event(), threading.Event()
+    messages = batch(cfg)
+
+    def on_globals(sample) -> None:
+        up.set()
+        g = msgspec.msgpack.decode(sample.payload.to_bytes(), type=Globals)
+        if sum(n for reason, n in g.drops.items() if reason != "accepted") >= len(messages):
+            counted.set()
+
     with companion_session(cfg.zenoh) as session:
-        session.declare_subscriber(keys.globals, lambda sample: up.set())
+        session.declare_subscriber(keys.globals, on_globals)
         if not up.wait(10.0):
             sys.exit("the ground station never published its globals")
-        for key, payload, _reason in batch(cfg):
+        for key, payload, _reason in messages:
             session.put(key, payload)
-        time.sleep(0.5)
+        counted.wait(10.0)
 
 
 def main() -> None:

@@ -323,9 +323,10 @@ class Missions:
         self.current: Mission | None = None
         self.started = 0
 
-    def ready(self, team: bool = True) -> Mission:
+    def ready(self, team: bool = True, *, fresh: bool = False) -> Mission:
+        """The current mission once healthy, else (or when ``fresh``) a new one."""
         m = self.current
-        if m is not None and m.wait_healthy(team, timeout=20.0) is None:
+        if m is not None and not fresh and m.wait_healthy(team, timeout=20.0) is None:
             return m
         if m is not None:
             m.stop()

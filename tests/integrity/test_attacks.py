@@ -203,16 +203,19 @@ def test_fake_tiles_globals_and_handover_do_not_stop_the_search(missions: Missio
 
 def test_globals_with_huge_epoch_does_not_ground_the_team(missions: Missions) -> None:
     check = Checks()
-    for _ in range(2):
-        # the whole team up when the attack starts: the previous test's forged tiles can keep a
-        # drone without φ for seconds after that attack ends, and it then holds and goes home
-        # (docs/security.md, without credentials); a mission that is not up again is replaced
-        m = missions.ready()
-        control = _searching_speed(m, 4.0)
+    for attempt in range(2):
+        # the whole team up and searching when the attack starts: the previous tests' forged tiles
+        # can keep a drone without φ, or searching a forged φ ≡ 1 at a crawl (0.017 m/s in a CI
+        # run), for seconds after that attack ends (docs/security.md, without credentials); a
+        # mission not up and searching again is replaced by a fresh one
+        m = missions.ready(fresh=attempt > 0)
+        time.sleep(4.0)
+        control = m.mean_speed(SEARCHING, time.time() - 4.0, time.time())
         airborne = [d for d in DRONES if m.latest(d)[1].fsm is Fsm.AIRBORNE and m.altitude(d) > 1.0]
-        if airborne == list(DRONES):
+        if airborne == list(DRONES) and control >= 0.05:
             break
     assert airborne == list(DRONES), f"only {airborne} airborne before the attack"
+    assert control >= 0.05, f"the searching drones flew {control:.3f} m/s before any attack: nothing to compare"
     g = m.latest_globals()
     tiles = m.station_tiles()
     t0 = time.time()
