@@ -242,10 +242,7 @@ class CbfQp:
                 if fence is not None:
                     rows = slice(r + 1 + 4 * block, r + 5 + 4 * block)
                     G[rows, _U] = _FENCE_ROWS
-                    # the whole ‖∇h‖ δ, at the edge too (the drone keeps δ/β in): asking inward
-                    # at δ ≤ u_max / 2 fits beside the speed limit; with a neighbour in the way,
-                    # the last eased solve (``solve``) drops it
-                    h[rows] = np.maximum(prm.beta_fence * fence - inputs.velocity_error, -back)
+                    h[rows] = np.maximum(_tightened(prm.beta_fence * fence, inputs.velocity_error), -back)
         r += 8
         if limit is not None:
             G[r + 1 : r + 9, _U] = _OCTAGON
@@ -268,16 +265,14 @@ class CbfQp:
             # (PIQP's max_iter_reached, once in a CI demo, a searcher on an avoidance boundary)
             # may converge without the nominal pull, and the rows certify either answer alike
             sol = self.solve_matrices(G, h)
-        if sol.ok or sol.status == "non_finite_input":
-            return sol
-        # the last attempt without the velocity error's tightening: u = 0 meets its rows wherever
-        # the drone is inside the shrunk field and no pair closes
-        plain = (G, h) if inputs.velocity_error == 0.0 else self.matrices(task, inputs._replace(velocity_error=0.0))
         avoid = slice(1, 1 + 2 * self.params.max_neighbours)
-        for share, (G_k, h_k) in zip(_WAY_BACK_SHARES, ((G, h), plain), strict=True):
-            eased = h_k.copy()
-            eased[avoid] = np.where(h_k[avoid] < 0.0, share * h_k[avoid], h_k[avoid])  # the rows asking a way back
-            given = self.solve_matrices(G_k, eased)
+        inside = h[avoid] < 0.0  # the rows asking a way back (a pair inside the certified distance)
+        if sol.ok or sol.status == "non_finite_input" or not inside.any():
+            return sol
+        for share in _WAY_BACK_SHARES:
+            eased = h.copy()
+            eased[avoid] = np.where(inside, share * h[avoid], h[avoid])
+            given = self.solve_matrices(G, eased)
             if given.ok:
                 return given._replace(ok=False, status="avoidance_relaxed")
         return sol
@@ -309,9 +304,8 @@ class CbfQp:
 
 
 def _tightened(bh: np.ndarray | float, by: np.ndarray | float) -> np.ndarray:
-    """An avoidance row's right side ``β h`` asking ``by`` more (``‖∇h‖ δ``) while inside its set,
-    but never below 0 there: u = 0 stays feasible wherever it was (neighbours at the certified
-    distance on both sides), and outside nothing changes."""
+    """A hard row's right side ``β h`` asking ``by`` more (``‖∇h‖ δ``) while inside its set, but
+    never below 0 there: u = 0 stays feasible wherever it was, and outside nothing changes."""
     return np.maximum(np.asarray(bh) - by, np.minimum(bh, 0.0))
 
 

@@ -143,13 +143,6 @@ def test_a_velocity_error_keeps_the_drone_that_much_further_from_the_fence_and_i
     hv = h_avd(np.zeros(2), both, prm.d_avd)
     sol = qp.solve(east, QpInputs(p=np.zeros(2), neighbours=both, h_avd=hv, velocity_error=0.1))
     assert sol.ok and abs(sol.u[0]) < 1e-4
-    # at the edge the fence asks inward at δ; a neighbour there at the certified distance forbids
-    # it: the last eased solve drops the tightening, and the drone holds without closing
-    edge = np.array([2.0 - prm.fence_margin, 0.0])
-    west = np.array([[edge[0] - prm.d_avd, 0.0]])
-    held = qp.solve(east, QpInputs(p=edge, neighbours=west, h_avd=h_avd(edge, west, prm.d_avd),
-                                   fence=fence_distances(edge, FIELD, prm.fence_margin), velocity_error=0.1))
-    assert not held.ok and held.status == "avoidance_relaxed" and abs(held.u[0]) < 1e-4
 
 
 def test_avoidance_holds_and_the_search_slack_gives_way() -> None:
