@@ -26,7 +26,6 @@ from typing import Literal, Protocol
 import numpy as np
 import zenoh
 
-from gammawatch.certificate import energy_binds_within
 from gammawatch.config import Deployment
 from gammawatch.controller import CbfQp
 from gammawatch.field import Window
@@ -83,11 +82,11 @@ class Watcher(Protocol):
     def start(self, session) -> None: ...
 
     def target(
-        self, now: float, p: np.ndarray, alt: float, fsm: Fsm, heading: float = 0.0, *, leaving: bool = False,
+        self, now: float, p: np.ndarray, alt: float, fsm: Fsm, heading: float = 0.0, *, h_chg: float | None = None,
     ) -> np.ndarray | None:
         """p_o while this drone holds an object (Δ = 1), else None; called every tick with the
-        vehicle's heading (deg from north, NaN unknown). ``leaving``: its battery calls it home
-        soon, so it hands its object over now and claims none."""
+        vehicle's heading (deg from north, NaN unknown) and its last step's h_chg (eq. 10), by
+        which it hands its object over before its energy row calls it home."""
 
     def drops(self) -> dict[str, int]:
         """The messages it dropped so far, per ``DropReason`` value."""
@@ -331,7 +330,8 @@ class Companion:
             self.start(command, link)
         alt = v.alt if math.isfinite(v.alt) else 0.0
         self.p_o = self.watcher.target(
-            now, p, alt, self.state.fsm, heading=v.heading, leaving=self.energy_calls(),
+            now, p, alt, self.state.fsm, heading=v.heading,
+            h_chg=self.last_step.certificate.h_chg if self.last_step is not None else None,
         ) if self.watcher is not None else None
         if self._flown is not None:  # what the velocity flown since the last tick led to
             t0, u0, v0 = self._flown
@@ -348,20 +348,6 @@ class Companion:
             self.latencies.append(time.monotonic() - v.heard)
         self.follow_tiles(session, p)
         self.publish(publisher, wall, p, v, E, limiter)
-
-    def energy_calls(self) -> bool:
-        """The energy row will pull this drone home within ``surveillance.handover_lead_s``.
-
-        A holder hovering over its object was pulled off it by that row while still AIRBORNE,
-        and the object was nobody's to watch until Algorithm 1 sent it home and it handed over
-        (custody held 34–71 % of the time); handing over this much earlier lets the heir arrive
-        while the holder still watches.
-        """
-        step, c = self.last_step, self.cfg
-        if step is None or step.certificate.h_chg is None:
-            return False
-        # the config's K_chg, as the others judge an heir by this h_chg: the same verdict on both sides
-        return energy_binds_within(step.certificate.h_chg, c.controller.K_chg, c.controller.beta_chg, c.surveillance.handover_lead_s)
 
     def pad_clear(self, p: np.ndarray, now: float) -> bool:
         """No flying drone within the certified avoidance distance of this drone, where it sits.

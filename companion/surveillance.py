@@ -7,7 +7,7 @@ the ledger (``custody``), whether this drone surveils an object:
 * while it holds one and is AIRBORNE it repeats its claim as a heartbeat, follows the
   object with its own sightings, and returns the object's position (Δ = 1);
 * when it leaves AIRBORNE (going to charge, holding, a pilot took over), or its energy row will
-  soon call it home (``leaving``: ``surveillance.handover_lead_s`` ahead), it hands the object
+  soon call it home (``surveillance.handover_lead_s`` ahead, ``_leaving``), it hands the object
   to the nearest drone it hears searching (AIRBORNE, Δ = 0, holding nothing), or releases it
   when there is none; the new holder flies to the last known position until its own camera
   finds the object there, and releases it if it does not within ``surveillance.lost_after``.
@@ -76,9 +76,10 @@ class Surveillance:
             rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after,
         )
         self.timing = t = cfg.surveillance  # thresholds and timings, documented in the config
-        # (K_chg, β₃, lead): a drone whose energy row binds this soon is no heir (the prior K_chg:
-        # each drone's own estimate is its companion's)
-        self._leaving = (cfg.controller.K_chg, cfg.controller.beta_chg, t.handover_lead_s)
+        # (K_chg, β₃, lead) of the one rule by which this drone hands over early and by which a
+        # neighbour is no heir, read from h_chg alike (the config's K_chg: each drone's own
+        # estimate is its companion's, and both sides must reach the same verdict)
+        self._leaving_rule = (cfg.controller.K_chg, cfg.controller.beta_chg, t.handover_lead_s)
         self.ledger = Ledger(drone_id, t.hold_timeout, max_jump=t.handover_jump)
         self._lock = threading.Lock()
         self.poses = PoseHistory(rate=cfg.companion.control_rate)  # where each frame was taken
@@ -112,13 +113,16 @@ class Surveillance:
             self.detector.start()
 
     def target(
-        self, now: float, p: np.ndarray, alt: float, fsm: Fsm, heading: float = 0.0, *, leaving: bool = False,
+        self, now: float, p: np.ndarray, alt: float, fsm: Fsm, heading: float = 0.0, *, h_chg: float | None = None,
     ) -> np.ndarray | None:
         self.poses.add(now, (float(p[0]), float(p[1]), float(alt), float(heading)))  # the camera turns with the drone
         watching = fsm is Fsm.AIRBORNE
+        # a holder hovering over its object was pulled off it by the energy row while still
+        # AIRBORNE, and custody had gaps until it handed over on leaving (held 34–71 % of the time)
+        leaving = self._leaving(h_chg)
         with self._lock:
             held = self.ledger.held_by(self.me, now)
-            if not held and watching and not leaving:  # leaving: the energy row calls it home soon
+            if not held and watching and not leaving:
                 held = self._claim_in_view(now)
             keep = held[0] if held and watching else None
             if keep is not None and leaving and self._nearest_searching(np.array(self.ledger.own(keep).pos), now) is not None:
@@ -262,9 +266,13 @@ class Surveillance:
             if now - heard <= self.drone_timeout and s.fsm is Fsm.AIRBORNE and s.delta == 0 and s.id not in busy
             # not one its energy row calls home soon too: the two handed the object to and fro
             # at 20 Hz (162 hand-overs in a demo) while both went home
-            and not (s.cert.h_chg is not None and energy_binds_within(s.cert.h_chg, *self._leaving))
+            and not self._leaving(s.cert.h_chg)
         ]
         return min(searching)[1] if searching else None
+
+    def _leaving(self, h_chg: float | None) -> bool:
+        """The energy row of a drone with this h_chg calls it home within the hand-over lead."""
+        return h_chg is not None and energy_binds_within(h_chg, *self._leaving_rule)
 
     def _release(self, obj: str, now: float) -> None:
         hold = self.ledger.own(obj)

@@ -520,7 +520,7 @@ class SurveillanceSection(msgspec.Struct, **_STRUCT):
     claim_range: Metres = 1.5
     handover_jump: Metres = 1.0  # m: a hand-over may place the object this far from where it was
     # s before its energy row would pull it home that a holder hands its object over: the heir
-    # flies there meanwhile (companion.Companion.energy_calls)
+    # flies there meanwhile (companion.surveillance.Surveillance._leaving)
     handover_lead_s: Annotated[float, msgspec.Meta(ge=0.0, le=600.0)] = 10.0
 
     def __post_init__(self) -> None:

@@ -55,8 +55,7 @@ class Drone:
     fsm: Fsm = Fsm.AIRBORNE
     p_o: np.ndarray | None = None
     seq: int = 0
-    leaving: bool = False  # its energy row calls it home soon
-    h_chg: float | None = None  # what its state says of its energy row (eq. 10)
+    h_chg: float | None = None  # its energy row (eq. 10), in its state and to its watcher
 
 
 @dataclass
@@ -69,7 +68,7 @@ class Team:
     def tick(self) -> None:
         now, wall = time.monotonic(), time.time()
         for d in self.drones.values():
-            d.p_o = d.watcher.target(now, np.array(d.p), 1.2, d.fsm, leaving=d.leaving)
+            d.p_o = d.watcher.target(now, np.array(d.p), 1.2, d.fsm, h_chg=d.h_chg)
             d.seq += 1
             d.session.put(Keys(self.cfg.mission).state(d.id), encode(DroneState(
                 field=self.cfg.field.grid().fingerprint(), t=wall, id=d.id, seq=d.seq, pos=d.p, alt=1.2,
@@ -162,7 +161,7 @@ def test_a_holder_its_energy_row_will_soon_call_home_hands_over_while_still_watc
     heir arrives before the energy row pulls the holder off (custody had gaps there)."""
     with team({"d1": MARKER, "d2": (0.8, -0.3)}) as t:
         assert t.run(5.0, lambda: t.agreed() == "d1")
-        t.drones["d1"].leaving = True
+        t.drones["d1"].h_chg = 10.0  # its energy row binds within the lead
         assert t.run(3.0, lambda: t.agreed() == "d2")
         t.run(1.0)  # d1 still sees the object below it, and leaves it to d2
         assert t.agreed() == "d2" and t.surveilling() == ["d2"]
@@ -174,7 +173,7 @@ def test_no_drone_whose_energy_row_calls_it_home_soon_is_an_heir() -> None:
         assert t.run(5.0, lambda: t.agreed() == "d1")
         t.drones["d2"].h_chg = 10.0  # nearer, but its row binds within the lead
         t.run(0.5)
-        t.drones["d1"].leaving = True
+        t.drones["d1"].h_chg = 10.0  # its energy row binds within the lead
         assert t.run(3.0, lambda: t.agreed() == "d3")
         t.run(1.0)
         assert t.agreed() == "d3"
