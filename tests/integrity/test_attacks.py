@@ -146,14 +146,17 @@ def test_spoofed_state_with_huge_seq_does_not_move_a_drone_or_hide_the_real_one(
 def _searching_speed(m: Mission, seconds: float) -> float:
     """The searching drones' mean speed over the next ``seconds``, unattacked: what to compare with."""
     time.sleep(seconds)
-    control = m.mean_speed(SEARCHING, time.time() - seconds, time.time())
+    return m.mean_speed(SEARCHING, time.time() - seconds, time.time())
+
+
+def _comparable(control: float) -> None:
     assert control >= 0.05, f"the searching drones flew {control:.3f} m/s before any attack: nothing to compare"
-    return control
 
 
 def test_fake_tiles_globals_and_handover_do_not_stop_the_search(missions: Missions) -> None:
     m, check = missions.ready(), Checks()
     control = _searching_speed(m, 8.0)
+    _comparable(control)
     g = m.latest_globals()
     tiles = m.station_tiles()
     assert len(tiles) == len(m.tiling.all()), f"heard {len(tiles)} of the {len(m.tiling.all())} tiles"
@@ -209,13 +212,12 @@ def test_globals_with_huge_epoch_does_not_ground_the_team(missions: Missions) ->
         # run), for seconds after that attack ends (docs/security.md, without credentials); a
         # mission not up and searching again is replaced by a fresh one
         m = missions.ready(fresh=attempt > 0)
-        time.sleep(4.0)
-        control = m.mean_speed(SEARCHING, time.time() - 4.0, time.time())
+        control = _searching_speed(m, 4.0)
         airborne = [d for d in DRONES if m.latest(d)[1].fsm is Fsm.AIRBORNE and m.altitude(d) > 1.0]
         if airborne == list(DRONES) and control >= 0.05:
             break
     assert airborne == list(DRONES), f"only {airborne} airborne before the attack"
-    assert control >= 0.05, f"the searching drones flew {control:.3f} m/s before any attack: nothing to compare"
+    _comparable(control)
     g = m.latest_globals()
     tiles = m.station_tiles()
     t0 = time.time()
