@@ -13,8 +13,8 @@ import pytest
 from gammawatch.camera import CameraModel
 from gammawatch.companion.camera import open_camera
 from gammawatch.companion.detector import DetectorThread, Sighting
-from gammawatch.companion.detectors.markers import MarkerDetector, squareness
-from gammawatch.config import Deployment, SimObject, SimSection, loads
+from gammawatch.companion.detectors.markers import AprilTagDetector, MarkerDetector, squareness
+from gammawatch.config import AprilTagSection, ArucoSection, Deployment, SimObject, SimSection, loads
 from gammawatch.errors import ConfigError
 from gammawatch.sitl.camera import GroundObject, Scene, SceneConfig
 
@@ -88,6 +88,31 @@ def test_a_video_opens_as_a_camera_like_a_device_or_a_stream(scene: Scene, tmp_p
     assert seen.object == "aruco-0" and np.hypot(seen.pos[0] - 0.8, seen.pos[1] - 0.5) < 0.01  # through JPEG
     with pytest.raises(ConfigError, match="does not open"):
         open_camera(str(tmp_path / "missing.avi"), Deployment(), lambda: pose)
+
+
+@pytest.mark.parametrize("kind, scale", [("aruco", 2), ("aruco", 4), ("apriltag", 2)])
+def test_a_shrunk_search_finds_the_markers_a_full_one_does_at_the_same_corners(kind: str, scale: int) -> None:
+    """``search_scale`` trades the smallest marker found for speed, never accuracy: over poses at
+    0.8–1.6 m and every heading, the same markers with corners within 0.2 px of the full search."""
+    section = {"aruco": ArucoSection, "apriltag": AprilTagSection}[kind]
+    detector = {"aruco": MarkerDetector, "apriltag": AprilTagDetector}[kind]
+    scene = Scene(SceneConfig(objects=(GroundObject(0.5, 0.5, kind=kind, size=0.2, marker_id=3),), seed=2))
+    model, rng = CameraModel(), np.random.default_rng(5)
+    full, shrunk = detector(section(search_scale=1), model), detector(section(search_scale=scale), model)
+    for _ in range(30):
+        pose = (0.5 + rng.uniform(-0.25, 0.25), 0.5 + rng.uniform(-0.15, 0.15), rng.uniform(0.8, 1.6), rng.uniform(-np.pi, np.pi))
+        frame = scene.render(model, pose)
+        (quads, ids), (quads_s, ids_s) = full.corners(frame), shrunk.corners(frame)
+        assert ids == ids_s == [3], (pose, ids, ids_s)
+        assert np.abs(quads[0] - quads_s[0]).max() < 0.2, (pose, quads[0], quads_s[0])
+
+
+def test_a_search_scale_out_of_range_is_a_clear_config_error() -> None:
+    with pytest.raises(ConfigError, match=re.escape("search_scale")):
+        loads(
+            "[[drones]]\nid = 'd1'\npad = [0.0, 0.0]\nmavlink = 'udpin://127.0.0.1:14540'\n"
+            "[drones.detector]\nkind = 'aruco'\nsearch_scale = 8"
+        )
 
 
 def _sightings(model: CameraModel, frame: np.ndarray, pose) -> list[Sighting]:
