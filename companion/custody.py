@@ -8,7 +8,10 @@ messages are in:
 * a holder repeats its claim (same ``since``) as a heartbeat; a hold not heard of for
   ``timeout`` is gone (the holder died or lost its link), and the object is free again;
 * only the holder, as this ledger knows it, hands over (keeping ``since``: the new holder
-  inherits the rank) or releases: a hand-over of an object nobody holds is refused.
+  inherits the rank) or releases: a hand-over of an object nobody holds is refused;
+* a holder's claim may name an ``heir``, another drone it has called to take over: the heir
+  flies to the object and the holder hands over once it is near; the call stands while the
+  holder's claims name it.
 
 A message that breaks these rules is answered with the ``Dropped`` reason to count; one that
 merely lost a race is no fault and changes nothing.
@@ -28,6 +31,7 @@ class Hold:
     since: float  # wall time of the claim it descends from
     pos: tuple[float, float]  # last known position of the object
     heard: float  # monotonic time of the holder's latest word
+    heir: str | None = None  # the drone the holder has called to take over
 
 
 class Ledger:
@@ -58,10 +62,19 @@ class Ledger:
     def holders(self, now: float) -> set[str]:
         return {h.holder for o in list(self._holds) if (h := self.live(o, now)) is not None}
 
+    def calling(self, drone: str, now: float) -> tuple[str, Hold] | None:
+        """The object another drone has called ``drone`` to take over (the earliest claim), if any."""
+        calls = [(h.since, o, h) for o in list(self._holds) if (h := self.live(o, now)) is not None and h.heir == drone]
+        return min(calls, key=lambda c: c[:2])[1:] if calls else None
+
     def take(self, obj: str, holder: str, since: float, pos: tuple[float, float], now: float) -> Hold:
         """Record this drone's own decision: its claim, or its hand-over to ``holder``."""
         self._holds[obj] = Hold(holder, since, pos, now)
         return self._holds[obj]
+
+    def call(self, obj: str, heir: str | None) -> None:
+        """This drone, holding ``obj``, calls ``heir`` to take it over (None: calls nobody)."""
+        self._holds[obj] = replace(self.own(obj), heir=heir)
 
     def move(self, obj: str, pos: tuple[float, float]) -> None:
         if obj in self._holds:
@@ -84,11 +97,13 @@ class Ledger:
         if since > m.t:
             return Dropped(DropReason.MALFORMED, f"claimed at {since}, after its message")
         current = self.live(m.object, now)
+        if m.heir is not None and (m.action is not CustodyAction.CLAIM or m.heir == m.sender):
+            return Dropped(DropReason.MALFORMED, f"{m.sender}'s {m.action.value} calls {m.heir} as its heir")
         if m.action is CustodyAction.CLAIM:
             if m.holder != m.sender:
                 return Dropped(DropReason.SENDER, f"{m.sender} claims {m.object} for {m.holder}")
             if current is None or (since, m.sender) <= (current.since, current.holder):
-                self._holds[m.object] = Hold(m.sender, since, m.pos, now)
+                self._holds[m.object] = Hold(m.sender, since, m.pos, now, m.heir)
             return None
         if m.holder is not None and m.action is CustodyAction.RELEASE:
             return Dropped(DropReason.MALFORMED, "a release names a holder")

@@ -6,11 +6,15 @@ the ledger (``custody``), whether this drone surveils an object:
 * it claims a confident sighting of an object nobody holds, if it holds nothing yet;
 * while it holds one and is AIRBORNE it repeats its claim as a heartbeat, follows the
   object with its own sightings, and returns the object's position (Δ = 1);
-* when it leaves AIRBORNE (going to charge, holding, a pilot took over), or its energy row will
-  soon call it home (``surveillance.handover_lead_s`` ahead, ``_leaving``), it hands the object
-  to the nearest drone it hears searching (AIRBORNE, Δ = 0, holding nothing), or releases it
-  when there is none; the new holder flies to the last known position until its own camera
-  finds the object there, and releases it if it does not within ``surveillance.lost_after``.
+* when its energy row will soon call it home (``surveillance.handover_lead_s`` ahead,
+  ``_leaving``), it calls an heir, the nearest drone it hears searching (AIRBORNE, Δ = 0,
+  holding nothing), in its claims; the heir flies to the object, and once it is within
+  ``surveillance.relief_distance`` the holder hands over, still watching: custody waits for
+  no flight across the field. With nobody to call it watches on;
+* when it leaves AIRBORNE (going to charge, holding, a pilot took over) it hands the object
+  to its heir, or the nearest drone searching, or releases it when there is none; the new holder
+  flies to the last known position until its own camera finds the object there, and releases
+  it if it does not within ``surveillance.lost_after``.
 
 Every received message passes the protocol's ``Inbox`` (schema, field, finite, inside Q,
 fresh, sender matching the key, drones the deployment lists, plausible values); states pass
@@ -50,7 +54,7 @@ from gammawatch.protocol import (
 )
 
 from .camera import open_camera
-from .custody import Ledger
+from .custody import Hold, Ledger
 from .debounce import Debounce
 from .detector import DetectorThread, Sighting
 from .detectors import make_detector
@@ -125,14 +129,16 @@ class Surveillance:
             if not held and watching and not leaving:
                 held = self._claim_in_view(now)
             keep = held[0] if held and watching else None
-            if keep is not None and leaving and self._nearest_searching(np.array(self.ledger.own(keep).pos), now) is not None:
-                keep = None  # an heir is there: it takes over while we still watch; else we watch on
+            if keep is not None and self._relieved(keep, leaving, now):
+                keep = None  # the heir it called is near: it takes over while we still watch
             for obj in held:
-                if obj != keep:  # charging, or handed a second object: one drone, one object
+                if obj != keep:  # charging, relieved, or handed a second object: one drone, one object
                     self._pass_on(obj, now)
-            if keep is None:
-                return None
-            return self._follow(keep, now)
+            if keep is not None:
+                return self._follow(keep, now)
+            called = self.ledger.calling(self.me, now) if watching and not held and not leaving else None
+            # called to take an object over: fly to it (Δ = 1), to be handed it there
+            return None if called is None else np.array(called[1].pos)
 
     def drops(self) -> dict[str, int]:
         """The messages dropped, and what the detector said that was refused (``detector_<reason>``)."""
@@ -243,13 +249,28 @@ class Surveillance:
             self._release(obj, now)
             return None
         if now - self._beat >= self.timing.heartbeat:
-            self._send(obj, CustodyAction.CLAIM, self.me, hold.pos, hold.since)
+            self._send(obj, CustodyAction.CLAIM, self.me, hold.pos, hold.since, heir=hold.heir)
             self._beat = now
         return np.array(hold.pos)
 
+    def _relieved(self, obj: str, leaving: bool, now: float) -> bool:
+        """Whether this holder hands ``obj`` over now: when its energy row will soon call it home
+        it calls an heir, and hands over once the heir is within ``relief_distance`` of the object;
+        with nobody to call it watches on. A holder not leaving calls nobody."""
+        hold = self.ledger.own(obj)
+        heir = self._heir(hold, now) if leaving else None
+        if heir is not None and self._near(heir, hold.pos, now):
+            return True
+        if heir != hold.heir:
+            self.ledger.call(obj, heir)
+            self._send(obj, CustodyAction.CLAIM, self.me, hold.pos, hold.since, heir=heir)
+            self._beat = now
+            _log.info("%s: calls %s to take %s over", self.me, heir or "nobody", obj)
+        return False
+
     def _pass_on(self, obj: str, now: float) -> None:
         hold = self.ledger.own(obj)
-        heir = self._nearest_searching(np.array(hold.pos), now)
+        heir = self._heir(hold, now)
         if heir is None:
             _log.info("%s: nobody is searching to take %s over, releasing it", self.me, obj)
             self._release(obj, now)
@@ -258,17 +279,25 @@ class Surveillance:
         self._send(obj, CustodyAction.HANDOVER, heir, hold.pos, hold.since)
         _log.info("%s: hands %s over to %s", self.me, obj, heir)
 
-    def _nearest_searching(self, pos: np.ndarray, now: float) -> str | None:
+    def _heir(self, hold: Hold, now: float) -> str | None:
+        """Who takes ``hold``'s object over: the heir it has called while that one can, else the
+        nearest drone searching (AIRBORNE, Δ = 0, holding nothing)."""
         busy = self.ledger.holders(now)
-        searching = [
-            (float(np.hypot(s.pos[0] - pos[0], s.pos[1] - pos[1])), s.id)
-            for s, heard in self._team.values()
-            if now - heard <= self.drone_timeout and s.fsm is Fsm.AIRBORNE and s.delta == 0 and s.id not in busy
+        able = {
+            s.id: s for s, heard in self._team.values()
+            if now - heard <= self.drone_timeout and s.fsm is Fsm.AIRBORNE and s.id not in busy
             # not one its energy row calls home soon too: the two handed the object to and fro
             # at 20 Hz (162 hand-overs in a demo) while both went home
             and not self._leaving(s.cert.h_chg)
-        ]
+        }
+        if hold.heir in able:  # flying to the object for us (Δ = 1 on its way)
+            return hold.heir
+        searching = [(float(np.hypot(s.pos[0] - hold.pos[0], s.pos[1] - hold.pos[1])), k) for k, s in able.items() if s.delta == 0]
         return min(searching)[1] if searching else None
+
+    def _near(self, drone: str, pos: tuple[float, float], now: float) -> bool:
+        s, _ = self._team[drone]
+        return float(np.hypot(s.pos[0] - pos[0], s.pos[1] - pos[1])) <= self.timing.relief_distance
 
     def _leaving(self, h_chg: float | None) -> bool:
         """The energy row of a drone with this h_chg calls it home within the hand-over lead."""
@@ -279,10 +308,13 @@ class Surveillance:
         self.ledger.forget(obj)
         self._send(obj, CustodyAction.RELEASE, None, hold.pos, hold.since)
 
-    def _send(self, obj: str, action: CustodyAction, holder: str | None, pos: tuple[float, float], since: float) -> None:
+    def _send(
+        self, obj: str, action: CustodyAction, holder: str | None, pos: tuple[float, float], since: float,
+        *, heir: str | None = None,
+    ) -> None:
         if self._session is None:
             return
         self._session.put(self.keys.custody(obj), encode(Custody(
             field=self.fingerprint, t=self.wall(), object=obj, sender=self.me, holder=holder, action=action,
-            pos=pos, since=since,
+            pos=pos, since=since, heir=heir,
         )))

@@ -528,9 +528,13 @@ class SurveillanceSection(msgspec.Struct, **_STRUCT):
     # (the footprint is R = 0.6 m at 1.2 m)
     claim_range: Metres = 1.5
     handover_jump: Metres = 1.0  # m: a hand-over may place the object this far from where it was
-    # s before its energy row would pull it home that a holder hands its object over: the heir
-    # flies there meanwhile (companion.surveillance.Surveillance._leaving)
+    # s before its energy row would pull it home that a holder calls its heir: the heir flies
+    # to the object meanwhile (companion.surveillance.Surveillance._leaving)
     handover_lead_s: Annotated[float, msgspec.Meta(ge=0.0, le=600.0)] = 10.0
+    # m: a called heir this near the object takes it over. Avoidance keeps it d_avd +
+    # avoid_margin (0.6 m) from the holder above the object, so it must be more than that
+    # (checked); the heir flies the rest once the holder has gone (docs/design.md §8)
+    relief_distance: Metres = 0.8
 
     def __post_init__(self) -> None:
         if self.hold_timeout <= self.heartbeat:
@@ -657,6 +661,12 @@ class Deployment(msgspec.Struct, **_STRUCT):
             raise ConfigError(
                 f"ground.max_speed ({self.ground.max_speed:g} m/s) is below what a vehicle may fly (controller.u_max "
                 f"× (1 + companion.response.max_overshoot) = {fastest:.3g}): its states would be refused"
+            )
+        reach = self.controller.d_avd + self.controller.avoid_margin
+        if self.surveillance.relief_distance <= reach:
+            raise ConfigError(
+                f"surveillance.relief_distance ({self.surveillance.relief_distance:g} m) must exceed controller.d_avd + "
+                f"controller.avoid_margin ({reach:g} m): avoidance holds a called heir that far from the holder"
             )
         if self.rota.E_go is not None and not self.controller.E_min < self.rota.E_go <= self.controller.E_max:
             raise ConfigError(

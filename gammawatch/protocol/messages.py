@@ -18,7 +18,8 @@ from ..params import SearchParams
 # 2: integers bounded to int63, states carry their drops per reason and their search spec
 # 3: states carry their vehicle's response time constant (tau); globals name the drones outside Q
 # 4: commands LAND and TAKE_OFF name their drone, companions acknowledge commands (Ack)
-SCHEMA_VERSION = 4
+# 5: a holder's claim names the heir it has called (an older drone would never come)
+SCHEMA_VERSION = 5
 
 # Every counter on the wire fits SQLite's INTEGER and numpy's int64: a larger one is refused
 # at decoding (as malformed), before any code can choke on it.
@@ -156,6 +157,9 @@ class Custody(Message, frozen=True, kw_only=True):
     # wall time of the claim this custody descends from: a holder's repeated claims and its
     # hand-overs keep it, so every drone ranks racing claims alike (earliest, then drone id)
     since: float | None = None  # None: the message's own t (senders of schema 1 before it)
+    # a holder's claim only: the drone it has called to take the object over, which flies to
+    # it now and is handed it once near (docs/design.md §8); None: nobody is called
+    heir: Name | None = None
 
 
 # --- dashboard → ground / companions: cmd/<verb>

@@ -195,7 +195,7 @@ class Validator:
             ),
             Kind.CUSTODY: _Spec(
                 Custody, _SMALL_MESSAGE, lambda m, a: m.object == a[0], lambda m: (m.pos,),
-                lambda m: (m.sender,) if m.holder is None else (m.sender, m.holder),
+                lambda m: tuple(d for d in (m.sender, m.holder, m.heir) if d is not None),
             ),
             Kind.COMMAND: _Spec(
                 Command, _SMALL_MESSAGE, lambda m, a: m.verb.value == a[0] and (m.drone is not None) == m.verb.one_drone,

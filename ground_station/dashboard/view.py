@@ -149,6 +149,8 @@ class MissionView:
             self._custody[c.object] = c
             self.version += 1
             if before is not None and before.holder == c.holder:
+                if c.heir is not None and c.heir != before.heir:  # the holder's claim calls an heir
+                    self._event("call", f"{c.sender} calls {c.heir} to take {c.object} over", c.t)
                 return  # the holder's repeated claim
             what = {
                 CustodyAction.CLAIM: f"{c.holder} claims {c.object}",

@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -125,10 +126,11 @@ def team(positions: dict[str, tuple[float, float]]) -> Iterator[Team]:
 def test_of_two_drones_seeing_the_object_exactly_one_holds_it() -> None:
     with team({"d1": (0.75, 0.45), "d2": (0.85, 0.55), "d3": (-1.2, -0.8)}) as t:
         assert t.run(5.0, lambda: t.agreed() is not None and t.surveilling())
+        agreed = len(t.log)
         t.run(1.5)  # heartbeats and detections keep flowing: nothing changes
         holder = t.agreed()
         assert holder in ("d1", "d2") and t.surveilling() == [holder]
-        assert {tuple(v.values()) for v in t.log[-20:]} == {(holder,) * 3}
+        assert {tuple(v.values()) for v in t.log[agreed - 1:]} == {(holder,) * 3}  # every tick since
         p_o = t.drones[holder].p_o
         assert np.hypot(p_o[0] - MARKER[0], p_o[1] - MARKER[1]) < 0.01
         assert all(d.watcher.inbox.counter.dropped == 0 for d in t.drones.values())
@@ -156,15 +158,23 @@ def test_the_holder_going_to_charge_hands_over_to_the_nearest_searching_drone() 
             d.watcher.inbox.counter.as_dict() for d in t.drones.values()]
 
 
-def test_a_holder_its_energy_row_will_soon_call_home_hands_over_while_still_watching() -> None:
-    """Still AIRBORNE over the object, in view of it: it hands over and claims it no more, so the
-    heir arrives before the energy row pulls the holder off (custody had gaps there)."""
-    with team({"d1": MARKER, "d2": (0.8, -0.3)}) as t:
+def test_a_holder_its_energy_row_will_soon_call_home_calls_its_heir_and_hands_over_once_it_is_near() -> None:
+    """Still AIRBORNE over the object: it calls the nearest searcher, which flies to the object
+    while the holder watches on, and hands over once the heir is within relief_distance (custody
+    was lost for the heir's whole flight when it handed over first)."""
+    with team({"d1": MARKER, "d2": (0.8, -0.6), "d3": (-1.2, -0.8)}) as t:
         assert t.run(5.0, lambda: t.agreed() == "d1")
         t.drones["d1"].h_chg = 10.0  # its energy row binds within the lead
+        assert t.run(3.0, lambda: t.surveilling() == ["d1", "d2"])  # d2 called: on its way (Δ = 1)
+        assert np.hypot(*(t.drones["d2"].p_o - MARKER)) < 0.01
+        t.run(1.0)  # 1.1 m off: d1 keeps it, and every ledger knows whom it called
+        assert t.agreed() == "d1" and t.surveilling() == ["d1", "d2"]
+        assert {d.watcher.ledger.live(OBJECT, time.monotonic()).heir for d in t.drones.values()} == {"d2"}
+        walk(t, "d2", (0.8, -0.2))  # 0.7 m off: near enough
         assert t.run(3.0, lambda: t.agreed() == "d2")
         t.run(1.0)  # d1 still sees the object below it, and leaves it to d2
         assert t.agreed() == "d2" and t.surveilling() == ["d2"]
+        assert all(d.watcher.inbox.counter.dropped == 0 for d in t.drones.values())
 
 
 def test_no_drone_whose_energy_row_calls_it_home_soon_is_an_heir() -> None:
@@ -174,9 +184,32 @@ def test_no_drone_whose_energy_row_calls_it_home_soon_is_an_heir() -> None:
         t.drones["d2"].h_chg = 10.0  # nearer, but its row binds within the lead
         t.run(0.5)
         t.drones["d1"].h_chg = 10.0  # its energy row binds within the lead
+        assert t.run(3.0, lambda: t.surveilling() == ["d1", "d3"])
+        walk(t, "d3", (0.1, 0.5))
         assert t.run(3.0, lambda: t.agreed() == "d3")
         t.run(1.0)
         assert t.agreed() == "d3"
+
+
+def test_a_called_heir_that_cannot_come_is_replaced_and_a_holder_no_longer_leaving_calls_nobody() -> None:
+    with team({"d1": MARKER, "d2": (0.8, -0.6), "d3": (-0.8, 0.5)}) as t:
+        assert t.run(5.0, lambda: t.agreed() == "d1")
+        t.drones["d1"].h_chg = 10.0
+        assert t.run(3.0, lambda: t.surveilling() == ["d1", "d2"])
+        t.drones["d2"].fsm = Fsm.RETURNING  # the heir must go home itself
+        assert t.run(3.0, lambda: t.surveilling() == ["d1", "d3"])
+        t.drones["d1"].h_chg = None  # its row no longer binds soon (a charge reading came up)
+        assert t.run(3.0, lambda: t.surveilling() == ["d1"])
+        assert t.agreed() == "d1" and t.drones["d1"].watcher.ledger.own(OBJECT).heir is None
+
+
+def walk(t: Team, drone: str, to: tuple[float, float], step: float = 0.04) -> None:
+    """Move ``drone`` to ``to`` one tick at a time, no faster than a vehicle (its states must pass)."""
+    start = np.array(t.drones[drone].p)
+    n = max(1, int(np.ceil(np.hypot(*(np.array(to) - start)) / step)))
+    for k in range(1, n + 1):
+        t.drones[drone].p = tuple(float(x) for x in start + (np.array(to) - start) * k / n)
+        t.run(TICK)
 
 
 def test_a_holder_with_nobody_to_take_over_releases_the_object() -> None:
@@ -277,6 +310,27 @@ def test_a_drone_s_own_hold_never_lapses_and_is_only_its_own() -> None:
         ledger.own(OBJECT)
     with pytest.raises(KeyError):
         ledger.own("aruco-0")
+
+
+def test_only_a_holder_s_claim_calls_an_heir_and_the_call_lasts_while_its_claims_name_it() -> None:
+    ledger = Ledger("d3", timeout=2.0, max_jump=1.0)
+    calling = msgspec.structs.replace(_claim("d1", 10.0), heir="d3")
+    assert ledger.receive(calling, now=0.0) is None and ledger.calling("d3", 0.0) == (OBJECT, ledger.live(OBJECT, 0.0))
+    assert ledger.calling("d2", 0.0) is None
+    for bad in (
+        msgspec.structs.replace(calling, heir="d1"),  # itself
+        msgspec.structs.replace(_claim("d1", 10.0, CustodyAction.HANDOVER, holder="d2"), heir="d3"),
+        msgspec.structs.replace(_claim("d1", 10.0, CustodyAction.RELEASE, holder=None), heir="d3"),
+    ):
+        verdict = ledger.receive(bad, now=0.5)
+        assert verdict is not None and verdict.reason is DropReason.MALFORMED, bad
+    # a later claim by another drone loses the race and calls nobody
+    assert ledger.receive(msgspec.structs.replace(_claim("d2", 11.0), heir="d3"), now=0.6) is None
+    assert ledger.live(OBJECT, 0.6).holder == "d1" and ledger.calling("d3", 0.6)[0] == OBJECT
+    assert ledger.receive(_claim("d1", 10.0), now=1.0) is None  # the holder's claim names nobody now
+    assert ledger.calling("d3", 1.0) is None
+    assert ledger.receive(calling, now=1.5) is None
+    assert ledger.calling("d3", 3.4) is not None and ledger.calling("d3", 3.6) is None  # the hold lapsed
 
 
 def test_a_hand_over_of_an_object_nobody_holds_is_refused() -> None:

@@ -50,14 +50,16 @@ def test_fsm_changes_make_take_offs_landings_and_failsafes() -> None:
 def test_custody_says_claims_and_hand_overs_once() -> None:
     cfg = Deployment()
     view, t, field = MissionView(cfg, DropCounter()), time.time(), cfg.field.grid().fingerprint()
-    custody = lambda dt, action, sender, holder: Custody(
-        field=field, t=t + dt, object="car", sender=sender, holder=holder, action=action, pos=(0.1, 0.2),
+    custody = lambda dt, action, sender, holder, heir=None: Custody(
+        field=field, t=t + dt, object="car", sender=sender, holder=holder, action=action, pos=(0.1, 0.2), heir=heir,
     )
     view.on_custody(custody(0.0, CustodyAction.CLAIM, "d1", "d1"))
     view.on_custody(custody(0.5, CustodyAction.CLAIM, "d1", "d1"))  # the holder's repeated claim
+    view.on_custody(custody(0.6, CustodyAction.CLAIM, "d1", "d1", "d2"))  # it calls d2 over
+    view.on_custody(custody(0.8, CustodyAction.CLAIM, "d1", "d1", "d2"))  # and repeats the call
     view.on_custody(custody(1.0, CustodyAction.HANDOVER, "d1", "d2"))
     events = view.frame(0, 0)["events"]
-    assert [e["text"] for e in events] == ["d1 claims car", "car handed over from d1 to d2"]
+    assert [e["text"] for e in events] == ["d1 claims car", "d1 calls d2 to take car over", "car handed over from d1 to d2"]
     assert view.frame(0, 0)["custody"] == [{"object": "car", "holder": "d2", "pos": [0.1, 0.2], "action": "handover"}]
 
 

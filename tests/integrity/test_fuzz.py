@@ -177,7 +177,7 @@ def believable(kind: Kind, key: str, result: Message | PhiPatch, now: float) -> 
     for pos in [getattr(m, "pos", None)]:
         if pos is not None and not FIELD.contains(np.asarray(pos), margin=-LIMITS.outside_slack):
             wrong.append(f"position {pos}")
-    ids = [i for i in (getattr(m, name, None) for name in ("id", "drone", "sender", "holder")) if i is not None]
+    ids = [i for i in (getattr(m, name, None) for name in ("id", "drone", "sender", "holder", "heir")) if i is not None]
     ids += [*getattr(m, "airborne", ()), *getattr(m, "take_off", ()), *getattr(m, "go_home", ())]
     wrong += [f"unlisted {sorted(set(ids) - LIMITS.drones)}"] if not LIMITS.drones.issuperset(ids) else []
     if parsed is not None and kind in (Kind.STATE, Kind.DETECTION, Kind.ACK):
