@@ -125,7 +125,9 @@ def solve_scipy(G: np.ndarray, h: np.ndarray) -> np.ndarray:
 
 
 def compare_solvers(problems: list[tuple[np.ndarray, np.ndarray]], prm: QpParams) -> dict:
-    """Solve the same QPs three ways; PIQP as the companion runs it (set up once, updated)."""
+    """Solve the same QPs three ways, each solver in its own pass (interleaved, each one's caches
+    are the others' victims: PIQP measured 120 µs beside them, about 32 µs alone); PIQP as the
+    companion runs it (set up once, updated)."""
     qp = CbfQp(prm)
     results: dict[str, list] = {"piqp": [], "cvxopt": [], "scipy": []}
     times: dict[str, list] = {k: [] for k in results}
@@ -134,8 +136,9 @@ def compare_solvers(problems: list[tuple[np.ndarray, np.ndarray]], prm: QpParams
         sol = qp.solve_matrices(G, h)
         times["piqp"].append(time.perf_counter_ns() - t0)
         results["piqp"].append(np.r_[sol.u, sol.slack_lambda, sol.slack_mu, sol.slack_nu])
-        Gb, hb = with_box(G, h, prm.u_max)
-        for name, solve in (("cvxopt", solve_cvxopt), ("scipy", solve_scipy)):
+    for name, solve in (("cvxopt", solve_cvxopt), ("scipy", solve_scipy)):
+        for G, h in problems:
+            Gb, hb = with_box(G, h, prm.u_max)
             t0 = time.perf_counter_ns()
             results[name].append(solve(Gb, hb))
             times[name].append(time.perf_counter_ns() - t0)
