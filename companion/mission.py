@@ -55,6 +55,7 @@ class Rules:
     max_attempts: int  # a refused action is sent this many times in all
     retry_after: float  # s on the pad after a take-off failed max_attempts times
     E_go: float  # the charge from which a drone the rota calls up early takes off
+    charge_stall_s: float = 30.0  # s on the ground with E not rising that is not charging
 
     @property
     def home_radius(self) -> float:
@@ -75,7 +76,7 @@ class Rules:
             E_min=q.E_min, E_max=q.E_max, d_chg=q.d_chg, altitude=c.altitude, ground_timeout=c.ground_timeout,
             hold_timeout=c.hold_timeout, takeoff_timeout=c.takeoff_timeout, override_grace=c.override_grace,
             altitude_tolerance=c.altitude_tolerance, max_attempts=c.max_attempts, retry_after=c.retry_after,
-            E_go=cfg.rota.go_from(q.E_min, q.E_max),
+            E_go=cfg.rota.go_from(q.E_min, q.E_max), charge_stall_s=c.charge_stall_s,
         )
 
 
@@ -144,6 +145,7 @@ class State:
     reason: str = "connecting"
     before: Fsm | None = None  # LINK_LOST: the state the link was lost in (None: never linked)
     attempts: int = 0  # of the action this state sent, refused so far
+    charged: tuple[float, float] | None = None  # CHARGING: (t, E) when E last rose
 
     def to(self, fsm: Fsm, t: float, reason: str, *, attempts: int = 0) -> State:
         return State(fsm=fsm, since=t, reason=reason, attempts=attempts)
@@ -203,6 +205,17 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
                 return state.to(Fsm.TAKING_OFF, t, why), Action.TAKE_OFF
             if charged and not ground_ok and state.reason != (why := f"charged, not taking off: {_no_station(seen)}"):
                 return replace(state, reason=why), None  # say why it waits
+            stalled = state.reason.startswith("not charging")
+            if state.charged is None or seen.E > state.charged[1]:
+                return replace(state, charged=(t, seen.E), reason="charging again" if stalled else state.reason), None
+            if seen.E < rules.E_max and t - state.charged[0] >= rules.charge_stall_s and not stalled:
+                # a drone that landed off its pad, or whose charger is down, waited for good in
+                # silence (issue 13's soak): it still waits, as nothing but charge makes a flight
+                # safe, and says why for the operator
+                return replace(state, reason=(
+                    f"not charging: E = {seen.E:.0f} for {t - state.charged[0]:.0f} s, {seen.pad_distance:.2f} m from "
+                    f"its pad's centre (d_chg {rules.d_chg:g} m)"
+                )), None
         case Fsm.TAKING_OFF:
             if seen.orders.home:
                 return state.to(Fsm.LANDING, t, "the operator's land, during the take-off"), Action.LAND

@@ -507,6 +507,9 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
     altitude_tolerance: Metres = 0.1  # m below the mission altitude that counts as there
     max_attempts: Annotated[int, msgspec.Meta(ge=1, le=100)] = 3  # a refused command is sent this often
     retry_after: Seconds = 30.0  # s on the pad after a take-off refused max_attempts times
+    # s on the ground below E_max with E not rising before the drone says it is not charging
+    # (landed off its pad, a charger down): it waits there, and says why
+    charge_stall_s: Seconds = 30.0
     altitude_gain: Hz = 1.0  # 1/s: climb rate per metre of altitude error
     max_climb: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 0.5  # m/s
     E_full: Annotated[float, msgspec.Meta(gt=0.0, le=1e12)] = 4000.0  # E of a full battery (100 %)

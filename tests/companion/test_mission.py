@@ -48,6 +48,21 @@ def test_an_empty_drone_charges_until_E_max() -> None:
     assert state.fsm is Fsm.TAKING_OFF and commands == [Action.TAKE_OFF]
 
 
+def test_a_drone_whose_charge_does_not_rise_says_so_and_waits() -> None:
+    """Landed off its pad (the soak: 0.45 m from its centre), it waited in silence for good."""
+    off_pad = replace(GROUND, E=1600, pad_distance=0.45)
+    state, commands = run(State(fsm=Fsm.CHARGING), off_pad, replace(off_pad, t=20), replace(off_pad, t=29.9))
+    assert state.fsm is Fsm.CHARGING and not state.reason.startswith("not charging") and commands == [None] * 3
+    state, commands = run(state, replace(off_pad, t=30.1), replace(off_pad, t=40))
+    assert state.fsm is Fsm.CHARGING and commands == [None, None]
+    assert state.reason == "not charging: E = 1600 for 30 s, 0.45 m from its pad's centre (d_chg 0.3 m)"
+    state, _ = run(state, replace(off_pad, t=41, E=1640))  # moved onto its pad, or the charger is back
+    assert state.fsm is Fsm.CHARGING and state.reason == "charging again"
+    # a full pack that waits for the station is charged, not stalled
+    state, commands = run(State(fsm=Fsm.CHARGING), *(replace(GROUND, t=t, ground_age=5.0) for t in (0, 20, 40, 60)))
+    assert "not charging" not in state.reason and commands == [None] * 4
+
+
 def test_no_take_off_under_another_drone() -> None:
     state, _ = run(State(), GROUND, replace(GROUND, t=1, pad_clear=False))
     assert state.fsm is Fsm.CHARGING
