@@ -52,7 +52,7 @@ from gammawatch.protocol import (
 )
 from gammawatch.protocol.messages import Rota
 from gammawatch.protocol.session import companion_session
-from gammawatch.rate import AsyncRateLimiter, Throttle
+from gammawatch.rate import AsyncTrigger, Throttle
 from gammawatch.response import ResponseEstimator, VelocityError
 
 from .autopilots import LastLine
@@ -279,11 +279,13 @@ class Companion:
                 if self.cfg.controller.u_max is not None:
                     await link.limit_speed(self.cfg.controller.u_max)
                 await link.hold_last_line(self.last_line(), apply=self.cfg.companion.autopilot_failsafes)
-                limiter = AsyncRateLimiter(self.cfg.companion.control_rate, f"{self.me.id} control")
+                c = self.cfg.companion
+                limiter = AsyncTrigger(c.control_rate, c.max_control_rate if c.step_on_pose else c.control_rate, f"{self.me.id} control")
+                wake = link.pose if c.step_on_pose else asyncio.Event()  # never set: the watchdog's fixed rate
                 while not stop.is_set():
                     await self.tick(link, session, publisher, limiter)
-                    await limiter.sleep()
-                await self.land_before_exit(link, session, publisher, limiter)
+                    await limiter.sleep(wake)
+                await self.land_before_exit(link, session, publisher, limiter, wake)
         finally:
             if self.watcher is not None:
                 self.watcher.close()
@@ -293,7 +295,7 @@ class Companion:
             session.close()
             _log.info("%s stopped; messages %s", self.me.id, self.inbox.counter.as_dict())
 
-    async def tick(self, link: Link, session, publisher, limiter: AsyncRateLimiter) -> None:
+    async def tick(self, link: Link, session, publisher, limiter: AsyncTrigger) -> None:
         now, wall = time.monotonic(), self.wall()
         v = link.state
         # NaN while the gauge is silent: Algorithm 1 then takes the battery for empty
@@ -460,7 +462,7 @@ class Companion:
             )
         self.local.keep_only(wanted)
 
-    def publish(self, publisher, wall: float, p: np.ndarray, v, E: float, limiter: AsyncRateLimiter) -> None:
+    def publish(self, publisher, wall: float, p: np.ndarray, v, E: float, limiter: AsyncTrigger) -> None:
         step = self.last_step
         cert = step.certificate if step is not None else Certificate(h_J_share=0.0)
         self.seq += 1
@@ -490,7 +492,9 @@ class Companion:
             drops[reason] = drops.get(reason, 0) + count
         return drops
 
-    async def land_before_exit(self, link: Link, session, publisher, limiter: AsyncRateLimiter, timeout: float = 45.0) -> None:
+    async def land_before_exit(
+        self, link: Link, session, publisher, limiter: AsyncTrigger, wake: asyncio.Event, timeout: float = 45.0,
+    ) -> None:
         """Leave the vehicle safe: on its pad if we were flying it, untouched otherwise.
 
         The loop keeps running (and publishing) through the landing, so that the ground
@@ -507,6 +511,6 @@ class Companion:
         deadline = time.monotonic() + timeout
         while self.state.fsm is Fsm.LANDING and time.monotonic() < deadline:
             await self.tick(link, session, publisher, limiter)
-            await limiter.sleep()
+            await limiter.sleep(wake)
         if self.state.fsm is Fsm.LANDING:
             _log.error("%s: not landed %g s after the command; the autopilot has it", self.me.id, timeout)

@@ -17,6 +17,7 @@ import math
 import time
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -101,6 +102,7 @@ class Link:
         self.direct = MavlinkDirectAsync(system)
         self.state = VehicleState()
         self.intake = Intake(self.state, origin, clock, limits)  # what the autopilot says, checked
+        self.pose = asyncio.Event()  # set at each position taken in: the control step may run
         self._tasks: list[asyncio.Task] = []
         self._int_params: set[str] = set()  # read as integers: set as integers
 
@@ -147,13 +149,19 @@ class Link:
     def _start_streams(self) -> None:
         t, intake = self.telemetry, self.intake
         streams = (
-            (t.subscribe_position, intake.position), (t.subscribe_velocity_ned, intake.velocity),
+            (t.subscribe_position, self._position), (t.subscribe_velocity_ned, intake.velocity),
             (t.subscribe_battery, intake.battery), (t.subscribe_landed_state, intake.landed),
             (t.subscribe_armed, intake.armed), (t.subscribe_flight_mode, intake.mode),
             (t.subscribe_heading, intake.heading),
         )
         self._tasks = [asyncio.create_task(self._follow(sub, on)) for sub, on in streams]
         self._tasks.append(asyncio.create_task(self._watch_connection()))
+
+    def _position(self, pos: Any) -> None:
+        heard = self.state.heard
+        self.intake.position(pos)
+        if self.state.heard != heard:  # taken in, not refused
+            self.pose.set()
 
     async def _follow(self, subscribe, on) -> None:
         while True:

@@ -492,6 +492,11 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
     """The companion's loop and Algorithm 1's failsafe timings (``gammawatch.companion.mission.Rules``)."""
 
     control_rate: Hz = 20.0
+    # the control step runs at each new pose (issue 15: on the fixed grid a setpoint left 11.5 ms
+    # after its pose arrived), at most max_control_rate times a second and at least control_rate
+    # (a watchdog for a stalled stream); off, on a fixed control_rate
+    step_on_pose: bool = True
+    max_control_rate: Hz = 30.0
     altitude: Metres = 1.2  # m above the pads
     # m: above this a drone is flying: it gets avoidance rows, and can meet another in the air
     flying_altitude: Metres = 0.2
@@ -517,6 +522,14 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
     # gauge streams at 2 Hz; a stalled one must not keep a drone out on its last reading.
     battery_timeout: Seconds = 5.0
     response: ResponseSection = ResponseSection()
+
+    def __post_init__(self) -> None:
+        # every receiver takes a sender's states at up to twice control_rate (SenderOrder)
+        if not self.control_rate <= self.max_control_rate <= 2.0 * self.control_rate:
+            raise ConfigError(
+                f"companion.max_control_rate ({self.max_control_rate:g} Hz) must lie in [control_rate, 2 × control_rate] "
+                f"= [{self.control_rate:g}, {2 * self.control_rate:g}] Hz: receivers refuse states faster than twice the rate"
+            )
 
 
 class SurveillanceSection(msgspec.Struct, **_STRUCT):

@@ -7,6 +7,8 @@ in ``missed``) instead of firing a burst of catch-up iterations, and stays on th
 * ``RateLimiter``: ``limiter.sleep()`` at the end of each iteration of a thread's loop (the
   simulator's, on a ``Clock`` that may be a lock-step one);
 * ``AsyncRateLimiter``: ``await limiter.sleep()`` in an asyncio loop (companion, ground station);
+* ``AsyncTrigger``: ``await trigger.sleep(event)`` in an asyncio loop that runs when something
+  arrives (the companion's step on each new pose), capped in rate and with a watchdog period;
 * ``Deadlines.due(now)``: work due at a slower rate within a faster loop (the ground station's
   tiles and snapshots);
 * ``Throttle``: at most once per period for each key (a warning that would repeat at the tick
@@ -171,3 +173,45 @@ class AsyncRateLimiter(_Limiter):
         deadline = self._before(now)
         await self._pause(max(deadline - now, 0.0))  # 0 when late: still let other tasks run
         self._after(self._clock())
+
+
+class AsyncTrigger:
+    """``await sleep(event)`` once per iteration: wakes when ``event`` is set (then clears it), but
+    no sooner than ``1 / max_frequency`` after the last wake, and at the latest ``1 / frequency``
+    after it (the watchdog), event or not.
+
+    The companion's step waits for the next pose with it (issue 15): on the fixed grid of
+    ``AsyncRateLimiter`` a setpoint left 11.5 ms (median) after the pose it was computed from
+    arrived, waiting for the tick. The watchdog keeps setpoints flowing at the configured rate
+    when poses stall; the cap keeps a burst of poses from running the step back to back.
+    ``measured_period`` and ``missed`` (watchdog wakes) are what an operator wants to see.
+    """
+
+    def __init__(
+        self, frequency: float, max_frequency: float, name: str = "loop", *, clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not (0 < frequency <= max_frequency and math.isfinite(max_frequency)):
+            raise ValueError(f"{name}: need 0 < frequency ≤ max_frequency, got {frequency!r} and {max_frequency!r}")
+        self.name, self._clock = name, clock
+        self.period, self.min_gap = 1.0 / frequency, 1.0 / max_frequency
+        self.measured_period = self.period
+        self.missed = 0  # wakes by the watchdog: no event within the period
+        self._last_wake = clock()
+
+    @property
+    def next_tick(self) -> float:
+        """The clock value of the watchdog's next wake."""
+        return self._last_wake + self.period
+
+    async def sleep(self, event: asyncio.Event) -> None:
+        earliest = self._last_wake + self.min_gap
+        if (gap := earliest - self._clock()) > 0:
+            await asyncio.sleep(gap)
+        if not event.is_set():  # (wait_for gives up at once on a timeout ≤ 0, set or not)
+            try:
+                await asyncio.wait_for(event.wait(), max(self.next_tick - self._clock(), 0.0))
+            except TimeoutError:
+                self.missed += 1
+        event.clear()
+        wake = self._clock()
+        self.measured_period, self._last_wake = wake - self._last_wake, wake

@@ -1,10 +1,13 @@
-"""The one pacing rule (``gammawatch.rate``), on clocks the test moves: no wall-clock sleeps."""
+"""The one pacing rule (``gammawatch.rate``), on clocks the test moves; ``AsyncTrigger`` waits on
+asyncio's own timers, so its tests run on the wall clock and assert orderings, not durations."""
 
 from __future__ import annotations
 
+import asyncio
+
 import pytest
 
-from gammawatch.rate import AsyncRateLimiter, Deadlines, RateLimiter
+from gammawatch.rate import AsyncRateLimiter, AsyncTrigger, Deadlines, RateLimiter
 
 
 class StepClock:
@@ -74,3 +77,36 @@ def test_frequency_must_be_a_positive_number(frequency: float) -> None:
         RateLimiter(frequency, StepClock())
     with pytest.raises(ValueError):
         AsyncRateLimiter(frequency)
+
+
+async def test_a_trigger_wakes_at_its_event_no_sooner_than_the_cap_and_without_one_at_the_watchdog() -> None:
+    trigger, event = AsyncTrigger(10.0, 20.0, "test"), asyncio.Event()
+    # an event 30 ms after the last wake: woken by it, long before the 100 ms watchdog
+    asyncio.get_running_loop().call_later(0.03, event.set)
+    await trigger.sleep(event)
+    assert trigger.missed == 0 and not event.is_set()
+    # events every 10 ms: woken by them, never sooner than 50 ms (the 20 Hz cap) apart
+    async def burst() -> None:
+        for _ in range(40):
+            event.set()
+            await asyncio.sleep(0.01)
+    task = asyncio.create_task(burst())
+    periods = []
+    for _ in range(4):
+        await trigger.sleep(event)
+        periods.append(trigger.measured_period)
+    await task
+    assert trigger.missed == 0 and min(periods) >= 0.05 - 2e-3, periods
+    # no event: the watchdog wakes it 100 ms after the last wake (at once: the burst ran on after
+    # the fourth), and counts it
+    event.clear()
+    await trigger.sleep(event)
+    assert trigger.missed == 1
+    await trigger.sleep(event)
+    assert trigger.missed == 2 and trigger.measured_period >= 0.1 - 2e-3
+
+
+@pytest.mark.parametrize("frequency, cap", [(0.0, 10.0), (20.0, 10.0), (10.0, float("inf")), (float("nan"), 10.0)])
+def test_a_trigger_needs_a_watchdog_rate_within_its_cap(frequency: float, cap: float) -> None:
+    with pytest.raises(ValueError):
+        AsyncTrigger(frequency, cap)
