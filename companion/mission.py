@@ -206,7 +206,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             if charged and not ground_ok and state.reason != (why := f"charged, not taking off: {_no_station(seen)}"):
                 return replace(state, reason=why), None  # say why it waits
             stalled = state.reason.startswith("not charging")
-            if state.charged is None or seen.E > state.charged[1]:
+            if state.charged is None or not seen.E <= state.charged[1]:  # rose, or a silent gauge (NaN)
                 return replace(state, charged=(t, seen.E), reason="charging again" if stalled else state.reason), None
             if seen.E < rules.E_max and t - state.charged[0] >= rules.charge_stall_s and not stalled:
                 # a drone that landed off its pad, or whose charger is down, waited for good in

@@ -58,6 +58,9 @@ def test_a_drone_whose_charge_does_not_rise_says_so_and_waits() -> None:
     assert state.reason == "not charging: E = 1600 for 30 s, 0.45 m from its pad's centre (d_chg 0.3 m)"
     state, _ = run(state, replace(off_pad, t=41, E=1640))  # moved onto its pad, or the charger is back
     assert state.fsm is Fsm.CHARGING and state.reason == "charging again"
+    # a silent gauge (NaN) is not a stalled charge, before or after it speaks again
+    state, _ = run(State(fsm=Fsm.CHARGING), *(replace(off_pad, t=t, E=math.nan) for t in (0, 20, 40)), replace(off_pad, t=41))
+    assert "not charging" not in state.reason
     # a full pack that waits for the station is charged, not stalled
     state, commands = run(State(fsm=Fsm.CHARGING), *(replace(GROUND, t=t, ground_age=5.0) for t in (0, 20, 40, 60)))
     assert "not charging" not in state.reason and commands == [None] * 4
