@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import functools
 import logging
 import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Literal, Protocol
 
 import numpy as np
@@ -52,7 +53,7 @@ from gammawatch.protocol import (
 )
 from gammawatch.protocol.messages import Rota
 from gammawatch.protocol.session import companion_session
-from gammawatch.rate import AsyncTrigger, Throttle
+from gammawatch.rate import AsyncRateLimiter, AsyncTrigger, Throttle
 from gammawatch.response import ResponseEstimator, VelocityError
 
 from .autopilots import LastLine
@@ -74,6 +75,8 @@ LAST_LINE_MARGIN_M = 0.5
 # BAT_LOW_THR, and a critical level above its emergency one (5 %)
 LAST_LINE_LANDINGS = 1.5
 LAST_LINE_LOW, LAST_LINE_CRITICAL = 0.12, 0.06
+# the pose-triggered step's watchdog fires this many periods of control_rate after the last step
+WATCHDOG_PERIODS = 1.5
 
 
 class Watcher(Protocol):
@@ -279,13 +282,21 @@ class Companion:
                 if self.cfg.controller.u_max is not None:
                     await link.limit_speed(self.cfg.controller.u_max)
                 await link.hold_last_line(self.last_line(), apply=self.cfg.companion.autopilot_failsafes)
-                c = self.cfg.companion
-                limiter = AsyncTrigger(c.control_rate, c.max_control_rate if c.step_on_pose else c.control_rate, f"{self.me.id} control")
-                wake = link.pose if c.step_on_pose else asyncio.Event()  # never set: the watchdog's fixed rate
+                c, name = self.cfg.companion, f"{self.me.id} control"
+                limiter: AsyncTrigger | AsyncRateLimiter
+                wait: Callable[[], Awaitable[None]]
+                if c.step_on_pose:
+                    # the watchdog waits half a period more than the poses' rate, so that a pose a
+                    # little late is still the one the step runs on
+                    trigger = limiter = AsyncTrigger(c.control_rate / WATCHDOG_PERIODS, c.max_control_rate, name)
+                    wait = functools.partial(trigger.sleep, link.pose)
+                else:
+                    limiter = AsyncRateLimiter(c.control_rate, name)
+                    wait = limiter.sleep
                 while not stop.is_set():
                     await self.tick(link, session, publisher, limiter)
-                    await limiter.sleep(wake)
-                await self.land_before_exit(link, session, publisher, limiter, wake)
+                    await wait()
+                await self.land_before_exit(link, session, publisher, limiter, wait)
         finally:
             if self.watcher is not None:
                 self.watcher.close()
@@ -295,7 +306,7 @@ class Companion:
             session.close()
             _log.info("%s stopped; messages %s", self.me.id, self.inbox.counter.as_dict())
 
-    async def tick(self, link: Link, session, publisher, limiter: AsyncTrigger) -> None:
+    async def tick(self, link: Link, session, publisher, limiter: AsyncTrigger | AsyncRateLimiter) -> None:
         now, wall = time.monotonic(), self.wall()
         v = link.state
         # NaN while the gauge is silent: Algorithm 1 then takes the battery for empty
@@ -462,7 +473,7 @@ class Companion:
             )
         self.local.keep_only(wanted)
 
-    def publish(self, publisher, wall: float, p: np.ndarray, v, E: float, limiter: AsyncTrigger) -> None:
+    def publish(self, publisher, wall: float, p: np.ndarray, v, E: float, limiter: AsyncTrigger | AsyncRateLimiter) -> None:
         step = self.last_step
         cert = step.certificate if step is not None else Certificate(h_J_share=0.0)
         self.seq += 1
@@ -493,7 +504,8 @@ class Companion:
         return drops
 
     async def land_before_exit(
-        self, link: Link, session, publisher, limiter: AsyncTrigger, wake: asyncio.Event, timeout: float = 45.0,
+        self, link: Link, session, publisher, limiter: AsyncTrigger | AsyncRateLimiter,
+        wait: Callable[[], Awaitable[None]], timeout: float = 45.0,
     ) -> None:
         """Leave the vehicle safe: on its pad if we were flying it, untouched otherwise.
 
@@ -511,6 +523,6 @@ class Companion:
         deadline = time.monotonic() + timeout
         while self.state.fsm is Fsm.LANDING and time.monotonic() < deadline:
             await self.tick(link, session, publisher, limiter)
-            await limiter.sleep(wake)
+            await wait()
         if self.state.fsm is Fsm.LANDING:
             _log.error("%s: not landed %g s after the command; the autopilot has it", self.me.id, timeout)

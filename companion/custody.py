@@ -36,7 +36,8 @@ class Hold:
 
 class Ledger:
     def __init__(self, me: str, timeout: float, max_jump: float) -> None:
-        """``max_jump`` (m): how far a hand-over may place the object from where it was last known."""
+        """``max_jump`` (m): how far a hand-over, or a holder's heartbeat, may place the object from
+        where it was last known."""
         self.me, self.timeout, self.max_jump = me, timeout, max_jump
         self._holds: dict[str, Hold] = {}
 
@@ -102,6 +103,11 @@ class Ledger:
         if m.action is CustodyAction.CLAIM:
             if m.holder != m.sender:
                 return Dropped(DropReason.SENDER, f"{m.sender} claims {m.object} for {m.holder}")
+            heartbeat = current is not None and (current.holder, current.since) == (m.sender, since)
+            if heartbeat and current is not None and (jump := math.dist(m.pos, current.pos)) > self.max_jump:
+                # a holder's heartbeat follows its object, which does not leap: one that did
+                # would send its called heir anywhere in Q (a review's forged heartbeats)
+                return Dropped(DropReason.IMPLAUSIBLE, f"{m.object} moved {jump:.2f} m in one heartbeat")
             if current is None or (since, m.sender) <= (current.since, current.holder):
                 self._holds[m.object] = Hold(m.sender, since, m.pos, now, m.heir)
             return None

@@ -55,7 +55,7 @@ class Rules:
     max_attempts: int  # a refused action is sent this many times in all
     retry_after: float  # s on the pad after a take-off failed max_attempts times
     E_go: float  # the charge from which a drone the rota calls up early takes off
-    charge_stall_s: float = 30.0  # s on the ground with E not rising that is not charging
+    charge_stall_s: float = 300.0  # s on the ground with E not rising that is not charging
 
     @property
     def home_radius(self) -> float:
@@ -206,8 +206,11 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             if charged and not ground_ok and state.reason != (why := f"charged, not taking off: {_no_station(seen)}"):
                 return replace(state, reason=why), None  # say why it waits
             stalled = state.reason.startswith("not charging")
-            if state.charged is None or not seen.E <= state.charged[1]:  # rose, or a silent gauge (NaN)
-                return replace(state, charged=(t, seen.E), reason="charging again" if stalled else state.reason), None
+            if not math.isfinite(seen.E):  # a silent gauge says nothing of the charge: start again
+                return replace(state, charged=None), None
+            if state.charged is None or seen.E > state.charged[1]:
+                rose = stalled and state.charged is not None
+                return replace(state, charged=(t, seen.E), reason="charging again" if rose else state.reason), None
             if seen.E < rules.E_max and t - state.charged[0] >= rules.charge_stall_s and not stalled:
                 # a drone that landed off its pad, or whose charger is down, waited for good in
                 # silence (issue 13's soak): it still waits, as nothing but charge makes a flight

@@ -90,6 +90,10 @@ class Surveillance:
         self._sightings: dict[str, tuple[Sighting, float]] = {}  # object → latest confident one, when in view
         self._team: dict[str, tuple[DroneState, float]] = {}  # drone → latest state, when heard
         self._beat = -float("inf")  # monotonic time of the last heartbeat
+        self._h_chg: float | None = None  # the last h_chg of this flight (eq. 16)
+        self._left = -float("inf")  # monotonic time this drone was last leaving
+        # the call obeyed: (object, caller, since), when it first came, when its caller last left
+        self._call: tuple[tuple[str, str, float], float, float] | None = None
         me, section = drones[drone_id], drones[drone_id].detector
         self.min_confidence = t.min_confidence if section.min_confidence is None else section.min_confidence
         self.debounce = Debounce(section.confirm_k, section.confirm_m)
@@ -121,24 +125,32 @@ class Surveillance:
     ) -> np.ndarray | None:
         self.poses.add(now, (float(p[0]), float(p[1]), float(alt), float(heading)))  # the camera turns with the drone
         watching = fsm is Fsm.AIRBORNE
+        # a tick without a step (tiles or globals missing) has no h_chg: the last one stands, or
+        # a call flipped on and off with the tiles; a drone not in the air has none
+        self._h_chg = (h_chg if h_chg is not None else self._h_chg) if watching else None
         # a holder hovering over its object was pulled off it by the energy row while still
         # AIRBORNE, and custody had gaps until it handed over on leaving (held 34–71 % of the time)
-        leaving = self._leaving(h_chg)
+        leaving = self._leaving(self._h_chg)
+        if leaving:
+            self._left = now
         with self._lock:
             held = self.ledger.held_by(self.me, now)
             if not held and watching and not leaving:
                 held = self._claim_in_view(now)
             keep = held[0] if held and watching else None
-            if keep is not None and self._relieved(keep, leaving, now):
+            # a call stands until the holder has not been leaving for hold_timeout: an energy
+            # estimate at the threshold must not call and call off at the tick rate
+            calling = now - self._left <= self.timing.hold_timeout
+            if keep is not None and self._relieved(keep, calling, now):
                 keep = None  # the heir it called is near: it takes over while we still watch
             for obj in held:
                 if obj != keep:  # charging, relieved, or handed a second object: one drone, one object
                     self._pass_on(obj, now)
             if keep is not None:
                 return self._follow(keep, now)
-            called = self.ledger.calling(self.me, now) if watching and not held and not leaving else None
+            called = self._call_to_obey(now) if watching and not held and not leaving else None
             # called to take an object over: fly to it (Δ = 1), to be handed it there
-            return None if called is None else np.array(called[1].pos)
+            return None if called is None else np.array(called.pos)
 
     def drops(self) -> dict[str, int]:
         """The messages dropped, and what the detector said that was refused (``detector_<reason>``)."""
@@ -253,12 +265,12 @@ class Surveillance:
             self._beat = now
         return np.array(hold.pos)
 
-    def _relieved(self, obj: str, leaving: bool, now: float) -> bool:
+    def _relieved(self, obj: str, calling: bool, now: float) -> bool:
         """Whether this holder hands ``obj`` over now: when its energy row will soon call it home
         it calls an heir, and hands over once the heir is within ``relief_distance`` of the object;
-        with nobody to call it watches on. A holder not leaving calls nobody."""
+        with nobody to call it watches on. A holder not ``calling`` calls nobody."""
         hold = self.ledger.own(obj)
-        heir = self._heir(hold, now) if leaving else None
+        heir = self._heir(obj, hold, now) if calling else None
         if heir is not None and self._near(heir, hold.pos, now):
             return True
         if heir != hold.heir:
@@ -270,7 +282,7 @@ class Surveillance:
 
     def _pass_on(self, obj: str, now: float) -> None:
         hold = self.ledger.own(obj)
-        heir = self._heir(hold, now)
+        heir = self._heir(obj, hold, now)
         if heir is None:
             _log.info("%s: nobody is searching to take %s over, releasing it", self.me, obj)
             self._release(obj, now)
@@ -279,9 +291,10 @@ class Surveillance:
         self._send(obj, CustodyAction.HANDOVER, heir, hold.pos, hold.since)
         _log.info("%s: hands %s over to %s", self.me, obj, heir)
 
-    def _heir(self, hold: Hold, now: float) -> str | None:
+    def _heir(self, obj: str, hold: Hold, now: float) -> str | None:
         """Who takes ``hold``'s object over: the heir it has called while that one can, else the
-        nearest drone searching (AIRBORNE, Δ = 0, holding nothing)."""
+        nearest drone searching (AIRBORNE, Δ = 0, holding nothing). A drone another holder's
+        earlier call has (every ledger ranks calls alike, ``Ledger.calling``) is nobody else's."""
         busy = self.ledger.holders(now)
         able = {
             s.id: s for s, heard in self._team.values()
@@ -289,11 +302,38 @@ class Surveillance:
             # not one its energy row calls home soon too: the two handed the object to and fro
             # at 20 Hz (162 hand-overs in a demo) while both went home
             and not self._leaving(s.cert.h_chg)
+            and ((called := self.ledger.calling(s.id, now)) is None or called[0] == obj)
         }
         if hold.heir in able:  # flying to the object for us (Δ = 1 on its way)
             return hold.heir
         searching = [(float(np.hypot(s.pos[0] - hold.pos[0], s.pos[1] - hold.pos[1])), k) for k, s in able.items() if s.delta == 0]
         return min(searching)[1] if searching else None
+
+    def _call_to_obey(self, now: float) -> Hold | None:
+        """The hold whose holder has called this drone, if the call is believable: the caller's own
+        fresh state shows it AIRBORNE, surveilling (Δ = 1), within ``claim_range`` of the object
+        and leaving by its h_chg (the rule it calls by), and the call is not older than
+        ``lost_after`` (a relief flight crosses the field in less). Else a forged heartbeat
+        could send this drone anywhere in Q and keep it there (found by review)."""
+        call = self.ledger.calling(self.me, now)
+        if call is None:
+            self._call = None
+            return None
+        obj, hold = call
+        key = (obj, hold.holder, hold.since)
+        if self._call is None or self._call[0] != key:
+            self._call = (key, now, -float("inf"))
+        heard = self._team.get(hold.holder)
+        if now - self._call[1] > self.timing.lost_after or heard is None or now - heard[1] > self.drone_timeout:
+            return None
+        s = heard[0]
+        # (a state of a tick without a step carries no h_chg); the caller counts as leaving for
+        # hold_timeout after its state last said so, as its call stands that long (target)
+        if s.cert.h_chg is None or self._leaving(s.cert.h_chg):
+            self._call = (key, self._call[1], now)
+        leaving = now - self._call[2] <= self.timing.hold_timeout
+        near = float(np.hypot(s.pos[0] - hold.pos[0], s.pos[1] - hold.pos[1])) <= self.timing.claim_range
+        return hold if s.fsm is Fsm.AIRBORNE and s.delta == 1 and leaving and near else None
 
     def _near(self, drone: str, pos: tuple[float, float], now: float) -> bool:
         s, _ = self._team[drone]

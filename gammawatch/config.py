@@ -493,8 +493,8 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
 
     control_rate: Hz = 20.0
     # the control step runs at each new pose (issue 15: on the fixed grid a setpoint left 11.5 ms
-    # after its pose arrived), at most max_control_rate times a second and at least control_rate
-    # (a watchdog for a stalled stream); off, on a fixed control_rate
+    # after its pose arrived), at most max_control_rate times a second, and a watchdog runs it
+    # 1.5 periods of control_rate after the last when no pose comes; off, on a fixed control_rate
     step_on_pose: bool = True
     max_control_rate: Hz = 30.0
     altitude: Metres = 1.2  # m above the pads
@@ -513,8 +513,9 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
     max_attempts: Annotated[int, msgspec.Meta(ge=1, le=100)] = 3  # a refused command is sent this often
     retry_after: Seconds = 30.0  # s on the pad after a take-off refused max_attempts times
     # s on the ground below E_max with E not rising before the drone says it is not charging
-    # (landed off its pad, a charger down): it waits there, and says why
-    charge_stall_s: Seconds = 30.0
+    # (landed off its pad, a charger down): it waits there, and says why. Autopilots report
+    # whole percents: at 1 C one takes 36 s, near full far longer
+    charge_stall_s: Seconds = 300.0
     altitude_gain: Hz = 1.0  # 1/s: climb rate per metre of altitude error
     max_climb: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 0.5  # m/s
     E_full: Annotated[float, msgspec.Meta(gt=0.0, le=1e12)] = 4000.0  # E of a full battery (100 %)
@@ -524,11 +525,12 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
     response: ResponseSection = ResponseSection()
 
     def __post_init__(self) -> None:
-        # every receiver takes a sender's states at up to twice control_rate (SenderOrder)
-        if not self.control_rate <= self.max_control_rate <= 2.0 * self.control_rate:
+        # every receiver takes a sender's states at up to twice control_rate (SenderOrder), and
+        # half of that is its margin for jitter
+        if not self.control_rate <= self.max_control_rate <= 1.5 * self.control_rate:
             raise ConfigError(
-                f"companion.max_control_rate ({self.max_control_rate:g} Hz) must lie in [control_rate, 2 × control_rate] "
-                f"= [{self.control_rate:g}, {2 * self.control_rate:g}] Hz: receivers refuse states faster than twice the rate"
+                f"companion.max_control_rate ({self.max_control_rate:g} Hz) must lie in [control_rate, 1.5 × control_rate] "
+                f"= [{self.control_rate:g}, {1.5 * self.control_rate:g}] Hz: receivers refuse states faster than twice the rate"
             )
 
 

@@ -211,7 +211,8 @@ class AsyncTrigger:
             try:
                 await asyncio.wait_for(event.wait(), max(self.next_tick - self._clock(), 0.0))
             except TimeoutError:
-                self.missed += 1
+                if not event.is_set():  # (set in the same turn of the loop as the timeout: not missed)
+                    self.missed += 1
         event.clear()
         wake = self._clock()
         self.measured_period, self._last_wake = wake - self._last_wake, wake

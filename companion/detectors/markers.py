@@ -49,7 +49,7 @@ class MarkerDetector:
 
     def corners(self, frame: np.ndarray) -> tuple[list[np.ndarray], list[int]]:
         """Each marker's four corners (4×2 pixels of ``frame``, OpenCV's order) and its id."""
-        grey = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+        grey = frame if frame.ndim == 2 else frame[..., 0] if frame.shape[2] == 1 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
         s = self.scale
         small = grey if s == 1 else cv2.resize(grey, None, fx=1 / s, fy=1 / s, interpolation=cv2.INTER_AREA)
         quads, ids, _ = self._aruco.detectMarkers(small)

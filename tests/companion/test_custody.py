@@ -198,8 +198,10 @@ def test_a_called_heir_that_cannot_come_is_replaced_and_a_holder_no_longer_leavi
         assert t.run(3.0, lambda: t.surveilling() == ["d1", "d2"])
         t.drones["d2"].fsm = Fsm.RETURNING  # the heir must go home itself
         assert t.run(3.0, lambda: t.surveilling() == ["d1", "d3"])
-        t.drones["d1"].h_chg = None  # its row no longer binds soon (a charge reading came up)
-        assert t.run(3.0, lambda: t.surveilling() == ["d1"])
+        t.drones["d1"].h_chg = 1e6  # its row no longer binds soon (a charge reading came up)
+        t.run(1.0)  # the call stands for hold_timeout (2 s): a reading at the threshold does not flap it
+        assert t.surveilling() == ["d1", "d3"]
+        assert t.run(5.0, lambda: t.surveilling() == ["d1"])
         assert t.agreed() == "d1" and t.drones["d1"].watcher.ledger.own(OBJECT).heir is None
 
 
@@ -331,6 +333,81 @@ def test_only_a_holder_s_claim_calls_an_heir_and_the_call_lasts_while_its_claims
     assert ledger.calling("d3", 1.0) is None
     assert ledger.receive(calling, now=1.5) is None
     assert ledger.calling("d3", 3.4) is not None and ledger.calling("d3", 3.6) is None  # the hold lapsed
+
+
+class Caller:
+    """d3's watcher, hearing d1's states and custody straight from the test (no Zenoh): d1 holds
+    an object near it and calls d3, or an attacker speaks for it."""
+
+    def __init__(self, lost_after: float = 20.0) -> None:
+        base = deployment()
+        cfg = msgspec.structs.replace(base, surveillance=msgspec.structs.replace(base.surveillance, lost_after=lost_after))
+        self.cfg, self.w, self.seq, self.since = cfg, Surveillance(cfg, "d3"), 0, time.time() - 1.0
+
+    def state(self, delta: int = 1, h_chg: float | None = 10.0, pos: tuple[float, float] = (0.0, 0.0)) -> None:
+        self.seq += 1
+        assert self.w.on_state(DroneState(
+            field=self.cfg.field.grid().fingerprint(), t=time.time(), id="d1", seq=self.seq, pos=pos, alt=1.2, vel=(0.0, 0.0),
+            E=3000.0, fsm=Fsm.AIRBORNE, delta=delta, cert=Certificate(h_J_share=0.0, h_chg=h_chg), loop_period=TICK,
+            search=search_spec(self.cfg.search.params()),
+        )) is None
+
+    def claim(self, pos: tuple[float, float], heir: str | None = "d3"):
+        return self.w.on_custody(Custody(
+            field="f", t=time.time(), object=OBJECT, sender="d1", holder="d1", action=CustodyAction.CLAIM, pos=pos,
+            since=self.since, heir=heir,
+        ))
+
+    def target(self) -> np.ndarray | None:
+        return self.w.target(time.monotonic(), np.array([1.0, -0.5]), 1.2, Fsm.AIRBORNE)
+
+
+def test_a_heartbeat_that_moves_the_object_further_than_a_hand_over_may_is_refused_with_its_call() -> None:
+    """A forged heartbeat had sent d3 to (−1.3, 1.0), 1.8 m from the object, and kept it there."""
+    c = Caller()
+    c.state()
+    assert c.claim((0.1, 0.1), heir=None) is None
+    verdict = c.claim((-1.3, 1.0))
+    assert verdict is not None and verdict.reason is DropReason.IMPLAUSIBLE
+    assert c.target() is None and c.w.ledger.live(OBJECT, time.monotonic()).pos == (0.1, 0.1)
+    assert c.claim((0.1, 0.1)) is None  # the holder's own call, over its object
+    assert np.allclose(c.target(), (0.1, 0.1))
+
+
+@pytest.mark.parametrize(
+    "caller", [dict(h_chg=1e6), dict(delta=0)], ids=["not leaving", "not surveilling"],
+)
+def test_a_call_is_obeyed_only_from_a_holder_that_leaves_while_surveilling(caller: dict) -> None:
+    c = Caller()
+    c.state(**caller)
+    assert c.claim((0.1, 0.1)) is None  # believed by the ledger: d1 holds it and names d3
+    assert c.w.ledger.calling("d3", time.monotonic()) is not None
+    assert c.target() is None  # but d3 keeps searching
+    c.state()
+    assert np.allclose(c.target(), (0.1, 0.1))
+
+
+def test_a_call_to_an_object_walked_away_from_its_holder_is_not_obeyed() -> None:
+    c = Caller()
+    c.state()
+    assert c.claim((0.1, 0.1)) is None
+    for pos in ((0.7, 0.6), (1.3, 1.0)):  # each under a hand-over's jump, 1.6 m from d1 in all
+        time.sleep(0.05)
+        assert c.claim(pos) is None
+    assert c.target() is None
+
+
+def test_a_call_is_obeyed_no_longer_than_lost_after() -> None:
+    c = Caller(lost_after=1.0)
+    c.state()
+    assert c.claim((0.1, 0.1)) is None
+    assert np.allclose(c.target(), (0.1, 0.1))
+    end = time.monotonic() + 1.3
+    while time.monotonic() < end:  # the holder calls on, heard all along
+        time.sleep(0.25)
+        c.state()
+        assert c.claim((0.1, 0.1)) is None
+    assert c.target() is None
 
 
 def test_a_hand_over_of_an_object_nobody_holds_is_refused() -> None:

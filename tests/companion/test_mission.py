@@ -50,20 +50,33 @@ def test_an_empty_drone_charges_until_E_max() -> None:
 
 def test_a_drone_whose_charge_does_not_rise_says_so_and_waits() -> None:
     """Landed off its pad (the soak: 0.45 m from its centre), it waited in silence for good."""
+    rules = replace(RULES, charge_stall_s=30.0)
     off_pad = replace(GROUND, E=1600, pad_distance=0.45)
-    state, commands = run(State(fsm=Fsm.CHARGING), off_pad, replace(off_pad, t=20), replace(off_pad, t=29.9))
+    state, commands = State(fsm=Fsm.CHARGING), []
+    for seen in (off_pad, replace(off_pad, t=20), replace(off_pad, t=29.9)):
+        state, command = advance(state, seen, rules)
+        commands.append(command)
     assert state.fsm is Fsm.CHARGING and not state.reason.startswith("not charging") and commands == [None] * 3
-    state, commands = run(state, replace(off_pad, t=30.1), replace(off_pad, t=40))
-    assert state.fsm is Fsm.CHARGING and commands == [None, None]
+    state, command = advance(state, replace(off_pad, t=30.1), rules)
+    assert state.fsm is Fsm.CHARGING and command is None
     assert state.reason == "not charging: E = 1600 for 30 s, 0.45 m from its pad's centre (d_chg 0.3 m)"
-    state, _ = run(state, replace(off_pad, t=41, E=1640))  # moved onto its pad, or the charger is back
+    state, _ = advance(state, replace(off_pad, t=35, E=math.nan), rules)  # the gauge falls silent: nothing new said
+    assert state.reason.startswith("not charging")
+    state, _ = advance(state, replace(off_pad, t=36), rules)
+    state, _ = advance(state, replace(off_pad, t=41, E=1640), rules)  # moved onto its pad, or the charger is back
     assert state.fsm is Fsm.CHARGING and state.reason == "charging again"
-    # a silent gauge (NaN) is not a stalled charge, before or after it speaks again
-    state, _ = run(State(fsm=Fsm.CHARGING), *(replace(off_pad, t=t, E=math.nan) for t in (0, 20, 40)), replace(off_pad, t=41))
+    # a silent gauge is never a stalled charge
+    state = State(fsm=Fsm.CHARGING)
+    for t in (0, 20, 40, 60):
+        state, _ = advance(state, replace(off_pad, t=t, E=math.nan), rules)
+    state, _ = advance(state, replace(off_pad, t=61), rules)
     assert "not charging" not in state.reason
     # a full pack that waits for the station is charged, not stalled
-    state, commands = run(State(fsm=Fsm.CHARGING), *(replace(GROUND, t=t, ground_age=5.0) for t in (0, 20, 40, 60)))
-    assert "not charging" not in state.reason and commands == [None] * 4
+    state = State(fsm=Fsm.CHARGING)
+    for t in (0, 20, 40, 60):
+        state, command = advance(state, replace(GROUND, t=t, ground_age=5.0), rules)
+        assert command is None
+    assert "not charging" not in state.reason
 
 
 def test_no_take_off_under_another_drone() -> None:
