@@ -36,8 +36,10 @@ def last_line(line: LastLine) -> dict[str, float]:
         "FENCE_RADIUS": max(_FENCE_MIN_RADIUS, line.radius_m),
         "FENCE_ALT_MAX": max(_FENCE_MIN_CEILING, line.ceiling_m),
         "GUID_TIMEOUT": line.setpoint_timeout_s,  # then GUIDED hovers
-        "BATT_FS_LOW_ACT": 2,  # RTL
-        "BATT_FS_CRT_ACT": 1,  # land
+        # land where it is: RTL flies straight home at WPNAV_SPEED through the team (the hour's
+        # soak: two drones' failsafes flew home at 1 m/s, one came to 0.13 m of a neighbour)
+        "BATT_FS_LOW_ACT": 1,
+        "BATT_FS_CRT_ACT": 1,
     }
     if line.capacity_mah:
         params |= {"BATT_LOW_MAH": line.battery_low * line.capacity_mah, "BATT_CRT_MAH": line.battery_critical * line.capacity_mah}

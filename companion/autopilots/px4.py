@@ -39,7 +39,7 @@ def last_line(line: LastLine) -> dict[str, float]:
         "MPC_XY_VEL_ALL": -10,  # disabled (PX4's default): else it overwrites MPC_XY_VEL_MAX, our u_max
         "COM_OF_LOSS_T": line.setpoint_timeout_s,
         "COM_OBL_RC_ACT": 5,  # offboard lost: Hold mode, as ArduPilot's GUIDED hovers
-        "COM_LOW_BAT_ACT": 3,  # Return at the critical level, land at the emergency one
+        "COM_LOW_BAT_ACT": 2,  # Land mode at the critical level: Return flies through the team (ardupilot.py)
         "BAT_LOW_THR": line.battery_low,
         "BAT_CRIT_THR": line.battery_critical,
     }.items()} | _return_altitude(line)

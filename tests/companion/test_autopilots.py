@@ -31,4 +31,4 @@ def test_ardupilot_gets_its_smallest_fence_around_a_small_field_and_the_field_be
 
 def test_without_a_capacity_ardupilots_battery_thresholds_are_left_alone() -> None:
     p = ARDUPILOT.last_line(LastLine(3.6, 1.7, 1.0, 0.28, 0.14))
-    assert "BATT_LOW_MAH" not in p and p["BATT_FS_LOW_ACT"] == 2  # the action only: RTL
+    assert "BATT_LOW_MAH" not in p and p["BATT_FS_LOW_ACT"] == 1  # the action only: land where it is

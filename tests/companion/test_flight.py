@@ -229,7 +229,7 @@ async def test_the_autopilots_own_fence_failsafes_and_setpoint_timeout_are_set_a
         assert params["FENCE_RADIUS"] == 30.0  # ArduPilot's smallest circle: the field is 3.3 m across
         assert params["FENCE_ALT_MAX"] == 10.0
         assert params["GUID_TIMEOUT"] == pytest.approx(cfg.companion.setpoint_timeout)
-        assert params["BATT_FS_LOW_ACT"] == 2 and params["BATT_FS_CRT_ACT"] == 1
+        assert params["BATT_FS_LOW_ACT"] == 1 and params["BATT_FS_CRT_ACT"] == 1  # land where it is, never RTL
         # below what a landing from E_min leaves, so the companion lands first: against the pack's capacity
         assert low < cfg.controller.E_min / cfg.companion.E_full
         assert params["BATT_LOW_MAH"] == pytest.approx(low * params["BATT_CAPACITY"], rel=1e-4)
