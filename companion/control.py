@@ -96,6 +96,10 @@ def control_step(
         radius = prm.d_sur if home_radius is None else home_radius
         task = surveillance_row(s.p, s.target, radius, prm.beta_sur)
         hs = h_sur(s.p, s.target, radius)
+        if home_radius is None and prm.surveillance_gain > 0.0 and prm.u_max is not None:
+            # toward the object, not to the disc's edge asymptotically (controller.surveillance_gain)
+            offset = np.asarray(s.target, dtype=float) - s.p
+            u_nom = prm.surveillance_gain * offset * min(1.0, prm.u_max / max(prm.surveillance_gain * float(np.hypot(*offset)), 1e-12))
     elif row is not None and prm.search_share > 0.0 and prm.u_max is not None:
         # search up the gradient of J at search_share of u_max (docs/design.md §3): the row still
         # certifies J ≥ γ, the speed builds the reserve that carries J over a searcher's absence

@@ -140,6 +140,7 @@ class ControllerSection(msgspec.Struct, **_STRUCT):
     energy: bool = _QP.energy
     fence: bool = _QP.fence
     search_share: float = _QP.search_share
+    surveillance_gain: float = _QP.surveillance_gain
     E_max: float = 4000.0
     # the search row certifies γ + this: the continuous-time guarantee held at a fixed
     # rate rides just under γ without it (docs/paper-simulation.md: 34 % of steps at γ − 0.03)

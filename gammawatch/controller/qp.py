@@ -89,6 +89,11 @@ class QpParams:
     # wall a drone off from its pad (measured: one held 13 s between two of them, its battery
     # 1300 below E_min). Searching at full speed builds a reserve above γ and keeps them moving.
     search_share: float = 1.0
+    # a surveilling drone's nominal velocity toward its object, this gain (1/s) times the offset,
+    # at most u_max (docs/design.md §8). With the minimum norm the surveillance row (eq. 14)
+    # brings a drone to the edge of the d_sur disc only asymptotically: after a hand-over the
+    # heir took 7 s from 0.8 m to within 0.1 m of the object (0.3 m at 3 s). 0: the paper's.
+    surveillance_gain: float = 1.0
     avoidance: bool = True
     energy: bool = True
     fence: bool = True
@@ -115,12 +120,14 @@ class QpParams:
             raise ConfigError("controller.max_neighbours must be ≥ 0")
         if not (0.0 <= self.search_share <= 1.0):
             raise ConfigError(f"controller.search_share must lie in [0, 1] (of u_max), got {self.search_share}")
+        if not (0.0 <= self.surveillance_gain <= 100.0):
+            raise ConfigError(f"controller.surveillance_gain must lie in [0, 100] (1/s), got {self.surveillance_gain}")
 
     @classmethod
     def simplified(cls) -> QpParams:
         """Eq. 18: the search constraint alone, hard, ``u ∈ ℝ²``."""
         return cls(
-            eps_lambda=0.0, u_max=None, avoidance=False, energy=False, fence=False, max_neighbours=0, search_share=0.0,
+            eps_lambda=0.0, u_max=None, avoidance=False, energy=False, fence=False, max_neighbours=0, search_share=0.0, surveillance_gain=0.0,
         )
 
 

@@ -51,6 +51,37 @@ def test_a_searching_drone_swaps_in_its_own_terms_as_the_station_counted_them(co
     assert c == pytest.approx(step.a2 / sum_a2 * sum_xi, rel=1e-9)
 
 
+@pytest.mark.parametrize("offset", [0.4, 0.2, 0.12])
+def test_a_surveilling_drone_flies_into_the_d_sur_disc_not_to_its_edge(offset: float) -> None:
+    """The minimum norm asks just enough to reach the disc's edge, ever more slowly (7 s from
+    0.8 m to within 0.1 m after a hand-over); the nominal velocity flies gain · offset toward the
+    object, at most u_max, and the surveillance row holds either way."""
+    field, search, prm = CFG.field.grid(), CFG.search.params(), CFG.controller.qp()
+    p = np.array([0.2, -0.1])
+    target = p + np.array([offset, 0.0])
+    situation = Situation(
+        p=p, E=3000.0, K_chg=25.0, pad=np.array([-1.0, 0.0]), avoid=np.zeros((0, 2)), cut=np.zeros((0, 2)),
+        ties=np.zeros(0, dtype=bool), phi=None, target=target,
+    )
+    team = SearchGlobals(n=1, phi_total=1.0, gamma=search.gamma)
+
+    def fly(gain: float) -> np.ndarray:
+        qp = CbfQp(dataclasses.replace(prm, surveillance_gain=gain))
+        step = control_step(qp, field, search, team, situation, CFG.controller.certify_margin)
+        assert step.solution.ok
+        u = step.solution.u
+        # the surveillance row (eq. 14/17b): −2(p − p_o)ᵀu + β₁ h_sur ≥ ε_λ λ
+        h_sur = prm.d_sur**2 - offset**2
+        assert -2.0 * (p - target) @ u + prm.beta_sur * h_sur >= prm.eps_lambda * step.solution.slack_lambda - 1e-6
+        return u
+
+    paper, nominal = fly(0.0), fly(1.0)
+    along_x = prm.u_max * np.cos(np.pi / 8)  # the speed limit's octagon, inscribed in the u_max disk
+    assert nominal[0] == pytest.approx(min(along_x, offset), rel=0.02) and abs(nominal[1]) < 1e-6
+    edge = prm.beta_sur * (offset**2 - prm.d_sur**2) / (2 * offset)  # just enough for the disc's edge
+    assert paper[0] <= edge * 1.001 and nominal[0] > paper[0] * 1.4
+
+
 def test_a_searching_drone_flies_its_search_share_up_the_gradient_and_still_holds_its_row() -> None:
     """J well above γ (a large shared ξ): the paper's minimum-norm QP hovers, the nominal
     velocity flies search_share · u_max along ∂J/∂p_i; the row holds either way."""
