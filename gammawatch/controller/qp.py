@@ -127,7 +127,8 @@ class QpParams:
     def simplified(cls) -> QpParams:
         """Eq. 18: the search constraint alone, hard, ``u ∈ ℝ²``."""
         return cls(
-            eps_lambda=0.0, u_max=None, avoidance=False, energy=False, fence=False, max_neighbours=0, search_share=0.0, surveillance_gain=0.0,
+            eps_lambda=0.0, u_max=None, avoidance=False, energy=False, fence=False, max_neighbours=0,
+            search_share=0.0, surveillance_gain=0.0,
         )
 
 
