@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     figures = {mode: asyncio.run(measure(args.seconds, mode == "on_pose")) for mode in ("on_pose", "fixed_rate")}
     figures["median_ratio_fixed_to_on_pose"] = figures["fixed_rate"]["median_ms"] / figures["on_pose"]["median_ms"]
     print_rows(
-        "pose received → setpoint sent (one companion, 20 Hz positions, 20 Hz watchdog / fixed loop)",
+        "pose received → setpoint sent (one companion, 20 Hz positions: the step on each pose, and the fixed 20 Hz loop)",
         ["step", "setpoints", "per s", "median ms", "p99 ms", "max ms"],
         [[mode, str(f["setpoints"]), f"{f['setpoint_rate_hz']:.1f}", f"{f['median_ms']:.1f}", f"{f['p99_ms']:.1f}", f"{f['max_ms']:.1f}"]
          for mode, f in figures.items() if isinstance(f, dict)],
