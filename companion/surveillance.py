@@ -80,6 +80,7 @@ class Surveillance:
             rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after,
         )
         self.timing = t = cfg.surveillance  # thresholds and timings, documented in the config
+        self.relief_distance = cfg.relief_distance()
         # (K_chg, β₃, lead) of the one rule by which this drone hands over early and by which a
         # neighbour is no heir, read from h_chg alike (the config's K_chg: each drone's own
         # estimate is its companion's, and both sides must reach the same verdict)
@@ -337,7 +338,7 @@ class Surveillance:
 
     def _near(self, drone: str, pos: tuple[float, float], now: float) -> bool:
         s, _ = self._team[drone]
-        return float(np.hypot(s.pos[0] - pos[0], s.pos[1] - pos[1])) <= self.timing.relief_distance
+        return float(np.hypot(s.pos[0] - pos[0], s.pos[1] - pos[1])) <= self.relief_distance
 
     def _leaving(self, h_chg: float | None) -> bool:
         """The energy row of a drone with this h_chg calls it home within the hand-over lead."""

@@ -535,6 +535,9 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
             )
 
 
+RELIEF_BEYOND = 0.2  # m beyond the avoidance reach where a called heir takes the object over
+
+
 class SurveillanceSection(msgspec.Struct, **_STRUCT):
     """Detection and custody timings (``gammawatch.companion.surveillance``)."""
 
@@ -551,9 +554,10 @@ class SurveillanceSection(msgspec.Struct, **_STRUCT):
     # to the object meanwhile (companion.surveillance.Surveillance._leaving)
     handover_lead_s: Annotated[float, msgspec.Meta(ge=0.0, le=600.0)] = 10.0
     # m: a called heir this near the object takes it over. Avoidance keeps it d_avd +
-    # avoid_margin (0.6 m) from the holder above the object, so it must be more than that
-    # (checked); the heir flies the rest once the holder has gone (docs/design.md §8)
-    relief_distance: Metres = 0.8
+    # avoid_margin from the holder above the object, so it must be more than that (checked);
+    # the heir flies the rest once the holder has gone (docs/design.md §8). None: that reach
+    # + RELIEF_BEYOND (0.8 m with the paper's d_avd)
+    relief_distance: Metres | None = None
 
     def __post_init__(self) -> None:
         if self.hold_timeout <= self.heartbeat:
@@ -682,7 +686,7 @@ class Deployment(msgspec.Struct, **_STRUCT):
                 f"× (1 + companion.response.max_overshoot) = {fastest:.3g}): its states would be refused"
             )
         reach = self.controller.d_avd + self.controller.avoid_margin
-        if self.surveillance.relief_distance <= reach:
+        if self.surveillance.relief_distance is not None and self.surveillance.relief_distance <= reach:
             raise ConfigError(
                 f"surveillance.relief_distance ({self.surveillance.relief_distance:g} m) must exceed controller.d_avd + "
                 f"controller.avoid_margin ({reach:g} m): avoidance holds a called heir that far from the holder"
@@ -698,6 +702,11 @@ class Deployment(msgspec.Struct, **_STRUCT):
                 f"(companion.E_full = {self.companion.E_full:g}): no drone would ever take off"
             )
 
+
+    def relief_distance(self) -> float:
+        """``surveillance.relief_distance``, or the avoidance reach plus ``RELIEF_BEYOND``."""
+        given = self.surveillance.relief_distance
+        return self.controller.d_avd + self.controller.avoid_margin + RELIEF_BEYOND if given is None else given
 
     def limits(self) -> Limits:
         """What a message from this deployment's drones and ground station can say (``Validator``)."""

@@ -50,6 +50,8 @@ def test_defaults_build_the_shared_model():
         ("[[drones]]\nid = 'a'\npad = [7.0, 0.0]\nmavlink = 'udpin://127.0.0.1:1'", "outside the field"),
         ("[[drones]]\nid = 'a'\npad = [0.0, 0.0]\nmavlink = '/dev/ttyUSB0'", "drones.mavlink"),
         ("[companion]\ncontrol_rate = 0", "companion.control_rate"),
+        ("[companion]\nmax_control_rate = 35.0", "companion.max_control_rate"),  # above 1.5 × control_rate
+        ("[surveillance]\nrelief_distance = 0.6", "surveillance.relief_distance"),  # avoidance holds the heir there
         ("[field\nres = 1", "not valid TOML"),
     ],
 )
@@ -72,3 +74,9 @@ def test_the_service_refuses_a_bad_config_naming_the_key(tmp_path):
         [sys.executable, "-m", "gammawatch.ground_station", "--config", str(bad)], check=False, capture_output=True, text=True, timeout=25,
     )
     assert run.returncode == 2 and "ground.integration_rate" in run.stderr and str(bad) in run.stderr
+
+
+def test_the_relief_distance_follows_the_avoidance_reach_unless_given():
+    assert loads("").relief_distance() == pytest.approx(0.8)  # the paper's d_avd 0.5 + 0.1 + 0.2
+    assert loads("[controller]\nd_avd = 3.0").relief_distance() == pytest.approx(3.3)  # a real site's
+    assert loads("[surveillance]\nrelief_distance = 0.7").relief_distance() == 0.7
