@@ -288,7 +288,7 @@ class Companion:
                 if c.step_on_pose:
                     # the watchdog waits half a period more than the poses' rate, so that a pose a
                     # little late is still the one the step runs on
-                    trigger = limiter = AsyncTrigger(c.control_rate / WATCHDOG_PERIODS, c.max_control_rate, name)
+                    trigger = limiter = AsyncTrigger(c.control_rate / WATCHDOG_PERIODS, c.step_cap, name)
                     wait = functools.partial(trigger.sleep, link.pose)
                 else:
                     limiter = AsyncRateLimiter(c.control_rate, name)

@@ -497,7 +497,7 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
     # after its pose arrived), at most max_control_rate times a second, and a watchdog runs it
     # 1.5 periods of control_rate after the last when no pose comes; off, on a fixed control_rate
     step_on_pose: bool = True
-    max_control_rate: Hz = 30.0
+    max_control_rate: Hz | None = None  # None: 1.5 × control_rate, the most receivers allow (below)
     altitude: Metres = 1.2  # m above the pads
     # m: above this a drone is flying: it gets avoidance rows, and can meet another in the air
     flying_altitude: Metres = 0.2
@@ -525,10 +525,15 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
     battery_timeout: Seconds = 5.0
     response: ResponseSection = ResponseSection()
 
+    @property
+    def step_cap(self) -> float:
+        """Hz: the most control steps a second (``max_control_rate``, or 1.5 × ``control_rate``)."""
+        return 1.5 * self.control_rate if self.max_control_rate is None else self.max_control_rate
+
     def __post_init__(self) -> None:
         # every receiver takes a sender's states at up to twice control_rate (SenderOrder), and
         # half of that is its margin for jitter
-        if not self.control_rate <= self.max_control_rate <= 1.5 * self.control_rate:
+        if self.max_control_rate is not None and not self.control_rate <= self.max_control_rate <= 1.5 * self.control_rate:
             raise ConfigError(
                 f"companion.max_control_rate ({self.max_control_rate:g} Hz) must lie in [control_rate, 1.5 × control_rate] "
                 f"= [{self.control_rate:g}, {1.5 * self.control_rate:g}] Hz: receivers refuse states faster than twice the rate"

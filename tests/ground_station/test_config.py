@@ -80,3 +80,8 @@ def test_the_relief_distance_follows_the_avoidance_reach_unless_given():
     assert loads("").relief_distance() == pytest.approx(0.8)  # the paper's d_avd 0.5 + 0.1 + 0.2
     assert loads("[controller]\nd_avd = 3.0").relief_distance() == pytest.approx(3.3)  # a real site's
     assert loads("[surveillance]\nrelief_distance = 0.7").relief_distance() == 0.7
+
+
+def test_the_step_cap_follows_the_control_rate_unless_given():
+    assert loads("").companion.step_cap == 30.0 and loads("[companion]\ncontrol_rate = 10.0").companion.step_cap == 15.0
+    assert loads("[companion]\nmax_control_rate = 25.0").companion.step_cap == 25.0
