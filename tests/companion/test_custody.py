@@ -22,6 +22,7 @@ from gammawatch.companion.surveillance import Surveillance
 from gammawatch.config import Deployment, DroneSection, SimObject, SimSection, ZenohSection
 from gammawatch.protocol import Certificate, Custody, CustodyAction, Detection, DroneState, DropReason, Fsm, Keys, encode, search_spec
 from gammawatch.protocol.session import companion_session, ground_session
+from helpers.states import drone_state
 
 pytestmark = pytest.mark.timeout(45)
 
@@ -346,11 +347,8 @@ class Caller:
 
     def state(self, delta: int = 1, h_chg: float | None = 10.0, pos: tuple[float, float] = (0.0, 0.0)) -> None:
         self.seq += 1
-        assert self.w.on_state(DroneState(
-            field=self.cfg.field.grid().fingerprint(), t=time.time(), id="d1", seq=self.seq, pos=pos, alt=1.2, vel=(0.0, 0.0),
-            E=3000.0, fsm=Fsm.AIRBORNE, delta=delta, cert=Certificate(h_J_share=0.0, h_chg=h_chg), loop_period=TICK,
-            search=search_spec(self.cfg.search.params()),
-        )) is None
+        cert = Certificate(h_J_share=0.0, h_chg=h_chg)
+        assert self.w.on_state(drone_state(self.cfg, time.time, seq=self.seq, pos=pos, delta=delta, cert=cert)) is None
 
     def claim(self, pos: tuple[float, float], heir: str | None = "d3"):
         return self.w.on_custody(Custody(
