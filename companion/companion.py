@@ -125,6 +125,7 @@ class Companion:
         self.neighbours = Neighbours(
             drone_id, self.search.R, cfg.ground.drone_timeout, order, flying_altitude=cfg.companion.flying_altitude,
             coast_s=cfg.companion.setpoint_timeout, pads=self.pads,
+            binds_below=cfg.controller.K_chg / cfg.controller.beta_chg,
         )
         self.rules = Rules.of(cfg)
         self.drain = DrainEstimator(cfg.controller.K_chg)
@@ -417,6 +418,7 @@ class Companion:
             previous_au=self.previous_au, v=vel,
             response=dataclasses.replace(self.responder.value, velocity_error=self.velocity_error.value),
             avoid_stops=np.vstack([near.stops[near.flying], reserved]),
+            ways_home=near.ways_home,
         )
         self.last_step = step = control_step(
             self.qp, self.field, self.search, team, situation, self.cfg.controller.certify_margin,

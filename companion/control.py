@@ -13,7 +13,7 @@ from typing import Literal
 import numpy as np
 
 from gammawatch.cells import cell_integrals
-from gammawatch.certificate import fence_distances, h_avd, h_chg, h_sur
+from gammawatch.certificate import energy_binds_within, fence_distances, h_avd, h_chg, h_sur
 from gammawatch.controller import CbfQp, QpInputs, QpParams, QpSolution, TaskRow, search_row, surveillance_row, team_share
 from gammawatch.field import Field, Window
 from gammawatch.params import SearchParams
@@ -56,6 +56,9 @@ class Situation:
     v: np.ndarray | None = None  # own measured velocity (2,); None: taken as still
     response: Response = Response(0.0)  # own vehicle's, identified (τ = 0: ṗ = u)
     avoid_stops: np.ndarray | None = None  # (k, 2): where those drones come to rest, same order
+    # (k, 2, 2): the ways home, (from, pad), of the flying neighbours its battery sends home
+    # (going home, or their energy row binds): a drone not itself sent home leaves them clear
+    ways_home: np.ndarray | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,15 +110,22 @@ def control_step(
         u_nom = prm.search_share * prm.u_max / norm * np.asarray(row.a) if norm > 1e-12 else None
     if task is None:
         raise ValueError("nothing to do: no φ around the drone and no target")
+    reach = prm.d_avd + prm.avoid_margin
+    hc = h_chg(s.p, s.pad, s.E, prm.E_min + s.K_chg * prm.energy_margin_s, s.K_chg, prm.k_chg, prm.d_chg)
+    away = None
+    if home_radius is None and prm.give_way and prm.u_max is not None and s.ways_home is not None and len(s.ways_home) \
+            and not energy_binds_within(hc, s.K_chg, prm.beta_chg, 0.0):
+        away = clear_of(s.p, s.ways_home, reach + prm.give_way_beyond, prm.give_way_ahead)
+    if away is not None:
+        # give way (docs/design.md §4): the task yields for now, the safety rows stay as they are
+        task, u_nom = _YIELD, prm.u_max * away
     # avoidance and the fence hold on positions, and on where the vehicles come to rest, which
     # moves as commanded however a vehicle lags; its overshoot widens the latter (response.py)
     stop = s.p if s.v is None else s.response.stopping_point(s.p, s.v)
     wider = s.response.margin(prm.u_max) if prm.u_max is not None else 0.0
-    reach = prm.d_avd + prm.avoid_margin
     hv = h_avd(s.p, s.avoid, reach)
     stops = s.avoid if s.avoid_stops is None else s.avoid_stops
     hv_stop = h_avd(stop, stops, reach + wider)
-    hc = h_chg(s.p, s.pad, s.E, prm.E_min + s.K_chg * prm.energy_margin_s, s.K_chg, prm.k_chg, prm.d_chg)
     sol = qp.solve(
         task,
         QpInputs(
@@ -140,6 +150,33 @@ def control_step(
         solver_ok=sol.ok,
     )
     return Step(solution=sol, certificate=cert, xi=xi, a2=a2, a=row.a if row is not None else None)
+
+
+_YIELD = TaskRow(np.zeros(2), 0.0)  # 0 ≥ ε_λ λ: a task row that asks nothing
+
+
+def clear_of(p: np.ndarray, ways: np.ndarray, width: float, ahead: float) -> np.ndarray | None:
+    """The unit vector out of the corridors ``p`` stands in, or None when it stands in none.
+
+    ``ways`` (k, 2, 2): each neighbour's straight way home, (from, pad). ``p`` is in one's
+    corridor when it lies within ``width`` of that segment, ahead of the neighbour (not behind
+    it) and within its first ``ahead`` metres. Out of each, away from the segment's nearest
+    point; squarely on a segment, to its right as the neighbour flies (the same side for both
+    drones of a pair, so they part).
+    """
+    q, d = ways[:, 0], ways[:, 1] - ways[:, 0]
+    span = np.maximum(np.sum(d * d, axis=1), 1e-12)
+    t = np.clip(np.sum((p - q) * d, axis=1) / span, 0.0, 1.0)
+    off = p - (q + d * t[:, None])
+    dist = np.hypot(off[:, 0], off[:, 1])
+    inside = (t > 0.0) & (dist < width) & (t * np.sqrt(span) <= ahead)
+    if not inside.any():
+        return None
+    right = np.stack([d[:, 1], -d[:, 0]], axis=1) / np.sqrt(span)[:, None]
+    unit = np.where((dist > 1e-6)[:, None], off / np.maximum(dist, 1e-12)[:, None], right)
+    total = np.sum(unit[inside], axis=0)
+    norm = float(np.hypot(*total))
+    return total / norm if norm > 1e-9 else right[np.flatnonzero(inside)[0]]
 
 
 def _finite_or_zero(x: float) -> float:

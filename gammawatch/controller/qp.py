@@ -94,6 +94,14 @@ class QpParams:
     # brings a drone to the edge of the d_sur disc only asymptotically: after a hand-over the
     # heir took 7 s from 0.8 m to within 0.1 m of the object (0.3 m at 3 s). 0: the paper's.
     surveillance_gain: float = 1.0
+    # a drone in the way of a neighbour its battery sends home leaves that neighbour's corridor
+    # (docs/design.md §4): this much wider than d_avd + avoid_margin either side of the straight
+    # way home, over its first give_way_ahead metres. Without it three drones hovered at the
+    # certified distance for 20 s, two of them pulled home and each walled off by the other and
+    # a holder over its object, until their batteries were spent (the hour's soak of issue 13)
+    give_way: bool = True
+    give_way_beyond: float = 0.1
+    give_way_ahead: float = 1.0
     avoidance: bool = True
     energy: bool = True
     fence: bool = True
@@ -120,6 +128,11 @@ class QpParams:
             raise ConfigError("controller.max_neighbours must be ≥ 0")
         if not (0.0 <= self.search_share <= 1.0):
             raise ConfigError(f"controller.search_share must lie in [0, 1] (of u_max), got {self.search_share}")
+        if not (0.0 <= self.give_way_beyond <= 10.0 and 0.0 < self.give_way_ahead <= 100.0):
+            raise ConfigError(
+                f"controller.give_way_beyond must lie in [0, 10] m and give_way_ahead in (0, 100] m, got "
+                f"{self.give_way_beyond} and {self.give_way_ahead}"
+            )
         if not (0.0 <= self.surveillance_gain <= 100.0):
             raise ConfigError(f"controller.surveillance_gain must lie in [0, 100] (1/s), got {self.surveillance_gain}")
 
@@ -128,7 +141,7 @@ class QpParams:
         """Eq. 18: the search constraint alone, hard, ``u ∈ ℝ²``."""
         return cls(
             eps_lambda=0.0, u_max=None, avoidance=False, energy=False, fence=False, max_neighbours=0,
-            search_share=0.0, surveillance_gain=0.0,
+            search_share=0.0, surveillance_gain=0.0, give_way=False,
         )
 
 

@@ -1,0 +1,125 @@
+"""Giving way to a drone its battery sends home (docs/design.md §4, the hour's soak of issue 13)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from gammawatch.companion.control import SearchGlobals, Situation, clear_of, control_step
+from gammawatch.companion.neighbours import Neighbours
+from gammawatch.config import Deployment, DroneSection
+from gammawatch.controller import CbfQp
+from gammawatch.protocol import Certificate, Fsm, SenderOrder
+from helpers.states import Clock, drone_state
+
+REACH = 0.6 + 0.1  # d_avd + avoid_margin + give_way_beyond, the defaults
+
+
+def test_a_drone_ahead_on_a_way_home_leaves_it_sideways_and_one_behind_or_beside_stays() -> None:
+    way = np.array([[[0.0, 0.0], [0.0, -2.0]]])  # a neighbour at the origin flying south to its pad
+    assert clear_of(np.array([0.2, -0.5]), way, REACH, 1.0) == pytest.approx([1.0, 0.0])  # east of its line: east
+    assert clear_of(np.array([-0.3, -0.8]), way, REACH, 1.0) == pytest.approx([-1.0, 0.0])
+    # squarely on the line: to the neighbour's right (west, flying south), the same side for both of a pair
+    assert clear_of(np.array([0.0, -0.5]), way, REACH, 1.0) == pytest.approx([-1.0, 0.0])
+    assert clear_of(np.array([0.0, 0.5]), way, REACH, 1.0) is None  # behind it
+    assert clear_of(np.array([0.75, -0.5]), way, REACH, 1.0) is None  # wide of the corridor
+    assert clear_of(np.array([0.2, -1.5]), way, REACH, 1.0) is None  # beyond the first metre of it
+    two = np.array([[[0.0, 0.0], [0.0, -2.0]], [[1.0, -0.5], [-2.0, -0.5]]])  # and one flying west
+    away = clear_of(np.array([0.2, -0.6]), two, REACH, 1.0)
+    assert away is not None and away[0] > 0 and away[1] < 0 and np.hypot(*away) == pytest.approx(1.0)
+
+
+def _deadlock(give_way: bool, seconds: float = 30.0) -> tuple[dict[str, float], float]:
+    """The soak's three (issue 13, 3062 s): d4 and d5 pulled home, each way home walled off by
+    the other and by d8 over its object. Lock-step, ṗ = u; when each reached its pad, and the
+    closest pair."""
+    pads = {"d4": (1.36, -0.9), "d5": (-1.36, 0.9), "d8": (1.36, 0.9)}
+    cfg = Deployment(drones=[DroneSection(id=k, pad=v, mavlink=f"udpin://127.0.0.1:{14540 + i}") for i, (k, v) in enumerate(pads.items())])
+    prm = dataclasses.replace(cfg.controller.qp(), give_way=give_way)
+    field, search = cfg.field.grid(), cfg.search.params()
+    pos = {"d4": np.array([1.18, 1.00]), "d5": np.array([1.50, 0.48]), "d8": np.array([0.89, 0.45])}
+    E = {"d4": 1900.0, "d5": 2060.0, "d8": 3500.0}  # h_chg ≈ +7 each: their energy rows just bind
+    K, dt, obj = 25.0, 0.05, np.array([0.8, 0.5])
+    phi = np.full(field.shape, 0.5)
+    team = SearchGlobals(n=3, phi_total=float(phi.sum()) * field.res**2, gamma=search.gamma, sum_xi=1.0, sum_a2=0.5)
+    qps = {k: CbfQp(prm) for k in pos}
+    home: dict[str, float] = {}
+    closest = np.inf
+    for step in range(int(seconds / dt)):
+        moved = {}
+        for me, p in pos.items():
+            if me in home:
+                moved[me] = p
+                continue
+            others = [o for o in pos if o != me and o not in home]
+            hc = {  # eq. 10 as each broadcasts it
+                o: E[o] - prm.E_min - K * prm.energy_margin_s - K / prm.k_chg * (np.hypot(*(pos[o] - pads[o])) - prm.d_chg)
+                for o in others
+            }
+            window = field.window(p, search.R)
+            situation = Situation(
+                p=p, E=E[me], K_chg=K, pad=np.array(pads[me]), avoid=np.array([pos[o] for o in others]).reshape(-1, 2),
+                cut=np.zeros((0, 2)), ties=np.zeros(0, dtype=bool), phi=(window, phi[window.slices]),
+                target=obj if me == "d8" else None,
+                # as Neighbours gives them: those whose energy row binds (eq. 16, h_chg ≤ K/β₃)
+                ways_home=np.array([[pos[o], pads[o]] for o in others if hc[o] <= K / prm.beta_chg]).reshape(-1, 2, 2),
+            )
+            moved[me] = p + control_step(qps[me], field, search, team, situation, cfg.controller.certify_margin).solution.u * dt
+            E[me] -= K * dt
+            if me != "d8" and np.hypot(*(moved[me] - pads[me])) <= prm.d_chg:
+                home[me] = round(step * dt, 2)
+        pos = moved
+        up = [k for k in pos if k not in home]
+        closest = min([closest] + [float(np.hypot(*(pos[a] - pos[b]))) for a in up for b in up if a < b])
+        if len(home) == 2:
+            break
+    return home, closest
+
+
+def test_the_soaks_deadlock_of_three_is_broken_by_the_holder_giving_way() -> None:
+    stuck, _ = _deadlock(give_way=False)
+    assert len(stuck) < 2, "the scenario no longer deadlocks without giving way: it tests nothing"
+    home, closest = _deadlock(give_way=True)
+    assert set(home) == {"d4", "d5"}, f"not both home in 30 s: {home}"
+    assert closest >= 0.6 - 0.01  # d_avd + avoid_margin, to the discrete step's error
+
+
+def test_a_drone_sent_home_itself_does_not_give_way_and_the_task_yields_only_while_in_the_way() -> None:
+    cfg = Deployment()
+    field, search, prm = cfg.field.grid(), cfg.search.params(), cfg.controller.qp()
+    phi = np.full(field.shape, 0.5)
+    team = SearchGlobals(n=2, phi_total=float(phi.sum()) * field.res**2, gamma=search.gamma, sum_xi=1.0, sum_a2=0.5)
+    p = np.array([0.0, -0.4])
+    window = field.window(p, search.R)
+
+    def step(E: float, way: tuple, given: bool = True) -> np.ndarray:
+        situation = Situation(
+            p=p, E=E, K_chg=25.0, pad=np.array([-1.0, -1.0]), avoid=np.array([way[0]]), cut=np.zeros((0, 2)),
+            ties=np.zeros(0, dtype=bool), phi=(window, phi[window.slices]), target=np.array([0.0, -0.4]),
+            ways_home=np.array([way]) if given else None,
+        )
+        return control_step(CbfQp(prm), field, search, team, situation, cfg.controller.certify_margin).solution.u
+
+    ahead = ((0.05, 0.4), (0.05, -1.2))  # a neighbour 0.8 m north flying south, just east of p's line
+    u = step(4000.0, ahead)
+    assert u[0] < -0.2  # the holder leaves its object westward, at nearly u_max
+    assert np.hypot(*step(4000.0, ((0.05, 0.4), (0.05, 1.2)))) < 0.05  # flying away from it: holds its object
+    # its own energy row binds (h_chg = 10 ≤ K/β₃): it flies as if the neighbour's way were not given
+    low = 1500.0 + 25.0 * 5.0 + 25.0 / 0.15 * (np.hypot(1.0, 0.6) - 0.3) + 10.0
+    assert step(low, ahead) == pytest.approx(step(low, ahead, given=False), abs=1e-6)
+    assert not np.allclose(step(4000.0, ahead), step(4000.0, ahead, given=False), atol=0.1)
+
+
+def test_neighbours_lists_the_ways_home_of_the_drones_their_battery_sends_home() -> None:
+    cfg, clock = Deployment(), Clock()
+    pads = {"d2": np.array([1.0, -1.0]), "d3": np.array([-1.0, -1.0]), "d4": np.array([0.0, -1.0]), "d5": np.array([1.0, 1.0])}
+    order = SenderOrder(rate=20.0, max_speed=5.0, restart_after=2.0)
+    table = Neighbours("d1", R=0.6, max_age=1.0, order=order, pads=pads, binds_below=25.0)
+    table.put(drone_state(cfg, clock, id="d2", pos=(0.3, 0.0), fsm=Fsm.RETURNING), received=0.0)
+    table.put(drone_state(cfg, clock, id="d3", pos=(-0.3, 0.0), cert=Certificate(h_J_share=0.0, h_chg=20.0)), received=0.0)
+    table.put(drone_state(cfg, clock, id="d4", pos=(0.0, 0.3), cert=Certificate(h_J_share=0.0, h_chg=400.0)), received=0.0)
+    table.put(drone_state(cfg, clock, id="d5", pos=(0.0, -0.3), alt=0.0, fsm=Fsm.RETURNING), received=0.0)  # on the ground
+    ways = table.near(np.zeros(2), now=0.0).ways_home
+    assert ways.tolist() == [[[0.3, 0.0], [1.0, -1.0]], [[-0.3, 0.0], [-1.0, -1.0]]]  # d2 and d3, by id
