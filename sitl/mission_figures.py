@@ -164,7 +164,7 @@ def figures_from_record(cfg: Deployment, duration_s: float, stopped_at: float = 
                 restarts[drone] += 1
         team.update(series[-1][1].drops)
     ctrl = cfg.controller
-    objects_and_certificate = custody_figures(cfg) | _certificate_figures(ticks, cfg.ground.integration_rate)
+    objects_and_certificate = custody_figures(cfg, stopped_at) | _certificate_figures(ticks, cfg.ground.integration_rate)
     return objects_and_certificate | _charging_figures(by_drone, cfg.controller.E_max, stopped_at) | {
         "drones": len(cfg.drones),
         "duration_s": round(duration_s, 1),
@@ -306,8 +306,10 @@ def safety_text(figures: dict) -> str:
     )
 
 
-def custody_figures(cfg: Deployment) -> dict:
-    """How well the team found and held each simulated object, against its true position (``[sim]``).
+def custody_figures(cfg: Deployment, until: float = math.inf) -> dict:
+    """How well the team found and held each simulated object, against its true position (``[sim]``),
+    up to ``until`` (wall time: when the drones were told to land for good; the record's end if
+    later). Landing for good ends the mission, and with it the custody a gap there would count.
 
     Per object: ``detection_time_s``, its first detection after the mission's first tick;
     ``localisation_error_m``, the median and p95 distance of every detection the station accepted
@@ -347,7 +349,7 @@ def custody_figures(cfg: Deployment) -> dict:
         errors = np.hypot([r["x"] - o.x for r in seen], [r["y"] - o.y for r in seen])
         p95 = float(np.percentile(errors, 95))
         first = seen[0]["recv"]
-        grid = np.arange(first, t_end, 1.0 / SAMPLE_HZ)
+        grid = np.arange(first, min(t_end, until), 1.0 / SAMPLE_HZ)
         holds = _holds([r for r in custody if r["object"] == o.object], grid, hold_timeout)
         near = np.zeros(len(grid), dtype=bool)
         for drone, held in holds.items():

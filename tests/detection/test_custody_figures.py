@@ -70,4 +70,9 @@ def test_custody_figures_follow_the_holders_and_the_truth(tmp_path) -> None:
     assert f["handovers"]["aruco-3"] == 1 and f["double_custody_s"]["aruco-3"] == 0.0
     assert f["held_share"]["aruco-3"] == pytest.approx(13.0 / 18.0, abs=0.01)  # 2–15 s, wherever the holder was
     assert "aruco-3: found at 2" in custody_text(f)
+    # told to land for good as it released it (a sample before, the clock's sums being inexact): what
+    # follows is no gap, the share is of 2–15 s
+    ended = custody_figures(cfg, until=start + 14.95)
+    assert ended["custody_share"]["aruco-3"] == pytest.approx((11.0 - 0.5) / 13.0, abs=0.02)  # less the two flights
+    assert ended["custody_gaps"]["aruco-3"]["count"] == 2
     assert start < clock.t
