@@ -26,6 +26,7 @@ What breaks them is counted with the other drops.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -95,6 +96,10 @@ class Surveillance:
         self._left = -float("inf")  # monotonic time this drone was last leaving
         # the call obeyed: (object, caller, since), when it first came, when its caller last left
         self._call: tuple[tuple[str, str, float], float, float] | None = None
+        self._handed: tuple[str, tuple[float, float], float] | None = None  # heir, where, when (monotonic)
+        # a searcher this near the object reaches it within half the lead: the heir is the one
+        # with the most energy to spare among those, so that it holds longest
+        self._reach = 0.5 * t.handover_lead_s * (cfg.controller.u_max or 1.0)
         me, section = drones[drone_id], drones[drone_id].detector
         self.min_confidence = t.min_confidence if section.min_confidence is None else section.min_confidence
         self.debounce = Debounce(section.confirm_k, section.confirm_m)
@@ -290,12 +295,22 @@ class Surveillance:
             return
         self.ledger.take(obj, heir, hold.since, hold.pos, now)
         self._send(obj, CustodyAction.HANDOVER, heir, hold.pos, hold.since)
+        self._handed = (heir, hold.pos, now)
         _log.info("%s: hands %s over to %s", self.me, obj, heir)
 
+    def way_to_clear(self, now: float) -> tuple[str, np.ndarray] | None:
+        with self._lock:
+            handed = self._handed
+        if handed is None or now - handed[2] > self.timing.clear_s:
+            return None
+        return handed[0], np.array(handed[1])
+
     def _heir(self, obj: str, hold: Hold, now: float) -> str | None:
-        """Who takes ``hold``'s object over: the heir it has called while that one can, else the
-        nearest drone searching (AIRBORNE, Δ = 0, holding nothing). A drone another holder's
-        earlier call has (every ledger ranks calls alike, ``Ledger.calling``) is nobody else's."""
+        """Who takes ``hold``'s object over: the heir it has called while that one can, else of
+        the drones searching (AIRBORNE, Δ = 0, holding nothing) the one with the highest h_chg
+        among those that reach the object in half the hand-over lead, or the nearest when none
+        does. A drone another holder's earlier call has (every ledger ranks calls alike,
+        ``Ledger.calling``) is nobody else's."""
         busy = self.ledger.holders(now)
         able = {
             s.id: s for s, heard in self._team.values()
@@ -308,7 +323,9 @@ class Surveillance:
         if hold.heir in able:  # flying to the object for us (Δ = 1 on its way)
             return hold.heir
         searching = [(float(np.hypot(s.pos[0] - hold.pos[0], s.pos[1] - hold.pos[1])), k) for k, s in able.items() if s.delta == 0]
-        return min(searching)[1] if searching else None
+        # (a state without h_chg, of a tick without a step, has not said how long it can stay)
+        spare = [(-_h_chg_or_least(able[k].cert.h_chg), k) for d, k in searching if d <= self._reach]
+        return min(spare)[1] if spare else min(searching)[1] if searching else None
 
     def _call_to_obey(self, now: float) -> Hold | None:
         """The hold whose holder has called this drone, if the call is believable: the caller's own
@@ -359,3 +376,8 @@ class Surveillance:
             field=self.fingerprint, t=self.wall(), object=obj, sender=self.me, holder=holder, action=action,
             pos=pos, since=since, heir=heir,
         )))
+
+
+def _h_chg_or_least(h_chg: float | None) -> float:
+    """h_chg, or −∞ for a state that carries none."""
+    return -math.inf if h_chg is None else h_chg

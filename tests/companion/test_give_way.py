@@ -23,6 +23,8 @@ def test_a_drone_ahead_on_a_way_home_leaves_it_sideways_and_one_behind_or_beside
     assert clear_of(np.array([-0.3, -0.8]), way, REACH, 1.0) == pytest.approx([-1.0, 0.0])
     # squarely on the line: to the neighbour's right (west, flying south), the same side for both of a pair
     assert clear_of(np.array([0.0, -0.5]), way, REACH, 1.0) == pytest.approx([-1.0, 0.0])
+    # on its end (over the object it was just handed): straight on, out of the way it flies in
+    assert clear_of(np.array([0.0, -0.8]), np.array([[[0.0, 0.0], [0.0, -0.8]]]), REACH, 1.0) == pytest.approx([0.0, -1.0])
     assert clear_of(np.array([0.0, 0.5]), way, REACH, 1.0) is None  # behind it
     assert clear_of(np.array([0.75, -0.5]), way, REACH, 1.0) is None  # wide of the corridor
     assert clear_of(np.array([0.2, -1.5]), way, REACH, 1.0) is None  # beyond the first metre of it
@@ -64,7 +66,7 @@ def _deadlock(give_way: bool, seconds: float = 30.0) -> tuple[dict[str, float], 
                 cut=np.zeros((0, 2)), ties=np.zeros(0, dtype=bool), phi=(window, phi[window.slices]),
                 target=obj if me == "d8" else None,
                 # as Neighbours gives them: those whose energy row binds (eq. 16, h_chg ≤ K/β₃)
-                ways_home=np.array([[pos[o], pads[o]] for o in others if hc[o] <= K / prm.beta_chg]).reshape(-1, 2, 2),
+                ways=np.array([[pos[o], pads[o]] for o in others if hc[o] <= K / prm.beta_chg]).reshape(-1, 2, 2),
             )
             moved[me] = p + control_step(qps[me], field, search, team, situation, cfg.controller.certify_margin).solution.u * dt
             E[me] -= K * dt
@@ -98,7 +100,7 @@ def test_a_drone_sent_home_itself_does_not_give_way_and_the_task_yields_only_whi
         situation = Situation(
             p=p, E=E, K_chg=25.0, pad=np.array([-1.0, -1.0]), avoid=np.array([way[0]]), cut=np.zeros((0, 2)),
             ties=np.zeros(0, dtype=bool), phi=(window, phi[window.slices]), target=np.array([0.0, -0.4]),
-            ways_home=np.array([way]) if given else None,
+            ways=np.array([way]) if given else None,
         )
         return control_step(CbfQp(prm), field, search, team, situation, cfg.controller.certify_margin).solution.u
 
