@@ -91,10 +91,6 @@ class Watcher(Protocol):
         vehicle's heading (deg from north, NaN unknown) and its last step's h_chg (eq. 10), by
         which it hands its object over before its energy row calls it home."""
 
-    def way_to_clear(self, now: float) -> tuple[str, np.ndarray] | None:
-        """(heir, p_o) for ``surveillance.clear_s`` after this drone handed its object over: the
-        way it keeps clear while the heir flies in; else None."""
-
     def drops(self) -> dict[str, int]:
         """The messages it dropped so far, per ``DropReason`` value."""
 
@@ -129,7 +125,6 @@ class Companion:
         self.neighbours = Neighbours(
             drone_id, self.search.R, cfg.ground.drone_timeout, order, flying_altitude=cfg.companion.flying_altitude,
             coast_s=cfg.companion.setpoint_timeout, pads=self.pads,
-            binds_below=cfg.controller.K_chg / cfg.controller.beta_chg,
         )
         self.rules = Rules.of(cfg)
         self.drain = DrainEstimator(cfg.controller.K_chg)
@@ -411,11 +406,6 @@ class Companion:
         # the pads of neighbours going home are theirs: kept clear like a drone hovering there (a
         # searcher over a neighbour's pad walled it off its pad, 260 below E_min when it landed)
         reserved = np.array([self.pads[i] for i, h in zip(near.ids, near.homing, strict=True) if h]).reshape(-1, 2)
-        handed = self.watcher.way_to_clear(now) if self.watcher is not None else None
-        heir = [k for k, i in enumerate(near.ids) if handed is not None and i == handed[0] and near.flying[k]]
-        ways = near.ways_home if not heir or handed is None else np.concatenate(
-            [near.ways_home, np.array([[near.positions[heir[0]], handed[1]]])]
-        )
         last = self.last_step
         situation = Situation(
             # a silent gauge (NaN) counts as E_min: the energy row then asks for home at once
@@ -427,7 +417,7 @@ class Companion:
             previous_au=self.previous_au, v=vel,
             response=dataclasses.replace(self.responder.value, velocity_error=self.velocity_error.value),
             avoid_stops=np.vstack([near.stops[near.flying], reserved]),
-            ways=ways,
+            ways_home=near.ways_home,
         )
         self.last_step = step = control_step(
             self.qp, self.field, self.search, team, situation, self.cfg.controller.certify_margin,

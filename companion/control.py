@@ -56,10 +56,9 @@ class Situation:
     v: np.ndarray | None = None  # own measured velocity (2,); None: taken as still
     response: Response = Response(0.0)  # own vehicle's, identified (τ = 0: ṗ = u)
     avoid_stops: np.ndarray | None = None  # (k, 2): where those drones come to rest, same order
-    # (k, 2, 2): ways (from, to) a drone not itself sent home keeps clear (clear_of): the ways
-    # home of the flying neighbours their battery sends home (going home, or their energy row
-    # binds), and the way of the heir it just handed its object to, to that object
-    ways: np.ndarray | None = None
+    # (k, 2, 2): the ways home, (from, pad), of the flying neighbours whose energy certificate
+    # fails (h_chg < 0): a drone not itself pulled home leaves them clear (clear_of)
+    ways_home: np.ndarray | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,9 +113,9 @@ def control_step(
     reach = prm.d_avd + prm.avoid_margin
     hc = h_chg(s.p, s.pad, s.E, prm.E_min + s.K_chg * prm.energy_margin_s, s.K_chg, prm.k_chg, prm.d_chg)
     away = None
-    if home_radius is None and prm.give_way and prm.u_max is not None and s.ways is not None and len(s.ways) \
+    if home_radius is None and prm.give_way and prm.u_max is not None and s.ways_home is not None and len(s.ways_home) \
             and not energy_binds_within(hc, s.K_chg, prm.beta_chg, 0.0):
-        away = clear_of(s.p, s.ways, reach + prm.give_way_beyond, prm.give_way_ahead)
+        away = clear_of(s.p, s.ways_home, reach + prm.give_way_beyond, prm.give_way_ahead)
     if away is not None:
         # give way (docs/design.md §4): the task yields for now, the safety rows stay as they are
         task, u_nom = _YIELD, prm.u_max * away
@@ -159,13 +158,11 @@ _YIELD = TaskRow(np.zeros(2), 0.0)  # 0 ≥ ε_λ λ: a task row that asks nothi
 def clear_of(p: np.ndarray, ways: np.ndarray, width: float, ahead: float) -> np.ndarray | None:
     """The unit vector out of the corridors ``p`` stands in, or None when it stands in none.
 
-    ``ways`` (k, 2, 2): each neighbour's straight way, (from, to): home to its pad, or to the
-    object it was just handed. ``p`` is in one's corridor when it lies within ``width`` of that
-    segment, ahead of the neighbour (not behind it) and within its first ``ahead`` metres. Out
-    of each, away from the segment's nearest point; squarely on a segment, to its right as the
-    neighbour flies (the same side for both drones of a pair, so they part), and on its end
-    straight on (a holder over the object it handed over, which a sidestep would keep in the
-    heir's way).
+    ``ways`` (k, 2, 2): each neighbour's straight way home, (from, pad). ``p`` is in one's
+    corridor when it lies within ``width`` of that segment, ahead of the neighbour (not behind
+    it) and within its first ``ahead`` metres. Out of each, away from the segment's nearest
+    point; squarely on a segment, to its right as the neighbour flies (the same side for both
+    drones of a pair, so they part), and on its end (the pad) straight on.
     """
     q, d = ways[:, 0], ways[:, 1] - ways[:, 0]
     span = np.maximum(np.sum(d * d, axis=1), 1e-12)

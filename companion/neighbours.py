@@ -15,7 +15,6 @@ companion was killed, and one to 0.05 m of a drone going home while its Zenoh li
 
 from __future__ import annotations
 
-import math
 import threading
 from dataclasses import dataclass
 
@@ -37,22 +36,20 @@ class Near:
     # or a take-off moves, whose velocity no identified response explains
     stops: np.ndarray
     silent: np.ndarray  # (k,) bool: last heard in the air, not since max_age: where it may be
-    # (m, 2, 2): (position, pad) of each heard flying drone its battery sends home (going home,
-    # or its certificate's h_chg binds its energy row): others give way (control.clear_of)
+    # (m, 2, 2): (position, pad) of each heard flying drone whose energy certificate fails (its
+    # h_chg < 0: it cannot keep its way home): others give way (control.clear_of)
     ways_home: np.ndarray
 
 
 class Neighbours:
     def __init__(
         self, own_id: str, R: float, max_age: float, order: SenderOrder, *, flying_altitude: float = 0.2,
-        coast_s: float = 1.0, pads: dict[str, np.ndarray] | None = None, binds_below: float = -math.inf,
+        coast_s: float = 1.0, pads: dict[str, np.ndarray] | None = None,
     ) -> None:
         """``flying_altitude``: above it a drone is in the air, and avoidance applies to it;
         ``coast_s``: how long a vehicle flies its last setpoint before it hovers; ``pads``: where
-        each drone goes home to; ``binds_below``: the h_chg under which a drone's energy row
-        pulls it home (K_chg/β₃ with the deployment's prior drain, eq. 16)."""
+        each drone goes home to."""
         self.own_id, self.R, self.max_age, self.order = own_id, R, max_age, order
-        self.binds_below = binds_below
         self.flying_altitude, self.coast_s = flying_altitude, coast_s
         self.pads = {k: np.asarray(v, dtype=float) for k, v in (pads or {}).items()}
         self._lock = threading.Lock()
@@ -93,11 +90,9 @@ class Neighbours:
             for s, quiet in zip(states, silent, strict=True)
         ]).reshape(-1, 2)
         flying = np.array([s.alt > self.flying_altitude or s.fsm is Fsm.TAKING_OFF for s in states], dtype=bool) | silent
-        sent_home = [
+        failing = [
             k for k, s in enumerate(states)
-            if flying[k] and not silent[k] and s.id in self.pads and (
-                s.fsm is Fsm.RETURNING or (s.fsm.covers and s.cert.h_chg is not None and s.cert.h_chg <= self.binds_below)
-            )
+            if flying[k] and not silent[k] and s.id in self.pads and s.cert.h_chg is not None and s.cert.h_chg < 0.0
         ]
         return Near(
             ids=tuple(s.id for s in states),
@@ -110,7 +105,7 @@ class Neighbours:
             stops=positions + lag,
             homing=np.array([s.fsm in (Fsm.RETURNING, Fsm.LANDING) for s in states], dtype=bool) | silent,
             silent=silent,
-            ways_home=np.array([[positions[k], self.pads[states[k].id]] for k in sent_home]).reshape(-1, 2, 2),
+            ways_home=np.array([[positions[k], self.pads[states[k].id]] for k in failing]).reshape(-1, 2, 2),
         )
 
     def _way_home(self, drone: str, hover: np.ndarray, p: np.ndarray) -> np.ndarray:

@@ -96,7 +96,6 @@ class Surveillance:
         self._left = -float("inf")  # monotonic time this drone was last leaving
         # the call obeyed: (object, caller, since), when it first came, when its caller last left
         self._call: tuple[tuple[str, str, float], float, float] | None = None
-        self._handed: tuple[str, tuple[float, float], float] | None = None  # heir, where, when (monotonic)
         # a searcher this near the object reaches it within half the lead: the heir is the one
         # with the most energy to spare among those, so that it holds longest
         self._reach = 0.5 * t.handover_lead_s * (cfg.controller.u_max or 1.0)
@@ -295,15 +294,7 @@ class Surveillance:
             return
         self.ledger.take(obj, heir, hold.since, hold.pos, now)
         self._send(obj, CustodyAction.HANDOVER, heir, hold.pos, hold.since)
-        self._handed = (heir, hold.pos, now)
         _log.info("%s: hands %s over to %s", self.me, obj, heir)
-
-    def way_to_clear(self, now: float) -> tuple[str, np.ndarray] | None:
-        with self._lock:
-            handed = self._handed
-        if handed is None or now - handed[2] > self.timing.clear_s:
-            return None
-        return handed[0], np.array(handed[1])
 
     def _heir(self, obj: str, hold: Hold, now: float) -> str | None:
         """Who takes ``hold``'s object over: the heir it has called while that one can, else of

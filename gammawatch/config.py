@@ -566,9 +566,6 @@ class SurveillanceSection(msgspec.Struct, **_STRUCT):
     # the heir flies the rest once the holder has gone (docs/design.md §8). None: that reach
     # + RELIEF_BEYOND (0.8 m with the paper's d_avd)
     relief_distance: Metres | None = None
-    # s after handing its object over that the holder keeps out of its heir's way to it
-    # (companion.control.clear_of): the heir flies in from relief_distance in about 3 s
-    clear_s: Seconds = 4.0
 
     def __post_init__(self) -> None:
         if self.hold_timeout <= self.heartbeat:

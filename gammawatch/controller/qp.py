@@ -94,8 +94,8 @@ class QpParams:
     # brings a drone to the edge of the d_sur disc only asymptotically: after a hand-over the
     # heir took 7 s from 0.8 m to within 0.1 m of the object (0.3 m at 3 s). 0: the paper's.
     surveillance_gain: float = 1.0
-    # a drone in the way of a neighbour its battery sends home leaves that neighbour's corridor
-    # (docs/design.md §4): this much wider than d_avd + avoid_margin either side of the straight
+    # a drone in the way of a neighbour whose energy certificate fails (h_chg < 0) leaves its
+    # corridor (docs/design.md §4): this much wider than d_avd + avoid_margin either side of its
     # way home, over its first give_way_ahead metres. Without it three drones hovered at the
     # certified distance for 20 s, two of them pulled home and each walled off by the other and
     # a holder over its object, until their batteries were spent (the hour's soak of issue 13)

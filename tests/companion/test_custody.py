@@ -178,23 +178,16 @@ def test_a_holder_its_energy_row_will_soon_call_home_calls_its_heir_and_hands_ov
         assert all(d.watcher.inbox.counter.dropped == 0 for d in t.drones.values())
 
 
-def test_the_heir_is_the_searcher_with_most_energy_to_spare_in_reach_and_the_holder_then_clears_its_way() -> None:
+def test_the_heir_is_the_searcher_with_most_energy_to_spare_in_reach() -> None:
     """The nearest searcher (1 m off, h_chg 300) would need relief itself soon; one 1.3 m off with
-    h_chg 900 reaches the object within half the lead too and holds it longer. Once handed over, the
-    old holder names its heir and the object as the way to keep clear, for clear_s."""
+    h_chg 900 reaches the object within half the lead too and holds it longer."""
     with team({"d1": MARKER, "d2": (MARKER[0], MARKER[1] - 1.0), "d3": (MARKER[0] - 1.3, MARKER[1])}) as t:
         t.drones["d2"].h_chg, t.drones["d3"].h_chg = 300.0, 900.0
         assert t.run(5.0, lambda: t.agreed() == "d1")
-        assert t.drones["d1"].watcher.way_to_clear(time.monotonic()) is None
         t.drones["d1"].h_chg = 10.0  # its energy row binds within the lead
         assert t.run(3.0, lambda: t.surveilling() == ["d1", "d3"])
         walk(t, "d3", (MARKER[0] - 0.7, MARKER[1]))
         assert t.run(3.0, lambda: t.agreed() == "d3")
-        handed = time.monotonic()
-        heir, p_o = t.drones["d1"].watcher.way_to_clear(handed)
-        assert heir == "d3" and np.hypot(*(p_o - MARKER)) < 0.01
-        later = handed + t.cfg.surveillance.clear_s + 0.5
-        assert t.drones["d1"].watcher.way_to_clear(later) is None
 
 
 def test_no_drone_whose_energy_row_calls_it_home_soon_is_an_heir() -> None:

@@ -1,4 +1,4 @@
-"""Giving way to a drone its battery sends home (docs/design.md §4, the hour's soak of issue 13)."""
+"""Giving way to a drone whose energy certificate fails (docs/design.md §4, the hour's soak of issue 13)."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def test_a_drone_ahead_on_a_way_home_leaves_it_sideways_and_one_behind_or_beside
     assert clear_of(np.array([-0.3, -0.8]), way, REACH, 1.0) == pytest.approx([-1.0, 0.0])
     # squarely on the line: to the neighbour's right (west, flying south), the same side for both of a pair
     assert clear_of(np.array([0.0, -0.5]), way, REACH, 1.0) == pytest.approx([-1.0, 0.0])
-    # on its end (over the object it was just handed): straight on, out of the way it flies in
+    # on its end (over its pad): straight on
     assert clear_of(np.array([0.0, -0.8]), np.array([[[0.0, 0.0], [0.0, -0.8]]]), REACH, 1.0) == pytest.approx([0.0, -1.0])
     assert clear_of(np.array([0.0, 0.5]), way, REACH, 1.0) is None  # behind it
     assert clear_of(np.array([0.75, -0.5]), way, REACH, 1.0) is None  # wide of the corridor
@@ -65,8 +65,8 @@ def _deadlock(give_way: bool, seconds: float = 30.0) -> tuple[dict[str, float], 
                 p=p, E=E[me], K_chg=K, pad=np.array(pads[me]), avoid=np.array([pos[o] for o in others]).reshape(-1, 2),
                 cut=np.zeros((0, 2)), ties=np.zeros(0, dtype=bool), phi=(window, phi[window.slices]),
                 target=obj if me == "d8" else None,
-                # as Neighbours gives them: those whose energy row binds (eq. 16, h_chg ≤ K/β₃)
-                ways=np.array([[pos[o], pads[o]] for o in others if hc[o] <= K / prm.beta_chg]).reshape(-1, 2, 2),
+                # as Neighbours gives them: those whose energy certificate fails (h_chg < 0)
+                ways_home=np.array([[pos[o], pads[o]] for o in others if hc[o] < 0.0]).reshape(-1, 2, 2),
             )
             moved[me] = p + control_step(qps[me], field, search, team, situation, cfg.controller.certify_margin).solution.u * dt
             E[me] -= K * dt
@@ -100,7 +100,7 @@ def test_a_drone_sent_home_itself_does_not_give_way_and_the_task_yields_only_whi
         situation = Situation(
             p=p, E=E, K_chg=25.0, pad=np.array([-1.0, -1.0]), avoid=np.array([way[0]]), cut=np.zeros((0, 2)),
             ties=np.zeros(0, dtype=bool), phi=(window, phi[window.slices]), target=np.array([0.0, -0.4]),
-            ways=np.array([way]) if given else None,
+            ways_home=np.array([way]) if given else None,
         )
         return control_step(CbfQp(prm), field, search, team, situation, cfg.controller.certify_margin).solution.u
 
@@ -114,14 +114,19 @@ def test_a_drone_sent_home_itself_does_not_give_way_and_the_task_yields_only_whi
     assert not np.allclose(step(4000.0, ahead), step(4000.0, ahead, given=False), atol=0.1)
 
 
-def test_neighbours_lists_the_ways_home_of_the_drones_their_battery_sends_home() -> None:
+def test_neighbours_lists_the_ways_home_of_the_drones_whose_energy_certificate_fails() -> None:
     cfg, clock = Deployment(), Clock()
-    pads = {"d2": np.array([1.0, -1.0]), "d3": np.array([-1.0, -1.0]), "d4": np.array([0.0, -1.0]), "d5": np.array([1.0, 1.0])}
+    pads = {f"d{k}": np.array([k - 4.0, -1.0]) for k in range(2, 7)}
     order = SenderOrder(rate=20.0, max_speed=5.0, restart_after=2.0)
-    table = Neighbours("d1", R=0.6, max_age=1.0, order=order, pads=pads, binds_below=25.0)
-    table.put(drone_state(cfg, clock, id="d2", pos=(0.3, 0.0), fsm=Fsm.RETURNING), received=0.0)
-    table.put(drone_state(cfg, clock, id="d3", pos=(-0.3, 0.0), cert=Certificate(h_J_share=0.0, h_chg=20.0)), received=0.0)
-    table.put(drone_state(cfg, clock, id="d4", pos=(0.0, 0.3), cert=Certificate(h_J_share=0.0, h_chg=400.0)), received=0.0)
-    table.put(drone_state(cfg, clock, id="d5", pos=(0.0, -0.3), alt=0.0, fsm=Fsm.RETURNING), received=0.0)  # on the ground
+    table = Neighbours("d1", R=0.6, max_age=1.0, order=order, pads=pads)
+
+    def heard(drone: str, pos: tuple[float, float], h_chg: float | None, **change) -> None:
+        table.put(drone_state(cfg, clock, id=drone, pos=pos, cert=Certificate(h_J_share=0.0, h_chg=h_chg), **change), received=0.0)
+
+    heard("d2", (0.3, 0.0), -5.0, fsm=Fsm.RETURNING)
+    heard("d3", (-0.3, 0.0), -40.0)  # searching still, its row violated: walled off its way home
+    heard("d4", (0.0, 0.3), 10.0, fsm=Fsm.RETURNING)  # sent home early by the rota: no hurry
+    heard("d5", (0.0, -0.3), -80.0, alt=0.0, fsm=Fsm.LANDING)  # on the ground
+    heard("d6", (0.2, 0.2), None)  # a tick without a step says nothing
     ways = table.near(np.zeros(2), now=0.0).ways_home
-    assert ways.tolist() == [[[0.3, 0.0], [1.0, -1.0]], [[-0.3, 0.0], [-1.0, -1.0]]]  # d2 and d3, by id
+    assert ways.tolist() == [[[0.3, 0.0], [-2.0, -1.0]], [[-0.3, 0.0], [-1.0, -1.0]]]  # d2 and d3, by id
