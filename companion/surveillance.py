@@ -272,11 +272,13 @@ class Surveillance:
 
     def _relieved(self, obj: str, calling: bool, now: float) -> bool:
         """Whether this holder hands ``obj`` over now: when its energy row will soon call it home
-        it calls an heir, and hands over once the heir is within ``relief_distance`` of the object;
-        with nobody to call it watches on. A holder not ``calling`` calls nobody."""
+        it calls an heir, and hands over once the heir is within ``relief_distance`` of the object
+        and its row binds (it must go: handing over on the heir's arrival cut each hold by up to
+        the lead, and custody is lost at every hand-over); with nobody to call it watches on. A
+        holder not ``calling`` calls nobody."""
         hold = self.ledger.own(obj)
         heir = self._heir(obj, hold, now) if calling else None
-        if heir is not None and self._near(heir, hold.pos, now):
+        if heir is not None and self._near(heir, hold.pos, now) and self._must_go():
             return True
         if heir != hold.heir:
             self.ledger.call(obj, heir)
@@ -347,6 +349,11 @@ class Surveillance:
     def _near(self, drone: str, pos: tuple[float, float], now: float) -> bool:
         s, _ = self._team[drone]
         return float(np.hypot(s.pos[0] - pos[0], s.pos[1] - pos[1])) <= self.relief_distance
+
+    def _must_go(self) -> bool:
+        """This drone's energy row binds now (eq. 16, h_chg ≤ K_chg/β₃), or its h_chg is unknown."""
+        K, beta, _ = self._leaving_rule
+        return self._h_chg is None or energy_binds_within(self._h_chg, K, beta, 0.0)
 
     def _leaving(self, h_chg: float | None) -> bool:
         """The energy row of a drone with this h_chg calls it home within the hand-over lead."""

@@ -190,6 +190,19 @@ def test_the_heir_is_the_searcher_with_most_energy_to_spare_in_reach() -> None:
         assert t.run(3.0, lambda: t.agreed() == "d3")
 
 
+def test_a_holder_whose_heir_is_near_hands_over_only_once_its_energy_row_binds() -> None:
+    """Called within the lead (h_chg 100 ≤ K(1/β₃ + 10 s)), the heir waits near the object while
+    the holder keeps it; once the row binds (h_chg ≤ K/β₃) it hands over."""
+    with team({"d1": MARKER, "d2": (MARKER[0], MARKER[1] - 0.7), "d3": (-1.2, -0.8)}) as t:
+        assert t.run(5.0, lambda: t.agreed() == "d1")
+        t.drones["d1"].h_chg = 100.0
+        assert t.run(3.0, lambda: t.surveilling() == ["d1", "d2"])
+        t.run(1.5)  # 0.7 m off: near enough, and d1 need not go yet
+        assert t.agreed() == "d1" and t.surveilling() == ["d1", "d2"]
+        t.drones["d1"].h_chg = 20.0
+        assert t.run(3.0, lambda: t.agreed() == "d2")
+
+
 def test_no_drone_whose_energy_row_calls_it_home_soon_is_an_heir() -> None:
     """Two such drones handed the object to and fro at 20 Hz while both went home."""
     with team({"d1": MARKER, "d2": (0.8, -0.3), "d3": (-0.8, 0.5)}) as t:
