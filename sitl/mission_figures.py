@@ -341,15 +341,16 @@ def custody_figures(cfg: Deployment, until: float = math.inf) -> dict:
         "detection_time_s", "localisation_error_m", "custody_share", "custody_gaps", "handovers", "double_custody_s", "held_share",
     )}
     hold_timeout, d_sur = cfg.surveillance.hold_timeout, cfg.controller.d_sur
+    end = until if t_end is None else min(t_end, until)
     for o in cfg.sim.objects:
-        seen = [r for r in detections if r["object"] == o.object]
+        seen = [r for r in detections if r["object"] == o.object and r["recv"] < end]  # in the mission
         if not seen or t0 is None:
             figures["detection_time_s"][o.object] = None
             continue
         errors = np.hypot([r["x"] - o.x for r in seen], [r["y"] - o.y for r in seen])
         p95 = float(np.percentile(errors, 95))
         first = seen[0]["recv"]
-        grid = np.arange(first, min(t_end, until), 1.0 / SAMPLE_HZ)
+        grid = np.arange(first, end, 1.0 / SAMPLE_HZ)
         holds = _holds([r for r in custody if r["object"] == o.object], grid, hold_timeout)
         near = np.zeros(len(grid), dtype=bool)
         for drone, held in holds.items():
@@ -412,7 +413,7 @@ def custody_text(figures: dict) -> str:
     """The custody figures in one line per object."""
     lines = []
     for obj, found in figures.get("detection_time_s", {}).items():
-        if found is None:
+        if found is None or figures["custody_share"][obj] is None:
             lines.append(f"{obj}: never detected")
             continue
         err, gaps = figures["localisation_error_m"][obj], figures["custody_gaps"][obj]

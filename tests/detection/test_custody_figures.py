@@ -75,4 +75,7 @@ def test_custody_figures_follow_the_holders_and_the_truth(tmp_path) -> None:
     ended = custody_figures(cfg, until=start + 14.95)
     assert ended["custody_share"]["aruco-3"] == pytest.approx((11.0 - 0.5) / 13.0, abs=0.02)  # less the two flights
     assert ended["custody_gaps"]["aruco-3"]["count"] == 2
+    # told to land before it was found: it was not found in the mission (a secure demo of 4 s
+    # crashed on the share of no time)
+    assert custody_figures(cfg, until=start + 1.0)["detection_time_s"]["aruco-3"] is None
     assert start < clock.t
