@@ -417,6 +417,8 @@ class Companion:
             previous_au=self.previous_au, v=vel,
             response=dataclasses.replace(self.responder.value, velocity_error=self.velocity_error.value),
             avoid_stops=np.vstack([near.stops[near.flying], reserved]),
+            avoid_vel=np.vstack([near.velocities[near.flying], np.zeros_like(reserved)]),
+            avoid_cmd=np.vstack([near.commands[near.flying], np.zeros_like(reserved)]),
             ways_home=near.ways_home,
         )
         self.last_step = step = control_step(
@@ -487,6 +489,7 @@ class Companion:
             xi=step.xi if step else 0.0, a2=step.a2 if step else 0.0, au=self.au,
             search=search_spec(self.search, self.globals.gamma if self.globals else None),
             tau=self.responder.value.tau, drops=self.drops(),
+            cmd=(float(self._flown[1][0]), float(self._flown[1][1])) if self._flown is not None else (0.0, 0.0),
         )
         publisher.put(encode(state))
         self.previous_au = self.au

@@ -56,6 +56,11 @@ class Situation:
     v: np.ndarray | None = None  # own measured velocity (2,); None: taken as still
     response: Response = Response(0.0)  # own vehicle's, identified (τ = 0: ṗ = u)
     avoid_stops: np.ndarray | None = None  # (k, 2): where those drones come to rest, same order
+    # (k, 2): those drones' velocities, and the velocities their companions commanded, as their
+    # states give them, same order; 0 for one whose velocity no identified response explains
+    # (Near.stops). None: all taken as still
+    avoid_vel: np.ndarray | None = None
+    avoid_cmd: np.ndarray | None = None
     # (k, 2, 2): the ways home, (from, pad), of the flying neighbours whose energy certificate
     # fails (h_chg < 0): a drone not itself pulled home leaves them clear (clear_of)
     ways_home: np.ndarray | None = None
@@ -126,12 +131,17 @@ def control_step(
     hv = h_avd(s.p, s.avoid, reach)
     stops = s.avoid if s.avoid_stops is None else s.avoid_stops
     hv_stop = h_avd(stop, stops, reach + wider)
+    # what each neighbour's own motion opens: its positions move at its velocity, its stopping
+    # point at what it commanded (ṡ = v + τv̇ = u for a first-order response)
+    receding = None if s.avoid_vel is None or prm.u_max is None else opening(s.p, s.avoid, s.avoid_vel, prm.u_max)
+    receding_stop = None if s.avoid_cmd is None or prm.u_max is None else opening(stop, stops, s.avoid_cmd, prm.u_max)
     sol = qp.solve(
         task,
         QpInputs(
             p=s.p, neighbours=s.avoid, h_avd=hv, pad=s.pad, h_chg=hc, K_chg=s.K_chg,
             fence=fence_distances(s.p, field, prm.fence_margin),
             s=stop, stops=stops, h_avd_stop=hv_stop, fence_stop=fence_distances(stop, field, prm.fence_margin + wider),
+            receding=receding, receding_stop=receding_stop,
             # a vehicle that overshoots flies faster than told: tell it less, so that what it
             # flies stays within u_max
             u_max=prm.u_max / (1.0 + s.response.overshoot) if prm.u_max is not None else None,
@@ -153,6 +163,16 @@ def control_step(
 
 
 _YIELD = TaskRow(np.zeros(2), 0.0)  # 0 ≥ ε_λ λ: a task row that asks nothing
+
+
+def opening(p: np.ndarray, others: np.ndarray, vel: np.ndarray, u_max: float) -> np.ndarray:
+    """``2 max(0, (p_j − p)ᵀv_j)`` per neighbour: the rate its own velocity opens the pair's
+    ‖p − p_j‖² (eq. 15's ḣ without our part), its speed along the pair taken at most u_max: a
+    state may claim any speed, a companion flies none above u_max."""
+    e = others - p
+    dist = np.hypot(e[:, 0], e[:, 1])
+    along = np.sum(e * vel, axis=1) / np.maximum(dist, 1e-12)
+    return 2.0 * dist * np.clip(along, 0.0, u_max)
 
 
 def clear_of(p: np.ndarray, ways: np.ndarray, width: float, ahead: float) -> np.ndarray | None:

@@ -36,6 +36,10 @@ class Near:
     # or a take-off moves, whose velocity no identified response explains
     stops: np.ndarray
     silent: np.ndarray  # (k,) bool: last heard in the air, not since max_age: where it may be
+    # (k, 2): the velocity of each drone its companion flies (covering ground), and the velocity
+    # it commanded, as its state gives them; 0 for the others, as for ``stops``
+    velocities: np.ndarray
+    commands: np.ndarray
     # (m, 2, 2): (position, pad) of each heard flying drone whose energy certificate fails (its
     # h_chg < 0: it cannot keep its way home): others give way (control.clear_of)
     ways_home: np.ndarray
@@ -85,10 +89,10 @@ class Neighbours:
         keep = np.sum((positions - p) ** 2, axis=1) <= (2.0 * self.R) ** 2
         order = sorted(np.flatnonzero(keep), key=lambda k: states[k].id)
         states, positions, silent = [states[k] for k in order], positions[order].reshape(-1, 2), silent[order]
-        lag = np.array([
-            [s.tau * s.vel[0], s.tau * s.vel[1]] if s.fsm.covers and not quiet else [0.0, 0.0]
-            for s, quiet in zip(states, silent, strict=True)
-        ]).reshape(-1, 2)
+        flown = np.array([s.fsm.covers and not quiet for s, quiet in zip(states, silent, strict=True)], dtype=bool).reshape(-1, 1)
+        velocities = np.array([s.vel for s in states], dtype=float).reshape(-1, 2) * flown
+        commands = np.array([s.cmd for s in states], dtype=float).reshape(-1, 2) * flown
+        lag = np.array([s.tau for s in states]).reshape(-1, 1) * velocities
         flying = np.array([s.alt > self.flying_altitude or s.fsm is Fsm.TAKING_OFF for s in states], dtype=bool) | silent
         failing = [
             k for k, s in enumerate(states)
@@ -105,6 +109,8 @@ class Neighbours:
             stops=positions + lag,
             homing=np.array([s.fsm in (Fsm.RETURNING, Fsm.LANDING) for s in states], dtype=bool) | silent,
             silent=silent,
+            velocities=velocities,
+            commands=commands,
             ways_home=np.array([[positions[k], self.pads[states[k].id]] for k in failing]).reshape(-1, 2, 2),
         )
 

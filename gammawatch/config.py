@@ -144,6 +144,7 @@ class ControllerSection(msgspec.Struct, **_STRUCT):
     give_way: bool = _QP.give_way
     give_way_beyond: float = _QP.give_way_beyond
     give_way_ahead: float = _QP.give_way_ahead
+    credit_receding: bool = _QP.credit_receding
     E_max: float = 4000.0
     # the search row certifies γ + this: the continuous-time guarantee held at a fixed
     # rate rides just under γ without it (docs/paper-simulation.md: 34 % of steps at γ − 0.03)

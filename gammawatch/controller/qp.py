@@ -102,6 +102,11 @@ class QpParams:
     give_way: bool = True
     give_way_beyond: float = 0.1
     give_way_ahead: float = 1.0
+    # avoidance counts what a neighbour's own velocity (its broadcast state's, at most u_max)
+    # opens the pair, where it opens it (docs/design.md §4): eq. 15 takes the neighbour as still,
+    # and a drone behind one flying away closed on it at βh/2d only (0.17 m/s at 0.8 m: a
+    # hand-over's heir took 3.2 s to the object, lock-step). False: the paper's row
+    credit_receding: bool = True
     avoidance: bool = True
     energy: bool = True
     fence: bool = True
@@ -141,7 +146,7 @@ class QpParams:
         """Eq. 18: the search constraint alone, hard, ``u ∈ ℝ²``."""
         return cls(
             eps_lambda=0.0, u_max=None, avoidance=False, energy=False, fence=False, max_neighbours=0,
-            search_share=0.0, surveillance_gain=0.0, give_way=False,
+            search_share=0.0, surveillance_gain=0.0, give_way=False, credit_receding=False,
         )
 
 
@@ -176,6 +181,10 @@ class QpInputs(NamedTuple):
     s: np.ndarray | None = None  # own stopping point
     stops: np.ndarray | None = None  # (k, 2) the neighbours' stopping points, same order
     h_avd_stop: np.ndarray | None = None  # h_avd between the stopping points
+    # per neighbour, same order (m²/s, ≥ 0): how fast its own velocity opens the pair, of the
+    # positions and of the stopping points; each row with h ≥ 0 asks that much less
+    receding: np.ndarray | None = None
+    receding_stop: np.ndarray | None = None
     fence_stop: np.ndarray | None = None  # fence_distances(...) of s
     u_nom: np.ndarray | None = None  # the velocity the objective pulls towards (2,); None: 0
     # δ (m/s): a bound on the vehicle's velocity error (gammawatch.response.VelocityError); each
@@ -233,9 +242,10 @@ class CbfQp:
         if prm.avoidance:
             # eq. 15/17d for each neighbour: 2(p_i − p_j)ᵀu + β₂ h_avd ≥ ε_μ μ, nearest first; then
             # the same between stopping points
-            for block, (own, others, h_avd) in enumerate(
-                ((inputs.p, inputs.neighbours, inputs.h_avd), (inputs.s, inputs.stops, inputs.h_avd_stop))
-            ):
+            for block, (own, others, h_avd, receding) in enumerate((
+                (inputs.p, inputs.neighbours, inputs.h_avd, inputs.receding),
+                (inputs.s, inputs.stops, inputs.h_avd_stop, inputs.receding_stop),
+            )):
                 if own is None or others is None or not len(others):
                     continue
                 if h_avd is None:  # a caller that forgot it must not fly without avoidance
@@ -245,7 +255,11 @@ class CbfQp:
                 G[rows, _U] = -2.0 * (own - others[order])
                 G[rows, _MU] = prm.eps_mu
                 grad = np.linalg.norm(G[rows, _U], axis=1)
-                h[rows] = np.maximum(_tightened(prm.beta_avd * h_avd[order], grad * inputs.velocity_error), -back * grad)
+                bh = prm.beta_avd * h_avd[order]
+                if receding is not None and prm.credit_receding:
+                    # ḣ = 2(p_i − p_j)ᵀ(u_i − v_j): outside the set, what v_j opens is counted
+                    bh = np.where(bh >= 0.0, bh + receding[order], bh)
+                h[rows] = np.maximum(_tightened(bh, grad * inputs.velocity_error), -back * grad)
         r = 1 + 2 * m
         if prm.energy and inputs.pad is not None and inputs.h_chg is not None:
             # eq. 16/17e: −(K/k) êᵀu − K + β₃ h_chg ≥ ε_ν ν, ê the unit vector from the pad

@@ -123,6 +123,9 @@ class DroneState(Message, frozen=True, kw_only=True):
     # s: the time constant of its vehicle's velocity response, as its companion identifies it;
     # the others avoid its stopping point pos + tau·vel (gammawatch.response)
     tau: float = 0.0
+    # m/s: the velocity its companion commanded this tick, (0, 0) when it commanded none: where
+    # its stopping point moves (gammawatch.response), which the others' avoidance counts
+    cmd: tuple[float, float] = (0.0, 0.0)
     # messages this companion dropped since it started, per DropReason value
     drops: Annotated[dict[Name, Count], msgspec.Meta(max_length=32)] = {}
 

@@ -268,6 +268,7 @@ class Validator:
         lim, speed = self.limits, math.hypot(*m.vel)
         why = (
             f"speed {speed:.3g} m/s > {lim.max_speed:g}" if speed > lim.max_speed
+            else f"commanded speed {math.hypot(*m.cmd):.3g} m/s > {lim.max_speed:g}" if math.hypot(*m.cmd) > lim.max_speed
             else f"altitude {m.alt:.3g} m" if abs(m.alt) > lim.max_alt
             else f"battery {m.E:.4g} outside [0, {lim.E_max:g}]" if not 0.0 <= m.E <= lim.E_max
             else f"ξ = {m.xi:.3g} beyond ±{lim.xi:.3g}" if abs(m.xi) > lim.xi
