@@ -135,12 +135,15 @@ def control_step(
     # point at what it commanded (ṡ = v + τv̇ = u for a first-order response)
     receding = None if s.avoid_vel is None or prm.u_max is None else opening(s.p, s.avoid, s.avoid_vel, prm.u_max)
     receding_stop = None if s.avoid_cmd is None or prm.u_max is None else opening(stop, stops, s.avoid_cmd, prm.u_max)
+    # the ISS bound of the fence rows (eq. 17 with ṗ = u + e, ‖e‖ ≤ δ) lies δ/β₄ out of the set
+    # they hold: they hold one that much smaller (docs/design.md §6)
+    fence = prm.fence_margin + (s.response.velocity_error / prm.beta_fence if prm.fence_error_margin else 0.0)
     sol = qp.solve(
         task,
         QpInputs(
             p=s.p, neighbours=s.avoid, h_avd=hv, pad=s.pad, h_chg=hc, K_chg=s.K_chg,
-            fence=fence_distances(s.p, field, prm.fence_margin),
-            s=stop, stops=stops, h_avd_stop=hv_stop, fence_stop=fence_distances(stop, field, prm.fence_margin + wider),
+            fence=fence_distances(s.p, field, fence),
+            s=stop, stops=stops, h_avd_stop=hv_stop, fence_stop=fence_distances(stop, field, fence + wider),
             receding=receding, receding_stop=receding_stop,
             # a vehicle that overshoots flies faster than told: tell it less, so that what it
             # flies stays within u_max

@@ -135,6 +135,7 @@ class ControllerSection(msgspec.Struct, **_STRUCT):
     beta_chg: float = _QP.beta_chg
     beta_fence: float = _QP.beta_fence
     fence_margin: float = _QP.fence_margin
+    fence_error_margin: bool = _QP.fence_error_margin
     max_neighbours: int = _QP.max_neighbours
     avoidance: bool = _QP.avoidance
     energy: bool = _QP.energy

@@ -82,6 +82,9 @@ class QpParams:
     beta_chg: float = 1.0  # β₃ (1/s)
     beta_fence: float = 1.0  # β₄ (1/s)
     fence_margin: float = 0.05  # Q shrunk by this for the geofence rows (m)
+    # and by δ/β₄ more: a velocity error δ carries a drone held at a fence row's boundary that far
+    # beyond it (docs/design.md §6; PX4 SITL: 7.3 s outside Q, at most 6.3 cm). False: fence_margin only
+    fence_error_margin: bool = True
     max_neighbours: int = 8  # avoidance rows reserved; nearer neighbours come first
     # a searching drone's nominal velocity, as a share of u_max, along ∂J/∂p_i (docs/design.md
     # §3). The paper's minimum-norm QP (0) flies just enough to hold γ: J rides on γ and falls
@@ -146,7 +149,7 @@ class QpParams:
         """Eq. 18: the search constraint alone, hard, ``u ∈ ℝ²``."""
         return cls(
             eps_lambda=0.0, u_max=None, avoidance=False, energy=False, fence=False, max_neighbours=0,
-            search_share=0.0, surveillance_gain=0.0, give_way=False, credit_receding=False,
+            search_share=0.0, surveillance_gain=0.0, give_way=False, credit_receding=False, fence_error_margin=False,
         )
 
 

@@ -1,0 +1,45 @@
+"""The fence rows hold Q shrunk by δ/β₄ more (docs/design.md §6): a velocity error of δ then
+leaves the drone inside Q, where it carried it δ/β₄ beyond the row's boundary (issue 10)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from gammawatch.companion.control import SearchGlobals, Situation, control_step
+from gammawatch.config import Deployment
+from gammawatch.controller import CbfQp
+from gammawatch.response import Response
+
+CFG = Deployment()
+
+
+def _farthest_east(error_margin: bool, delta: float = 0.1, seconds: float = 12.0) -> float:
+    """A drone told to a point past the east side of Q, its vehicle flying δ east of what it is
+    told (PX4's estimate bias: it reports less outward velocity than it flies), δ known."""
+    field, search = CFG.field.grid(), CFG.search.params()
+    prm = dataclasses.replace(CFG.controller.qp(), fence_error_margin=error_margin)
+    qp, phi = CbfQp(prm), np.full(field.shape, 0.5)
+    team = SearchGlobals(n=1, phi_total=float(phi.sum()) * field.res**2, gamma=search.gamma, sum_xi=0.0, sum_a2=0.5)
+    p, dt, farthest = np.array([field.x_max - 0.6, 0.0]), 0.05, -np.inf
+    for _ in range(int(seconds / dt)):
+        window = field.window(p, search.R)
+        situation = Situation(
+            p=p, E=4000.0, K_chg=25.0, pad=np.array([0.0, 0.0]), avoid=np.zeros((0, 2)), cut=np.zeros((0, 2)),
+            ties=np.zeros(0, dtype=bool), phi=(window, phi[window.slices]), target=np.array([field.x_max + 1.0, 0.0]),
+            response=Response(0.0, velocity_error=delta),
+        )
+        u = control_step(qp, field, search, team, situation, CFG.controller.certify_margin).solution.u
+        p = p + (u + np.array([delta, 0.0])) * dt
+        farthest = max(farthest, float(p[0]))
+    return farthest - field.x_max  # m beyond Q's east side (negative: inside)
+
+
+def test_a_velocity_error_no_longer_carries_the_drone_out_of_q() -> None:
+    beyond = _farthest_east(error_margin=False)
+    assert beyond == pytest.approx(0.1 - CFG.controller.fence_margin, abs=0.01)  # δ/β₄ past the row's edge
+    inside = _farthest_east(error_margin=True)
+    assert inside == pytest.approx(-CFG.controller.fence_margin, abs=0.01)  # at the fence margin, in Q
+    assert _farthest_east(error_margin=True, delta=0.0) == pytest.approx(-CFG.controller.fence_margin, abs=0.01)
