@@ -27,6 +27,7 @@ from typing import Literal, Protocol
 import numpy as np
 import zenoh
 
+from gammawatch.certificate import h_chg
 from gammawatch.config import Deployment
 from gammawatch.controller import CbfQp
 from gammawatch.field import Window
@@ -124,7 +125,7 @@ class Companion:
         self.pads = {d.id: np.array(d.pad, dtype=float) for d in cfg.drones}
         self.neighbours = Neighbours(
             drone_id, self.search.R, cfg.ground.drone_timeout, order, flying_altitude=cfg.companion.flying_altitude,
-            coast_s=cfg.companion.setpoint_timeout, pads=self.pads,
+            coast_s=cfg.companion.setpoint_timeout, pads=self.pads, h_chg=self._prior_h_chg,
         )
         self.rules = Rules.of(cfg)
         self.drain = DrainEstimator(cfg.controller.K_chg)
@@ -362,6 +363,11 @@ class Companion:
         self.follow_tiles(session, p)
         self.publish(publisher, wall, p, v, E, limiter)
 
+    def _prior_h_chg(self, p: np.ndarray, pad: np.ndarray, E: float) -> float:
+        """Eq. 10 as a neighbour's companion certifies it, with the deployment's prior drain."""
+        q = self.cfg.controller
+        return h_chg(p, pad, E, q.E_min + q.K_chg * q.energy_margin_s, q.K_chg, q.k_chg, q.d_chg)
+
     def pad_clear(self, p: np.ndarray, now: float) -> bool:
         """No flying drone within the certified avoidance distance of this drone, where it sits.
 
@@ -419,7 +425,7 @@ class Companion:
             avoid_stops=np.vstack([near.stops[near.flying], reserved]),
             avoid_vel=np.vstack([near.velocities[near.flying], np.zeros_like(reserved)]),
             avoid_cmd=np.vstack([near.commands[near.flying], np.zeros_like(reserved)]),
-            ways_home=near.ways_home,
+            ways_home=near.ways_home, giving_way=last.gave_way if last is not None else False,
         )
         self.last_step = step = control_step(
             self.qp, self.field, self.search, team, situation, self.cfg.controller.certify_margin,

@@ -64,6 +64,7 @@ class Situation:
     # (k, 2, 2): the ways home, (from, pad), of the flying neighbours whose energy certificate
     # fails (h_chg < 0): a drone not itself pulled home leaves them clear (clear_of)
     ways_home: np.ndarray | None = None
+    giving_way: bool = False  # the last step gave way: the corridor is wider until it is out
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,6 +74,7 @@ class Step:
     xi: float  # this drone's ξ_i (paper split), for the team sums
     a2: float  # ‖∂J/∂p_i‖², for the team sums
     a: np.ndarray | None  # ∂J/∂p_i (its search row's gradient), for (∂J/∂p_i)ᵀu of what it flies
+    gave_way: bool = False  # it left a neighbour's way home instead of its task (clear_of)
 
 
 def control_step(
@@ -120,7 +122,11 @@ def control_step(
     away = None
     if home_radius is None and prm.give_way and prm.u_max is not None and s.ways_home is not None and len(s.ways_home) \
             and not energy_binds_within(hc, s.K_chg, prm.beta_chg, 0.0):
-        away = clear_of(s.p, s.ways_home, reach + prm.give_way_beyond, prm.give_way_ahead)
+        # once giving way, out by twice the margin: at the edge it went in and out every tick
+        width = reach + prm.give_way_beyond * (2.0 if s.giving_way else 1.0)
+        away = clear_of(s.p, s.ways_home, width, prm.give_way_ahead)
+        if away is not None and _room(fence_distances(s.p, field, prm.fence_margin), away) < GIVE_WAY_ROOM:
+            away = None  # pinned at the fence that way: it would drop its task and stay in the way
     if away is not None:
         # give way (docs/design.md §4): the task yields for now, the safety rows stay as they are
         task, u_nom = _YIELD, prm.u_max * away
@@ -162,10 +168,22 @@ def control_step(
         solver=sol.status,
         solver_ok=sol.ok,
     )
-    return Step(solution=sol, certificate=cert, xi=xi, a2=a2, a=row.a if row is not None else None)
+    return Step(solution=sol, certificate=cert, xi=xi, a2=a2, a=row.a if row is not None else None, gave_way=away is not None)
 
 
 _YIELD = TaskRow(np.zeros(2), 0.0)  # 0 ≥ ε_λ λ: a task row that asks nothing
+GIVE_WAY_ROOM = 0.1  # m a drone must have towards the fence to give way that way
+
+
+def _room(fence: np.ndarray, direction: np.ndarray) -> float:
+    """How far ``direction`` (a unit vector) runs before the fence (``fence_distances``: west,
+    east, south, north)."""
+    west, east, south, north = (float(x) for x in fence)
+    runs = [
+        (east if direction[0] > 0 else west) / abs(float(direction[0])) if abs(direction[0]) > 1e-9 else np.inf,
+        (north if direction[1] > 0 else south) / abs(float(direction[1])) if abs(direction[1]) > 1e-9 else np.inf,
+    ]
+    return float(min(runs))
 
 
 def opening(p: np.ndarray, others: np.ndarray, vel: np.ndarray, u_max: float) -> np.ndarray:

@@ -16,6 +16,7 @@ companion was killed, and one to 0.05 m of a drone going home while its Zenoh li
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,13 +50,17 @@ class Neighbours:
     def __init__(
         self, own_id: str, R: float, max_age: float, order: SenderOrder, *, flying_altitude: float = 0.2,
         coast_s: float = 1.0, pads: dict[str, np.ndarray] | None = None,
+        h_chg: Callable[[np.ndarray, np.ndarray, float], float] | None = None,
     ) -> None:
         """``flying_altitude``: above it a drone is in the air, and avoidance applies to it;
         ``coast_s``: how long a vehicle flies its last setpoint before it hovers; ``pads``: where
-        each drone goes home to."""
+        each drone goes home to; ``h_chg``: eq. 10 of a position, a pad and a charge with the
+        deployment's prior drain, by which a neighbour's failing certificate is checked against
+        the charge and position its state gives (else a bare claim would move others aside)."""
         self.own_id, self.R, self.max_age, self.order = own_id, R, max_age, order
         self.flying_altitude, self.coast_s = flying_altitude, coast_s
         self.pads = {k: np.asarray(v, dtype=float) for k, v in (pads or {}).items()}
+        self.h_chg = h_chg
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[DroneState, float]] = {}
 
@@ -97,6 +102,7 @@ class Neighbours:
         failing = [
             k for k, s in enumerate(states)
             if flying[k] and not silent[k] and s.id in self.pads and s.cert.h_chg is not None and s.cert.h_chg < 0.0
+            and self.h_chg is not None and self.h_chg(np.asarray(s.pos), self.pads[s.id], s.E) < 0.0
         ]
         return Near(
             ids=tuple(s.id for s in states),

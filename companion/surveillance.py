@@ -96,6 +96,7 @@ class Surveillance:
         self._left = -float("inf")  # monotonic time this drone was last leaving
         # the call obeyed: (object, caller, since), when it first came, when its caller last left
         self._call: tuple[tuple[str, str, float], float, float] | None = None
+        self._called_at = -float("inf")  # monotonic time this holder called its current heir
         # a searcher this near the object reaches it within half the lead: the heir is the one
         # with the most energy to spare among those, so that it holds longest
         self._reach = 0.5 * t.handover_lead_s * (cfg.controller.u_max or 1.0)
@@ -278,14 +279,13 @@ class Surveillance:
         holder not ``calling`` calls nobody."""
         hold = self.ledger.own(obj)
         heir = self._heir(obj, hold, now) if calling else None
-        if heir is not None and self._near(heir, hold.pos, now) and self._must_go():
-            return True
         if heir != hold.heir:
+            self._called_at = now
             self.ledger.call(obj, heir)
             self._send(obj, CustodyAction.CLAIM, self.me, hold.pos, hold.since, heir=heir)
             self._beat = now
             _log.info("%s: calls %s to take %s over", self.me, heir or "nobody", obj)
-        return False
+        return heir is not None and self._near(heir, hold.pos, now) and self._must_go(now)
 
     def _pass_on(self, obj: str, now: float) -> None:
         hold = self.ledger.own(obj)
@@ -350,10 +350,13 @@ class Surveillance:
         s, _ = self._team[drone]
         return float(np.hypot(s.pos[0] - pos[0], s.pos[1] - pos[1])) <= self.relief_distance
 
-    def _must_go(self) -> bool:
-        """This drone's energy row binds now (eq. 16, h_chg ≤ K_chg/β₃), or its h_chg is unknown."""
+    def _must_go(self, now: float) -> bool:
+        """This drone's energy row binds now (eq. 16, h_chg ≤ K_chg/β₃), or its h_chg is unknown,
+        or its heir has waited half ``lost_after``: an heir obeys a call that long at most, and a
+        drone draining slower than the prior takes longer from the call to the binding row."""
         K, beta, _ = self._leaving_rule
-        return self._h_chg is None or energy_binds_within(self._h_chg, K, beta, 0.0)
+        waited = now - self._called_at >= 0.5 * self.timing.lost_after
+        return waited or self._h_chg is None or energy_binds_within(self._h_chg, K, beta, 0.0)
 
     def _leaving(self, h_chg: float | None) -> bool:
         """The energy row of a drone with this h_chg calls it home within the hand-over lead."""

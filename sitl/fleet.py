@@ -51,6 +51,7 @@ class _Drone:
     phase: Action | None = None  # the autopilot action under way
     step: Step | None = None
     au: float = 0.0
+    cmd: np.ndarray = field(default_factory=lambda: np.zeros(2))  # the velocity last commanded
     message: DroneState | None = None  # what the station last heard from it
     seq: int = 0
 
@@ -161,6 +162,7 @@ def fly(cfg: Deployment, gamma: float, duration: float, *, objects: int = 1, dt:
             elif action is Action.LAND:
                 d.commanded, d.phase, d.phase_until = False, Action.LAND, t + climb_time
             u = _velocity(d, drones, flying, holder, targets, grid, search, team, covering_ids, seekers, phi, rules, response, cfg)
+            d.cmd = np.zeros(2) if u is None else u.copy()
             climb = comp.altitude / climb_time
             if d.phase is Action.TAKE_OFF:
                 command = np.array([0.0, 0.0, climb if d.alt < comp.altitude else 0.0])
@@ -218,6 +220,13 @@ def _velocity(
         counted=counted, previous_xi=last.xi if last else 0.0, previous_a2=last.a2 if last else 0.0,
         previous_au=d.message.au if d.message is not None else 0.0, v=d.dynamics.velocity[:2].copy(), response=response,
         avoid_stops=stops,
+        # as the companion's Neighbours give them: the motion of the drones flown, failing ways home
+        avoid_vel=_flown(avoid, [o.dynamics.velocity[:2] for o in avoid], len(reserved)),
+        avoid_cmd=_flown(avoid, [o.cmd for o in avoid], len(reserved)),
+        ways_home=np.array([
+            [o.p, o.pad] for o in avoid if o.step is not None and o.step.certificate.h_chg is not None and o.step.certificate.h_chg < 0.0
+        ]).reshape(-1, 2, 2),
+        giving_way=last.gave_way if last is not None else False,
     )
     d.step = step = control_step(
         d.qp, grid, search, team, situation, cfg.controller.certify_margin,
@@ -226,6 +235,13 @@ def _velocity(
     u = np.zeros(2) if f is Fsm.HOLDING else step.solution.u
     d.au = float(step.a @ u) if step.a is not None else 0.0
     return u
+
+
+def _flown(avoid: list[_Drone], values: list[np.ndarray], reserved: int) -> np.ndarray:
+    """``values`` of the drones flown by their companions (covering ground), 0 for the others
+    and for the ``reserved`` pads after them."""
+    flown = [v if o.state.fsm.covers else np.zeros(2) for o, v in zip(avoid, values, strict=True)]
+    return np.array(flown + [np.zeros(2)] * reserved).reshape(-1, 2)
 
 
 def _state(d: _Drone, t: float, fingerprint: str, spec, response: Response, holder: list[str | None]) -> DroneState:
@@ -237,4 +253,5 @@ def _state(d: _Drone, t: float, fingerprint: str, spec, response: Response, hold
         delta=int(d.id in holder and d.state.fsm is Fsm.AIRBORNE),
         cert=s.certificate if s is not None else Certificate(h_J_share=0.0), loop_period=0.0,
         xi=s.xi if s else 0.0, a2=s.a2 if s else 0.0, au=d.au, search=spec, tau=response.tau,
+        cmd=(float(d.cmd[0]), float(d.cmd[1])),
     )

@@ -309,7 +309,7 @@ def safety_text(figures: dict) -> str:
 def custody_figures(cfg: Deployment, until: float = math.inf) -> dict:
     """How well the team found and held each simulated object, against its true position (``[sim]``),
     up to ``until`` (wall time: when the drones were told to land for good; the record's end if
-    later). Landing for good ends the mission, and with it the custody a gap there would count.
+    that is earlier). Landing for good ends the mission, and with it the custody a gap there would count.
 
     Per object: ``detection_time_s``, its first detection after the mission's first tick;
     ``localisation_error_m``, the median and p95 distance of every detection the station accepted
@@ -363,7 +363,8 @@ def custody_figures(cfg: Deployment, until: float = math.inf) -> dict:
         figures["localisation_error_m"][o.object] = {"median": round(float(np.median(errors)), 4), "p95": round(p95, 4)}
         figures["custody_share"][o.object] = round(float(near.mean()), 4) if len(grid) else None
         figures["custody_gaps"][o.object] = {"count": len(gaps), "longest_s": round(float(gaps.max(initial=0.0)), 2)}
-        figures["handovers"][o.object] = sum(1 for r in custody if r["object"] == o.object and r["action"] == "handover")
+        handed = [r for r in custody if r["object"] == o.object and r["action"] == "handover" and r["recv"] < end]
+        figures["handovers"][o.object] = len(handed)
         together = np.sum(list(holds.values()), axis=0) if holds else np.zeros(len(grid))
         figures["double_custody_s"][o.object] = round(float(np.sum(together >= 2)) / SAMPLE_HZ, 2)
         figures["held_share"][o.object] = round(float(np.mean(together >= 1)), 4) if len(grid) else None

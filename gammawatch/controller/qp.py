@@ -260,8 +260,10 @@ class CbfQp:
                 grad = np.linalg.norm(G[rows, _U], axis=1)
                 bh = prm.beta_avd * h_avd[order]
                 if receding is not None and prm.credit_receding:
-                    # ḣ = 2(p_i − p_j)ᵀ(u_i − v_j): outside the set, what v_j opens is counted
-                    bh = np.where(bh >= 0.0, bh + receding[order], bh)
+                    # ḣ = 2(p_i − p_j)ᵀ(u_i − v_j): outside the set, what v_j opens is counted, at
+                    # most β₂h more, so that whatever a state claims the row still holds
+                    # ḣ ≥ −2β₂h and the credit fades to nothing at the boundary
+                    bh = np.where(bh >= 0.0, bh + np.minimum(receding[order], np.maximum(bh, 0.0)), bh)
                 h[rows] = np.maximum(_tightened(bh, grad * inputs.velocity_error), -back * grad)
         r = 1 + 2 * m
         if prm.energy and inputs.pad is not None and inputs.h_chg is not None:

@@ -269,6 +269,8 @@ class Validator:
         why = (
             f"speed {speed:.3g} m/s > {lim.max_speed:g}" if speed > lim.max_speed
             else f"commanded speed {math.hypot(*m.cmd):.3g} m/s > {lim.max_speed:g}" if math.hypot(*m.cmd) > lim.max_speed
+            # h_chg ≤ E − E_min + (K/k_chg) d_chg: far below E_max for any drain (it ranks heirs)
+            else f"h_chg {m.cert.h_chg:.4g} above E_max" if m.cert.h_chg is not None and m.cert.h_chg > lim.E_max
             else f"altitude {m.alt:.3g} m" if abs(m.alt) > lim.max_alt
             else f"battery {m.E:.4g} outside [0, {lim.E_max:g}]" if not 0.0 <= m.E <= lim.E_max
             else f"ξ = {m.xi:.3g} beyond ±{lim.xi:.3g}" if abs(m.xi) > lim.xi

@@ -203,6 +203,19 @@ def test_a_holder_whose_heir_is_near_hands_over_only_once_its_energy_row_binds()
         assert t.run(3.0, lambda: t.agreed() == "d2")
 
 
+def test_a_holder_goes_once_its_heir_has_waited_half_of_lost_after_even_before_its_row_binds() -> None:
+    """An heir obeys a call for lost_after at most; a holder draining slower than the prior would
+    keep it waiting past that, and hand over to a drone that had gone back to searching."""
+    w = Surveillance(deployment(), "d1")
+    now = time.monotonic()
+    w._h_chg, w._called_at = 100.0, now - 1.0  # called 1 s ago, its row not binding
+    assert not w._must_go(now)
+    w._called_at = now - 0.5 * w.timing.lost_after
+    assert w._must_go(now)
+    w._h_chg, w._called_at = 20.0, now  # its row binds (≤ K/β₃ = 25)
+    assert w._must_go(now)
+
+
 def test_no_drone_whose_energy_row_calls_it_home_soon_is_an_heir() -> None:
     """Two such drones handed the object to and fro at 20 Hz while both went home."""
     with team({"d1": MARKER, "d2": (0.8, -0.3), "d3": (-0.8, 0.5)}) as t:

@@ -116,17 +116,47 @@ def test_a_drone_sent_home_itself_does_not_give_way_and_the_task_yields_only_whi
 
 def test_neighbours_lists_the_ways_home_of_the_drones_whose_energy_certificate_fails() -> None:
     cfg, clock = Deployment(), Clock()
-    pads = {f"d{k}": np.array([k - 4.0, -1.0]) for k in range(2, 7)}
+    pads = {f"d{k}": np.array([k - 4.0, -1.0]) for k in range(2, 8)}
     order = SenderOrder(rate=20.0, max_speed=5.0, restart_after=2.0)
-    table = Neighbours("d1", R=0.6, max_age=1.0, order=order, pads=pads)
+    q = cfg.controller
 
-    def heard(drone: str, pos: tuple[float, float], h_chg: float | None, **change) -> None:
-        table.put(drone_state(cfg, clock, id=drone, pos=pos, cert=Certificate(h_J_share=0.0, h_chg=h_chg), **change), received=0.0)
+    def prior(p: np.ndarray, pad: np.ndarray, E: float) -> float:
+        return E - q.E_min - q.K_chg * q.energy_margin_s - q.K_chg / q.k_chg * (float(np.hypot(*(p - pad))) - q.d_chg)
+
+    table = Neighbours("d1", R=0.6, max_age=1.0, order=order, pads=pads, h_chg=prior)
+
+    def heard(drone: str, pos: tuple[float, float], h_chg: float | None, E: float = 1500.0, **change) -> None:
+        state = drone_state(cfg, clock, id=drone, pos=pos, E=E, cert=Certificate(h_J_share=0.0, h_chg=h_chg), **change)
+        table.put(state, received=0.0)
 
     heard("d2", (0.3, 0.0), -5.0, fsm=Fsm.RETURNING)
     heard("d3", (-0.3, 0.0), -40.0)  # searching still, its row violated: walled off its way home
     heard("d4", (0.0, 0.3), 10.0, fsm=Fsm.RETURNING)  # sent home early by the rota: no hurry
     heard("d5", (0.0, -0.3), -80.0, alt=0.0, fsm=Fsm.LANDING)  # on the ground
     heard("d6", (0.2, 0.2), None)  # a tick without a step says nothing
+    heard("d7", (-0.2, 0.2), -300.0, E=3900.0)  # a claim its charge belies (a forged state)
     ways = table.near(np.zeros(2), now=0.0).ways_home
     assert ways.tolist() == [[[0.3, 0.0], [-2.0, -1.0]], [[-0.3, 0.0], [-1.0, -1.0]]]  # d2 and d3, by id
+
+
+def _yields(p: tuple[float, float], way: tuple, giving_way: bool = False) -> bool:
+    cfg = Deployment()
+    field, search, prm = cfg.field.grid(), cfg.search.params(), cfg.controller.qp()
+    phi = np.full(field.shape, 0.5)
+    team = SearchGlobals(n=2, phi_total=float(phi.sum()) * field.res**2, gamma=search.gamma, sum_xi=1.0, sum_a2=0.5)
+    window = field.window(np.array(p), search.R)
+    situation = Situation(
+        p=np.array(p), E=4000.0, K_chg=25.0, pad=np.array([-1.0, -1.0]), avoid=np.array([way[0]]), cut=np.zeros((0, 2)),
+        ties=np.zeros(0, dtype=bool), phi=(window, phi[window.slices]), ways_home=np.array([way]), giving_way=giving_way,
+    )
+    return control_step(CbfQp(prm), field, search, team, situation, cfg.controller.certify_margin).gave_way
+
+
+def test_a_drone_pinned_at_the_fence_keeps_its_task_and_one_giving_way_leaves_by_a_wider_corridor() -> None:
+    x_max = Deployment().field.grid().x_max
+    south = ((x_max - 0.5, 0.8), (x_max - 0.5, -1.0))  # a neighbour flying south 0.5 m inside the east side
+    assert _yields((x_max - 0.8, 0.0), south)  # west of its line, room to the west: it gives way
+    assert not _yields((x_max - 0.1, 0.0), south)  # east of it, 5 cm from the fence row: nowhere to go
+    # 0.75 m off the line: outside the corridor (0.7 m), inside the one it leaves by (0.8 m)
+    assert not _yields((x_max - 1.25, 0.0), south)
+    assert _yields((x_max - 1.25, 0.0), south, giving_way=True)

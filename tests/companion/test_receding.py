@@ -25,11 +25,12 @@ def test_only_what_a_neighbour_opens_is_counted_at_most_at_u_max() -> None:
     assert opening(p, others[:1], np.array([[2.0, 0.0]]), 0.3) == pytest.approx([0.6])  # a state's claim, capped
 
 
-def _chase(credit: bool, turn_at: float | None, seconds: float = 6.0) -> tuple[float, float]:
+def _chase(credit: bool, turn_at: float | None, seconds: float = 6.0, claim: np.ndarray | None = None) -> tuple[float, float]:
     """A leader flies east from its object at its speed limit, a chaser 0.8 m behind flies to the
     object (an heir after a hand-over); at ``turn_at`` the leader turns back west into the
     chaser. Both first-order vehicles (τ 0.45 s), each stepping on the other's state of the
-    previous tick. When the chaser came within d_sur of the object, and the closest pair."""
+    previous tick; ``claim``: what the leader's states say its velocity and command are,
+    whatever it flies. When the chaser came within d_sur of the object, and the closest pair."""
     field, search = CFG.field.grid(), CFG.search.params()
     prm = dataclasses.replace(CFG.controller.qp(), credit_receding=credit)
     phi = np.full(field.shape, 0.5)
@@ -44,6 +45,8 @@ def _chase(credit: bool, turn_at: float | None, seconds: float = 6.0) -> tuple[f
         if turn_at is not None and k * DT >= turn_at:
             goal["lead"] = np.array([-1.6, 0.0])
         heard = {n: (p[n].copy(), v[n].copy(), cmd[n].copy()) for n in p}  # last tick's states
+        if claim is not None:
+            heard["lead"] = (p["lead"].copy(), claim, claim)
         for me, other in (("lead", "chase"), ("chase", "lead")):
             q, qv, qcmd = heard[other]
             window = field.window(p[me], search.R)
@@ -75,3 +78,11 @@ def test_a_leader_turning_back_into_its_follower_comes_no_closer_than_the_certif
     _, paper = _chase(credit=False, turn_at=turn_at)
     _, closest = _chase(credit=True, turn_at=turn_at)
     assert closest >= CFG.controller.d_avd + CFG.controller.avoid_margin - 0.01, (closest, paper)
+
+
+@pytest.mark.parametrize("turn_at", [1.0, 2.0, 3.0])
+def test_a_leader_that_claims_to_fly_away_while_it_turns_back_brings_no_pair_inside_d_avd(turn_at: float) -> None:
+    """The credit is at most β₂h: the row holds ḣ ≥ −2β₂h whatever a state claims (uncapped, a
+    claimed u_max away brought the pair to 0.55 m a tick late, 0.51 m eight ticks late)."""
+    _, closest = _chase(credit=True, turn_at=turn_at, claim=np.array([0.3, 0.0]))
+    assert closest >= CFG.controller.d_avd + CFG.controller.avoid_margin / 2  # measured 0.590–0.647 m

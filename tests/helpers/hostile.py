@@ -51,6 +51,8 @@ def batch(cfg) -> list[tuple[str, bytes, DropReason]]:
         (d1, encode(drone_state(cfg, a2=-1.0)), DropReason.IMPLAUSIBLE),
         (d1, encode(drone_state(cfg, E=1e9)), DropReason.IMPLAUSIBLE),
         (d1, encode(drone_state(cfg, tau=1e3)), DropReason.IMPLAUSIBLE),  # its stopping point would be a km off
+        (d1, encode(drone_state(cfg, cmd=(40.0, 0.0))), DropReason.IMPLAUSIBLE),  # others' avoidance counts it
+        (d1, encode(drone_state(cfg, cert=Certificate(h_J_share=0.0, h_chg=1e300))), DropReason.IMPLAUSIBLE),  # ranks heirs
         (d1, encode(drone_state(cfg, search=other_R)), DropReason.MISMATCH),
         (d1, encode(drone_state(cfg, pos=(float("nan"), 0.0))), DropReason.NON_FINITE),
         (d1, encode(drone_state(cfg, cert=Certificate(h_J_share=float("inf")))), DropReason.NON_FINITE),

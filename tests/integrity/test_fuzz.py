@@ -185,6 +185,8 @@ def believable(kind: Kind, key: str, result: Message | PhiPatch, now: float) -> 
         wrong += [f"{sender} on {key}"] if sender != parsed[1][0] else []
     if isinstance(m, DroneState):
         wrong += [f"speed {math.hypot(*m.vel):.3g}"] if math.hypot(*m.vel) > LIMITS.max_speed else []
+        wrong += [f"commanded {math.hypot(*m.cmd):.3g}"] if math.hypot(*m.cmd) > LIMITS.max_speed else []
+        wrong += [f"h_chg {m.cert.h_chg}"] if m.cert.h_chg is not None and m.cert.h_chg > LIMITS.E_max else []
         wrong += [f"E {m.E}"] if not 0.0 <= m.E <= LIMITS.E_max else []
         wrong += [f"seq {m.seq}"] if not 0 <= m.seq < 2**63 else []
     if isinstance(m, (Globals, Rota, Tile, Snapshot)):
