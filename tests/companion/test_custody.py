@@ -237,7 +237,7 @@ def test_a_called_heir_that_cannot_come_is_replaced_and_a_holder_no_longer_leavi
         assert t.run(3.0, lambda: t.surveilling() == ["d1", "d2"])
         t.drones["d2"].fsm = Fsm.RETURNING  # the heir must go home itself
         assert t.run(3.0, lambda: t.surveilling() == ["d1", "d3"])
-        t.drones["d1"].h_chg = 1e6  # its row no longer binds soon (a charge reading came up)
+        t.drones["d1"].h_chg = 3000.0  # its row no longer binds soon (a charge reading came up)
         t.run(1.0)  # the call stands for hold_timeout (2 s): a reading at the threshold does not flap it
         assert t.surveilling() == ["d1", "d3"]
         assert t.run(5.0, lambda: t.surveilling() == ["d1"])
@@ -411,7 +411,7 @@ def test_a_heartbeat_that_moves_the_object_further_than_a_hand_over_may_is_refus
 
 
 @pytest.mark.parametrize(
-    "caller", [dict(h_chg=1e6), dict(delta=0)], ids=["not leaving", "not surveilling"],
+    "caller", [dict(h_chg=3000.0), dict(delta=0)], ids=["not leaving", "not surveilling"],
 )
 def test_a_call_is_obeyed_only_from_a_holder_that_leaves_while_surveilling(caller: dict) -> None:
     c = Caller()
