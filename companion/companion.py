@@ -27,7 +27,6 @@ from typing import Literal, Protocol
 import numpy as np
 import zenoh
 
-from gammawatch.certificate import h_chg
 from gammawatch.config import Deployment
 from gammawatch.controller import CbfQp
 from gammawatch.field import Window
@@ -125,7 +124,7 @@ class Companion:
         self.pads = {d.id: np.array(d.pad, dtype=float) for d in cfg.drones}
         self.neighbours = Neighbours(
             drone_id, self.search.R, cfg.ground.drone_timeout, order, flying_altitude=cfg.companion.flying_altitude,
-            coast_s=cfg.companion.setpoint_timeout, pads=self.pads, h_chg=self._prior_h_chg,
+            coast_s=cfg.companion.setpoint_timeout, pads=self.pads, h_chg=self.qp.params.h_chg,
         )
         self.rules = Rules.of(cfg)
         self.drain = DrainEstimator(cfg.controller.K_chg)
@@ -362,11 +361,6 @@ class Companion:
             self.latencies.append(time.monotonic() - v.heard)
         self.follow_tiles(session, p)
         self.publish(publisher, wall, p, v, E, limiter)
-
-    def _prior_h_chg(self, p: np.ndarray, pad: np.ndarray, E: float) -> float:
-        """Eq. 10 as a neighbour's companion certifies it, with the deployment's prior drain."""
-        q = self.cfg.controller
-        return h_chg(p, pad, E, q.E_min + q.K_chg * q.energy_margin_s, q.K_chg, q.k_chg, q.d_chg)
 
     def pad_clear(self, p: np.ndarray, now: float) -> bool:
         """No flying drone within the certified avoidance distance of this drone, where it sits.

@@ -13,7 +13,7 @@ from typing import Literal
 import numpy as np
 
 from gammawatch.cells import cell_integrals
-from gammawatch.certificate import energy_binds_within, fence_distances, h_avd, h_chg, h_sur
+from gammawatch.certificate import energy_binds_within, fence_distances, h_avd, h_sur
 from gammawatch.controller import CbfQp, QpInputs, QpParams, QpSolution, TaskRow, search_row, surveillance_row, team_share
 from gammawatch.field import Field, Window
 from gammawatch.params import SearchParams
@@ -118,7 +118,7 @@ def control_step(
     if task is None:
         raise ValueError("nothing to do: no φ around the drone and no target")
     reach = prm.d_avd + prm.avoid_margin
-    hc = h_chg(s.p, s.pad, s.E, prm.E_min + s.K_chg * prm.energy_margin_s, s.K_chg, prm.k_chg, prm.d_chg)
+    hc = prm.h_chg(s.p, s.pad, s.E, s.K_chg)
     away = None
     if home_radius is None and prm.give_way and prm.u_max is not None and s.ways_home is not None and len(s.ways_home) \
             and not energy_binds_within(hc, s.K_chg, prm.beta_chg, 0.0):

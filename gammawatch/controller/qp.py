@@ -29,6 +29,7 @@ from typing import NamedTuple
 import numpy as np
 import piqp
 
+from ..certificate import h_chg
 from ..errors import ConfigError
 
 _U, _LAMBDA, _MU, _NU = slice(0, 2), 2, 3, 4
@@ -143,6 +144,12 @@ class QpParams:
             )
         if not (0.0 <= self.surveillance_gain <= 100.0):
             raise ConfigError(f"controller.surveillance_gain must lie in [0, 100] (1/s), got {self.surveillance_gain}")
+
+    def h_chg(self, p: np.ndarray, pad: np.ndarray, E: float, K_chg: float | None = None) -> float:
+        """Eq. 10 as the energy row certifies it: above ``E_min + K_chg · energy_margin_s``, with
+        ``K_chg`` the drain (the prior when None)."""
+        K = self.K_chg if K_chg is None else K_chg
+        return h_chg(p, pad, E, self.E_min + K * self.energy_margin_s, K, self.k_chg, self.d_chg)
 
     @classmethod
     def simplified(cls) -> QpParams:
