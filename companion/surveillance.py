@@ -8,9 +8,10 @@ the ledger (``custody``), whether this drone surveils an object:
   object with its own sightings, and returns the object's position (Δ = 1);
 * when its energy row will soon call it home (``surveillance.handover_lead_s`` ahead,
   ``_leaving``), it calls an heir, the nearest drone it hears searching (AIRBORNE, Δ = 0,
-  holding nothing), in its claims; the heir flies to the object, and once it is within
-  ``surveillance.relief_distance`` the holder hands over, still watching: custody waits for
-  no flight across the field. With nobody to call it watches on;
+  holding nothing), in its claims; the heir flies to the object's far side from the holder's
+  pad (``_waiting_point``), and once it is within ``surveillance.relief_distance`` the holder
+  hands over, still watching: custody waits for no flight across the field. With nobody to
+  call it watches on;
 * when it leaves AIRBORNE (going to charge, holding, a pilot took over) it hands the object
   to its heir, or the nearest drone searching, or releases it when there is none; the new holder
   flies to the last known position until its own camera finds the object there, and releases
@@ -82,6 +83,16 @@ class Surveillance:
         )
         self.timing = t = cfg.surveillance  # thresholds and timings, documented in the config
         self.relief_distance = cfg.relief_distance()
+        # a called heir waits a quarter of the way from the avoidance reach to relief_distance,
+        # on the object's far side from the holder's pad, its target disc (d_sur) inside Q
+        self.pads = {d.id: np.asarray(d.pad, dtype=float) for d in cfg.drones}
+        reach = cfg.controller.d_avd + cfg.controller.avoid_margin
+        self._wait_radius = reach + 0.25 * (self.relief_distance - reach)
+        inset = cfg.controller.fence_margin + cfg.controller.d_sur
+        self._inside = (
+            np.array([self.field.x_min + inset, self.field.y_min + inset]),
+            np.array([self.field.x_max - inset, self.field.y_max - inset]),
+        )
         # (K_chg, β₃, lead) of the one rule by which this drone hands over early and by which a
         # neighbour is no heir, read from h_chg alike (the config's K_chg: each drone's own
         # estimate is its companion's, and both sides must reach the same verdict)
@@ -156,7 +167,7 @@ class Surveillance:
                 return self._follow(keep, now)
             called = self._call_to_obey(now) if watching and not held and not leaving else None
             # called to take an object over: fly to it (Δ = 1), to be handed it there
-            return None if called is None else np.array(called.pos)
+            return None if called is None else self._waiting_point(called)
 
     def drops(self) -> dict[str, int]:
         """The messages dropped, and what the detector said that was refused (``detector_<reason>``)."""
@@ -345,6 +356,20 @@ class Surveillance:
         leaving = now - self._call[2] <= self.timing.hold_timeout
         near = float(np.hypot(s.pos[0] - hold.pos[0], s.pos[1] - hold.pos[1])) <= self.timing.claim_range
         return hold if s.fsm is Fsm.AIRBORNE and s.delta == 1 and leaving and near else None
+
+    def _waiting_point(self, hold: Hold) -> np.ndarray:
+        """Where a called heir waits for ``hold``'s object: ``_wait_radius`` beyond it, away from
+        its holder's pad. The holder hands over once its energy row binds and then flies home,
+        straight away from the heir, which follows as the pair opens; waiting on the side it
+        came from, the heir took 2.8–4 s to reach the object after a hand-over, the holder's way
+        home often running across it (docs/design.md §8)."""
+        obj = np.asarray(hold.pos, dtype=float)
+        pad = self.pads.get(hold.holder)
+        away = obj - pad if pad is not None else np.zeros(2)
+        norm = float(np.hypot(*away))
+        if norm < 1e-6:  # the object on the holder's pad (or no pad known): no side is better
+            return obj
+        return np.clip(obj + self._wait_radius * away / norm, *self._inside)
 
     def _near(self, drone: str, pos: tuple[float, float], now: float) -> bool:
         s, _ = self._team[drone]

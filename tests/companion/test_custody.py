@@ -17,7 +17,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from gammawatch.companion.custody import Ledger
+from gammawatch.companion.custody import Hold, Ledger
 from gammawatch.companion.surveillance import Surveillance
 from gammawatch.config import Deployment, DroneSection, SimObject, SimSection, ZenohSection
 from gammawatch.protocol import Certificate, Custody, CustodyAction, Detection, DroneState, DropReason, Fsm, Keys, encode, search_spec
@@ -167,7 +167,9 @@ def test_a_holder_its_energy_row_will_soon_call_home_calls_its_heir_and_hands_ov
         assert t.run(5.0, lambda: t.agreed() == "d1")
         t.drones["d1"].h_chg = 10.0  # its energy row binds within the lead
         assert t.run(3.0, lambda: t.surveilling() == ["d1", "d2"])  # d2 called: on its way (Δ = 1)
-        assert np.hypot(*(t.drones["d2"].p_o - MARKER)) < 0.01
+        # to wait 0.65 m beyond the object from d1's pad (-0.5, -1), where d1's way home leads away from it
+        away = (np.array(MARKER) - (-0.5, -1.0)) / np.hypot(*(np.array(MARKER) - (-0.5, -1.0)))
+        assert np.allclose(t.drones["d2"].p_o, MARKER + 0.65 * away, atol=1e-6)
         t.run(1.0)  # 1.1 m off: d1 keeps it, and every ledger knows whom it called
         assert t.agreed() == "d1" and t.surveilling() == ["d1", "d2"]
         assert {d.watcher.ledger.live(OBJECT, time.monotonic()).heir for d in t.drones.values()} == {"d2"}
@@ -397,6 +399,11 @@ class Caller:
     def target(self) -> np.ndarray | None:
         return self.w.target(time.monotonic(), np.array([1.0, -0.5]), 1.2, Fsm.AIRBORNE)
 
+    def waiting(self, pos: tuple[float, float]) -> np.ndarray:
+        """Where the called d3 waits: 0.65 m beyond the object from d1's pad (−0.5, −1)."""
+        away = np.array(pos) - (-0.5, -1.0)
+        return pos + 0.65 * away / np.hypot(*away)
+
 
 def test_a_heartbeat_that_moves_the_object_further_than_a_hand_over_may_is_refused_with_its_call() -> None:
     """A forged heartbeat had sent d3 to (−1.3, 1.0), 1.8 m from the object, and kept it there."""
@@ -407,7 +414,7 @@ def test_a_heartbeat_that_moves_the_object_further_than_a_hand_over_may_is_refus
     assert verdict is not None and verdict.reason is DropReason.IMPLAUSIBLE
     assert c.target() is None and c.w.ledger.live(OBJECT, time.monotonic()).pos == (0.1, 0.1)
     assert c.claim((0.1, 0.1)) is None  # the holder's own call, over its object
-    assert np.allclose(c.target(), (0.1, 0.1))
+    assert np.allclose(c.target(), c.waiting((0.1, 0.1)))
 
 
 @pytest.mark.parametrize(
@@ -420,7 +427,7 @@ def test_a_call_is_obeyed_only_from_a_holder_that_leaves_while_surveilling(calle
     assert c.w.ledger.calling("d3", time.monotonic()) is not None
     assert c.target() is None  # but d3 keeps searching
     c.state()
-    assert np.allclose(c.target(), (0.1, 0.1))
+    assert np.allclose(c.target(), c.waiting((0.1, 0.1)))
 
 
 def test_a_call_to_an_object_walked_away_from_its_holder_is_not_obeyed() -> None:
@@ -437,7 +444,7 @@ def test_a_call_is_obeyed_no_longer_than_lost_after() -> None:
     c = Caller(lost_after=1.0)
     c.state()
     assert c.claim((0.1, 0.1)) is None
-    assert np.allclose(c.target(), (0.1, 0.1))
+    assert np.allclose(c.target(), c.waiting((0.1, 0.1)))
     end = time.monotonic() + 1.3
     while time.monotonic() < end:  # the holder calls on, heard all along
         time.sleep(0.25)
@@ -495,3 +502,16 @@ def test_a_claim_or_sighting_far_from_its_drone_is_refused() -> None:
         assert w.on_custody(near) is None and w.ledger.live(OBJECT, time.monotonic()).holder == "d2"
     finally:
         w.close()
+
+
+def test_a_called_heir_waits_beyond_the_object_from_its_holders_pad_and_inside_the_field() -> None:
+    w = Surveillance(deployment(), "d3")
+    hold = lambda pos: Hold(holder="d1", since=0.0, pos=pos, heard=0.0)
+    assert np.allclose(w._waiting_point(hold((-0.5, 0.0))), (-0.5, 0.65))  # d1's pad (−0.5, −1) due south
+    # an object near the north-east corner: the far side lies beyond the fence, so the heir waits
+    # as far out as its target disc (d_sur) stays inside Q shrunk by the fence margin
+    f, c = w.field, deployment().controller
+    corner = w._waiting_point(hold((f.x_max - 0.2, f.y_max - 0.2)))
+    inset = c.fence_margin + c.d_sur
+    assert np.allclose(corner, (f.x_max - inset, f.y_max - inset))
+    assert np.allclose(w._waiting_point(hold((-0.5, -1.0))), (-0.5, -1.0))  # over the pad: no side is better
