@@ -222,7 +222,9 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
         case Fsm.TAKING_OFF:
             if seen.orders.home:
                 return state.to(Fsm.LANDING, t, "the operator's land, during the take-off"), Action.LAND
-            if seen.alt >= rules.altitude - rules.altitude_tolerance:
+            # in the air, not merely at the altitude: a PX4 SITL instance whose home was not yet
+            # set read 1.2 m on its pad, started offboard there and was taken for overridden
+            if not seen.on_ground and seen.alt >= rules.altitude - rules.altitude_tolerance:
                 return state.to(Fsm.AIRBORNE, t, "at mission altitude"), Action.START_OFFBOARD
             if seen.on_ground and not seen.armed and t - state.since >= rules.takeoff_timeout:
                 # the autopilot refused it all along: back to the pad's rules, which retry

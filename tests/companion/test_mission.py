@@ -32,6 +32,14 @@ def test_a_charged_drone_takes_off_and_starts_offboard_at_altitude() -> None:
     assert commands == [None, Action.TAKE_OFF, None, Action.START_OFFBOARD]
 
 
+def test_a_take_off_is_over_in_the_air_not_at_an_altitude_read_on_the_ground() -> None:
+    """A PX4 SITL instance whose home was not yet set read the mission altitude on its pad."""
+    state, commands = run(State(), GROUND, GROUND, replace(GROUND, t=1, alt=1.2, armed=True))
+    assert state.fsm is Fsm.TAKING_OFF and commands == [None, Action.TAKE_OFF, None]
+    state, commands = run(state, replace(AIR, t=2, commanded=False))
+    assert state.fsm is Fsm.AIRBORNE and commands == [Action.START_OFFBOARD]
+
+
 def test_a_take_off_that_never_happens_is_tried_again() -> None:
     state, commands = run(State(), GROUND, replace(GROUND, t=1))
     assert state.fsm is Fsm.TAKING_OFF
