@@ -1,4 +1,7 @@
-"""``python -m gammawatch.ground_station --config FILE``: run the ground station until SIGINT or SIGTERM.
+"""``python -m gammawatch.ground_station --config FILE [--shard K/N]``: run the ground station until SIGINT or SIGTERM.
+
+``--shard K/N`` runs shard K (from 0) of N: it integrates φ over its band of the field only; shard 0
+sums the shards' parts into the globals and speaks for the station (``shard``).
 
 Its other commands, each a module of this package with ``add_arguments`` and ``run``:
 
@@ -20,18 +23,20 @@ import sys
 
 from gammawatch.config import Deployment, load
 from gammawatch.errors import ConfigError
+from gammawatch.protocol import Tiling
 
 from .service import GroundStation
+from .shard import Region, Shard
 
 COMMANDS = ("plan", "dashboard", "command", "report", "keys")  # loaded only when asked for
 
 
-async def serve(cfg: Deployment) -> None:
+async def serve(cfg: Deployment, shard: Shard = Shard()) -> None:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    await GroundStation(cfg).run(stop)
+    await GroundStation(cfg, shard=shard).run(stop)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -45,15 +50,18 @@ def main(argv: list[str] | None = None) -> int:
         return command.run(sub.parse_args(argv[1:]))
     parser = argparse.ArgumentParser(prog="python -m gammawatch.ground_station", description=__doc__.splitlines()[0])
     parser.add_argument("--config", help="deployment TOML (default: the built-in demo)")
+    parser.add_argument("--shard", default="0/1", help="K/N: run shard K (from 0) of N, one band of the field (default 0/1: all of it)")
     parser.add_argument("--log-level", default="INFO")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         cfg = load(args.config) if args.config else Deployment()
+        shard = Shard.parse(args.shard)
+        Region.of(shard, Tiling(cfg.field.grid(), cfg.ground.tile_cells))  # as many bands as tile rows at most
     except ConfigError as exc:
         print(f"ground_station: {exc}", file=sys.stderr)
         return 2
-    asyncio.run(serve(cfg))
+    asyncio.run(serve(cfg, shard))
     return 0
 
 

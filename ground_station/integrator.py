@@ -32,8 +32,13 @@ from gammawatch.params import SearchParams
 _REBASE_EXPONENT = 60.0
 
 
-def footprints(field: Field, positions: np.ndarray, R: float) -> tuple[np.ndarray, np.ndarray]:
+def footprints(
+    field: Field, positions: np.ndarray, R: float, rows: tuple[int, int] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """``C = ∪ B_i`` as flat cell indices (each once) and ``d(q)² = min_i ‖q − p_i‖²`` on them.
+
+    ``rows``: only the cell rows ``[iy0, iy1)`` of the field (a shard's band), indexed from its
+    first; the centres are the whole field's, so that a band's cells are the field's bit for bit.
 
     All drones at once, on a square stencil of ``2⌈R/res⌉ + 3`` cells around each drone's
     cell. A cell is listed by the drone nearest to it (the lower index on a tie), so the
@@ -43,6 +48,7 @@ def footprints(field: Field, positions: np.ndarray, R: float) -> tuple[np.ndarra
     for cell.
     """
     p = np.asarray(positions, dtype=float).reshape(-1, 2)
+    iy0, iy1 = (0, field.ny) if rows is None else rows
     half = math.ceil(R / field.res) + 1
     offsets = np.arange(-half, half + 1)
     ix = np.floor((p[:, 0] - field.x_min) / field.res).astype(np.intp)[:, None] + offsets  # (n, S)
@@ -58,7 +64,7 @@ def footprints(field: Field, positions: np.ndarray, R: float) -> tuple[np.ndarra
     d2 = sq_distance(everyone, everyone)
     mine = (
         (d2 <= R * R)
-        & ((iy >= 0) & (iy < field.ny))[:, :, None]
+        & ((iy >= iy0) & (iy < iy1))[:, :, None]
         & ((ix >= 0) & (ix < field.nx))[:, None, :]
     )
     gap = p[:, None, :] - p[None, :, :]
@@ -68,7 +74,7 @@ def footprints(field: Field, positions: np.ndarray, R: float) -> tuple[np.ndarra
         lost = (other < d2[i]) | ((other == d2[i]) & (j < i)[:, None, None])
         starts = np.flatnonzero(np.r_[True, i[1:] != i[:-1]])  # i is sorted: one run per drone
         mine[i[starts]] &= ~np.logical_or.reduceat(lost, starts, axis=0)
-    flat = iy[:, :, None] * field.nx + ix[:, None, :]
+    flat = (iy - iy0)[:, :, None] * field.nx + ix[:, None, :]
     return flat[mine], d2[mine]
 
 
@@ -79,11 +85,19 @@ class DensityIntegrator:
     ``t`` with ``C`` held; ``J``, ``phi_total`` and ``phi_block`` read the current state.
     """
 
-    def __init__(self, field: Field, search: SearchParams, phi0: float | np.ndarray, t: float) -> None:
+    def __init__(
+        self, field: Field, search: SearchParams, phi0: float | np.ndarray, t: float, rows: tuple[int, int] | None = None,
+    ) -> None:
+        """``rows``: integrate the cell rows ``[iy0, iy1)`` of ``field`` only (a shard's band,
+        ``ground_station.shard``); ``phi0`` and every array read are the band's."""
         self.field, self.search = field, search
+        self.rows = (0, field.ny) if rows is None else rows
+        if not 0 <= self.rows[0] < self.rows[1] <= field.ny:
+            raise ValueError(f"rows {self.rows} outside the field's 0..{field.ny}")
+        self.shape = (self.rows[1] - self.rows[0], field.nx)
         self._growth, self._decay = search.rates.growth, search.rates.decay
-        size = field.nx * field.ny
-        phi = np.broadcast_to(np.asarray(phi0, dtype=float), field.shape).reshape(-1)
+        size = self.shape[0] * self.shape[1]
+        phi = np.broadcast_to(np.asarray(phi0, dtype=float), self.shape).reshape(-1)
         if not (np.all(np.isfinite(phi)) and phi.min() >= 0.0 and phi.max() <= 1.0):
             raise ValueError("φ₀ must lie in [0, 1] everywhere")
         self.t = self._t0 = float(t)
@@ -98,7 +112,7 @@ class DensityIntegrator:
 
     def cover(self, positions: np.ndarray) -> None:
         """Set ``C = ∪ B_i`` for the airborne drones at ``positions`` (``(n, 2)``) at time ``t``."""
-        cells, cell_d2 = footprints(self.field, positions, self.search.R)
+        cells, cell_d2 = footprints(self.field, positions, self.search.R, self.rows)
 
         scale = math.exp(self._growth * (self.t - self._t0))  # e^(δ_g (t − t₀))
         was = self._covered[cells]
@@ -165,11 +179,11 @@ class DensityIntegrator:
 
     def phi_stack(self, windows: Sequence[Window]) -> np.ndarray:
         """φ over windows of one shape, as a ``(k, ny, nx)`` stack (a tick's tiles in one pass)."""
-        state2d, covered2d = self._state.reshape(self.field.shape), self._covered.reshape(self.field.shape)
+        state2d, covered2d = self._state.reshape(self.shape), self._covered.reshape(self.shape)
         state = np.stack([state2d[w.slices] for w in windows])
         covered = np.stack([covered2d[w.slices] for w in windows])
         return np.where(covered, state, 1.0 - state * math.exp(-self._growth * (self.t - self._t0)))
 
     def phi(self) -> np.ndarray:
-        """φ over the whole field (O(field): for snapshots and the full map, not per step)."""
-        return self.phi_block(Window(0, self.field.nx, 0, self.field.ny))
+        """φ over the whole field, or band (O(field): for snapshots and the full map, not per step)."""
+        return self.phi_block(Window(0, self.shape[1], 0, self.shape[0]))

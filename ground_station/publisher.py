@@ -15,10 +15,23 @@ import zenoh
 
 from gammawatch.config import Deployment
 from gammawatch.field import Window
-from gammawatch.protocol import FieldSpec, Globals, Keys, Quant, Snapshot, Tile, Tiling, encode, encode_phi, encode_phi_stack
+from gammawatch.protocol import (
+    FieldSpec,
+    Globals,
+    Keys,
+    Partial,
+    Quant,
+    Snapshot,
+    Tile,
+    Tiling,
+    encode,
+    encode_phi,
+    encode_phi_stack,
+)
 from gammawatch.protocol.messages import Rota
 
 from .integrator import DensityIntegrator
+from .shard import Region
 
 
 def field_spec(cfg: Deployment) -> FieldSpec:
@@ -30,16 +43,21 @@ def field_spec(cfg: Deployment) -> FieldSpec:
 
 
 def tile_messages(
-    integ: DensityIntegrator, tiling: Tiling, tiles: Iterable[tuple[int, int]], epoch: int, quant: Quant
+    integ: DensityIntegrator, tiling: Tiling, tiles: Iterable[tuple[int, int]], epoch: int, quant: Quant,
+    region: Region | None = None,
 ) -> list[Tile]:
-    """The tiles ``(tx, ty)`` of the current φ; those of one shape are quantised together."""
+    """The tiles ``(tx, ty)`` of the current φ; those of one shape are quantised together.
+
+    ``region``: ``integ`` holds that band of the field only (a shard's), and the tiles lie in it.
+    """
     by_shape: dict[tuple[int, int], list[tuple[int, int, Window]]] = {}
     for tx, ty in tiles:
         w = tiling.window(tx, ty)
         by_shape.setdefault(w.shape, []).append((tx, ty, w))
-    messages, field_hash = [], integ.field.fingerprint()
+    messages, field_hash = [], tiling.field.fingerprint()
     for group in by_shape.values():
-        datas = encode_phi_stack(integ.phi_stack([w for _, _, w in group]), quant)
+        bands = [w if region is None else region.window((tx, ty)) for tx, ty, w in group]
+        datas = encode_phi_stack(integ.phi_stack(bands), quant)
         messages += [
             Tile(
                 field=field_hash, t=integ.t, epoch=epoch, tx=tx, ty=ty,
@@ -66,14 +84,16 @@ def local_tiles(tiling: Tiling, positions: np.ndarray, radius: float) -> set[tup
 class Publisher:
     """Puts tiles and globals on the ground station's session; counts the bytes it sent."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, tiling: Tiling, quant: Quant) -> None:
-        self.session, self.keys, self.tiling, self.quant = session, keys, tiling, quant
+    def __init__(
+        self, session: zenoh.Session, keys: Keys, tiling: Tiling, quant: Quant, region: Region | None = None,
+    ) -> None:
+        self.session, self.keys, self.tiling, self.quant, self.region = session, keys, tiling, quant, region
         self._globals = session.declare_publisher(keys.globals)
         self._rota = session.declare_publisher(keys.rota)
         self.bytes_sent = 0
 
     def tiles(self, integ: DensityIntegrator, tiles: Iterable[tuple[int, int]], epoch: int) -> None:
-        for tile in tile_messages(integ, self.tiling, tiles, epoch, self.quant):
+        for tile in tile_messages(integ, self.tiling, tiles, epoch, self.quant, self.region):
             payload = encode(tile)
             self.session.put(self.keys.tile(tile.tx, tile.ty), payload)
             self.bytes_sent += len(payload)
@@ -81,6 +101,11 @@ class Publisher:
     def globals(self, message: Globals) -> None:
         payload = encode(message)
         self._globals.put(payload)
+        self.bytes_sent += len(payload)
+
+    def partial(self, message: Partial) -> None:
+        payload = encode(message)
+        self.session.put(self.keys.partial(message.shard), payload)
         self.bytes_sent += len(payload)
 
     def rota(self, message: Rota) -> None:

@@ -33,6 +33,8 @@ import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -50,6 +52,7 @@ from gammawatch.protocol import (
     Inbox,
     Keys,
     Kind,
+    Partial,
     Quant,
     SenderOrder,
     Tiling,
@@ -59,7 +62,7 @@ from gammawatch.protocol import (
     search_spec,
 )
 from gammawatch.protocol.messages import Rota
-from gammawatch.protocol.session import ground_session
+from gammawatch.protocol.session import companion_session, ground_session
 from gammawatch.rate import AsyncRateLimiter, Deadlines, Throttle
 
 from . import snapshot
@@ -69,6 +72,7 @@ from .integrator import DensityIntegrator
 from .publisher import Publisher, field_spec, local_tiles, snapshot_message
 from .record import MissionRecord
 from .rota import RotaPlanner
+from .shard import Parts, Region, Shard, band_areas, least
 
 _log = logging.getLogger("ground_station")
 
@@ -80,13 +84,20 @@ COUNTS_EVERY = 5.0  # s: the station's counts (drops, lost rows) go into the rec
 class GroundStation:
     """Everything but the network session lives here, so it can be stepped in-process."""
 
-    def __init__(self, cfg: Deployment, *, clock: Callable[[], float] = time.time) -> None:
-        self.cfg, self.clock = cfg, clock
+    def __init__(self, cfg: Deployment, *, clock: Callable[[], float] = time.time, shard: Shard = Shard()) -> None:
+        self.cfg, self.clock, self.shard = cfg, clock, shard
         self.field = cfg.field.grid()
         self.search = cfg.search.params()
         self.u_max = cfg.controller.qp().u_max
         self.keys = Keys(cfg.mission)
         self.tiling = Tiling(self.field, cfg.ground.tile_cells)
+        # the band of Q this process integrates (all of it unsharded): ground_station.shard
+        self.region = Region.of(shard, self.tiling)
+        self.snapshot_path = shard.path(Path(cfg.ground.snapshot_path))
+        self.band_areas = band_areas(shard.n, self.tiling)
+        self._partials: dict[int, tuple[Partial, float]] = {}  # elected: each other shard's latest, when heard
+        self._missing: set[int] = set()  # elected: the shards whose band counts at its least
+        self.followed: int | None = None  # the elected shard's epoch (its globals), that this shard's tiles carry
         self.limits = cfg.limits()
         self.inbox = Inbox(
             Validator(self.keys, self.tiling, self.limits, max_age=cfg.ground.max_age, clock=clock),
@@ -96,7 +107,8 @@ class GroundStation:
             rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after,
         )
         self.quant = Quant(cfg.ground.tile_quant)
-        self.record = MissionRecord(cfg.ground.record_path)
+        # a shard other than 0 records its own band's ticks and what it heard, beside shard 0's record
+        self.record = MissionRecord(shard.path(Path(cfg.ground.record_path)))
         self.gamma = self.search.gamma
         self.paused = False
         self._lock = threading.Lock()
@@ -121,19 +133,20 @@ class GroundStation:
     def _start_or_resume(self) -> tuple[DensityIntegrator, int]:
         now = self.clock()
         try:
-            snap = snapshot.read(self.cfg.ground.snapshot_path, self.field.fingerprint(), self.field.shape)
+            band = self.region.field
+            snap = snapshot.read(self.snapshot_path, band.fingerprint(), band.shape)
         except snapshot.SnapshotError as exc:
             _log.error("%s: starting from φ₀ instead", exc)
             self.record.event(now, self.record.last_epoch(), "snapshot_unusable", str(exc))
             snap = None
         epoch = max(self.record.last_epoch(), snap.epoch if snap else 0) + 1
         if snap is None:
-            integ = DensityIntegrator(self.field, self.search, self.cfg.ground.initial_phi, now)
+            integ = DensityIntegrator(self.field, self.search, self.cfg.ground.initial_phi, now, self.region.rows)
             self.record.event(now, epoch, "started", json.dumps({"initial_phi": self.cfg.ground.initial_phi}))
             _log.info("mission %s: epoch %d, fresh φ = %g", self.cfg.mission, epoch, self.cfg.ground.initial_phi)
         else:
             # the drones were unwatched as far as φ knows: it regrows over the downtime
-            integ = DensityIntegrator(self.field, self.search, snap.phi, snap.t)
+            integ = DensityIntegrator(self.field, self.search, snap.phi, snap.t, self.region.rows)
             integ.advance(max(now, snap.t))
             info = {"snapshot_t": snap.t, "snapshot_epoch": snap.epoch, "elapsed": now - snap.t}
             self.record.event(now, epoch, "resumed", json.dumps(info))
@@ -233,6 +246,21 @@ class GroundStation:
     def on_ack(self, m: Ack) -> None:
         self.record.ack(m, encode(m), self.clock())
 
+    def on_partial(self, m: Partial) -> Dropped | None:
+        """Another shard's part of the globals (the elected shard sums them); one of another
+        count of shards, or from itself, is refused."""
+        if m.shards != self.shard.n or m.shard == self.shard.k:
+            return Dropped(DropReason.MISMATCH, f"a partial of shard {m.shard}/{m.shards}, this is {self.shard}")
+        with self._lock:
+            self._partials[m.shard] = (m, self.clock())
+        return None
+
+    def on_globals(self, m: Globals) -> Dropped | None:
+        """A shard other than 0 follows the elected shard's epoch: its tiles carry it."""
+        with self._lock:
+            self.followed = m.epoch
+        return None
+
     def on_command(self, m: Command) -> None:
         self.record.command(m, encode(m), self.clock())
         with self._lock:
@@ -292,16 +320,42 @@ class GroundStation:
         (_log.warning if above else _log.info)(text)
         self.record.event(now, self.epoch, "gamma", text)
 
+    def parts(self, now: float) -> Parts:
+        """J and ∫φ over Q: this band's, plus (elected) every other shard's latest partial heard
+        within ``ground.max_age``, or the least its band can hold (``shard.least``)."""
+        own = Parts(self.integ.J(), self.integ.phi_total(), self.region.field.area)
+        if not self.shard.elected or self.shard.n == 1:
+            return own
+        with self._lock:
+            heard = dict(self._partials)
+        total, missing = own, set()
+        for k in range(self.shard.n):
+            if k == self.shard.k:
+                continue
+            fresh = heard.get(k)
+            if fresh is not None and now - fresh[1] <= self.cfg.ground.max_age:
+                total += Parts.of(fresh[0])
+            else:
+                total += least(self.band_areas[k], self.search)
+                missing.add(k)
+        for k in sorted(missing ^ self._missing):
+            text = f"shard {k}/{self.shard.n} " + ("silent: its band counts at its least J" if k in missing else "heard again")
+            (_log.warning if k in missing else _log.info)(text)
+            self.record.event(now, self.epoch, "shard", text)
+        self._missing = missing
+        return total
+
     def step(self, now: float) -> Globals:
         """One integration tick at wall-clock time ``now``; returns the globals to publish."""
         self.integ.advance(max(now, self.integ.t))
         covering = self.covering(now)  # one reading of the states for φ, the sums and the record
         ids = [m.id for m in covering]
         positions = np.array([m.pos for m in covering], dtype=float).reshape(-1, 2)
-        self.integ.cover(positions)
+        self.integ.cover(self.region.reaching(positions, self.search.R))
         self.positions = positions
         sum_xi, sum_a2, seekers = team_sums(covering)
-        J, phi_total, J_ub = self.integ.J(), self.integ.phi_total(), self.J_ub(len(seekers))
+        parts = self.parts(now)
+        J, phi_total, J_ub = parts.J, parts.phi_total, self.J_ub(len(seekers))
         self._apply_commands(now, J_ub)
         in_force = self.watch.update(now, seekers, J, self.gamma)
         over = J_ub is not None and self.gamma > J_ub
@@ -316,6 +370,24 @@ class GroundStation:
             record_errors=self.record_errors, skew=self.skew(now), sum_xi=sum_xi, sum_a2=sum_a2,
             searching=seekers, in_force=in_force, over_subscribed=over, outside=self.outside(now),
         )
+
+    def partial(self) -> Partial | None:
+        """This shard's part of the globals, for the elected shard; None until that one is heard."""
+        with self._lock:
+            epoch = self.followed
+        if epoch is None:
+            return None
+        return Partial(
+            field=self.field.fingerprint(), t=self.integ.t, epoch=epoch, shard=self.shard.k, shards=self.shard.n,
+            J=self.integ.J(), phi_total=self.integ.phi_total(), area=self.region.field.area,
+        )
+
+    def tile_epoch(self) -> int | None:
+        """The epoch this process's tiles carry: its own, or the elected shard's it follows."""
+        if self.shard.elected:
+            return self.epoch
+        with self._lock:
+            return self.followed
 
     def rota_calls(self, now: float) -> Rota | None:
         """The charging rota's calls from every fresh drone's latest state (None with no rota)."""
@@ -338,20 +410,20 @@ class GroundStation:
 
     def local_tiles(self) -> set[tuple[int, int]]:
         radius = self.tiling.local_radius(self.search.R, self.cfg.ground.tile_margin)
-        return local_tiles(self.tiling, self.positions, radius)
+        return {t for t in local_tiles(self.tiling, self.positions, radius) if self.region.owns(t)}
 
     def full_map_share(self) -> list[tuple[int, int]]:
-        """The next tiles of a round robin that sends the whole map at the full-map rate."""
-        tiles = self.tiling.all()
+        """The next tiles of a round robin that sends the whole map (of this band) at the full-map rate."""
+        tiles = self.region.tiles()
         per_tick = math.ceil(len(tiles) * self.cfg.ground.full_map_rate / self.cfg.ground.integration_rate)
         share = [tiles[(self._full_cursor + i) % len(tiles)] for i in range(min(per_tick, len(tiles)))]
         self._full_cursor = (self._full_cursor + per_tick) % len(tiles)
         return share
 
     def _write_snapshot(self, integ: DensityIntegrator) -> None:
-        snap = snapshot.PhiSnapshot(t=integ.t, epoch=self.epoch, field_hash=self.field.fingerprint(), phi=integ.phi())
+        snap = snapshot.PhiSnapshot(t=integ.t, epoch=self.epoch, field_hash=self.region.field.fingerprint(), phi=integ.phi())
         try:
-            snapshot.write(self.cfg.ground.snapshot_path, snap)
+            snapshot.write(self.snapshot_path, snap)
         except Exception:  # a full disk: the previous snapshot stays whole, φ goes on in memory
             self._failed("the snapshot write")
 
@@ -378,17 +450,23 @@ class GroundStation:
 
     async def run(self, stop: asyncio.Event) -> None:
         """Serve until ``stop`` is set; then write a last snapshot and close everything."""
-        g = self.cfg.ground
-        session = ground_session(self.cfg.zenoh)
-        subscribers = [
-            session.declare_subscriber(self.keys.states, self.inbox.callback(Kind.STATE, self.on_state)),
-            session.declare_subscriber(self.keys.detections, self.inbox.callback(Kind.DETECTION, self.on_detection)),
-            session.declare_subscriber(self.keys.custodies, self.inbox.callback(Kind.CUSTODY, self.on_custody)),
-            session.declare_subscriber(self.keys.commands, self.inbox.callback(Kind.COMMAND, self.on_command)),
-            session.declare_subscriber(self.keys.acks, self.inbox.callback(Kind.ACK, self.on_ack)),
-        ]
-        queries = session.declare_queryable(self.keys.snapshot)
-        publisher = Publisher(session, self.keys, self.tiling, self.quant)
+        g, shard = self.cfg.ground, self.shard
+        # the elected shard listens (and routes) as the single station does; the others connect to it
+        session = ground_session(self.cfg.zenoh) if shard.elected else companion_session(self.cfg.zenoh)
+        heard: list[tuple[str, Kind, Callable[[Any], Dropped | None]]] = [(self.keys.states, Kind.STATE, self.on_state)]
+        if shard.elected:
+            heard.append((self.keys.detections, Kind.DETECTION, self.on_detection))
+            heard.append((self.keys.custodies, Kind.CUSTODY, self.on_custody))
+            heard.append((self.keys.commands, Kind.COMMAND, self.on_command))
+            heard.append((self.keys.acks, Kind.ACK, self.on_ack))
+            if shard.n > 1:
+                heard.append((self.keys.partials, Kind.PARTIAL, self.on_partial))
+        else:
+            heard.append((self.keys.globals, Kind.GLOBALS, self.on_globals))
+        subscribers = [session.declare_subscriber(key, self.inbox.callback(kind, handler)) for key, kind, handler in heard]
+        # a shard holds a band, not the map a snapshot reply promises: late joiners fill from tiles
+        queries = session.declare_queryable(self.keys.snapshot) if shard.n == 1 else None
+        publisher = Publisher(session, self.keys, self.tiling, self.quant, self.region if shard.n > 1 else None)
         limiter = AsyncRateLimiter(g.integration_rate, "ground integration")
         now = time.monotonic()
         # each first due now (a deadline one period back), then once a period
@@ -396,7 +474,14 @@ class GroundStation:
             name: Deadlines(period, now - period)
             for name, period in (("local", 1.0 / g.local_rate), ("snapshot", g.snapshot_period), ("counts", COUNTS_EVERY))
         }
-        _log.info("serving %s on %s", self.keys.prefix, ", ".join(self.cfg.zenoh.listen))
+        where = ", ".join(self.cfg.zenoh.listen)
+        if shard.n == 1:
+            _log.info("serving %s on %s", self.keys.prefix, where)
+        else:
+            _log.info(
+                "serving %s as shard %s (tile rows %d..%d of %d)%s %s", self.keys.prefix, shard,
+                self.region.ty0, self.region.ty1 - 1, self.tiling.shape[0], ", listening on" if shard.elected else ", connected to", where,
+            )
         try:
             while not stop.is_set():
                 try:
@@ -414,19 +499,28 @@ class GroundStation:
             self.record.close()
             for sub in subscribers:
                 sub.undeclare()
-            queries.undeclare()
+            if queries is not None:
+                queries.undeclare()
             session.close()
             _log.info("stopped; %s", totals)
 
     def _serve_tick(self, publisher: Publisher, queries, due: dict[str, Deadlines]) -> None:
-        publisher.globals(self.step(self.clock()))
-        if (calls := self.rota_calls(self.clock())) is not None:
-            publisher.rota(calls)
+        if self.shard.elected:
+            publisher.globals(self.step(self.clock()))
+            if (calls := self.rota_calls(self.clock())) is not None:
+                publisher.rota(calls)
+        else:
+            self.step(self.clock())
+            if (part := self.partial()) is not None:
+                publisher.partial(part)
         now = time.monotonic()
-        if due["local"].due(now):
-            publisher.tiles(self.integ, sorted(self.local_tiles()), self.epoch)
-        publisher.tiles(self.integ, self.full_map_share(), self.epoch)
-        self._answer(queries)
+        epoch = self.tile_epoch()
+        if epoch is not None:  # a shard that has not heard the elected one yet: its tiles would be refused
+            if due["local"].due(now):
+                publisher.tiles(self.integ, sorted(self.local_tiles()), epoch)
+            publisher.tiles(self.integ, self.full_map_share(), epoch)
+        if queries is not None:
+            self._answer(queries)
         if due["counts"].due(now):
             self.record_counts()
         self._flush()  # before the snapshot: the record never lags what φ holds

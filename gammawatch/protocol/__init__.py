@@ -2,7 +2,7 @@
 
 * ``keys``: every key expression under ``pss/<mission>/`` (``Keys``), and their parser;
 * ``messages``: the versioned msgspec schemas (drone state, detection, custody, command,
-  globals, φ tiles and snapshot) and ``encode``;
+  globals, φ tiles and snapshot, a ground-station shard's partial sums) and ``encode``;
 * ``codec``: φ quantised (u8 / u16), delta-coded, byte-shuffled and zlib-compressed;
 * ``tiling``: the field cut into tiles, and the tiles (keys) near a drone;
 * ``validation``: ``Validator`` (typed result or ``Dropped(reason)``) against the
@@ -33,6 +33,7 @@ from .messages import (
     Fsm,
     Globals,
     Message,
+    Partial,
     PhiBlock,
     Quant,
     SearchSpec,
@@ -49,7 +50,7 @@ from .validation import DropCounter, Dropped, DropReason, Inbox, Limits, PhiPatc
 __all__ = [
     "SCHEMA_VERSION", "Ack", "Certificate", "CodecError", "Command", "Custody", "CustodyAction",
     "Detection", "DroneState", "DropCounter", "DropReason", "Dropped", "FieldSpec", "Fsm",
-    "Globals", "Inbox", "Keys", "Kind", "Limits", "Message", "PhiBlock", "PhiPatch", "Quant",
+    "Globals", "Inbox", "Keys", "Kind", "Limits", "Message", "Partial", "PhiBlock", "PhiPatch", "Quant",
     "SearchSpec", "SenderOrder", "Snapshot", "StationFollow", "Tile", "Tiling", "Validator", "Verb",
     "decode_phi", "encode", "encode_phi", "encode_phi_stack", "search_spec",
 ]

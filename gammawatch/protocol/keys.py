@@ -40,6 +40,7 @@ class Kind(StrEnum):
     CUSTODY = "custody"  # (object id,)
     COMMAND = "command"  # (verb,)
     ACK = "ack"  # (drone id,): a companion's answer to a command
+    PARTIAL = "partial"  # (shard index,): a ground-station shard's part of the globals
 
 
 class Keys:
@@ -68,6 +69,14 @@ class Keys:
     @property
     def rota(self) -> str:
         return f"{self.prefix}rota"
+
+    # --- ground-station shard → the elected shard
+    def partial(self, shard: int) -> str:
+        return f"{self.prefix}shard/{int(shard)}/partial"
+
+    @property
+    def partials(self) -> str:
+        return f"{self.prefix}shard/*/partial"
 
     # --- companion → all
     def state(self, drone: str) -> str:
@@ -122,6 +131,8 @@ class Keys:
                 return Kind.ROTA, ()
             case ["phi", "snapshot"]:
                 return Kind.SNAPSHOT, ()
+            case ["shard", shard, "partial"] if _INDEX.fullmatch(shard):
+                return Kind.PARTIAL, (shard,)
             case ["drone", drone, "state"] if valid_chunk(drone):
                 return Kind.STATE, (drone,)
             case ["drone", drone, "detection"] if valid_chunk(drone):

@@ -257,6 +257,21 @@ class Rota(Message, frozen=True, kw_only=True):
     go_home: Annotated[list[Name], msgspec.Meta(max_length=1024)] = []
 
 
+# --- a ground-station shard → the elected one (shard 0): shard/<k>/partial
+
+
+class Partial(Message, frozen=True, kw_only=True):
+    """Shard ``shard`` of ``shards``'s part of the global terms: eq. 5's J and ∫φ over its band
+    of Q (``ground_station.shard``), at ``t``. Shard 0 sums them into the globals."""
+
+    epoch: Count  # the elected shard's, which this one follows (its tiles carry it too)
+    shard: Index
+    shards: Index
+    J: float
+    phi_total: float
+    area: float  # |Q_k|, its band's
+
+
 # --- ground → companions: phi/tile/<tx>/<ty>; phi/snapshot (queryable)
 
 

@@ -46,7 +46,7 @@ def access_control(access: AccessSection) -> dict[str, Any]:
     k = Keys(access.mission)
     team_reads = [k.globals, k.rota, k.tiles, k.states, k.detections, k.custodies, k.commands]
     operator_reads = [*team_reads, k.acks]
-    station_puts = [k.tiles, k.globals, k.rota]
+    station_puts = [k.tiles, k.globals, k.rota, k.partials]
     rules = [
         _rule("team-subscribes", "ingress", ["declare_subscriber"], team_reads),
         _rule("team-hears", "egress", ["put"], team_reads),

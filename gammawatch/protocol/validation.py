@@ -43,6 +43,7 @@ from .messages import (
     Envelope,
     Globals,
     Message,
+    Partial,
     PhiBlock,
     Quant,
     Rota,
@@ -57,6 +58,7 @@ _log = logging.getLogger(__name__)
 
 # Clocks of the ground station and the companions are NTP-synchronised to well within this.
 MAX_CLOCK_SKEW = 0.5  # s
+MAX_SHARDS = 64  # ground-station shards of one field (ground_station.shard)
 _SMALL_MESSAGE = 4096  # bytes: states, detections, custody, commands are a few hundred
 _GLOBALS_BYTES = 65536  # room for the airborne id list of a large team
 _BLOCK_OVERHEAD = 512  # bytes of a tile's header fields
@@ -206,11 +208,12 @@ class Validator:
             Kind.ROTA: _Spec(Rota, _GLOBALS_BYTES, lambda m, a: True, _no_positions, lambda m: (*m.take_off, *m.go_home)),
             Kind.TILE: _Spec(Tile, _block_bytes(tiling.cells**2), _same_tile, _no_positions),
             Kind.SNAPSHOT: _Spec(Snapshot, _block_bytes(self.field.nx * self.field.ny), lambda m, a: True, _no_positions),
+            Kind.PARTIAL: _Spec(Partial, _SMALL_MESSAGE, lambda m, a: m.shard == int(a[0]), _no_positions),
         }
         self._decoders = {kind: msgspec.msgpack.Decoder(spec.type) for kind, spec in self._specs.items()}
         self._envelope = msgspec.msgpack.Decoder(Envelope)
         self._plausible: dict[type, Callable[[Any], Dropped | None]] = {
-            DroneState: self._plausible_state, Globals: self._plausible_globals,
+            DroneState: self._plausible_state, Globals: self._plausible_globals, Partial: self._plausible_partial,
         }
 
     def check(self, kind: Kind, key: str, payload: bytes) -> Message | PhiPatch | Dropped:
@@ -304,6 +307,18 @@ class Validator:
             else None
         )
         return Dropped(DropReason.IMPLAUSIBLE, why) if why is not None else self._same_search(g.search)
+
+    def _plausible_partial(self, m: Partial) -> Dropped | None:
+        """A band of Q holds at most |Q| and its J lies within the field's bound, as the globals'."""
+        lim, area = self.limits, self.field.area
+        why = (
+            f"shard {m.shard} of {m.shards}" if not m.shard < m.shards <= MAX_SHARDS
+            else f"|Q_k| = {m.area:.6g} outside (0, {area:.6g}]" if not 0.0 < m.area <= area * (1.0 + 1e-9)
+            else f"∫φ = {m.phi_total:.6g} outside [0, |Q_k|]" if not 0.0 <= m.phi_total <= m.area * (1.0 + 1e-9)
+            else f"J = {m.J:.4g} outside [−{lim.J:.4g}, 0]" if not -lim.J <= m.J <= 0.0
+            else None
+        )
+        return Dropped(DropReason.IMPLAUSIBLE, why) if why is not None else None
 
     def _patch(self, block: PhiBlock) -> PhiPatch | Dropped:
         f = self.field
