@@ -2,16 +2,23 @@
 
 from __future__ import annotations
 
+import itertools
+import time
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from gammawatch.config import load
 from gammawatch.errors import ConfigError
 from gammawatch.ground_station.publisher import tile_messages
+from gammawatch.ground_station.record import MissionRecord
+from gammawatch.ground_station.replay import replay
 from gammawatch.ground_station.service import GroundStation
 from gammawatch.ground_station.shard import Region, Shard, least
-from gammawatch.protocol import DropReason, Kind, Partial, Tiling, Validator, encode
-from helpers.processes import write_config
+from gammawatch.protocol import DropReason, Kind, Partial, Quant, Tiling, Validator, encode
+from gammawatch.protocol.codec import step
+from helpers.processes import GroundProcess, agent, finish, port_of, write_config
 from helpers.states import Clock, drone_state
 
 STEPS = 60
@@ -148,9 +155,57 @@ def test_shards_are_given_as_k_of_n_and_cut_the_tile_rows_into_contiguous_bands(
     tiling = Tiling(cfg.field.grid(), cfg.ground.tile_cells)
     rows = tiling.shape[0]
     bands = [Region.of(Shard(k, 3), tiling) for k in range(3)]
-    assert bands[0].ty0 == 0 and bands[-1].ty1 == rows and all(a.ty1 == b.ty0 for a, b in zip(bands, bands[1:]))
+    assert bands[0].ty0 == 0 and bands[-1].ty1 == rows and all(a.ty1 == b.ty0 for a, b in itertools.pairwise(bands))
     assert sum(b.field.area for b in bands) == pytest.approx(tiling.field.area)
     assert Region.of(Shard(), tiling).field == tiling.field  # unsharded: the field itself (its snapshots)
     with pytest.raises(ConfigError, match="one shard per row"):
         Region.of(Shard(0, rows + 1), tiling)
     assert Shard(1, 3).path(tmp_path / "phi.snapshot").name == "phi.shard1of3.snapshot"
+
+
+@pytest.mark.timeout(120)
+def test_two_shard_processes_over_zenoh_send_the_whole_map_of_one_epoch_as_the_reference_integrates_it(tmp_path) -> None:
+    """Shard 0 listens, shard 1 connects to it; three drones fly circles for 4 s across both bands.
+
+    Every tile a client receives passes its validator, all carry shard 0's epoch, both bands'
+    rows arrive, and each sample equals φ replayed from the record of the shard that sent it
+    (that shard's own ticks), to the tiles' quantisation. Shard 1 is then killed: shard 0 says so
+    and its globals count the band at its least J."""
+    config = write_config(tmp_path, "shards", initial_phi=0.5)
+    cfg = load(config)
+    elected = GroundProcess(config, port_of(config), "--shard", "0/2")
+    other = GroundProcess(config, None, "--shard", "1/2")
+    try:
+        drones = agent("drones", config, duration=4.0)
+        tiles = agent("tiles", config, duration=4.0, out=tmp_path / "tiles.npz", samples=24)
+        finish(drones)
+        finish(tiles)
+        assert other.kill() != 0
+        time.sleep(1.0)
+        assert elected.stop() == 0
+    finally:
+        for proc in (elected, other):
+            if proc.proc.poll() is None:
+                proc.kill()
+    got = np.load(tmp_path / "tiles.npz")
+    tiling = Tiling(cfg.field.grid(), cfg.ground.tile_cells)
+    assert got["received"] > 100 and got["dropped"] == 0
+    assert got["epochs"].tolist() == [1] and got["rows"].tolist() == list(range(tiling.shape[0]))
+    band0 = Region.of(Shard(0, 2), tiling)
+    records = {k: MissionRecord(Shard(k, 2).path(Path(cfg.ground.record_path))) for k in (0, 1)}
+    try:
+        seen = set()
+        for k, (t, tx, ty) in enumerate(zip(got["t"], got["tx"], got["ty"], strict=True)):
+            shard = 0 if band0.owns((int(tx), int(ty))) else 1
+            seen.add(shard)
+            ref = replay(records[shard], cfg.field.grid(), cfg.search.params(), 0.5, float(t))
+            assert np.abs(got[f"phi{k}"] - ref[tiling.window(int(tx), int(ty)).slices]).max() <= step(Quant.U16) / 2 + 1e-9
+        assert seen == {0, 1}
+        events = [row["text"] for row in records[0].rows("event") if row["kind"] == "shard"]
+        assert events[-2:] == ["shard 1/2 heard again", "shard 1/2 silent: its band counts at its least J"], events
+        ticks = records[0].rows("tick")
+        band1 = least(Region.of(Shard(1, 2), tiling).field.area, cfg.search.params())
+        assert ticks[-1]["J"] < band1.J < 0.0  # the last ticks count band 1 at its least
+    finally:
+        for record in records.values():
+            record.close()

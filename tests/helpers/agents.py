@@ -63,6 +63,7 @@ def tiles(cfg, args) -> None:
     np.savez(
         args.out, t=[p.message.t for p in picked], tx=[p.message.tx for p in picked],
         ty=[p.message.ty for p in picked], received=len(got), dropped=inbox.counter.dropped,
+        epochs=sorted({p.message.epoch for p in got}), rows=sorted({p.message.ty for p in got}),
         **{f"phi{k}": p.phi for k, p in enumerate(picked)},  # edge tiles are smaller
     )
 

@@ -48,16 +48,22 @@ def _env() -> dict[str, str]:
 class GroundProcess:
     """``python -m gammawatch.ground_station`` in a subprocess; ``stop`` (SIGTERM, SIGINT) or ``kill`` (SIGKILL)."""
 
-    def __init__(self, config: Path, port: int) -> None:
+    def __init__(self, config: Path, port: int | None, *args: str) -> None:
+        """``port``: wait until it listens there; None (a shard that connects): until it serves."""
         self.log = config.parent / f"ground-{time.monotonic_ns()}.log"
         with self.log.open("wb") as out:  # the child writes through its own copy of the descriptor
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "gammawatch.ground_station", "--config", str(config)],
+                [sys.executable, "-m", "gammawatch.ground_station", "--config", str(config), *args],
                 stdout=out, stderr=subprocess.STDOUT, env=_env(),
             )
         deadline = time.monotonic() + 15.0
         while time.monotonic() < deadline:
             assert self.proc.poll() is None, self.log.read_text()
+            if port is None:
+                if "serving" in self.log.read_text():
+                    return
+                time.sleep(0.05)
+                continue
             try:
                 socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
                 return
