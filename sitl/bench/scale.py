@@ -1,0 +1,170 @@
+"""``python -m gammawatch.sitl bench scale``: a ground station's tick in 1, 2 and 4 shards, 50 to 1000 drones on 1 km².
+
+A load generator flies N drones (``bench ground``'s team: straight at 0.5 R/s, bouncing off
+the edges) over 1 km² at 0.5 m cells (R = 15 m) and hands every shard what Zenoh would: each
+drone's state, encoded, at 20 Hz. Each shard's tick is timed on its own, one after the other
+in this process, as the shard processes would run it on machines of their own:
+
+* every state validated and ordered (each shard hears every drone: states are not keyed by
+  region yet);
+* φ advanced over its band and covered by the drones that reach into it, J and ∫φ of the band
+  (``ground_station.shard``);
+* its band's tiles near the drones, and its share of the full-map round robin, encoded.
+
+The record, the dashboard and Zenoh's own cost are left out: they are shard 0's alone, or the
+network's. A shard's tick must stay under the 50 ms of the 20 Hz rate; the slowest shard
+bounds the tick. Last, the bytes one companion receives per second: its local tiles at the
+control rate, every drone's state at 20 Hz and the globals.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from time import perf_counter
+
+import numpy as np
+
+from gammawatch.ground_station.integrator import DensityIntegrator
+from gammawatch.ground_station.publisher import local_tiles, tile_messages
+from gammawatch.ground_station.shard import Region, Shard
+from gammawatch.protocol import (
+    Certificate,
+    DroneState,
+    Fsm,
+    Keys,
+    Kind,
+    Limits,
+    Quant,
+    SenderOrder,
+    Tiling,
+    Validator,
+    encode,
+    search_spec,
+)
+
+from .ground import DT, FULL_MAP_RATE, LOCAL_RATE, TILE_CELLS, Case, Team
+from .report import print_rows, write_json
+
+SIDE, RES = 1000.0, 0.5  # 1 km² at 0.5 m cells
+DRONES = (50, 200, 1000)
+SHARDS = (1, 2, 4)
+TICK_BUDGET_MS = 1e3 * DT  # 20 Hz
+GLOBALS_BYTES = 400  # about what a globals message of a small team weighs; it grows with the ids listed
+
+
+def _states(case: Case, keys: Keys, p: np.ndarray, seq: int, t: float) -> list[tuple[str, bytes]]:
+    """Every drone's state at ``p``, keyed and encoded as its companion puts it."""
+    field, spec = case.field.fingerprint(), search_spec(case.search)
+    return [
+        (keys.state(f"d{i}"), encode(DroneState(
+            field=field, t=t, id=f"d{i}", seq=seq, pos=(float(x), float(y)), alt=1.2, vel=(0.0, 0.0), E=3000.0,
+            fsm=Fsm.AIRBORNE, delta=0, cert=Certificate(h_J_share=0.0), loop_period=DT, search=spec,
+        )))
+        for i, (x, y) in enumerate(p)
+    ]
+
+
+class ShardLoad:
+    """One shard's tick against the load: validate the states, integrate its band, encode its tiles."""
+
+    def __init__(self, case: Case, shard: Shard, tiling: Tiling, limits: Limits, keys: Keys) -> None:
+        self.case, self.tiling, self.region = case, tiling, Region.of(shard, tiling)
+        self.integ = DensityIntegrator(case.field, case.search, 0.5, 0.0, self.region.rows)
+        self.clock = [0.0]
+        self.validator = Validator(keys, tiling, limits, clock=lambda: self.clock[0])
+        self.order = SenderOrder(rate=1.0 / DT, max_speed=limits.max_speed, restart_after=5.0)
+        self.radius = tiling.local_radius(case.search.R, margin=0.5 * case.search.R)
+        self.tiles = self.region.tiles()
+        self.per_tick = math.ceil(len(self.tiles) * FULL_MAP_RATE / LOCAL_RATE)
+        self.cursor = 0
+
+    def tick(self, t: float, states: list[tuple[str, bytes]]) -> float:
+        """One tick at ``t``; its duration (ms)."""
+        start = perf_counter()
+        self.clock[0] = t
+        positions = []
+        for key, payload in states:
+            m = self.validator.check(Kind.STATE, key, payload)
+            if isinstance(m, DroneState) and self.order.check(m.id, m.seq, m.t, m.pos, t) is None:
+                positions.append(m.pos)
+        p = np.array(positions, dtype=float).reshape(-1, 2)
+        self.integ.advance(t)
+        self.integ.cover(self.region.reaching(p, self.case.search.R))
+        self.integ.J(), self.integ.phi_total()
+        near = sorted(tile for tile in local_tiles(self.tiling, p, self.radius) if self.region.owns(tile))
+        share = [self.tiles[(self.cursor + i) % len(self.tiles)] for i in range(self.per_tick)]
+        self.cursor = (self.cursor + self.per_tick) % len(self.tiles)
+        for tile in tile_messages(self.integ, self.tiling, near + share, 1, Quant.U16, self.region):
+            encode(tile)
+        return 1e3 * (perf_counter() - start)
+
+
+def measure(drones: int, shards: int, steps: int, warmup: int) -> dict:
+    case = Case(SIDE, RES, drones)
+    tiling, keys = Tiling(case.field, TILE_CELLS), Keys("scale")
+    limits = Limits.of(case.search, case.field.area, drones=[f"d{i}" for i in range(drones)], max_speed=2.0 * case.search.R, E_max=4000.0)
+    loads = [ShardLoad(case, Shard(k, shards), tiling, limits, keys) for k in range(shards)]
+    team = Team(case, seed=7)
+    times: list[list[float]] = [[] for _ in loads]
+    companion = []
+    for k in range(warmup + steps):
+        t = (k + 1) * DT
+        p = team.fly().copy()
+        states = _states(case, keys, p, k + 1, t)
+        for load, out in zip(loads, times, strict=True):
+            ms = load.tick(t, states)
+            if k >= warmup:
+                out.append(ms)
+        if k >= warmup:
+            mine = [m for load in loads for m in tile_messages(
+                load.integ, tiling, [tile for tile in tiling.near(p[0], loads[0].radius) if load.region.owns(tile)],
+                1, Quant.U16, load.region)]
+            companion.append(sum(len(encode(m)) for m in mine))
+    state_bytes = float(np.mean([len(payload) for _, payload in states]))
+    bytes_s = float(np.mean(companion)) * (LOCAL_RATE + FULL_MAP_RATE) + (drones - 1) * state_bytes / DT + GLOBALS_BYTES / DT
+    per_shard = [{"median_tick_ms": float(np.median(x)), "p99_tick_ms": float(np.percentile(x, 99))} for x in times]
+    return {
+        "drones": drones, "shards": shards,
+        "median_tick_ms": max(s["median_tick_ms"] for s in per_shard),
+        "p99_tick_ms": max(s["p99_tick_ms"] for s in per_shard),
+        "per_shard": per_shard,
+        "bytes_per_companion_s": bytes_s,
+        "state_bytes_per_companion_s": (drones - 1) * state_bytes / DT,
+    }
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", type=Path, help="write the figures to this file")
+    parser.add_argument("--steps", type=int, default=40, help="timed ticks per run (default 40)")
+    parser.add_argument("--drones", type=int, nargs="+", default=list(DRONES), help="team sizes (default 50 200 1000)")
+
+
+def run(args: argparse.Namespace) -> int:
+    runs = []
+    for n in args.drones:
+        for s in SHARDS:
+            runs.append(measure(n, s, args.steps, warmup=5))
+            r = runs[-1]
+            print(f"  {n} drones, {s} shard(s): slowest shard {r['median_tick_ms']:.1f} ms median, {r['p99_tick_ms']:.1f} p99", flush=True)
+    print_rows(
+        f"ground-station tick per shard ({SIDE**2 / 1e6:g} km² at {RES:g} m, R = {Case(SIDE, RES, 1).search.R:g} m, "
+        f"budget {TICK_BUDGET_MS:.0f} ms at 20 Hz; each shard timed alone)",
+        ["drones", "shards", "median ms", "p99 ms", "each shard's p99 ms", "holds 20 Hz", "companion kB/s", "of it states"],
+        [
+            [str(r["drones"]), str(r["shards"]), f"{r['median_tick_ms']:.1f}", f"{r['p99_tick_ms']:.1f}",
+             " ".join(f"{s['p99_tick_ms']:.0f}" for s in r["per_shard"]), "yes" if r["p99_tick_ms"] <= TICK_BUDGET_MS else "no",
+             f"{r['bytes_per_companion_s'] / 1e3:,.0f}", f"{r['state_bytes_per_companion_s'] / 1e3:,.0f}"]
+            for r in runs
+        ],
+    )
+    figures: dict = {"runs": runs}
+    sizes = sorted({r["drones"] for r in runs})
+    if len(sizes) > 1:
+        by = {r["drones"]: r["bytes_per_companion_s"] for r in runs if r["shards"] == SHARDS[0]}
+        figures["bytes_growth_50_to_1000" if sizes[0] == 50 and sizes[-1] == 1000 else "bytes_growth"] = by[sizes[-1]] / by[sizes[0]]
+        print(f"\nbytes per companion grow {by[sizes[-1]] / by[sizes[0]]:.1f}× from {sizes[0]} to {sizes[-1]} drones (target ≤ 1.2×)")
+    if args.json:
+        write_json(args.json, figures)
+    return 0
