@@ -178,6 +178,7 @@ if [ "$role" = companion ]; then
 else
     unit gammawatch-ground.service
     unit gammawatch-dashboard.service
+    unit gammawatch-ground-shard@.service  # installed, enabled only by hand: one instance per shard beyond 0
 fi
 # the units' Documentation=
 file ../docs/deploy-pi.md 0644 "$prefix/share/deploy-pi.md"

@@ -18,14 +18,14 @@ import gammawatch.config as config
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 INSTALL = DEPLOY / "install.sh"
-UNITS = ("companion@.service", "gammawatch-ground.service", "gammawatch-dashboard.service")
+UNITS = ("companion@.service", "gammawatch-ground.service", "gammawatch-dashboard.service", "gammawatch-ground-shard@.service")
 TEMPLATES = ("ground", "dashboard", "companion")
 KEYS = "/etc/gammawatch/keys/"
 
 
 def test_units_verify(tmp_path: Path) -> None:
     """``systemd-analyze verify`` checks that ExecStart's binary exists: it runs on copies whose
-    /opt/gammawatch/venv/bin/python is this interpreter, and on an instance of companion@."""
+    /opt/gammawatch/venv/bin/python is this interpreter, and on an instance of each template."""
     analyze = shutil.which("systemd-analyze")
     if analyze is None:
         pytest.skip("systemd-analyze is not installed")
@@ -34,7 +34,8 @@ def test_units_verify(tmp_path: Path) -> None:
         assert "/opt/gammawatch/venv/bin/python -m gammawatch." in text
         (tmp_path / unit).write_text(text.replace("/opt/gammawatch/venv/bin/python", sys.executable))
     shutil.copy(tmp_path / "companion@.service", tmp_path / "companion@d1.service")
-    names = [n for n in UNITS if n != "companion@.service"] + ["companion@d1.service"]
+    shutil.copy(tmp_path / "gammawatch-ground-shard@.service", tmp_path / "gammawatch-ground-shard@1-4.service")
+    names = [n for n in UNITS if not n.endswith("@.service")] + ["companion@d1.service", "gammawatch-ground-shard@1-4.service"]
     cmd = [analyze, "verify", *(str(tmp_path / n) for n in names)]
     result = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
