@@ -58,7 +58,7 @@ from gammawatch.response import ResponseEstimator, VelocityError
 
 from .autopilots import LastLine
 from .control import SearchGlobals, Situation, Step, control_step
-from .energy import DrainEstimator, energy
+from .energy import DrainEstimator, energy, gauge_step
 from .link import Link
 from .local_phi import LocalPhi
 from .mission import Action, Orders, Rules, Seen, State, advance, obey
@@ -125,6 +125,7 @@ class Companion:
         self.neighbours = Neighbours(
             drone_id, self.search.R, cfg.ground.drone_timeout, order, flying_altitude=cfg.companion.flying_altitude,
             coast_s=cfg.companion.setpoint_timeout, pads=self.pads, h_chg=self.qp.params.h_chg,
+            failing_below=-gauge_step(cfg.companion.E_full),
         )
         self.rules = Rules.of(cfg)
         self.drain = DrainEstimator(cfg.controller.K_chg)

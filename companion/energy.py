@@ -12,6 +12,13 @@ import math
 from collections import deque
 
 
+def gauge_step(E_full: float) -> float:
+    """E of one percent: the resolution of every MAVLink gauge (``battery_remaining`` is a whole
+    percent). A drone riding its energy row's boundary (h_chg = 0) dips this far below it at
+    each step of the gauge, and climbs back as the row pulls it home: no certificate failed."""
+    return E_full / 100.0
+
+
 def energy(percent: float, E_full: float) -> float:
     """E from a remaining percentage; NaN until the autopilot has reported one."""
     return percent / 100.0 * E_full if math.isfinite(percent) else math.nan

@@ -42,7 +42,7 @@ class Near:
     velocities: np.ndarray
     commands: np.ndarray
     # (m, 2, 2): (position, pad) of each heard flying drone whose energy certificate fails (its
-    # h_chg < 0: it cannot keep its way home): others give way (control.clear_of)
+    # h_chg below minus a gauge step: it cannot keep its way home): others give way (control.clear_of)
     ways_home: np.ndarray
 
 
@@ -50,17 +50,20 @@ class Neighbours:
     def __init__(
         self, own_id: str, R: float, max_age: float, order: SenderOrder, *, flying_altitude: float = 0.2,
         coast_s: float = 1.0, pads: dict[str, np.ndarray] | None = None,
-        h_chg: Callable[[np.ndarray, np.ndarray, float], float] | None = None,
+        h_chg: Callable[[np.ndarray, np.ndarray, float], float] | None = None, failing_below: float = 0.0,
     ) -> None:
         """``flying_altitude``: above it a drone is in the air, and avoidance applies to it;
         ``coast_s``: how long a vehicle flies its last setpoint before it hovers; ``pads``: where
         each drone goes home to; ``h_chg``: eq. 10 of a position, a pad and a charge with the
         deployment's prior drain, by which a neighbour's failing certificate is checked against
-        the charge and position its state gives (else a bare claim would move others aside)."""
+        the charge and position its state gives (else a bare claim would move others aside);
+        ``failing_below``: the h_chg under which it fails, minus one gauge step (``energy.gauge_step``):
+        one riding h_chg = 0 dips that far at each whole percent, and the holder of an object and its
+        heir left it for 5 s giving way to such a dip (a custody demo)."""
         self.own_id, self.R, self.max_age, self.order = own_id, R, max_age, order
         self.flying_altitude, self.coast_s = flying_altitude, coast_s
         self.pads = {k: np.asarray(v, dtype=float) for k, v in (pads or {}).items()}
-        self.h_chg = h_chg
+        self.h_chg, self.failing_below = h_chg, failing_below
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[DroneState, float]] = {}
 
@@ -101,8 +104,8 @@ class Neighbours:
         flying = np.array([s.alt > self.flying_altitude or s.fsm is Fsm.TAKING_OFF for s in states], dtype=bool) | silent
         failing = [
             k for k, s in enumerate(states)
-            if flying[k] and not silent[k] and s.id in self.pads and s.cert.h_chg is not None and s.cert.h_chg < 0.0
-            and self.h_chg is not None and self.h_chg(np.asarray(s.pos), self.pads[s.id], s.E) < 0.0
+            if flying[k] and not silent[k] and s.id in self.pads and s.cert.h_chg is not None and s.cert.h_chg < self.failing_below
+            and self.h_chg is not None and self.h_chg(np.asarray(s.pos), self.pads[s.id], s.E) < self.failing_below
         ]
         return Near(
             ids=tuple(s.id for s in states),

@@ -24,6 +24,7 @@ import numpy as np
 
 from gammawatch.certificate import performance_from
 from gammawatch.companion.control import SearchGlobals, Situation, Step, control_step
+from gammawatch.companion.energy import gauge_step
 from gammawatch.companion.mission import Action, Rules, Seen, State, advance
 from gammawatch.config import Deployment
 from gammawatch.controller import CbfQp
@@ -224,7 +225,8 @@ def _velocity(
         avoid_vel=_flown(avoid, [o.dynamics.velocity[:2] for o in avoid], len(reserved)),
         avoid_cmd=_flown(avoid, [o.cmd for o in avoid], len(reserved)),
         ways_home=np.array([
-            [o.p, o.pad] for o in avoid if o.step is not None and o.step.certificate.h_chg is not None and o.step.certificate.h_chg < 0.0
+            [o.p, o.pad] for o in avoid if o.step is not None and o.step.certificate.h_chg is not None
+            and o.step.certificate.h_chg < -gauge_step(cfg.companion.E_full)
         ]).reshape(-1, 2, 2),
         giving_way=last.gave_way if last is not None else False,
     )

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from gammawatch.companion.control import SearchGlobals, Situation, clear_of, control_step
+from gammawatch.companion.energy import gauge_step
 from gammawatch.companion.neighbours import Neighbours
 from gammawatch.config import Deployment, DroneSection
 from gammawatch.controller import CbfQp
@@ -65,8 +66,8 @@ def _deadlock(give_way: bool, seconds: float = 30.0) -> tuple[dict[str, float], 
                 p=p, E=E[me], K_chg=K, pad=np.array(pads[me]), avoid=np.array([pos[o] for o in others]).reshape(-1, 2),
                 cut=np.zeros((0, 2)), ties=np.zeros(0, dtype=bool), phi=(window, phi[window.slices]),
                 target=obj if me == "d8" else None,
-                # as Neighbours gives them: those whose energy certificate fails (h_chg < 0)
-                ways_home=np.array([[pos[o], pads[o]] for o in others if hc[o] < 0.0]).reshape(-1, 2, 2),
+                # as Neighbours gives them: those whose energy certificate fails (h_chg below a gauge step)
+                ways_home=np.array([[pos[o], pads[o]] for o in others if hc[o] < -gauge_step(cfg.companion.E_full)]).reshape(-1, 2, 2),
             )
             moved[me] = p + control_step(qps[me], field, search, team, situation, cfg.controller.certify_margin).solution.u * dt
             E[me] -= K * dt
@@ -116,21 +117,22 @@ def test_a_drone_sent_home_itself_does_not_give_way_and_the_task_yields_only_whi
 
 def test_neighbours_lists_the_ways_home_of_the_drones_whose_energy_certificate_fails() -> None:
     cfg, clock = Deployment(), Clock()
-    pads = {f"d{k}": np.array([k - 4.0, -1.0]) for k in range(2, 8)}
+    pads = {f"d{k}": np.array([k - 4.0, -1.0]) for k in range(2, 9)}
     order = SenderOrder(rate=20.0, max_speed=5.0, restart_after=2.0)
     q = cfg.controller
 
     def prior(p: np.ndarray, pad: np.ndarray, E: float) -> float:
         return E - q.E_min - q.K_chg * q.energy_margin_s - q.K_chg / q.k_chg * (float(np.hypot(*(p - pad))) - q.d_chg)
 
-    table = Neighbours("d1", R=0.6, max_age=1.0, order=order, pads=pads, h_chg=prior)
+    table = Neighbours("d1", R=0.6, max_age=1.0, order=order, pads=pads, h_chg=prior, failing_below=-40.0)
 
     def heard(drone: str, pos: tuple[float, float], h_chg: float | None, E: float = 1500.0, **change) -> None:
         state = drone_state(cfg, clock, id=drone, pos=pos, E=E, cert=Certificate(h_J_share=0.0, h_chg=h_chg), **change)
         table.put(state, received=0.0)
 
-    heard("d2", (0.3, 0.0), -5.0, fsm=Fsm.RETURNING)
-    heard("d3", (-0.3, 0.0), -40.0)  # searching still, its row violated: walled off its way home
+    heard("d2", (0.3, 0.0), -45.0, fsm=Fsm.RETURNING)
+    heard("d3", (-0.3, 0.0), -80.0)  # searching still, its row violated: walled off its way home
+    heard("d8", (0.25, -0.25), -20.0)  # riding h_chg = 0, a gauge step down: it climbs back by itself
     heard("d4", (0.0, 0.3), 10.0, fsm=Fsm.RETURNING)  # sent home early by the rota: no hurry
     heard("d5", (0.0, -0.3), -80.0, alt=0.0, fsm=Fsm.LANDING)  # on the ground
     heard("d6", (0.2, 0.2), None)  # a tick without a step says nothing
