@@ -108,7 +108,7 @@ class GroundStation:
         )
         self.quant = Quant(cfg.ground.tile_quant)
         # a shard other than 0 records its own band's ticks and what it heard, beside shard 0's record
-        self.record = MissionRecord(shard.path(Path(cfg.ground.record_path)))
+        self.record = MissionRecord(shard.record(Path(cfg.ground.record_path)))
         self.gamma = self.search.gamma
         self.paused = False
         self._lock = threading.Lock()

@@ -66,8 +66,13 @@ class Shard:
         return f"{self.k}/{self.n}"
 
     def path(self, path: Path) -> Path:
-        """A file of this shard's own (its snapshot): ``phi.snapshot`` → ``phi.shard1of4.snapshot``."""
+        """A file of this shard's band (its snapshot): ``phi.snapshot`` → ``phi.shard1of4.snapshot``."""
         return path if self.n == 1 else path.with_name(f"{path.stem}.shard{self.k}of{self.n}{path.suffix}")
+
+    def record(self, path: Path) -> Path:
+        """Its mission record: the deployment's for shard 0, which speaks for the station (the
+        dashboard, the report and the mission figures read it), one of its own beside it for the others."""
+        return path if self.elected else self.path(path)
 
 
 @dataclass(frozen=True, slots=True)

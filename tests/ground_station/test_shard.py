@@ -161,6 +161,9 @@ def test_shards_are_given_as_k_of_n_and_cut_the_tile_rows_into_contiguous_bands(
     with pytest.raises(ConfigError, match="one shard per row"):
         Region.of(Shard(0, rows + 1), tiling)
     assert Shard(1, 3).path(tmp_path / "phi.snapshot").name == "phi.shard1of3.snapshot"
+    assert Shard(0, 3).path(tmp_path / "phi.snapshot").name == "phi.shard0of3.snapshot"  # a band's
+    assert Shard(0, 3).record(tmp_path / "m.sqlite").name == "m.sqlite"  # the station's record
+    assert Shard(2, 3).record(tmp_path / "m.sqlite").name == "m.shard2of3.sqlite"
 
 
 @pytest.mark.timeout(120)
@@ -192,7 +195,8 @@ def test_two_shard_processes_over_zenoh_send_the_whole_map_of_one_epoch_as_the_r
     assert got["received"] > 100 and got["dropped"] == 0
     assert got["epochs"].tolist() == [1] and got["rows"].tolist() == list(range(tiling.shape[0]))
     band0 = Region.of(Shard(0, 2), tiling)
-    records = {k: MissionRecord(Shard(k, 2).path(Path(cfg.ground.record_path))) for k in (0, 1)}
+    records = {k: MissionRecord(Shard(k, 2).record(Path(cfg.ground.record_path))) for k in (0, 1)}
+    assert records[0].path == Path(cfg.ground.record_path)  # shard 0 keeps the station's record
     try:
         seen = set()
         for k, (t, tx, ty) in enumerate(zip(got["t"], got["tx"], got["ty"], strict=True)):
