@@ -55,6 +55,7 @@ from gammawatch.protocol import (
     Partial,
     Quant,
     SenderOrder,
+    StationFollow,
     Tiling,
     Validator,
     Verb,
@@ -63,6 +64,7 @@ from gammawatch.protocol import (
 )
 from gammawatch.protocol.messages import Rota
 from gammawatch.protocol.session import companion_session, ground_session
+from gammawatch.protocol.validation import MAX_CLOCK_SKEW
 from gammawatch.rate import AsyncRateLimiter, Deadlines, Throttle
 
 from . import snapshot
@@ -79,6 +81,7 @@ _log = logging.getLogger("ground_station")
 WARN_EVERY = 10.0  # s: a warning that would repeat at the message rate is said once per this, per drone
 SKEW_SHOWN = 5.0  # s: a drone stays in Globals.skew this long after its last state refused for skew
 COUNTS_EVERY = 5.0  # s: the station's counts (drops, lost rows) go into the record this often, if they changed
+PARTIAL_TICKS = 3  # a shard's partial counts this many ticks of its own time: then its band counts at its least
 
 
 class GroundStation:
@@ -95,9 +98,11 @@ class GroundStation:
         self.region = Region.of(shard, self.tiling)
         self.snapshot_path = shard.path(Path(cfg.ground.snapshot_path))
         self.band_areas = band_areas(shard.n, self.tiling)
-        self._partials: dict[int, tuple[Partial, float]] = {}  # elected: each other shard's latest, when heard
+        self._partials: dict[int, Partial] = {}  # elected: each other shard's newest, by its own t
         self._missing: set[int] = set()  # elected: the shards whose band counts at its least
-        self.followed: int | None = None  # the elected shard's epoch (its globals), that this shard's tiles carry
+        self._starts: dict[int, float] = {}  # elected: when each shard said its φ started
+        # the elected shard's epoch, from its globals, that this shard's tiles carry (as a companion follows it)
+        self.station = StationFollow(cfg.ground.restart_after)
         self.limits = cfg.limits()
         self.inbox = Inbox(
             Validator(self.keys, self.tiling, self.limits, max_age=cfg.ground.max_age, clock=clock),
@@ -121,6 +126,7 @@ class GroundStation:
         self._warn_due = Throttle(WARN_EVERY)
         self.record_errors = 0  # rows the record lost
         self.failures: Counter[str] = Counter()  # ticks and snapshot writes that failed
+        self.started, self.resumed = clock(), False
         self.integ, self.epoch = self._start_or_resume()
         self._flush()
         self.positions = np.zeros((0, 2))  # the coverage of the last tick
@@ -147,6 +153,7 @@ class GroundStation:
         else:
             # the drones were unwatched as far as φ knows: it regrows over the downtime
             integ = DensityIntegrator(self.field, self.search, snap.phi, snap.t, self.region.rows)
+            self.resumed = True
             integ.advance(max(now, snap.t))
             info = {"snapshot_t": snap.t, "snapshot_epoch": snap.epoch, "elapsed": now - snap.t}
             self.record.event(now, epoch, "resumed", json.dumps(info))
@@ -193,7 +200,8 @@ class GroundStation:
             self._latest[m.id] = (m, recv)
         self.watch.state(m, recv)
         self.record.state(m, encode(m), recv)
-        if (breach := self.breaches.state(m.id, m.pos, recv)) is not None:
+        # the breaches are the elected shard's to count and say, as the record is
+        if self.shard.elected and (breach := self.breaches.state(m.id, m.pos, recv)) is not None:
             self._breach(breach)
         return None
 
@@ -247,19 +255,24 @@ class GroundStation:
         self.record.ack(m, encode(m), self.clock())
 
     def on_partial(self, m: Partial) -> Dropped | None:
-        """Another shard's part of the globals (the elected shard sums them); one of another
-        count of shards, or from itself, is refused."""
+        """Another shard's part of the globals (the elected shard sums them). One of another count
+        of shards, or from itself, is refused, and so is one its band could not produce: a band
+        of another area, more ∫φ than its area, a J below the least it can hold. The newest by
+        its own time is kept."""
         if m.shards != self.shard.n or m.shard == self.shard.k:
             return Dropped(DropReason.MISMATCH, f"a partial of shard {m.shard}/{m.shards}, this is {self.shard}")
+        area = self.band_areas[m.shard]
+        if abs(m.area - area) > 1e-9 * area or m.phi_total > area * (1.0 + 1e-9) or m.J < least(area, self.search).J:
+            return Dropped(DropReason.IMPLAUSIBLE, f"shard {m.shard}'s band (|Q_k| {area:.6g}) cannot give {m}")
         with self._lock:
-            self._partials[m.shard] = (m, self.clock())
+            kept = self._partials.get(m.shard)
+            if kept is None or m.t > kept.t:
+                self._partials[m.shard] = m
         return None
 
     def on_globals(self, m: Globals) -> Dropped | None:
-        """A shard other than 0 follows the elected shard's epoch: its tiles carry it."""
-        with self._lock:
-            self.followed = m.epoch
-        return None
+        """A shard other than 0 follows the elected shard's epoch, as a companion does: its tiles carry it."""
+        return self.station.globals(m.epoch, time.monotonic())
 
     def on_command(self, m: Command) -> None:
         self.record.command(m, encode(m), self.clock())
@@ -332,9 +345,12 @@ class GroundStation:
         for k in range(self.shard.n):
             if k == self.shard.k:
                 continue
-            fresh = heard.get(k)
-            if fresh is not None and now - fresh[1] <= self.cfg.ground.max_age:
-                total += Parts.of(fresh[0])
+            part = heard.get(k)
+            # by its own time: a partial the validator let in up to max_age old had counted
+            # for max_age more after it came, a drone crossing bands counted in both
+            if part is not None and -MAX_CLOCK_SKEW <= now - part.t <= PARTIAL_TICKS / self.cfg.ground.integration_rate:
+                total += Parts.of(part)
+                self._said_start(k, part, now)
             else:
                 total += least(self.band_areas[k], self.search)
                 missing.add(k)
@@ -344,6 +360,18 @@ class GroundStation:
             self.record.event(now, self.epoch, "shard", text)
         self._missing = missing
         return total
+
+    def _said_start(self, k: int, part: Partial, now: float) -> None:
+        """Log and record, once, when shard ``k`` started its φ and whether from its band's snapshot."""
+        if self._starts.get(k) == part.since:
+            return
+        self._starts[k] = part.since
+        text = f"shard {k}/{self.shard.n} " + (
+            "resumed its band from its snapshot" if part.resumed
+            else f"started its band afresh at φ₀ = {self.cfg.ground.initial_phi:g} (no snapshot of it)"
+        )
+        _log.info(text)
+        self.record.event(now, self.epoch, "shard", text)
 
     def step(self, now: float) -> Globals:
         """One integration tick at wall-clock time ``now``; returns the globals to publish."""
@@ -373,21 +401,18 @@ class GroundStation:
 
     def partial(self) -> Partial | None:
         """This shard's part of the globals, for the elected shard; None until that one is heard."""
-        with self._lock:
-            epoch = self.followed
+        epoch = self.station.epoch
         if epoch is None:
             return None
         return Partial(
             field=self.field.fingerprint(), t=self.integ.t, epoch=epoch, shard=self.shard.k, shards=self.shard.n,
             J=self.integ.J(), phi_total=self.integ.phi_total(), area=self.region.field.area,
+            since=self.started, resumed=self.resumed,
         )
 
     def tile_epoch(self) -> int | None:
         """The epoch this process's tiles carry: its own, or the elected shard's it follows."""
-        if self.shard.elected:
-            return self.epoch
-        with self._lock:
-            return self.followed
+        return self.epoch if self.shard.elected else self.station.epoch
 
     def rota_calls(self, now: float) -> Rota | None:
         """The charging rota's calls from every fresh drone's latest state (None with no rota)."""

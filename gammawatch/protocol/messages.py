@@ -270,6 +270,10 @@ class Partial(Message, frozen=True, kw_only=True):
     J: float
     phi_total: float
     area: float  # |Q_k|, its band's
+    # when this shard's φ started (wall time), and whether from its band's snapshot: a shard
+    # that restarts without one starts its band at φ₀, and shard 0 says so in the mission record
+    since: float = 0.0
+    resumed: bool = False
 
 
 # --- ground → companions: phi/tile/<tx>/<ty>; phi/snapshot (queryable)

@@ -11,7 +11,8 @@ returning the ``Dropped``) and never lets an exception out of a callback.
 
 What this cannot close without authentication (docs/design.md §10, "What holds without
 credentials"): a sender on the network that copies a listed drone's id, a plausible
-position and the next seq, or the station's epoch, is believed.
+position and the next seq, or the station's epoch, is believed; so is a shard's partial within
+what its band can hold (``ground_station.shard``).
 """
 
 from __future__ import annotations

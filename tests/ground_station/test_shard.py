@@ -48,7 +48,7 @@ def _fly(stations: list[GroundStation], clock: Clock, steps: int = STEPS) -> lis
                 assert gs.on_state(state) is None
         for gs in stations[1:]:  # the others first, so that shard 0 sums this tick's parts
             gs.step(clock())
-            gs.followed = 1
+            gs.station.globals(1, time.monotonic())
             part = gs.partial()
             assert part is not None and stations[0].on_partial(part) is None
         out.append(stations[0].step(clock()))
@@ -88,7 +88,7 @@ def test_a_silent_shard_counts_at_the_least_its_band_can_hold_and_is_recorded(tm
     g = elected.step(clock())  # shard 1 not heard yet
     floor = least(elected.band_areas[1], elected.search)
     assert g.J == pytest.approx(elected.integ.J() + floor.J) and g.phi_total == pytest.approx(elected.integ.phi_total() + floor.area)
-    other.followed = 1
+    other.station.globals(1, time.monotonic())
     part = other.partial()
     assert part is not None and elected.on_partial(part) is None
     heard = elected.step(clock())
@@ -98,8 +98,32 @@ def test_a_silent_shard_counts_at_the_least_its_band_can_hold_and_is_recorded(tm
     assert later.J == pytest.approx(elected.integ.J() + floor.J)
     elected.record.flush()
     texts = [row["text"] for row in elected.record.rows("event") if row["kind"] == "shard"]
-    assert texts == ["shard 1/2 silent: its band counts at its least J", "shard 1/2 heard again",
-                     "shard 1/2 silent: its band counts at its least J"]
+    assert texts == [
+        "shard 1/2 silent: its band counts at its least J", "shard 1/2 started its band afresh at φ₀ = 0.5 (no snapshot of it)",
+        "shard 1/2 heard again", "shard 1/2 silent: its band counts at its least J",
+    ]
+    elected.record.close()
+    other.record.close()
+
+
+def test_a_partial_counts_by_its_own_time_and_only_if_its_band_could_give_it(tmp_path) -> None:
+    """One the validator let in up to max_age old had counted for max_age more after it came (review)."""
+    clock = Clock()
+    elected, other = _stations(tmp_path, 2, clock)
+    other.station.globals(1, time.monotonic())
+    other.step(clock())
+    part = other.partial()
+    assert part is not None
+    clock.t += 0.2  # four ticks on: it has just arrived, but is of four ticks ago
+    assert elected.on_partial(part) is None
+    g = elected.step(clock())
+    assert g.J == pytest.approx(elected.integ.J() + least(elected.band_areas[1], elected.search).J)
+    area = elected.band_areas[1]
+    for bad in ({"area": 2 * area}, {"phi_total": 1.5 * area}, {"J": 1.5 * least(area, elected.search).J}):
+        assert elected.on_partial(Partial(**{**_fields(part), "t": clock(), **bad})).reason is DropReason.IMPLAUSIBLE
+    newer = Partial(**{**_fields(part), "t": clock()})
+    assert elected.on_partial(newer) is None and elected.on_partial(part) is None  # the older one arrives late
+    assert elected._partials[1] is newer
     elected.record.close()
     other.record.close()
 
@@ -109,7 +133,7 @@ def test_a_shard_publishes_nothing_until_it_follows_the_elected_shards_epoch(tmp
     _, other = _stations(tmp_path, 2, clock)
     other.step(clock())
     assert other.partial() is None and other.tile_epoch() is None
-    other.followed = 7
+    other.station.globals(7, time.monotonic())
     part = other.partial()
     assert part is not None and part.epoch == 7 and other.tile_epoch() == 7
     other.record.close()
@@ -118,7 +142,7 @@ def test_a_shard_publishes_nothing_until_it_follows_the_elected_shards_epoch(tmp
 def test_partials_are_validated_like_every_message(tmp_path) -> None:
     clock = Clock()
     elected, other = _stations(tmp_path, 2, clock)
-    other.followed = 1
+    other.station.globals(1, time.monotonic())
     good = other.partial()
     assert good is not None
     v = Validator(elected.keys, Tiling(elected.field, elected.cfg.ground.tile_cells), elected.limits, clock=clock)
