@@ -184,6 +184,8 @@ def test_shards_are_given_as_k_of_n_and_cut_the_tile_rows_into_contiguous_bands(
     assert Region.of(Shard(), tiling).field == tiling.field  # unsharded: the field itself (its snapshots)
     with pytest.raises(ConfigError, match="one shard per row"):
         Region.of(Shard(0, rows + 1), tiling)
+    assert Shard().path(tmp_path / "phi.snapshot") == tmp_path / "phi.snapshot"  # unsharded: the files as before
+    assert Shard().record(tmp_path / "m.sqlite") == tmp_path / "m.sqlite"
     assert Shard(1, 3).path(tmp_path / "phi.snapshot").name == "phi.shard1of3.snapshot"
     assert Shard(0, 3).path(tmp_path / "phi.snapshot").name == "phi.shard0of3.snapshot"  # a band's
     assert Shard(0, 3).record(tmp_path / "m.sqlite").name == "m.sqlite"  # the station's record
