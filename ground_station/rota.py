@@ -11,11 +11,6 @@ of one drone is ``t_flight / (t_flight + t_charge + t_turnaround)``; ``N`` drone
   ``E_go`` < E_max: a shorter flight now instead of a gap, which also puts that drone's cycle
   out of step with the others'. A surveilling or returning drone does not count: it has left
   the search to the others.
-* **An heir from a pad.** A holder whose energy row will call it home within the hand-over lead
-  and a take-off (``energy_binds_within``, the rule it calls its heir by), while no drone in the
-  air could take its object over (every other one is leaving too), calls up the most charged
-  drone on a pad from ``E_go`` as well: else its heir takes off only at E_max, and the object went
-  unwatched for 9–11 s once or twice in every custody demo.
 * **Early returns.** Two searching drones whose batteries would reach E_min within ``min_gap`` (the
   cycle over N) of each other would charge together. When the first of them is a quarter of a
   flight from E_min, it is sent home: the landings come apart at the cost of at most a quarter
@@ -32,7 +27,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import pairwise
 
-from gammawatch.certificate import energy_binds_within
 from gammawatch.config import Deployment
 from gammawatch.protocol import DroneState, Fsm
 from gammawatch.protocol.messages import searching
@@ -90,17 +84,10 @@ class RotaPlanner:
     @classmethod
     def of(cls, cfg: Deployment) -> RotaPlanner:
         q = cfg.controller
-        return cls(
-            Duty.of(cfg), E_min=q.E_min, E_go=cfg.rota.go_from(q.E_min, q.E_max), K_chg=q.K_chg,
-            # the holder's rule for calling an heir, a take-off (half a turnaround) further ahead
-            relief=(q.beta_chg, cfg.surveillance.handover_lead_s + cfg.rota.turnaround_s / 2.0),
-        )
+        return cls(Duty.of(cfg), E_min=q.E_min, E_go=cfg.rota.go_from(q.E_min, q.E_max), K_chg=q.K_chg)
 
-    def __init__(
-        self, duty: Duty, *, E_min: float, E_go: float, K_chg: float, relief: tuple[float, float] | None = None,
-    ) -> None:
-        """``relief``: (β₃, lead s) by which a holder's h_chg says it leaves soon; None: no heirs are called up."""
-        self.duty, self.E_min, self.E_go, self.K_chg, self.relief = duty, E_min, E_go, K_chg, relief
+    def __init__(self, duty: Duty, *, E_min: float, E_go: float, K_chg: float) -> None:
+        self.duty, self.E_min, self.E_go, self.K_chg = duty, E_min, E_go, K_chg
         self._called: dict[str, float] = {}  # drone → when it was called up
 
     def calls(self, now: float, team: Sequence[DroneState]) -> Calls:
@@ -110,7 +97,7 @@ class RotaPlanner:
         # who searches or soon will: a drone surveilling or going home leaves the search to others
         up = sum(1 for m in team if searching(m) or m.fsm in (Fsm.TAKING_OFF, Fsm.HOLDING)) + len(self._called)
         ready = sorted((m for m in charging.values() if m.E >= self.E_go and m.id not in self._called), key=lambda m: -m.E)
-        if ready and (up < max(1, math.floor(self.duty.airborne)) or self._needs_heir(team)):
+        if ready and up < max(1, math.floor(self.duty.airborne)):
             self._called[ready[0].id] = now
         # when each searching drone's battery reaches E_min at the drain rate, soonest first
         empty = sorted(((m.E - self.E_min) / self.K_chg, m.id) for m in team if searching(m))
@@ -119,14 +106,3 @@ class RotaPlanner:
             first for (t1, first), (t2, _) in pairwise(empty) if t1 <= quarter and t2 - t1 < self.duty.min_gap
         ][:1]  # one at a time: the gap it opens changes the next pair's
         return Calls(take_off=sorted(self._called), go_home=go_home)
-
-    def _leaving(self, m: DroneState) -> bool:
-        return self.relief is not None and m.cert.h_chg is not None and energy_binds_within(m.cert.h_chg, self.K_chg, *self.relief)
-
-    def _needs_heir(self, team: Sequence[DroneState]) -> bool:
-        """A holder leaving soon, and nobody to take its object over: no other drone in the air that
-        is not leaving soon itself, none climbing, no call standing."""
-        leaving = {m.id for m in team if m.fsm is Fsm.AIRBORNE and self._leaving(m)}
-        holders = [m for m in team if m.id in leaving and m.delta == 1]
-        heirs = [m for m in team if (m.fsm is Fsm.AIRBORNE and m.id not in leaving) or m.fsm is Fsm.TAKING_OFF]
-        return bool(holders) and not heirs and not self._called

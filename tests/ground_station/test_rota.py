@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from gammawatch.config import Deployment
-from gammawatch.protocol import Certificate, Fsm
+from gammawatch.protocol import Fsm
 from ground_station.rota import Duty, RotaPlanner
 from helpers.hostile import drone_state
 
@@ -46,24 +46,3 @@ def test_two_drones_that_would_land_together_are_split_by_an_early_return() -> N
     assert rota.calls(0.0, apart).go_home == []  # 80 s apart: nothing to do
     early = _team(d1=(Fsm.AIRBORNE, 2500), d2=(Fsm.AIRBORNE, 2700), d3=(Fsm.CHARGING, 3000))
     assert rota.calls(0.0, early).go_home == []  # close, but 40 s of flight would be lost: not yet
-
-
-def test_a_holder_leaving_soon_with_no_drone_aloft_to_relieve_it_calls_its_heir_from_a_pad() -> None:
-    """In the custody demos the holder's heir took off only at E_max: 9–11 s unwatched, once or twice a run."""
-    rota = RotaPlanner(
-        Duty(drones=3, t_flight=100, t_charge=50, t_turnaround=6), E_min=1500, E_go=3000, K_chg=25, relief=(0.15, 13.0),
-    )  # leaving soon: h_chg ≤ 25 (1/0.15 + 13) ≈ 492
-
-    def aloft(drone: str, h_chg: float, delta: int = 0):
-        return drone_state(CFG, id=drone, fsm=Fsm.AIRBORNE, E=2000, delta=delta, cert=Certificate(h_J_share=0.0, h_chg=h_chg))
-
-    pad = drone_state(CFG, id="d2", fsm=Fsm.CHARGING, E=3400)
-    assert rota.calls(0.0, [aloft("d1", 600), aloft("d3", 300, delta=1), pad]).take_off == []  # d1 can take over
-    assert rota.calls(1.0, [aloft("d1", 450), aloft("d3", 280, delta=1), pad]).take_off == ["d2"]  # d1 leaves soon too
-    assert rota.calls(2.0, [aloft("d1", 440), aloft("d3", 270, delta=1), pad]).take_off == ["d2"]  # the call stands
-    # a holder not leaving soon, or with no h_chg said, calls nobody; nor does one whose heir climbs
-    assert RotaPlanner(rota.duty, E_min=1500, E_go=3000, K_chg=25, relief=(0.15, 13.0)).calls(
-        0.0, [aloft("d1", 450), aloft("d3", 900, delta=1), pad]).take_off == []
-    climbing = drone_state(CFG, id="d4", fsm=Fsm.TAKING_OFF, E=4000)
-    assert RotaPlanner(rota.duty, E_min=1500, E_go=3000, K_chg=25, relief=(0.15, 13.0)).calls(
-        0.0, [aloft("d1", 450), aloft("d3", 280, delta=1), climbing, pad]).take_off == []
