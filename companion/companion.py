@@ -330,6 +330,7 @@ class Companion:
             on_ground=v.on_ground,
             armed=v.armed, commanded=link.commanded(), alt=v.alt, E=E,
             pad_distance=float(np.linalg.norm(p - self.pad)), ground_age=now - self.globals_heard,
+            position_ok=bool(np.all(np.isfinite(v.p)) and self.field.contains(v.p)),
             pad_clear=self.state.fsm is not Fsm.CHARGING or self.pad_clear(p, now),  # asked only there
             tiles_age=now - self.tiles_ok, failed=failed, busy=self._busy is not None, rota=self.rota_calls(now),
             takeoff_commanded=link.quirks.takeoff_commanded, orders=self.orders, clock_offset=self.clock_offset(now),

@@ -123,6 +123,9 @@ class Seen:
     landing_reserve: float = 0.0
     # in the autopilot's landing mode, the one our LAND action puts it in
     landing: bool = False
+    # the vehicle's position is known and inside Q: a PX4 SITL instance not yet settled put its
+    # pad 0.47 m outside the field, took off from there and was lost to a failsafe
+    position_ok: bool = True
 
 
 # states someone else put the vehicle in: no link gap hands it back to Algorithm 1
@@ -200,11 +203,15 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             charged = seen.E >= rules.E_max or called
             if seen.orders.home:
                 return state.to(Fsm.IDLE, t, "the operator's land: staying on the pad"), None
-            if charged and ground_ok and seen.pad_clear and waited and not seen.orders.paused:
+            if charged and ground_ok and seen.position_ok and seen.pad_clear and waited and not seen.orders.paused:
                 why = f"charged (E = {seen.E:.0f})" + (", called up early by the rota" if called else "")
                 return state.to(Fsm.TAKING_OFF, t, why), Action.TAKE_OFF
             if charged and not ground_ok and state.reason != (why := f"charged, not taking off: {_no_station(seen)}"):
                 return replace(state, reason=why), None  # say why it waits
+            if charged and not seen.position_ok and state.reason != (
+                why := "charged, not taking off: the autopilot gives no position inside the field yet"
+            ):
+                return replace(state, reason=why), None
             stalled = state.reason.startswith("not charging")
             if not math.isfinite(seen.E):  # a silent gauge says nothing of the charge: start again
                 return replace(state, charged=None), None

@@ -40,6 +40,16 @@ def test_a_take_off_is_over_in_the_air_not_at_an_altitude_read_on_the_ground() -
     assert state.fsm is Fsm.AIRBORNE and commands == [Action.START_OFFBOARD]
 
 
+def test_a_drone_whose_autopilot_gives_no_position_inside_the_field_waits_on_its_pad_and_says_why() -> None:
+    """A PX4 SITL instance not yet settled put its pad 0.47 m outside Q; it took off and was lost to a failsafe."""
+    unsettled = replace(GROUND, position_ok=False)
+    state, commands = run(State(), unsettled, replace(unsettled, t=1))
+    assert state.fsm is Fsm.CHARGING and commands == [None, None]
+    assert state.reason == "charged, not taking off: the autopilot gives no position inside the field yet"
+    state, commands = run(state, replace(GROUND, t=2))
+    assert state.fsm is Fsm.TAKING_OFF and commands == [Action.TAKE_OFF]
+
+
 def test_a_take_off_that_never_happens_is_tried_again() -> None:
     state, commands = run(State(), GROUND, replace(GROUND, t=1))
     assert state.fsm is Fsm.TAKING_OFF
