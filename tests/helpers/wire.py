@@ -20,6 +20,7 @@ from gammawatch.protocol import (
     Keys,
     Kind,
     Message,
+    Partial,
     Quant,
     Snapshot,
     Tile,
@@ -70,6 +71,11 @@ def valid(cfg: Deployment, kind: Kind, now: float) -> tuple[str, Message]:
             return keys.tile(1, 0), Tile(
                 field=fp, t=now, epoch=3, ix0=window.ix0, iy0=window.iy0, nx=window.shape[1], ny=window.shape[0],
                 quant=Quant.U8, data=encode_phi(phi, Quant.U8), tx=1, ty=0,
+            )
+        case Kind.PARTIAL:
+            return keys.partial(1), Partial(
+                field=fp, t=now, epoch=3, shard=1, shards=2, J=-1.0, phi_total=0.2 * field.area, area=0.5 * field.area,
+                since=now - 60.0, resumed=True,
             )
         case Kind.SNAPSHOT:
             phi = np.full(field.shape, 0.25)

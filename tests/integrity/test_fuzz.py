@@ -48,6 +48,7 @@ from gammawatch.protocol import (
     Keys,
     Kind,
     Message,
+    Partial,
     PhiPatch,
     Snapshot,
     Tile,
@@ -145,6 +146,7 @@ def keys_for(kind: Kind) -> st.SearchStrategy[str]:
         KEYS.command("pause"), KEYS.command("set_gamma"), KEYS.tile(0, 0), KEYS.tile(999, 999), KEYS.globals,
         KEYS.rota, KEYS.snapshot, Keys("other").state("d1"), "", "pss", f"{KEYS.prefix}phi/tile/²/0",
         f"{KEYS.prefix}phi/tile/{'9' * 5000}/0", f"{KEYS.prefix}phi/tile/١/0", f"{KEYS.prefix}drone/d1/state/x",
+        KEYS.partial(0), KEYS.partial(7), f"{KEYS.prefix}shard/x/partial",
     ]
     return st.sampled_from([own] * len(others) + others)
 
@@ -166,7 +168,8 @@ def believable(kind: Kind, key: str, result: Message | PhiPatch, now: float) -> 
     m = result.message if isinstance(result, PhiPatch) else result
     wrong = []
     expected = {Kind.STATE: DroneState, Kind.DETECTION: Detection, Kind.CUSTODY: Custody, Kind.COMMAND: Command,
-                Kind.ACK: Ack, Kind.GLOBALS: Globals, Kind.ROTA: Rota, Kind.TILE: Tile, Kind.SNAPSHOT: Snapshot}[kind]
+                Kind.ACK: Ack, Kind.GLOBALS: Globals, Kind.ROTA: Rota, Kind.TILE: Tile, Kind.SNAPSHOT: Snapshot,
+                Kind.PARTIAL: Partial}[kind]
     parsed = KEYS.parse(key)
     wrong += [f"a {type(m).__name__} on a {kind} key"] if type(m) is not expected else []
     wrong += [f"key {key!r} is not a {kind} key"] if parsed is None or parsed[0] is not kind else []
@@ -189,8 +192,15 @@ def believable(kind: Kind, key: str, result: Message | PhiPatch, now: float) -> 
         wrong += [f"h_chg {m.cert.h_chg}"] if m.cert.h_chg is not None and m.cert.h_chg > LIMITS.E_max else []
         wrong += [f"E {m.E}"] if not 0.0 <= m.E <= LIMITS.E_max else []
         wrong += [f"seq {m.seq}"] if not 0 <= m.seq < 2**63 else []
-    if isinstance(m, (Globals, Rota, Tile, Snapshot)):
+    if isinstance(m, (Globals, Rota, Tile, Snapshot, Partial)):
         wrong += [f"epoch {m.epoch}"] if not 0 <= m.epoch < 2**63 else []
+    if isinstance(m, Partial):
+        area = FIELD.area
+        wrong += [f"shard {m.shard} on {key}"] if parsed is None or str(m.shard) != parsed[1][0] else []
+        wrong += [f"shard {m.shard} of {m.shards}"] if not m.shard < m.shards <= 64 else []
+        band_ok = 0.0 < m.area <= area * (1 + 1e-9) and 0.0 <= m.phi_total <= m.area * (1 + 1e-9)
+        wrong += [f"|Q_k| {m.area}, ∫φ {m.phi_total}"] if not band_ok else []
+        wrong += [f"J {m.J}"] if not -LIMITS.J <= m.J <= 0.0 else []
     if isinstance(result, PhiPatch):
         phi = result.phi
         wrong += [f"φ of shape {phi.shape} on {result.window}"] if phi.shape != result.window.shape else []
