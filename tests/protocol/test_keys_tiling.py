@@ -5,6 +5,7 @@ import pytest
 
 from gammawatch.errors import ConfigError
 from gammawatch.field import Field
+from gammawatch.ground_station.publisher import local_tiles
 from gammawatch.protocol import Keys, Kind, Tiling
 
 
@@ -53,3 +54,18 @@ def test_local_tiles_do_not_grow_with_the_field():
 def test_tiling_rejects_silly_sizes():
     with pytest.raises(ConfigError):
         Tiling(Field(0, 1, 0, 1, 0.1), 0)
+
+
+def test_the_ground_stations_local_tiles_are_every_drones_near_tiles() -> None:
+    """``publisher.local_tiles`` does in one pass what ``Tiling.near`` does per drone, exactly:
+    drones inside, on tile edges, near and beyond the field's edges, radii below and above a tile."""
+    rng = np.random.default_rng(3)
+    for field, cells in ((Field(-1.65, 1.65, -1.3, 1.3, 0.02), 32), (Field(0.0, 1000.0, 0.0, 1000.0, 0.5), 32)):
+        tiling = Tiling(field, cells)
+        side = cells * field.res
+        edges = np.array([[field.x_min + 3 * side, field.y_min + side], [field.x_min, field.y_max], [field.x_max + 0.4, field.y_min - 0.3]])
+        for radius in (0.3 * side, 0.7, side, 2.5 * side):
+            lo, hi = [field.x_min - 0.5, field.y_min - 0.5], [field.x_max + 0.5, field.y_max + 0.5]
+            p = np.concatenate([rng.uniform(lo, hi, (60, 2)), edges])
+            assert local_tiles(tiling, p, radius) == {t for q in p for t in tiling.near(q, radius)}
+    assert local_tiles(tiling, np.zeros((0, 2)), 1.0) == set()
