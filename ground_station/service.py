@@ -335,7 +335,7 @@ class GroundStation:
 
     def parts(self, now: float) -> Parts:
         """J and ∫φ over Q: this band's, plus (elected) every other shard's latest partial heard
-        within ``ground.max_age``, or the least its band can hold (``shard.least``)."""
+        at most ``PARTIAL_TICKS`` ticks old by its own t, or the least its band can hold (``shard.least``)."""
         own = Parts(self.integ.J(), self.integ.phi_total(), self.region.field.area)
         if not self.shard.elected or self.shard.n == 1:
             return own
