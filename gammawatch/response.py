@@ -10,8 +10,9 @@ fence margin) holds p as well.
 
 A vehicle whose loop overshoots (PX4's, underdamped) is not first order: its velocity exceeds
 anything it was told, which a first-order loop never does (its v is an average of past u).
-That excess is measured, as a share of u_max, and widens the margins by the distance it adds,
-``overshoot · u_max · τ``.
+That excess is measured per unit of the tracking error that caused it, and doubled: the
+largest change the QP can ask is a reversal, 2 u_max. The QP's speed limit shrinks by it and
+the margins widen by the distance it adds, ``overshoot · u_max · τ``.
 
 ``ResponseEstimator`` fits τ from commanded against measured velocity with running sums, a
 prior and exponential forgetting, as ``companion.energy.DrainEstimator`` does for the drain.
@@ -79,7 +80,7 @@ class ResponseEstimator:
         self._prior = (samples * _E0_SQ, samples * _E0_SQ * self._beta(prior_tau))  # (Σ eᵀe, Σ eᵀΔv)
         self._see = self._sez = 0.0
         self._overshoot = 0.0
-        self._commands: deque[tuple[float, float]] = deque()  # (t, ‖u‖) of the last few τ
+        self._commands: deque[tuple[float, float, float]] = deque()  # (t, ‖u‖, ‖u − v‖) of the last 5τ
         self._t = 0.0
         self.value = Response(prior_tau)
 
@@ -100,13 +101,20 @@ class ResponseEstimator:
         beta = (self._sez + self._prior[1]) / (self._see + self._prior[0])
         beta = min(max(beta, self._beta(self.tau_max)), self._beta(self.tau_min))
         tau = -self.period / math.log(1.0 - beta)
-        # overshoot: faster than any command of the last 3τ (95 % of a first-order loop's memory)
-        self._commands.append((self._t, float(np.linalg.norm(u))))
-        while self._t - self._commands[0][0] > 3.0 * tau:
+        # overshoot (docs/design.md §6): faster than any command of the last 5τ (99 % of a
+        # first-order loop's memory, so its tail reads as none), per unit of the largest error
+        # u − v the loop was given in that time: an underdamped loop overshoots by a share of the
+        # step it is given, and the largest step the QP can give is a reversal, 2 u_max. Read off
+        # a start from rest alone, a later reversal would exceed u_max by twice what was learned.
+        self._commands.append((self._t, float(np.linalg.norm(u)), float(np.linalg.norm(e))))
+        while self._t - self._commands[0][0] > 5.0 * tau:
             self._commands.popleft()
-        asked = max(speed for _, speed in self._commands)
-        excess = max(0.0, float(np.linalg.norm(v_now)) - asked) / self.u_max
-        self._overshoot = min(self.max_overshoot, max(excess, self._overshoot * fade))
+        asked = max(speed for _, speed, _ in self._commands)
+        step = max(error for _, _, error in self._commands)
+        excess = max(0.0, float(np.linalg.norm(v_now)) - asked)
+        # a step under a quarter of u_max is too small to read a share from
+        share = 2.0 * excess / step if step >= 0.25 * self.u_max else 0.0
+        self._overshoot = min(self.max_overshoot, max(share, self._overshoot * fade))
         self.value = Response(tau, self._overshoot)
         return self.value
 

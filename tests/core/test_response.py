@@ -44,6 +44,27 @@ def test_an_underdamped_response_shows_overshoot_and_a_longer_lag() -> None:
     assert found.tau > 0.3  # its slow start reads as more lag: the stopping point leads further
 
 
+def test_an_underdamped_vehicle_told_less_by_what_it_overshoots_stays_near_its_speed_through_reversals() -> None:
+    """Full-speed starts, reversals, turns and diagonals, each commanded at u_max / (1 + overshoot)
+    as the QP's limit says (companion.control): once the first start from rest has shown the
+    overshoot, no later manoeuvre, a reversal twice that step included, goes much past u_max."""
+    u_max = 0.3
+    est = ResponseEstimator(0.3, u_max=u_max, period=PERIOD)
+    d = Dynamics(DynamicsConfig(response="second", damping=0.5), (0.0, 0.0, 1.0), 0.0)
+    headings = np.array([[1, 0], [-1, 0], [0, 1], [0, -1], [0.7071, 0.7071], [-0.7071, -0.7071]])
+    speeds = []
+    for k in range(int(40 / PERIOD)):
+        u = headings[(k // 40) % len(headings)] * u_max / (1.0 + est.value.overshoot)
+        v_before = d.velocity[:2].copy()
+        for _ in range(round(PERIOD / TICK)):
+            d.step(TICK, np.r_[u, 0.0], None)
+        est.update(PERIOD, u, v_before, d.velocity[:2].copy())
+        speeds.append(float(np.hypot(*d.velocity[:2])))
+    first, after = max(speeds[:40]), max(speeds[40:])
+    assert first <= u_max * 1.17, first  # the first start: a 16 % step overshoot, before it is known
+    assert after <= u_max * 1.1, after  # read off the step alone, the reversals reach 15 % over
+
+
 def test_the_estimate_stays_within_its_bounds_and_ignores_bad_samples() -> None:
     est = ResponseEstimator(0.3, u_max=0.3, tau_min=0.1, tau_max=1.0, period=PERIOD)
     for _ in range(2000):  # a vehicle that never moves however it is told: infinitely slow
