@@ -8,10 +8,8 @@ size, not on the field.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 
-import numpy as np
 import zenoh
 
 from gammawatch.config import Deployment
@@ -75,28 +73,6 @@ def snapshot_message(integ: DensityIntegrator, epoch: int, quant: Quant) -> Snap
         field=f.fingerprint(), t=integ.t, epoch=epoch, ix0=0, iy0=0, nx=f.nx, ny=f.ny,
         quant=quant, data=encode_phi(integ.phi(), quant),
     )
-
-
-def local_tiles(tiling: Tiling, positions: np.ndarray, radius: float) -> set[tuple[int, int]]:
-    """Tiles meeting the disk of ``radius`` around any of ``positions``: ``Tiling.near`` of each,
-    in one pass for all (one call per drone took 31 ms a tick with 1000 drones, bench scale)."""
-    p = np.asarray(positions, dtype=float).reshape(-1, 2)
-    if not len(p):
-        return set()
-    f, side = tiling.field, tiling.cells * tiling.field.res
-    nty, ntx = tiling.shape
-    px, py = p[:, :1] - f.x_min, p[:, 1:] - f.y_min  # (n, 1)
-    # the tiles each disk's bounding box spans, as Tiling.near clips them
-    span = np.arange(math.floor(2.0 * radius / side) + 2)
-    tx, ty = np.floor((px - radius) / side).astype(np.intp) + span, np.floor((py - radius) / side).astype(np.intp) + span
-    in_x = (tx >= 0) & (tx <= ntx - 1) & (tx <= np.floor((px + radius) / side))
-    in_y = (ty >= 0) & (ty <= nty - 1) & (ty <= np.floor((py + radius) / side))
-    # distance from p to each tile rectangle, per axis (zero when p is within its span)
-    gx = np.maximum(np.maximum(tx * side - px, px - (tx + 1) * side), 0.0)
-    gy = np.maximum(np.maximum(ty * side - py, py - (ty + 1) * side), 0.0)
-    hit = (gy[:, :, None] ** 2 + gx[:, None, :] ** 2 <= radius * radius) & in_y[:, :, None] & in_x[:, None, :]
-    k, j, i = np.nonzero(hit)
-    return set(zip(tx[k, i].tolist(), ty[k, j].tolist(), strict=True))
 
 
 class Publisher:

@@ -71,7 +71,7 @@ from . import snapshot
 from .breaches import Breach, Breaches, distance_outside
 from .certificate_watch import CertificateWatch, team_sums
 from .integrator import DensityIntegrator
-from .publisher import Publisher, field_spec, local_tiles, snapshot_message
+from .publisher import Publisher, field_spec, snapshot_message
 from .record import MissionRecord
 from .rota import RotaPlanner
 from .shard import Parts, Region, Shard, band_areas, least
@@ -435,7 +435,7 @@ class GroundStation:
 
     def local_tiles(self) -> set[tuple[int, int]]:
         radius = self.tiling.local_radius(self.search.R, self.cfg.ground.tile_margin)
-        return {t for t in local_tiles(self.tiling, self.positions, radius) if self.region.owns(t)}
+        return {t for t in self.tiling.near_any(self.positions, radius) if self.region.owns(t)}
 
     def full_map_share(self) -> list[tuple[int, int]]:
         """The next tiles of a round robin that sends the whole map (of this band) at the full-map rate."""

@@ -48,22 +48,31 @@ class Tiling:
         return [(tx, ty) for ty in range(nty) for tx in range(ntx)]
 
     def near(self, p: np.ndarray, radius: float) -> list[tuple[int, int]]:
-        """Tiles whose rectangle meets the disk of ``radius`` around ``p`` (``(tx, ty)`` list)."""
+        """Tiles whose rectangle meets the disk of ``radius`` around ``p``, row by row (``(tx, ty)`` list)."""
+        return sorted(self.near_any(np.asarray(p, dtype=float)[None, :2], radius), key=lambda t: (t[1], t[0]))
+
+    def near_any(self, positions: np.ndarray, radius: float) -> set[tuple[int, int]]:
+        """Tiles meeting the disk of ``radius`` around any of ``positions`` (n × 2), in one pass
+        for all: the ground station's local tiles (one call per drone took 31 ms a tick with
+        1000 drones, bench scale)."""
+        p = np.asarray(positions, dtype=float).reshape(-1, 2)
+        if not len(p):
+            return set()
         f, side = self.field, self.cells * self.field.res
         nty, ntx = self.shape
-        px, py = float(p[0]) - f.x_min, float(p[1]) - f.y_min
-        tx0, tx1 = max(0, math.floor((px - radius) / side)), min(ntx - 1, math.floor((px + radius) / side))
-        ty0, ty1 = max(0, math.floor((py - radius) / side)), min(nty - 1, math.floor((py + radius) / side))
-        if tx0 > tx1 or ty0 > ty1:
-            return []
-        tx = np.arange(tx0, tx1 + 1)
-        ty = np.arange(ty0, ty1 + 1)
+        px, py = p[:, :1] - f.x_min, p[:, 1:] - f.y_min  # (n, 1)
+        # the tiles each disk's bounding box spans, clipped to the field's
+        span = np.arange(math.floor(2.0 * radius / side) + 2)
+        tx = np.floor((px - radius) / side).astype(np.intp) + span
+        ty = np.floor((py - radius) / side).astype(np.intp) + span
+        in_x = (tx >= 0) & (tx <= ntx - 1) & (tx <= np.floor((px + radius) / side))
+        in_y = (ty >= 0) & (ty <= nty - 1) & (ty <= np.floor((py + radius) / side))
         # distance from p to each tile rectangle, per axis (zero when p is within its span)
         gx = np.maximum(np.maximum(tx * side - px, px - (tx + 1) * side), 0.0)
         gy = np.maximum(np.maximum(ty * side - py, py - (ty + 1) * side), 0.0)
-        hit = gy[:, None] ** 2 + gx[None, :] ** 2 <= radius * radius
-        iy, ix = np.nonzero(hit)
-        return [(int(tx[i]), int(ty[j])) for j, i in zip(iy, ix, strict=True)]
+        hit = (gy[:, :, None] ** 2 + gx[:, None, :] ** 2 <= radius * radius) & in_y[:, :, None] & in_x[:, None, :]
+        k, j, i = np.nonzero(hit)
+        return set(zip(tx[k, i].tolist(), ty[k, j].tolist(), strict=True))
 
     def local_radius(self, R: float, margin: float = 0.0) -> float:
         """The disk a drone's own cell integrals read, widened by ``margin`` metres of travel."""

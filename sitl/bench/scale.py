@@ -27,7 +27,7 @@ from time import perf_counter
 import numpy as np
 
 from gammawatch.ground_station.integrator import DensityIntegrator
-from gammawatch.ground_station.publisher import local_tiles, tile_messages
+from gammawatch.ground_station.publisher import tile_messages
 from gammawatch.ground_station.shard import Region, Shard
 from gammawatch.protocol import (
     Certificate,
@@ -93,7 +93,7 @@ class ShardLoad:
         self.integ.advance(t)
         self.integ.cover(self.region.reaching(p, self.case.search.R))
         self.integ.J(), self.integ.phi_total()
-        near = sorted(tile for tile in local_tiles(self.tiling, p, self.radius) if self.region.owns(tile))
+        near = sorted(tile for tile in self.tiling.near_any(p, self.radius) if self.region.owns(tile))
         share = [self.tiles[(self.cursor + i) % len(self.tiles)] for i in range(self.per_tick)]
         self.cursor = (self.cursor + self.per_tick) % len(self.tiles)
         for tile in tile_messages(self.integ, self.tiling, near + share, 1, Quant.U16, self.region):

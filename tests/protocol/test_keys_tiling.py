@@ -5,7 +5,6 @@ import pytest
 
 from gammawatch.errors import ConfigError
 from gammawatch.field import Field
-from gammawatch.ground_station.publisher import local_tiles
 from gammawatch.protocol import Keys, Kind, Tiling
 
 
@@ -56,9 +55,20 @@ def test_tiling_rejects_silly_sizes():
         Tiling(Field(0, 1, 0, 1, 0.1), 0)
 
 
-def test_the_ground_stations_local_tiles_are_every_drones_near_tiles() -> None:
-    """``publisher.local_tiles`` does in one pass what ``Tiling.near`` does per drone, exactly:
-    drones inside, on tile edges, near and beyond the field's edges, radii below and above a tile."""
+def meeting(tiling: Tiling, p: np.ndarray, radius: float) -> set[tuple[int, int]]:
+    """The tiles whose rectangle holds a point within ``radius`` of ``p``: each rectangle's
+    nearest point to ``p``, clamped, tile by tile."""
+    f, side = tiling.field, tiling.cells * tiling.field.res
+    tiles = np.array(tiling.all())
+    lo = np.array([f.x_min, f.y_min]) + tiles * side
+    nearest = np.clip(p, lo, lo + side)
+    return {(int(tx), int(ty)) for tx, ty in tiles[np.hypot(*(p - nearest).T) <= radius]}
+
+
+def test_the_tiles_near_drones_are_those_whose_rectangle_meets_a_disk() -> None:
+    """``Tiling.near_any`` in one pass for all drones, and ``near`` for one, against every tile
+    tested on its own: drones inside, on tile edges, near and beyond the field's edges, radii
+    below and above a tile."""
     rng = np.random.default_rng(3)
     for field, cells in ((Field(-1.65, 1.65, -1.3, 1.3, 0.02), 32), (Field(0.0, 1000.0, 0.0, 1000.0, 0.5), 32)):
         tiling = Tiling(field, cells)
@@ -66,6 +76,12 @@ def test_the_ground_stations_local_tiles_are_every_drones_near_tiles() -> None:
         edges = np.array([[field.x_min + 3 * side, field.y_min + side], [field.x_min, field.y_max], [field.x_max + 0.4, field.y_min - 0.3]])
         for radius in (0.3 * side, 0.7, side, 2.5 * side):
             lo, hi = [field.x_min - 0.5, field.y_min - 0.5], [field.x_max + 0.5, field.y_max + 0.5]
-            p = np.concatenate([rng.uniform(lo, hi, (60, 2)), edges])
-            assert local_tiles(tiling, p, radius) == {t for q in p for t in tiling.near(q, radius)}
-    assert local_tiles(tiling, np.zeros((0, 2)), 1.0) == set()
+            p = np.concatenate([rng.uniform(lo, hi, (30, 2)), edges])
+            # a disk that touches a rectangle exactly may round either way: a nanometre either side decides
+            inner = [meeting(tiling, q, radius - 1e-9) for q in p]
+            outer = [meeting(tiling, q, radius + 1e-9) for q in p]
+            assert set().union(*inner) <= tiling.near_any(p, radius) <= set().union(*outer)
+            for q, sure, maybe in zip(p, inner, outer, strict=True):
+                near = tiling.near(q, radius)
+                assert sure <= set(near) <= maybe and near == sorted(near, key=lambda t: (t[1], t[0]))
+    assert tiling.near_any(np.zeros((0, 2)), 1.0) == set()
