@@ -3,7 +3,7 @@
 * ``keys``: every key expression under ``pss/<mission>/`` (``Keys``), and their parser;
 * ``messages``: the versioned msgspec schemas (drone state, detection, custody, command,
   globals, φ tiles and snapshot, a ground-station shard's partial sums) and ``encode``;
-* ``codec``: φ quantised (u8 / u16), delta-coded, byte-shuffled and zlib-compressed;
+* ``codec``: φ quantised (u8 / u16), delta-coded, byte-shuffled and Zstandard-compressed;
 * ``tiling``: the field cut into tiles, and the tiles (keys) near a drone;
 * ``validation``: ``Validator`` (typed result or ``Dropped(reason)``) against the
   deployment's ``Limits``, ``DropCounter``, ``Inbox`` (validated Zenoh callbacks that never raise);

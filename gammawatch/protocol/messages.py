@@ -19,7 +19,8 @@ from ..params import SearchParams
 # 3: states carry their vehicle's response time constant (tau); globals name the drones outside Q
 # 4: commands LAND and TAKE_OFF name their drone, companions acknowledge commands (Ack)
 # 5: a holder's claim names the heir it has called (an older drone would never come)
-SCHEMA_VERSION = 5
+# 6: tiles and snapshots in Zstandard, not zlib (an older reader would drop every one)
+SCHEMA_VERSION = 6
 
 # Every counter on the wire fits SQLite's INTEGER and numpy's int64: a larger one is refused
 # at decoding (as malformed), before any code can choke on it.

@@ -63,7 +63,7 @@ MAX_SHARDS = 64  # ground-station shards of one field (ground_station.shard)
 _SMALL_MESSAGE = 4096  # bytes: states, detections, custody, commands are a few hundred
 _GLOBALS_BYTES = 65536  # room for the airborne id list of a large team
 _BLOCK_OVERHEAD = 512  # bytes of a tile's header fields
-_ZLIB_WORST = 1.01  # zlib never grows incompressible data by more than this (plus a few bytes)
+_CODEC_WORST = 1.01  # Zstandard grows incompressible data by 0.4 % at most (plus its header)
 
 
 class DropReason(StrEnum):
@@ -155,8 +155,8 @@ def _same_tile(m: Tile, args: tuple[str, ...]) -> bool:
 
 
 def _block_bytes(cells: int) -> int:
-    """The largest honest encoding of a φ block: u16 data zlib could not shrink, and the header."""
-    return _BLOCK_OVERHEAD + int(cells * 2 * _ZLIB_WORST) + 64
+    """The largest honest encoding of a φ block: u16 data the codec could not shrink, and the header."""
+    return _BLOCK_OVERHEAD + int(cells * 2 * _CODEC_WORST) + 64
 
 
 def _finite(value: Any) -> bool:

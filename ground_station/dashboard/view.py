@@ -21,7 +21,8 @@ from typing import Any
 
 from gammawatch.config import Deployment
 from gammawatch.protocol import Ack, Command, Custody, CustodyAction, Detection, DroneState, DropCounter, Fsm, Globals, PhiPatch
-from gammawatch.protocol.messages import Rota
+from gammawatch.protocol.codec import deflate_phi
+from gammawatch.protocol.messages import Quant, Rota
 
 EVENTS_KEPT = 500  # the log a late-opened page starts from
 SERIES_KEPT = 3000  # J samples: ten minutes at the 5 Hz the series is sampled at
@@ -269,6 +270,8 @@ def _globals(g: Globals) -> dict[str, Any]:
 
 
 def _block(p: PhiPatch) -> dict[str, Any]:
-    """A φ block as it was coded (zlib of delta-coded, byte-planed u8 / u16): the browser inflates it."""
+    """A φ block in zlib (delta-coded, byte-planed u8 / u16), which the browser inflates: the wire's
+    Zstandard it cannot (gammawatch.protocol.codec)."""
     m = p.message
-    return {"ix0": m.ix0, "iy0": m.iy0, "nx": m.nx, "ny": m.ny, "q": m.quant, "d": base64.b64encode(m.data).decode()}
+    data = deflate_phi(p.phi, Quant(m.quant))
+    return {"ix0": m.ix0, "iy0": m.iy0, "nx": m.nx, "ny": m.ny, "q": m.quant, "d": base64.b64encode(data).decode()}

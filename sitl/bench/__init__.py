@@ -14,6 +14,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "vehicles": ("gammawatch.sitl.bench.vehicles", "N built-in vehicles at real time: message rates expected against measured"),
     "ground": ("gammawatch.sitl.bench.ground", "ground-station step against field and team size, beside a naive full grid"),
     "scale": ("gammawatch.sitl.bench.scale", "a ground station's tick per shard, 1 to 4 shards, 50 to 1000 drones on 1 km²"),
+    "tiles": ("gammawatch.sitl.bench.tiles", "the tile codec against zlib levels, LZ4 and Zstandard; how many tiles change"),
     "detect": ("gammawatch.sitl.bench.detect", "each detector's frame rate at 640×480 and its localisation error at 1.2 m"),
     "dashboard": ("gammawatch.sitl.bench.dashboard", "the operator's page with 50 drones in headless Chromium: frame time, push rate"),
 }

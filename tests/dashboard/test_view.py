@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import time
+import zlib
 
 import numpy as np
 from msgspec.structs import replace
@@ -24,9 +25,11 @@ from gammawatch.protocol import (
     Quant,
     Tiling,
     Verb,
+    decode_phi,
     encode_phi,
     search_spec,
 )
+from gammawatch.protocol.codec import filtered_stack
 from gammawatch.protocol.messages import Globals, Tile
 from gammawatch.protocol.validation import PhiPatch
 from helpers.hostile import drone_state
@@ -77,7 +80,9 @@ def test_a_frame_carries_only_what_the_page_has_not_seen() -> None:
     view.on_ack(Ack(field=tile.field, t=time.time(), drone="d1", verb=Verb.LAND, command_t=1.0, operator="ana", ok=True))
     first = view.frame(0, 0)
     (block,) = first["blocks"]
-    assert base64.b64decode(block["d"]) == data  # the coded bytes as they came, for the browser to inflate
+    # the planes in zlib for the browser to inflate, not the wire's Zstandard: the same φ, quantised
+    planes = zlib.decompress(base64.b64decode(block["d"]))
+    assert planes == filtered_stack(decode_phi(data, w.shape, Quant.U16)[None], Quant.U16)[0].tobytes()
     assert (block["ix0"], block["nx"], block["q"]) == (w.ix0, w.shape[1], "u16")
     assert [e["text"] for e in first["events"]] == ["d1: land by ana done"]
     again = view.frame(first["blocks_seen"], first["events_seen"])

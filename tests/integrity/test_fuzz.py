@@ -21,13 +21,13 @@ and a bounded number of examples; each test prints its counts per reason.
 from __future__ import annotations
 
 import math
-import zlib
 from collections import Counter
 from typing import Any
 
 import msgspec
 import numpy as np
 import pytest
+import zstandard
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mavsdk.asyncio.plugins.telemetry import Battery, FlightMode, LandedState, Position, VelocityNed
@@ -76,8 +76,8 @@ FUZZ = settings(
 
 # --- hostile values, fields and payloads
 
-# data that inflates far past any block: zlib's ratio of ~1000 on zeros
-BOMBS = [zlib.compress(bytes(n), 9) for n in (10**5, 10**7)]
+# data that inflates far past any block: Zstandard's ratio of ~30000 on zeros, its size stated or not
+BOMBS = [zstandard.ZstdCompressor(level=1, write_content_size=w).compress(bytes(n)) for n in (10**5, 10**7) for w in (True, False)]
 
 FLOATS = st.one_of(
     st.sampled_from([math.nan, math.inf, -math.inf, 1e308, -1e308, -0.0, 5e-324, 1e9, -1e9, -1.0]),
@@ -131,7 +131,7 @@ def payloads(draw: st.DrawFn, kind: Kind, now: float) -> bytes:
     elif damage == "oversize":
         raw = msgspec.msgpack.encode(base | {"pad": "x" * draw(st.sampled_from([5000, 70_000, 1_000_000]))})
     elif damage == "bomb" and kind in (Kind.TILE, Kind.SNAPSHOT):
-        # data that inflates far past the block: zlib's ratio of ~1000 on zeros
+        # data that inflates far past the block
         raw = msgspec.msgpack.encode(base | {"data": draw(st.sampled_from(BOMBS))})
     elif damage == "random":
         raw = np.random.default_rng(draw(st.integers(0, 2**32 - 1))).bytes(draw(st.integers(0, 600)))

@@ -2,9 +2,13 @@ import zlib
 
 import numpy as np
 import pytest
+import zstandard
 
 from gammawatch.protocol import CodecError, Quant, decode_phi, encode_phi
 from gammawatch.protocol.codec import step
+
+ZSTD = zstandard.ZstdCompressor(level=1)
+UNSIZED = zstandard.ZstdCompressor(level=1, write_content_size=False)  # a frame that hides its size
 
 
 @pytest.mark.parametrize("quant", list(Quant))
@@ -31,8 +35,12 @@ def test_smooth_tiles_compress():
 
 @pytest.mark.parametrize(
     "data",
-    [b"not zlib", zlib.compress(b"\0" * 10), zlib.compress(b"\0" * 10_000_000), zlib.compress(b"\0" * 2048) + b"junk"],
-    ids=["garbage", "short", "bomb", "trailing"],
+    [
+        b"not zstd", zlib.compress(b"\0" * 2048), ZSTD.compress(b"\0" * 10), ZSTD.compress(b"\0" * 10_000_000),
+        ZSTD.compress(b"\0" * 2048) + b"junk", ZSTD.compress(b"\0" * 2048) * 2,
+        UNSIZED.compress(b"\0" * 10_000_000), ZSTD.compress(b"\0" * 2048)[:-3], b"",
+    ],
+    ids=["garbage", "zlib", "short", "bomb", "trailing", "two-frames", "bomb-unsized", "truncated", "empty"],
 )
 def test_bad_data_raises_codec_error(data):
     with pytest.raises(CodecError):
