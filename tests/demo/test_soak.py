@@ -2,7 +2,7 @@
 
 Three drones, not eight: eight companions, their station and their vehicles keep the two cores
 of CI busy (each companion's control loop ran late and the team's states went stale in an
-eight-drone run here), and the suite has room for about two minutes of one mission. The run must
+eight-drone run here). Five minutes of mission, as issue 13 asks of CI. The run must
 end clean with the demo's figures held (``check_mission``), every process sampled, none lost,
 restarted or crashed, and no memory growth in its second half beyond what a leak-free process
 shows (allocator and Zenoh buffer noise).
@@ -18,9 +18,9 @@ from pathlib import Path
 import pytest
 from demo.test_demo import BATTERY_SPEED, check_mission
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(720)]
 
-DURATION_S = 120.0  # of mission: each of three drones lands, charges and flies again at BATTERY_SPEED
+DURATION_S = 300.0  # of mission: each of three drones lands, charges and flies again, several times at BATTERY_SPEED
 MAX_GROWTH_MB = 30.0  # RSS a process may gain over the run's second half
 PROCESSES = {"ground_station", "vehicles", "companion-d1", "companion-d2", "companion-d3"}
 
@@ -33,7 +33,7 @@ def test_a_short_soak_ends_clean_with_bounded_memory_and_the_demos_figures(tmp_p
             "--battery-speed", f"{BATTERY_SPEED:g}", "--sample-every", "2", "--status-every", "10",
             "--workdir", str(tmp_path / "work"), "--json", str(out),
         ],
-        capture_output=True, text=True, timeout=400, check=False,
+        capture_output=True, text=True, timeout=660, check=False,
     )
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     figures = json.loads(out.read_text())
