@@ -40,7 +40,8 @@ _E0_SQ = 0.01  # (m/s)²: the prior weighs as samples of a 0.1 m/s tracking erro
 
 @dataclass(frozen=True, slots=True)
 class Response:
-    """A vehicle's horizontal velocity response: time constant τ (s) and overshoot (share of u_max)."""
+    """A vehicle's horizontal velocity response: time constant τ (s) and overshoot (the speed a
+    reversal at u_max would add, as a share of u_max)."""
 
     tau: float
     overshoot: float = 0.0
@@ -112,8 +113,10 @@ class ResponseEstimator:
         asked = max(speed for _, speed, _ in self._commands)
         step = max(error for _, _, error in self._commands)
         excess = max(0.0, float(np.linalg.norm(v_now)) - asked)
-        # a step under a quarter of u_max is too small to read a share from
-        share = 2.0 * excess / step if step >= 0.25 * self.u_max else 0.0
+        # read only off a step of half u_max or more, while the loop was told to move: noise σ
+        # then reads as at most 4σ/u_max, and a vehicle pushed about while told to stay (a gust,
+        # a drift on take-off) as none
+        share = 2.0 * excess / step if step >= 0.5 * self.u_max and asked >= 0.25 * self.u_max else 0.0
         self._overshoot = min(self.max_overshoot, max(share, self._overshoot * fade))
         self.value = Response(tau, self._overshoot)
         return self.value

@@ -65,6 +65,16 @@ def test_an_underdamped_vehicle_told_less_by_what_it_overshoots_stays_near_its_s
     assert after <= u_max * 1.1, after  # read off the step alone, the reversals reach 15 % over
 
 
+def test_a_vehicle_pushed_about_while_told_to_stay_shows_no_overshoot() -> None:
+    """Told to hover (u = 0) while a gust or a take-off drift carries it at 0.1 m/s: nothing it was
+    told explains that speed, so it reads as no overshoot, not as a loop that overshoots 100 %."""
+    est = ResponseEstimator(0.3, u_max=0.3, period=PERIOD)
+    for k in range(200):
+        drift = 0.1 * min(1.0, k / 20)
+        est.update(PERIOD, np.zeros(2), np.array([drift, 0.0]), np.array([drift + 0.005, 0.0]))
+    assert est.value.overshoot == 0.0
+
+
 def test_the_estimate_stays_within_its_bounds_and_ignores_bad_samples() -> None:
     est = ResponseEstimator(0.3, u_max=0.3, tau_min=0.1, tau_max=1.0, period=PERIOD)
     for _ in range(2000):  # a vehicle that never moves however it is told: infinitely slow
