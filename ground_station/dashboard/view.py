@@ -65,7 +65,7 @@ class MissionView:
         self._rota: Rota | None = None
         self._custody: dict[str, Custody] = {}
         self._seen: dict[tuple[str, str], float] = {}  # (drone, object) → last detection said
-        self._blocks: dict[tuple[int, int, int, int], tuple[int, PhiPatch]] = {}  # window → (version, patch)
+        self._blocks: dict[tuple[int, int, int, int], _Block] = {}  # window → its newest block
         self._block_version = 0
         self._events: deque[Event] = deque(maxlen=EVENTS_KEPT)
         self._record_noted = (0, -math.inf)  # the station's lost rows last noted, and when (its t)
@@ -182,12 +182,14 @@ class MissionView:
         key = (m.ix0, m.iy0, m.nx, m.ny)
         with self._lock:
             old = self._blocks.get(key)
-            if old is not None and (old[1].message.epoch, old[1].message.t) > (m.epoch, m.t):
+            if old is not None and (old.patch.message.epoch, old.patch.message.t) > (m.epoch, m.t):
                 return
             if m.nx * m.ny == self._cells:  # the whole map: the tiles it is newer than go
-                self._blocks = {k: v for k, v in self._blocks.items() if (v[1].message.epoch, v[1].message.t) > (m.epoch, m.t)}
+                self._blocks = {
+                    k: b for k, b in self._blocks.items() if (b.patch.message.epoch, b.patch.message.t) > (m.epoch, m.t)
+                }
             self._block_version += 1
-            self._blocks[key] = (self._block_version, p)
+            self._blocks[key] = _Block(self._block_version, p)
             self.version += 1
 
     # --- housekeeping (once a second)
@@ -229,7 +231,7 @@ class MissionView:
             states = [(m, recv, self._headings.get(m.id)) for m, recv in self._states.values()]
             g, rota = self._globals, self._rota
             custody = list(self._custody.values())
-            blocks = sorted((v, p) for v, p in self._blocks.values() if v > blocks_seen)
+            blocks = sorted((b for b in self._blocks.values() if b.version > blocks_seen), key=lambda b: b.version)
             events = [e for e in self._events if e.id > events_seen]
             version, block_version, last_event = self.version, self._block_version, self._next_event - 1
         return {
@@ -243,7 +245,7 @@ class MissionView:
             ],
             "drops": self.drops.per_reason(),
             "events": [{"id": e.id, "t": round(e.t, 3), "kind": e.kind, "text": e.text} for e in events],
-            "blocks": [_block(p) for _, p in blocks],
+            "blocks": [b.for_browser() for b in blocks],
         }
 
 
@@ -269,9 +271,20 @@ def _globals(g: Globals) -> dict[str, Any]:
     }
 
 
-def _block(p: PhiPatch) -> dict[str, Any]:
-    """A φ block in zlib (delta-coded, byte-planed u8 / u16), which the browser inflates: the wire's
-    Zstandard it cannot (gammawatch.protocol.codec)."""
-    m = p.message
-    data = deflate_phi(p.phi, Quant(m.quant))
-    return {"ix0": m.ix0, "iy0": m.iy0, "nx": m.nx, "ny": m.ny, "q": m.quant, "d": base64.b64encode(data).decode()}
+@dataclass(slots=True)
+class _Block:
+    """A window's newest φ block, and what the browser gets of it: made once, for every page."""
+
+    version: int
+    patch: PhiPatch
+    coded: dict[str, Any] | None = None
+
+    def for_browser(self) -> dict[str, Any]:
+        """The block in zlib (delta-coded, byte-planed u8 / u16), which the browser inflates: the
+        wire's Zstandard it cannot (gammawatch.protocol.codec). Coded when first pushed (61 µs a
+        tile), not as it arrives: a window's block is replaced up to 20 times a second."""
+        if self.coded is None:  # two pages at once may both code it: the same bytes
+            m = self.patch.message
+            data = deflate_phi(self.patch.phi, Quant(m.quant))
+            self.coded = {"ix0": m.ix0, "iy0": m.iy0, "nx": m.nx, "ny": m.ny, "q": m.quant, "d": base64.b64encode(data).decode()}
+        return self.coded

@@ -84,6 +84,7 @@ def test_a_frame_carries_only_what_the_page_has_not_seen() -> None:
     planes = zlib.decompress(base64.b64decode(block["d"]))
     assert planes == filtered_stack(decode_phi(data, w.shape, Quant.U16)[None], Quant.U16)[0].tobytes()
     assert (block["ix0"], block["nx"], block["q"]) == (w.ix0, w.shape[1], "u16")
+    assert view.frame(0, 0)["blocks"][0] is block  # coded once, whichever pages ask for it
     assert [e["text"] for e in first["events"]] == ["d1: land by ana done"]
     again = view.frame(first["blocks_seen"], first["events_seen"])
     assert again["blocks"] == [] and again["events"] == []
