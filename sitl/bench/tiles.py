@@ -27,7 +27,6 @@ from collections.abc import Callable
 from pathlib import Path
 from time import perf_counter
 
-import lz4.block
 import numpy as np
 import zstandard
 
@@ -55,12 +54,17 @@ def _zstd(level: int) -> Codec:
     return c.compress, (lambda data, n: d.decompress(data, max_output_size=n))
 
 
-CODECS: dict[str, Codec] = {
-    "zlib-1": _zlib(1), "zlib-3": _zlib(3), "zlib-6": _zlib(6), "zlib-9": _zlib(9),
-    "lz4": ((lambda b: lz4.block.compress(b, store_size=False)),
-            (lambda d, n: lz4.block.decompress(d, uncompressed_size=n))),
-    "zstd-1": _zstd(1), "zstd-3": _zstd(3),
-}
+def codecs() -> dict[str, Codec]:
+    """Every codec measured; LZ4 (the ``bench`` extra) only when the benchmark runs, so that the
+    other benchmarks start without it."""
+    import lz4.block
+
+    return {
+        "zlib-1": _zlib(1), "zlib-3": _zlib(3), "zlib-6": _zlib(6), "zlib-9": _zlib(9),
+        "lz4": ((lambda b: lz4.block.compress(b, store_size=False)),
+                (lambda d, n: lz4.block.decompress(d, uncompressed_size=n))),
+        "zstd-1": _zstd(1), "zstd-3": _zstd(3),
+    }
 TODAY = "zstd-1"  # gammawatch.protocol.codec; zlib-3 until SCHEMA_VERSION 6
 
 
@@ -107,13 +111,13 @@ def measure(case: Case) -> dict:
         m.step()
     second = m.quantised(every)
     full_changed = sum(not np.array_equal(first[t], second[t]) for t in every)
-    codecs = {name: _time(codec, blocks) for name, codec in CODECS.items()}
+    measured = {name: _time(codec, blocks) for name, codec in codecs().items()}
     return {
         "field_m2": case.side**2, "res_m": case.res, "drones": case.drones, "tiles_measured": len(blocks),
         "raw_bytes": float(np.mean([len(b) for b in blocks])),
         "local_changed_share": changed / sent if sent else math.nan,
         "full_map_changed_share": full_changed / len(every),
-        "codecs": codecs,
+        "codecs": measured,
     }
 
 
