@@ -115,9 +115,10 @@ class ResponseEstimator:
         excess = max(0.0, float(np.linalg.norm(v_now)) - asked)
         # read only off a step of half u_max or more, while the loop was told to move: noise σ
         # then reads as at most 4σ/u_max, and a vehicle pushed about while told to stay (a gust,
-        # a drift on take-off) as none
-        share = 2.0 * excess / step if step >= 0.5 * self.u_max and asked >= 0.25 * self.u_max else 0.0
-        self._overshoot = min(self.max_overshoot, max(share, self._overshoot * fade))
+        # a drift on take-off) as none. The peak fades only as new steps are read: faded over
+        # half a minute of smooth search, it let the first reversal after it fly 0.358 m/s.
+        if step >= 0.5 * self.u_max and asked >= 0.25 * self.u_max:
+            self._overshoot = min(self.max_overshoot, max(2.0 * excess / step, self._overshoot * fade))
         self.value = Response(tau, self._overshoot)
         return self.value
 

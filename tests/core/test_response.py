@@ -65,6 +65,26 @@ def test_an_underdamped_vehicle_told_less_by_what_it_overshoots_stays_near_its_s
     assert after <= u_max * 1.1, after  # read off the step alone, the reversals reach 15 % over
 
 
+def test_the_overshoot_learned_on_a_start_still_holds_a_reversal_after_a_minute_of_smooth_flight() -> None:
+    """A start from rest, then a minute of a slowly turning heading (no step to read the overshoot
+    from), then a full reversal: what the start showed still tells the vehicle less. Faded with
+    time instead, it had let the demo's first reversal after a smooth search fly 0.358 m/s."""
+    u_max = 0.3
+    est = ResponseEstimator(0.3, u_max=u_max, period=PERIOD)
+    d = Dynamics(DynamicsConfig(response="second", damping=0.5), (0.0, 0.0, 1.0), 0.0)
+    speeds = []
+    for k in range(int(70 / PERIOD)):
+        t = k * PERIOD
+        heading = 2.0 * np.pi * min(t, 62.0) / 60.0 + (np.pi if t >= 62.0 else 0.0)  # the reversal at 62 s
+        u = np.array([np.cos(heading), np.sin(heading)]) * u_max / (1.0 + est.value.overshoot)
+        v_before = d.velocity[:2].copy()
+        for _ in range(round(PERIOD / TICK)):
+            d.step(TICK, np.r_[u, 0.0], None)
+        est.update(PERIOD, u, v_before, d.velocity[:2].copy())
+        speeds.append(float(np.hypot(*d.velocity[:2])))
+    assert max(speeds[round(62 / PERIOD):]) <= u_max * 1.1, max(speeds[round(62 / PERIOD):])
+
+
 def test_a_vehicle_pushed_about_while_told_to_stay_shows_no_overshoot() -> None:
     """Told to hover (u = 0) while a gust or a take-off drift carries it at 0.1 m/s: nothing it was
     told explains that speed, so it reads as no overshoot, not as a loop that overshoots 100 %."""
