@@ -135,7 +135,7 @@ class Companion:
             prior_weight_s=r.prior_weight_s, memory_s=r.memory_s, max_overshoot=r.max_overshoot,
             period=1.0 / cfg.companion.control_rate,
         )
-        self.velocity_error = VelocityError(r.velocity_error_window_s, r.max_velocity_error)
+        self.velocity_error = VelocityError(r.velocity_error_window_s, r.max_velocity_error, r.velocity_error_hold_s)
         self._flown: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, u sent, v measured then)
         self.state = State()
         self.globals: Globals | None = None

@@ -124,21 +124,30 @@ class ResponseEstimator:
 
 
 class VelocityError:
-    """δ = ‖(∫v dt − Δp) / T‖ over the last ``window_s``: the reported velocity's drift from the
-    position's motion, at most ``limit``.
+    """δ: the largest ‖(∫v dt − Δp) / T‖ over a window of ``window_s``, the reported velocity's
+    drift from the position's motion, seen in the last ``hold_s`` of flight; at most ``limit``.
 
     A bias of the velocity estimate shows as the difference; the position estimate's own noise
     σ adds about √2 σ / T (0.01 m/s for SITL's 2 cm over 3 s; GPS's metres saturate at
     ``limit``, which is then a fixed margin). Until half a window is in, δ keeps its last value
-    (0 at first). ``reset`` on the ground: a landing ends the window.
+    (0 at first). ``reset`` on the ground: a landing ends the window, not what was held.
+
+    Why the peak, not the latest window: PX4 SIH's bias wanders by 0.05 m/s median, 0.2 at most,
+    over seconds (docs/px4.md). The latest window read 0.01–0.05 m/s as a drone neared the fence,
+    and the bias then rose to 0.13 within 2 s, before a window could show it: the rows certified
+    too small a δ and the drone left Q by 6 cm. The vehicle's estimator is the same all flight,
+    so what it did in the last ``hold_s`` of flight is what it may do next. Flight time, not wall
+    time, ages the peak: a charge on a pad neither shows nor forgets a bias.
     """
 
-    def __init__(self, window_s: float = 3.0, limit: float = 0.1) -> None:
-        if not (window_s > 0 and math.isfinite(window_s) and 0 <= limit < math.inf):
-            raise ConfigError(f"velocity error: need window_s > 0 and limit ≥ 0, got {window_s}, {limit}")
-        self.window_s, self.limit = window_s, limit
+    def __init__(self, window_s: float = 3.0, limit: float = 0.2, hold_s: float = 30.0) -> None:
+        if not (window_s > 0 and math.isfinite(window_s) and 0 <= limit < math.inf and 0 <= hold_s < math.inf):
+            raise ConfigError(f"velocity error: need window_s > 0, limit ≥ 0 and hold_s ≥ 0, got {window_s}, {limit}, {hold_s}")
+        self.window_s, self.limit, self.hold_s = window_s, limit, hold_s
         self._samples: deque[tuple[float, np.ndarray, np.ndarray]] = deque()  # (t, p, ∫v dt since the window began)
         self._last_v = np.zeros(2)
+        self._flown = 0.0  # s of flight seen, across landings: the clock the peak ages by
+        self._peaks: deque[tuple[float, float]] = deque()  # (flown, δ of a window), δ decreasing
         self.value = 0.0
 
     def reset(self) -> None:
@@ -153,6 +162,7 @@ class VelocityError:
             if t <= t_prev:
                 return self.value
             integral = integral + 0.5 * (v + self._last_v) * (t - t_prev)  # trapezoid
+            self._flown += t - t_prev
         else:
             integral = np.zeros(2)
         self._samples.append((t, np.asarray(p, dtype=float)[:2].copy(), integral))
@@ -163,5 +173,12 @@ class VelocityError:
         span = t - t0
         if span >= 0.5 * self.window_s:
             bias = ((integral - integral0) - (self._samples[-1][1] - p0)) / span
-            self.value = min(self.limit, float(np.linalg.norm(bias)))
+            latest = min(self.limit, float(np.linalg.norm(bias)))
+            # a running maximum: a window's δ that a later, larger one outlives never counts again
+            while self._peaks and self._peaks[-1][1] <= latest:
+                self._peaks.pop()
+            self._peaks.append((self._flown, latest))
+            while self._flown - self._peaks[0][0] > self.hold_s:
+                self._peaks.popleft()
+            self.value = self._peaks[0][1]
         return self.value

@@ -124,12 +124,13 @@ def test_the_stopping_point_moves_as_the_command_says() -> None:
     np.testing.assert_allclose(s1 - s0, travelled, atol=2e-3)
 
 
-def wander(bias: np.ndarray, sigma: float, seconds: float, seed: int = 0) -> VelocityError:
+def wander(
+    bias: np.ndarray, sigma: float, seconds: float, seed: int = 0, est: VelocityError | None = None, t: float = 0.0,
+) -> VelocityError:
     """A vehicle flying circles at 0.25 m/s whose reported velocity is off by ``bias`` and whose
-    reported position has noise ``sigma``, sampled at 20 Hz with jittered arrival times."""
+    reported position has noise ``sigma``, sampled at 20 Hz with jittered arrival times from ``t``."""
     rng = np.random.default_rng(seed)
-    est = VelocityError(window_s=3.0, limit=0.1)
-    t = 0.0
+    est = VelocityError(window_s=3.0, limit=0.1, hold_s=0.0) if est is None else est
     for _ in range(int(seconds * 20)):
         t += rng.uniform(0.04, 0.06)
         true_p = 0.25 / 0.5 * np.array([np.sin(0.5 * t), -np.cos(0.5 * t)])
@@ -149,3 +150,16 @@ def test_the_velocity_error_is_the_reported_velocitys_drift_from_the_positions_m
     assert est.update(2.0, np.array([np.inf, 0.0]), np.zeros(2)) == 0.0
     with pytest.raises(ConfigError):
         VelocityError(window_s=0.0)
+
+
+def test_the_velocity_error_holds_the_largest_of_the_last_hold_of_flight_across_landings() -> None:
+    est = wander(np.array([0.12, 0.0]), 0.0, 10.0, est=VelocityError(window_s=3.0, limit=0.2, hold_s=30.0))
+    assert est.value == pytest.approx(0.12, abs=0.003)
+    wander(np.zeros(2), 0.0, 10.0, est=est, t=10.0)  # the bias gone: 10 s of flight later, still held
+    assert est.value == pytest.approx(0.12, abs=0.003)
+    est.reset()  # landed: a minute on the pad shows and forgets nothing
+    wander(np.zeros(2), 0.0, 15.0, est=est, t=80.0)  # 25 s flown since the bias: held
+    assert est.value == pytest.approx(0.12, abs=0.003)
+    wander(np.zeros(2), 0.0, 10.0, est=est, t=95.0)  # more than 30 s flown since it last showed
+    assert est.value < 0.002
+    assert wander(np.array([0.3, 0.0]), 0.0, 10.0, est=VelocityError(limit=0.2)).value == 0.2  # bounded
