@@ -297,21 +297,27 @@ class CbfQp:
         return G, h
 
     def solve(self, task: TaskRow, inputs: QpInputs) -> QpSolution:
-        """Eq. 17; when its hard rows admit no velocity, eased ways back instead (``_WAY_BACK_SHARES``).
+        """Eq. 17; when its hard rows admit no velocity, the rows without the velocity error's
+        margin, then eased ways back (``_WAY_BACK_SHARES``).
 
-        The eased answer keeps the fence and the speed limit as they were, and every pair inside
-        the avoidance distance at least not closing; it is reported as a failure (``ok`` False,
-        status ``avoidance_relaxed``): the certificate did not hold, but the drone still flies
-        what the fence lets it, where braking would leave it to the vehicle's drift. Only when
-        that fails too, or an input is not finite, does it brake.
+        Without the margin every row still holds for ṗ = u, and only the input-to-state part for
+        a vehicle flying u − b goes (status ``margin_relaxed``). The eased answer keeps the fence
+        and the speed limit as they were, and every pair inside the avoidance distance at least
+        not closing (``avoidance_relaxed``). Both are reported as failures (``ok`` False): the
+        certificate did not hold, but the drone still flies what the fence lets it, where braking
+        would leave it to the vehicle's drift. Only when that fails too, or an input is not
+        finite, does it brake.
         """
         G, h = self.matrices(task, inputs)
-        sol = self.solve_matrices(G, h, u_nom=inputs.u_nom)
-        if not sol.ok and inputs.u_nom is not None:
-            # the same rows with the paper's objective before braking: a solve that stopped short
-            # (PIQP's max_iter_reached, once in a CI demo, a searcher on an avoidance boundary)
-            # may converge without the nominal pull, and the rows certify either answer alike
-            sol = self.solve_matrices(G, h)
+        sol = self._solve_either_objective(G, h, inputs.u_nom)
+        if not sol.ok and sol.status != "non_finite_input" and inputs.velocity_error > 0.0:
+            # PX4 SITL: a drone outside the fence rows' shrunk set, a neighbour 0.75 m inward. The
+            # fence asked 0.07 m/s back, the pair's row tightened by 2‖Δp‖δ let it close at 0.03,
+            # and braking drifted it 11 cm out of Q at the estimate's bias
+            G, h = self.matrices(task, inputs._replace(velocity_error=0.0))
+            given = self._solve_either_objective(G, h, inputs.u_nom)
+            if given.ok:
+                return given._replace(ok=False, status="margin_relaxed")
         avoid = slice(1, 1 + 2 * self.params.max_neighbours)
         inside = h[avoid] < 0.0  # the rows asking a way back (a pair inside the certified distance)
         if sol.ok or sol.status == "non_finite_input" or not inside.any():
@@ -322,6 +328,15 @@ class CbfQp:
             given = self.solve_matrices(G, eased)
             if given.ok:
                 return given._replace(ok=False, status="avoidance_relaxed")
+        return sol
+
+    def _solve_either_objective(self, G: np.ndarray, h: np.ndarray, u_nom: np.ndarray | None) -> QpSolution:
+        sol = self.solve_matrices(G, h, u_nom=u_nom)
+        if not sol.ok and u_nom is not None:
+            # the same rows with the paper's objective before braking: a solve that stopped short
+            # (PIQP's max_iter_reached, once in a CI demo, a searcher on an avoidance boundary)
+            # may converge without the nominal pull, and the rows certify either answer alike
+            sol = self.solve_matrices(G, h)
         return sol
 
     def solve_matrices(self, G: np.ndarray, h: np.ndarray, u_nom: np.ndarray | None = None) -> QpSolution:

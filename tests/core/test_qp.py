@@ -261,3 +261,25 @@ def test_a_solve_that_fails_with_the_nominal_velocity_is_tried_with_the_papers_o
     sol = qp.solve(TaskRow(np.array([1.0, 0.0]), 0.0), QpInputs(p=np.zeros(2), u_nom=np.array([0.3, 0.0])))
     assert len(asked) == 2 and asked[1] is None  # the nominal pull, then none
     assert sol.ok and sol.status == "solved"
+
+
+def test_a_way_back_that_the_velocity_errors_margin_leaves_no_room_for_is_flown_without_the_margin() -> None:
+    """PX4 SITL: a drone 7 cm outside the fence rows' shrunk set, a neighbour 0.6 m inward. The
+    fence asks 0.07 m/s back; the pair's row, tightened by 2‖Δp‖δ, lets it close at nothing. Hard,
+    there is no answer, and braking drifted the drone out of Q at the estimate's bias. Without the
+    margin (the rows as written for ṗ = u) both hold, and the drone heads back in."""
+    prm = QpParams(energy=False)
+    qp = CbfQp(prm)
+    delta = 0.1
+    p = np.array([2.0 - prm.fence_margin - delta / prm.beta_fence + 0.07, 0.0])
+    neighbour = np.array([[p[0] - 0.6, 0.0]])
+    hv = h_avd(p, neighbour, prm.d_avd)
+    fence = fence_distances(p, FIELD, prm.fence_margin + delta / prm.beta_fence)
+    east = TaskRow(a=np.array([1.0, 0.0]), c=-0.25)
+    inputs = QpInputs(p=p, neighbours=neighbour, h_avd=hv, fence=fence, velocity_error=delta)
+    assert not qp.solve_matrices(*qp.matrices(east, inputs)).ok  # eq. 17 with the margin: no answer
+    sol = qp.solve(east, inputs)
+    assert not sol.ok and sol.status == "margin_relaxed"
+    assert sol.u[0] <= -0.07 + 1e-6  # the fence's way back, in full
+    assert 2 * (p - neighbour[0]) @ sol.u + prm.beta_avd * hv[0] >= -1e-6  # eq. 15 as written
+    assert qp.solve(east, QpInputs(p=p, neighbours=neighbour, h_avd=hv, fence=fence)).ok  # δ = 0: as before
