@@ -121,6 +121,7 @@ class GroundStation:
         self.watch = CertificateWatch(margin=cfg.controller.certify_margin)  # whether the team certificate is in force
         self.breaches = Breaches(self.field)  # drones outside Q, from the states accepted
         self.rota = RotaPlanner.of(cfg) if cfg.rota.enabled else None
+        self._rota_standing: set[tuple[str, str]] = set()  # the calls already recorded, while they stand
         self._skew: dict[str, tuple[float, float]] = {}  # drone → (receipt − t, wall time of the refusal)
         self._commands: deque[Command] = deque()
         self._warn_due = Throttle(WARN_EVERY)
@@ -421,9 +422,12 @@ class GroundStation:
         with self._lock:
             team = [m for m, recv in self._latest.values() if now - recv <= self.cfg.ground.drone_timeout]
         calls = self.rota.calls(now, team)
-        for verb, ids in (("take_off", calls.take_off), ("go_home", calls.go_home)):
-            for d in ids:
-                self.record.event(now, self.epoch, "rota", f"{d} {verb}")
+        # a call stands, and is sent, every tick until its drone acts on it: it is recorded once,
+        # when made (a drone that could not act filled the record with 20 events a second)
+        standing = {(d, verb) for verb, ids in (("take_off", calls.take_off), ("go_home", calls.go_home)) for d in ids}
+        for d, verb in sorted(standing - self._rota_standing):
+            self.record.event(now, self.epoch, "rota", f"{d} {verb}")
+        self._rota_standing = standing
         return Rota(
             field=self.field.fingerprint(), t=now, epoch=self.epoch, take_off=calls.take_off, go_home=calls.go_home,
         )

@@ -67,3 +67,22 @@ def test_an_unusable_snapshot_is_logged_and_the_mission_starts_afresh(tmp_path):
     kinds = [row["kind"] for row in again.record.rows("event")]
     assert kinds == ["started", "snapshot_unusable", "started"]
     again.record.close()
+
+
+def test_a_rota_call_is_recorded_once_while_it_stands(tmp_path):
+    path = write_config(tmp_path, "unit", initial_phi=0.5)
+    path.write_text(path.read_text() + "[rota]\nenabled = true\n")
+    gs = GroundStation(load(path))
+    now, pad = time.time(), tuple(gs.cfg.drones[0].pad)
+    gs.on_state(drone_state(gs.cfg, id="d1", pos=pad, alt=0.0, fsm=Fsm.CHARGING, E=3900.0, t=now))  # charged enough, nobody up
+    for k in range(16):  # 0.8 s of ticks (the state stays fresh): the call stands while d1 is still on its pad
+        calls = gs.rota_calls(now + 0.05 * k)
+        assert calls is not None and calls.take_off == ["d1"]
+    gs.on_state(drone_state(gs.cfg, id="d1", seq=2, pos=pad, alt=0.3, fsm=Fsm.TAKING_OFF, E=3900.0, t=now + 0.85))
+    assert gs.rota_calls(now + 0.9).take_off == []
+    gs.on_state(drone_state(gs.cfg, id="d1", seq=3, pos=pad, alt=0.0, fsm=Fsm.CHARGING, E=3900.0, t=now + 0.95))  # back on its pad
+    assert gs.rota_calls(now + 1.0).take_off == ["d1"]  # a new call: recorded again
+    gs.record.flush()
+    events = [row["text"] for row in gs.record.rows("event") if row["kind"] == "rota"]
+    assert events == ["d1 take_off", "d1 take_off"]
+    gs.record.close()
