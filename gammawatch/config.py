@@ -484,10 +484,10 @@ class ResponseSection(msgspec.Struct, **_STRUCT):
     max_overshoot: Share = 0.5  # the overshoot estimate never exceeds this share of u_max
     # the velocity estimate's error δ, from the reported velocity against the position's motion
     # over this window (VelocityError), the largest seen in the last hold of flight, and its
-    # ceiling: the hard rows tighten by ‖∇h‖ δ. PX4 SIH's reached 0.22 m/s over 3 s (docs/px4.md)
+    # ceiling: the hard rows tighten by ‖∇h‖ δ (docs/design.md §6 says why 0.1 suffices)
     velocity_error_window_s: Annotated[float, msgspec.Meta(gt=0.0, le=60.0)] = 3.0
     velocity_error_hold_s: Annotated[float, msgspec.Meta(ge=0.0, le=3600.0)] = 30.0  # 0: the latest window's
-    max_velocity_error: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.2  # m/s
+    max_velocity_error: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.1  # m/s
 
     def __post_init__(self) -> None:
         if not self.tau_min <= self.tau <= self.tau_max:

@@ -137,10 +137,12 @@ class VelocityError:
     and the bias then rose to 0.13 within 2 s, before a window could show it: the rows certified
     too small a δ and the drone left Q by 6 cm. The vehicle's estimator is the same all flight,
     so what it did in the last ``hold_s`` of flight is what it may do next. Flight time, not wall
-    time, ages the peak: a charge on a pad neither shows nor forgets a bias.
+    time, ages the peak: a charge on a pad neither shows nor forgets a bias. A peak is stamped at
+    its window's end and expires only as new windows come in, so it may outlive ``hold_s`` by a
+    window: on the safe side.
     """
 
-    def __init__(self, window_s: float = 3.0, limit: float = 0.2, hold_s: float = 30.0) -> None:
+    def __init__(self, window_s: float = 3.0, limit: float = 0.1, hold_s: float = 30.0) -> None:
         if not (window_s > 0 and math.isfinite(window_s) and 0 <= limit < math.inf and 0 <= hold_s < math.inf):
             raise ConfigError(f"velocity error: need window_s > 0, limit ≥ 0 and hold_s ≥ 0, got {window_s}, {limit}, {hold_s}")
         self.window_s, self.limit, self.hold_s = window_s, limit, hold_s
@@ -162,7 +164,9 @@ class VelocityError:
             if t <= t_prev:
                 return self.value
             integral = integral + 0.5 * (v + self._last_v) * (t - t_prev)  # trapezoid
-            self._flown += t - t_prev
+            # a silence counts as no more flight than half a window: a link lost for 30 s in the
+            # air must not expire the peak with nothing measured
+            self._flown += min(t - t_prev, 0.5 * self.window_s)
         else:
             integral = np.zeros(2)
         self._samples.append((t, np.asarray(p, dtype=float)[:2].copy(), integral))

@@ -297,37 +297,40 @@ class CbfQp:
         return G, h
 
     def solve(self, task: TaskRow, inputs: QpInputs) -> QpSolution:
-        """Eq. 17; when its hard rows admit no velocity, the rows without the velocity error's
-        margin, then eased ways back (``_WAY_BACK_SHARES``).
+        """Eq. 17; when its hard rows admit no velocity, eased ways back (``_WAY_BACK_SHARES``),
+        then the pairs' rows without the velocity error's tightening.
 
-        Without the margin every row still holds for ṗ = u, and only the input-to-state part for
-        a vehicle flying u − b goes (status ``margin_relaxed``). The eased answer keeps the fence
-        and the speed limit as they were, and every pair inside the avoidance distance at least
-        not closing (``avoidance_relaxed``). Both are reported as failures (``ok`` False): the
-        certificate did not hold, but the drone still flies what the fence lets it, where braking
-        would leave it to the vehicle's drift. Only when that fails too, or an input is not
-        finite, does it brake.
+        The eased answer keeps the fence and the speed limit as they were, and every pair inside
+        the avoidance distance at least not closing (status ``avoidance_relaxed``). The pairs'
+        rows without δ are eq. 15 as written for ṗ = u: only their input-to-state part for a
+        vehicle flying u − b goes, and the fence keeps its own (``velocity_error_relaxed``). Both
+        are reported as failures (``ok`` False): the certificate did not hold, but the drone still
+        flies what the fence lets it, where braking would leave it to the vehicle's drift. Only
+        when these fail too, or an input is not finite, does it brake.
         """
         G, h = self.matrices(task, inputs)
         sol = self._solve_either_objective(G, h, inputs.u_nom)
-        if not sol.ok and sol.status != "non_finite_input" and inputs.velocity_error > 0.0:
-            # PX4 SITL: a drone outside the fence rows' shrunk set, a neighbour 0.75 m inward. The
-            # fence asked 0.07 m/s back, the pair's row tightened by 2‖Δp‖δ let it close at 0.03,
-            # and braking drifted it 11 cm out of Q at the estimate's bias
-            G, h = self.matrices(task, inputs._replace(velocity_error=0.0))
-            given = self._solve_either_objective(G, h, inputs.u_nom)
-            if given.ok:
-                return given._replace(ok=False, status="margin_relaxed")
+        if sol.ok or sol.status == "non_finite_input":
+            return sol
         avoid = slice(1, 1 + 2 * self.params.max_neighbours)
         inside = h[avoid] < 0.0  # the rows asking a way back (a pair inside the certified distance)
-        if sol.ok or sol.status == "non_finite_input" or not inside.any():
-            return sol
-        for share in _WAY_BACK_SHARES:
-            eased = h.copy()
-            eased[avoid] = np.where(inside, share * h[avoid], h[avoid])
-            given = self.solve_matrices(G, eased)
+        if inside.any():
+            for share in _WAY_BACK_SHARES:
+                eased = h.copy()
+                eased[avoid] = np.where(inside, share * h[avoid], h[avoid])
+                given = self.solve_matrices(G, eased)
+                if given.ok:
+                    return given._replace(ok=False, status="avoidance_relaxed")
+        if inputs.velocity_error > 0.0:
+            # PX4 SITL: a drone outside the fence rows' shrunk set, a neighbour 0.75 m inward. The
+            # fence asked 0.07 m/s back, the pair's row tightened by 2‖Δp‖δ let it close at 0.03,
+            # and braking drifted it 11 cm out of Q at the estimate's bias. δ enters h only
+            _, written = self.matrices(task, inputs._replace(velocity_error=0.0))
+            untightened = h.copy()
+            untightened[avoid] = written[avoid]
+            given = self._solve_either_objective(G, untightened, inputs.u_nom)
             if given.ok:
-                return given._replace(ok=False, status="avoidance_relaxed")
+                return given._replace(ok=False, status="velocity_error_relaxed")
         return sol
 
     def _solve_either_objective(self, G: np.ndarray, h: np.ndarray, u_nom: np.ndarray | None) -> QpSolution:

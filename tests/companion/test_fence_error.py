@@ -45,11 +45,13 @@ def test_a_velocity_error_no_longer_carries_the_drone_out_of_q() -> None:
     assert _farthest_east(error_margin=True, delta=0.0) == pytest.approx(-CFG.controller.fence_margin, abs=0.01)
 
 
+BIAS = 0.13  # m/s: above δ's cap, below the way back (u_max / 2 on the octagon: 0.139)
+
+
 def _farthest_east_wandering(hold_s: float, seconds: float = 16.0) -> float:
     """As above, with δ measured in the loop (``VelocityError``) from a bias that wanders as PX4
     SIH's does (docs/px4.md): 0.13 m/s while the drone is far from the fence, none as it nears it,
-    0.13 again once there (less than a way back asks, u_max / 2). The vehicle reports flying what it
-    is told; it flies that plus the bias."""
+    0.13 again once there. The vehicle reports flying what it is told; it flies that plus the bias."""
     field, search = CFG.field.grid(), CFG.search.params()
     qp, phi = CbfQp(CFG.controller.qp()), np.full(field.shape, 0.5)
     team = SearchGlobals(n=1, phi_total=float(phi.sum()) * field.res**2, gamma=search.gamma, sum_xi=0.0, sum_a2=0.5)
@@ -65,7 +67,7 @@ def _farthest_east_wandering(hold_s: float, seconds: float = 16.0) -> float:
             response=Response(0.0, velocity_error=est.update(t, p, u)),  # it reports flying what it was told
         )
         u = control_step(qp, field, search, team, situation, CFG.controller.certify_margin).solution.u
-        bias = 0.13 if t < 3.0 or t >= 9.0 else 0.0
+        bias = BIAS if t < 3.0 or t >= 9.0 else 0.0
         p = p + (u + np.array([bias, 0.0])) * dt
         farthest = max(farthest, float(p[0]))
     return farthest - field.x_max
@@ -75,5 +77,8 @@ def test_the_largest_velocity_error_of_the_last_half_minute_keeps_a_wandering_bi
     # the latest window alone reads no error as the drone nears the fence, and the bias's return
     # carries it out before a window shows it
     assert _farthest_east_wandering(hold_s=0.0) > 0.01
-    # the peak it showed earlier in the flight is held: it stays in Q throughout
-    assert _farthest_east_wandering(hold_s=CFG.companion.response.velocity_error_hold_s) < -0.04
+    # the peak it showed earlier in the flight is held: it stays in Q throughout, and comes to rest
+    # where the ISS bound puts it, e/β₄ beyond the rows' boundary at fence_margin + δ/β₄ (δ at its cap)
+    q, r = CFG.controller, CFG.companion.response
+    rest = -(q.fence_margin + (r.max_velocity_error - BIAS) / q.beta_fence)
+    assert _farthest_east_wandering(hold_s=r.velocity_error_hold_s) == pytest.approx(rest, abs=0.005)

@@ -279,7 +279,27 @@ def test_a_way_back_that_the_velocity_errors_margin_leaves_no_room_for_is_flown_
     inputs = QpInputs(p=p, neighbours=neighbour, h_avd=hv, fence=fence, velocity_error=delta)
     assert not qp.solve_matrices(*qp.matrices(east, inputs)).ok  # eq. 17 with the margin: no answer
     sol = qp.solve(east, inputs)
-    assert not sol.ok and sol.status == "margin_relaxed"
+    assert not sol.ok and sol.status == "velocity_error_relaxed"
+    G, h = qp.matrices(east, inputs)
+    fence_rows = slice(2 + 2 * prm.max_neighbours, 2 + 2 * prm.max_neighbours + 8)
+    x = np.r_[sol.u, sol.slack_lambda, sol.slack_mu, sol.slack_nu]
+    assert np.all(G[fence_rows] @ x <= h[fence_rows] + 1e-7)  # the fence rows as tightened: untouched
     assert sol.u[0] <= -0.07 + 1e-6  # the fence's way back, in full
     assert 2 * (p - neighbour[0]) @ sol.u + prm.beta_avd * hv[0] >= -1e-6  # eq. 15 as written
     assert qp.solve(east, QpInputs(p=p, neighbours=neighbour, h_avd=hv, fence=fence)).ok  # δ = 0: as before
+
+
+def test_ways_back_are_eased_against_the_rows_as_tightened_by_the_velocity_error() -> None:
+    """A pair inside d_avd at the fence, δ = 0.1: the way back is eased, and the fence row keeps
+    asking its δ (1 cm inside its shrunk set, it lets the drone move out at nothing, not 1 cm/s)."""
+    prm = QpParams(energy=False)
+    qp = CbfQp(prm)
+    delta = 0.1
+    p = np.array([2.0 - prm.fence_margin - delta / prm.beta_fence - 0.01, 0.0])
+    neighbour = np.array([[p[0] - 0.4, 0.0]])
+    fence = fence_distances(p, FIELD, prm.fence_margin + delta / prm.beta_fence)
+    inputs = QpInputs(p=p, neighbours=neighbour, h_avd=h_avd(p, neighbour, prm.d_avd), fence=fence, velocity_error=delta)
+    sol = qp.solve(TaskRow(a=np.array([1.0, 0.0]), c=-0.25), inputs)
+    assert not sol.ok and sol.status == "avoidance_relaxed"
+    assert sol.u[0] <= 1e-6  # max(β₄·0.01 − δ, 0) = 0: the tightened fence row
+    assert 2 * (p - neighbour[0]) @ sol.u >= -1e-6  # the pair does not close

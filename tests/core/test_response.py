@@ -3,6 +3,8 @@ stopping point that makes the single-integrator rows hold on a lagging vehicle."
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -153,13 +155,24 @@ def test_the_velocity_error_is_the_reported_velocitys_drift_from_the_positions_m
 
 
 def test_the_velocity_error_holds_the_largest_of_the_last_hold_of_flight_across_landings() -> None:
-    est = wander(np.array([0.12, 0.0]), 0.0, 10.0, est=VelocityError(window_s=3.0, limit=0.2, hold_s=30.0))
-    assert est.value == pytest.approx(0.12, abs=0.003)
+    est = wander(np.array([0.08, 0.0]), 0.0, 10.0, est=VelocityError(window_s=3.0, limit=0.1, hold_s=30.0))
+    assert est.value == pytest.approx(0.08, abs=0.003)
     wander(np.zeros(2), 0.0, 10.0, est=est, t=10.0)  # the bias gone: 10 s of flight later, still held
-    assert est.value == pytest.approx(0.12, abs=0.003)
+    assert est.value == pytest.approx(0.08, abs=0.003)
     est.reset()  # landed: a minute on the pad shows and forgets nothing
-    wander(np.zeros(2), 0.0, 15.0, est=est, t=80.0)  # 25 s flown since the bias: held
-    assert est.value == pytest.approx(0.12, abs=0.003)
-    wander(np.zeros(2), 0.0, 10.0, est=est, t=95.0)  # more than 30 s flown since it last showed
+    wander(np.array([0.0, 0.03]), 0.0, 15.0, est=est, t=80.0)  # 25 s flown since the larger bias: held
+    assert est.value == pytest.approx(0.08, abs=0.003)
+    wander(np.array([0.0, 0.03]), 0.0, 10.0, est=est, t=95.0)  # more than 30 s flown since it showed
+    assert est.value == pytest.approx(0.03, abs=0.003)  # the smaller, later one takes over
+    wander(np.zeros(2), 0.0, 35.0, est=est, t=105.0)
     assert est.value < 0.002
-    assert wander(np.array([0.3, 0.0]), 0.0, 10.0, est=VelocityError(limit=0.2)).value == 0.2  # bounded
+    assert wander(np.array([0.3, 0.0]), 0.0, 10.0, est=VelocityError(limit=0.1)).value == 0.1  # bounded
+
+
+def test_a_silence_in_the_air_does_not_age_the_held_velocity_error() -> None:
+    est = wander(np.array([0.08, 0.0]), 0.0, 10.0, est=VelocityError(window_s=3.0, limit=0.1, hold_s=30.0))
+    wander(np.zeros(2), 0.0, 5.0, est=est, t=60.0)  # 50 s without a pose, then 5 s of flight
+    assert est.value == pytest.approx(0.08, abs=0.003)
+    for bad in ({"hold_s": -1.0}, {"hold_s": math.inf}, {"limit": -0.1}):
+        with pytest.raises(ConfigError):
+            VelocityError(**bad)
