@@ -486,7 +486,9 @@ class ResponseSection(msgspec.Struct, **_STRUCT):
     # over this window (VelocityError), the largest seen in the last hold of flight, and its
     # ceiling: the hard rows tighten by ‖∇h‖ δ (docs/design.md §6 says why 0.1 suffices)
     velocity_error_window_s: Annotated[float, msgspec.Meta(gt=0.0, le=60.0)] = 3.0
-    velocity_error_hold_s: Annotated[float, msgspec.Meta(ge=0.0, le=3600.0)] = 30.0  # 0: the latest window's
+    # s of flight; 0 (the default): the latest window's. 30 held PX4 SIH's wandering bias, but the
+    # windows read pose arrival times, and under load their jitter was held too (docs/px4.md)
+    velocity_error_hold_s: Annotated[float, msgspec.Meta(ge=0.0, le=3600.0)] = 0.0
     max_velocity_error: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.1  # m/s
 
     def __post_init__(self) -> None:

@@ -81,4 +81,4 @@ def test_the_largest_velocity_error_of_the_last_half_minute_keeps_a_wandering_bi
     # where the ISS bound puts it, e/β₄ beyond the rows' boundary at fence_margin + δ/β₄ (δ at its cap)
     q, r = CFG.controller, CFG.companion.response
     rest = -(q.fence_margin + (r.max_velocity_error - BIAS) / q.beta_fence)
-    assert _farthest_east_wandering(hold_s=r.velocity_error_hold_s) == pytest.approx(rest, abs=0.005)
+    assert _farthest_east_wandering(hold_s=30.0) == pytest.approx(rest, abs=0.005)
