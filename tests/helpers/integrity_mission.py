@@ -99,8 +99,12 @@ class Mission:
         self._subs: list = []
         self._lock = threading.Lock()
         self.sent: set[bytes] = set()
-        self.states: dict[str, deque[tuple[float, DroneState]]] = {d: deque(maxlen=20000) for d in DRONES}
-        self.globals: deque[tuple[float, Globals]] = deque(maxlen=20000)
+        # what was heard, as (receipt time, payload): bytes, not decoded messages, because the
+        # cyclic collector walks every container this process holds, and 80 000 decoded states
+        # made its full passes stop the vehicles' thread for 0.5 s idle, over the 1 s link
+        # timeout under load (the flood); each reader decodes what it reads
+        self.states: dict[str, deque[tuple[float, bytes]]] = {d: deque(maxlen=20000) for d in DRONES}
+        self.globals: deque[tuple[float, bytes]] = deque(maxlen=20000)
         self.tiles: dict[str, bytes] = {}
         self._truth: deque[tuple[float, np.ndarray, np.ndarray]] = deque(maxlen=int(SAMPLE_HZ * 900))
         self._sampling = threading.Event()
@@ -180,16 +184,17 @@ class Mission:
         except (msgspec.DecodeError, msgspec.ValidationError):
             return
         if s.id in self.states:
-            self.states[s.id].append((time.time(), s))
+            self.states[s.id].append((time.time(), payload))
 
     def _on_globals(self, sample) -> None:
         payload = sample.payload.to_bytes()
         if payload in self.sent:
             return
         try:
-            self.globals.append((time.time(), self._globals_decoder.decode(payload)))
+            self._globals_decoder.decode(payload)
         except (msgspec.DecodeError, msgspec.ValidationError):
             return
+        self.globals.append((time.time(), payload))
 
     def _on_tile(self, sample) -> None:
         payload = sample.payload.to_bytes()
@@ -231,20 +236,32 @@ class Mission:
         speeds = [np.linalg.norm(truth.of(d)[1][:, :2], axis=1) for d in drones]
         return float(np.mean(np.concatenate(speeds))) if speeds and len(truth.t) else float("nan")
 
+    def heard_states(self, drone: str, t0: float = -np.inf, t1: float = np.inf) -> list[tuple[float, DroneState]]:
+        """(receipt time, state) of every state for ``drone`` that parsed, heard between ``t0`` and ``t1``:
+        the drone's own and any that an outsider other than this session put on the key."""
+        return [(t, self._state_decoder.decode(p)) for t, p in list(self.states[drone]) if t0 <= t <= t1]
+
     def published(self, drone: str, t0: float = -np.inf, t1: float = np.inf) -> list[DroneState]:
         """The drone's own states (not the attacker's) heard between ``t0`` and ``t1``."""
-        return [s for t, s in list(self.states[drone]) if t0 <= t <= t1]
+        return [s for _, s in self.heard_states(drone, t0, t1)]
 
     def latest(self, drone: str) -> tuple[float, DroneState] | None:
         states = self.states[drone]
-        return states[-1] if states else None
+        if not states:
+            return None
+        t, payload = states[-1]
+        return t, self._state_decoder.decode(payload)
+
+    def heard_globals(self, t0: float = -np.inf, t1: float = np.inf) -> list[tuple[float, Globals]]:
+        """(receipt time, globals) of every globals that parsed, heard between ``t0`` and ``t1``."""
+        return [(t, self._globals_decoder.decode(p)) for t, p in list(self.globals) if t0 <= t <= t1]
 
     def station_globals(self, t0: float = -np.inf, t1: float = np.inf) -> list[Globals]:
         """What the ground station published (never the attacker's) between ``t0`` and ``t1``."""
-        return [g for t, g in list(self.globals) if t0 <= t <= t1]
+        return [g for _, g in self.heard_globals(t0, t1)]
 
     def latest_globals(self) -> Globals:
-        return self.globals[-1][1]
+        return self._globals_decoder.decode(self.globals[-1][1])
 
     def station_tiles(self) -> list[Tile]:
         with self._lock:

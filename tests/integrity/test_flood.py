@@ -80,12 +80,12 @@ def genuine(m, recv: float, message) -> bool:
 
 
 def states_of(m, drone: str, t0: float, t1: float):
-    return [s for t, s in list(m.states[drone]) if t0 <= t <= t1 and genuine(m, t, s)]
+    return [s for t, s in m.heard_states(drone, t0, t1) if genuine(m, t, s)]
 
 
 def drops_of(m) -> dict[str, Counter[str]]:
     """Each receiver's drops so far, per reason: the companions' from their states, the station's from its globals."""
-    station = next(g for t, g in reversed(list(m.globals)) if genuine(m, t, g))
+    station = next(g for t, g in reversed(m.heard_globals()) if genuine(m, t, g))
     out = {"ground_station": Counter({r: n for r, n in station.drops.items() if r != "accepted"})}
     for d in DRONES:
         states = states_of(m, d, time.time() - 2.0, time.time())
