@@ -54,6 +54,10 @@ class VehicleConfig:
 # 1/s: how hard a hovering vehicle pulls back to its hold point, and a climbing one slows
 # towards its take-off altitude.
 HOLD_GAIN = 1.5
+# the airframe is flown in steps of at most this (the server's 100 Hz tick), however late the
+# server's thread wakes on a loaded machine: in steps of 0.5 s the second-order response's
+# Euler integration peaks at 0.95 m/s after a reversal between ±0.3 m/s, in 10 ms ticks at 0.40
+MAX_FLIGHT_STEP_S = 0.01
 
 
 class Phase(enum.IntEnum):
@@ -242,7 +246,9 @@ class Vehicle:
         dt = now - self.last_update
         if dt > 0:
             self._failsafes(now)
-            self._fly(now, dt)
+            n = max(1, math.ceil(dt / MAX_FLIGHT_STEP_S - 1e-9))
+            for k in range(1, n + 1):
+                self._fly(self.last_update + dt * k / n, dt / n)
             self.battery.step(dt, self.airborne, self.armed, self._on_own_pad())
             self._auto_disarm(now)
             self.last_update = now

@@ -46,6 +46,28 @@ def test_yaw_slews_at_the_rate_limit_the_short_way_round() -> None:
     assert d.yaw_deg == pytest.approx(359.0)
 
 
+def test_a_late_tick_flies_the_time_it_missed_in_ticks_not_in_one_leap(make_server) -> None:
+    """A loaded machine wakes the server late: the airframe must fly those 0.5 s as 50 ticks
+    would, not as one Euler step (which carried the second-order response far past its peak)."""
+    second = VehicleConfig(ekf_settle_s=0.5, dynamics=DynamicsConfig(response="second"))
+    links = [Link(make_server(vehicle=second)) for _ in range(2)]
+    for link in links:
+        take_off(link)
+        link.run(4.0)
+        velocity_ned(link, 0.0, -0.3)  # west, then a reversal
+        link.run(3.0)
+        velocity_ned(link, 0.0, 0.3)
+        link.run()
+    on_time, late = links
+    on_time.run(0.5)
+    late.server.advance(0.5)  # one wake, 0.5 s after the last
+    a, b = (link.server.vehicles[0].dynamics for link in links)
+    assert np.allclose(b.position, a.position, atol=1e-9) and np.allclose(b.velocity, a.velocity, atol=1e-9)
+    assert 0.1 < a.velocity[0] < 0.3  # on its way through the reversal
+    for link in links:
+        link.close()
+
+
 def test_battery_drains_in_flight_charges_on_its_own_pad_and_resets(make_server) -> None:
     battery = BatteryConfig(capacity_mah=5000, initial_mah=4000, drain_mah_per_s=20, charge_mah_per_s=100, idle_mah_per_s=0)
     link = Link(make_server(vehicle=VehicleConfig(battery=battery, ekf_settle_s=0.5)))
