@@ -167,16 +167,19 @@ def _truth(world, k: int) -> np.ndarray:
     return np.array(world.server.vehicles[k].dynamics.position[:2])
 
 
-async def _gust(world, k: int, target: Callable[[], np.ndarray]) -> None:
+async def _gust(world, k: int, target: Callable[[], np.ndarray]) -> np.ndarray:
     """Carry vehicle ``k`` to ``target()`` (it may move) at ``GUST_SPEED``, its companion's commands
-    notwithstanding; to within 1 cm of it."""
+    notwithstanding; to within 1 cm of it. Returns where the gust left it: the vehicle flies on
+    (back, at its companion's command) the moment the gust stops, by a loaded machine's
+    scheduling 1 cm before the next read."""
     last = time.monotonic()
-    while (gap := np.linalg.norm(d := target() - _truth(world, k))) > 0.01:
+    while (gap := np.linalg.norm(d := target() - (at := _truth(world, k)))) > 0.01:
         await asyncio.sleep(0.02)
         now = time.monotonic()
         step = min(1.0, GUST_SPEED * (now - last) / gap)  # however late the loop wakes, never faster
         world.server.push(k, tuple(step * d))
         last = now
+    return at
 
 
 @pytest.mark.slow
@@ -210,9 +213,9 @@ async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(t
             return np.array([_truth(world, neighbour)[0] - WEST_OF, f.y_min - OUT])
 
         pushed_at = time.monotonic()
-        await _gust(world, pushed, target)
+        left_at = await _gust(world, pushed, target)
         out_at = time.monotonic()
-        assert distance_outside(f, tuple(_truth(world, pushed))) == pytest.approx(OUT, abs=0.01)
+        assert distance_outside(f, tuple(left_at)) == pytest.approx(OUT, abs=0.01)
 
         closest, back, samples = math.inf, None, []
         while back is None or time.monotonic() - back < 1.0:
