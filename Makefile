@@ -32,6 +32,7 @@ lint: $(VENV)/.installed-test
 	cd $(TYPECHECK) && $(abspath $(PY)) -m mypy --config-file $(CURDIR)/pyproject.toml -p gammawatch
 
 # Two workers, each taking whole files (a file's missions share module fixtures), the heaviest
-# missions all on one of them (tests/conftest.py): the missions mostly wait on real time.
+# missions all on one of them (tests/conftest.py): the missions mostly wait on real time. The
+# slowest 30 are listed: what a loaded machine stretches shows first there.
 test: lint
-	$(PY) -m pytest -n 2 --dist loadgroup
+	$(PY) -m pytest -n 2 --dist loadgroup --durations=30
