@@ -124,7 +124,8 @@ class Companion:
         self.pads = {d.id: np.array(d.pad, dtype=float) for d in cfg.drones}
         self.neighbours = Neighbours(
             drone_id, self.search.R, cfg.ground.drone_timeout, order, flying_altitude=cfg.companion.flying_altitude,
-            coast_s=cfg.companion.setpoint_timeout, pads=self.pads, h_chg=self.qp.params.h_chg,
+            # its last setpoint may follow its last state by a control period
+            coast_s=cfg.companion.setpoint_timeout + 1.0 / cfg.companion.control_rate, pads=self.pads, h_chg=self.qp.params.h_chg,
             failing_below=-gauge_step(cfg.companion.E_full),
         )
         self.rules = Rules.of(cfg)

@@ -6,15 +6,20 @@ velocity for the time since it arrived.
 
 A drone last heard in the air that falls silent does not expire: its companion may have died or
 its link been cut, and its vehicle is still up there. Its autopilot flies the last setpoint for
-``coast_s`` (the setpoint timeout) and then hovers; later its companion (without the station) or
-its own failsafe may take it home. So it stays an obstacle at the point of that way home, from
-where it hovers to its pad, nearest to this drone, and its pad stays reserved, until it is heard
-again. Measured in the fault tests: a searcher flew to 0.09 m of a vehicle hovering after its
-companion was killed, and one to 0.05 m of a drone going home while its Zenoh link was cut.
+``coast_s`` (the setpoint timeout, and the control period by which that setpoint may follow the
+last state) and then brakes to a hover, ``tau·vel`` further on (its identified response); later
+its companion (without the station) or its own failsafe may take it home. So it stays an obstacle
+at the point of that path, from where it was last carried to where it comes to rest and on to its
+pad, nearest to this drone, and its pad stays reserved, until it is heard again. Measured in the
+fault tests: a searcher flew to 0.09 m of a vehicle hovering after its companion was killed, and
+one to 0.05 m of a drone going home while its Zenoh link was cut; with the hover taken at the end
+of the coast, not where the vehicle comes to rest, a pair came to 0.498 m (d_avd 0.5) under CI's load.
 """
 
 from __future__ import annotations
 
+import itertools
+import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -89,11 +94,11 @@ class Neighbours:
             ]
         states = [s for s, _ in heard]
         silent = np.array([age > self.max_age for _, age in heard], dtype=bool)
-        coast = np.array([min(age, self.coast_s) if age > self.max_age else age for _, age in heard]).reshape(-1, 1)
+        ages = np.array([age for _, age in heard]).reshape(-1, 1)
         positions = (np.array([s.pos for s in states], dtype=float).reshape(-1, 2)
-                     + np.array([s.vel for s in states], dtype=float).reshape(-1, 2) * coast)
+                     + np.array([s.vel for s in states], dtype=float).reshape(-1, 2) * ages)
         for k in np.flatnonzero(silent):
-            positions[k] = self._way_home(states[k].id, positions[k], p)
+            positions[k] = self._where_it_may_be(states[k], float(ages[k, 0]), p)
         keep = np.sum((positions - p) ** 2, axis=1) <= (2.0 * self.R) ** 2
         order = sorted(np.flatnonzero(keep), key=lambda k: states[k].id)
         states, positions, silent = [states[k] for k in order], positions[order].reshape(-1, 2), silent[order]
@@ -123,11 +128,22 @@ class Neighbours:
             ways_home=np.array([[positions[k], self.pads[states[k].id]] for k in failing]).reshape(-1, 2, 2),
         )
 
-    def _way_home(self, drone: str, hover: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """The point nearest ``p`` of the segment from ``hover`` to ``drone``'s pad (``hover`` if no pad is known)."""
-        pad = self.pads.get(drone)
-        if pad is None:
-            return hover
-        d = pad - hover
-        span = float(d @ d)
-        return hover + d * (float(np.clip((p - hover) @ d / span, 0.0, 1.0)) if span > 0 else 0.0)
+    def _where_it_may_be(self, s: DroneState, age: float, p: np.ndarray) -> np.ndarray:
+        """The point nearest ``p`` of a silent drone's path: from where it flies its last setpoint
+        to (``age`` after its last state, ``coast_s`` at most), to where it comes to rest, to its
+        pad (if known). Flying ``cmd`` from ``vel`` with lag τ and braking from ``cmd``, a
+        first-order vehicle comes to rest at pos + cmd·coast + vel·τ."""
+        pos, vel, cmd = (np.asarray(v, dtype=float) for v in (s.pos, s.vel, s.cmd))
+        flown = min(age, self.coast_s)
+        lagged = s.tau * -math.expm1(-flown / s.tau) if s.tau > 0 else 0.0  # τ(1 − e^(−t/τ)): what the lag has not flown
+        path = [pos + cmd * flown + (vel - cmd) * lagged, pos + cmd * self.coast_s + vel * s.tau]
+        if s.id in self.pads:
+            path.append(self.pads[s.id])
+        return min((_nearest_on_segment(a, b, p) for a, b in itertools.pairwise(path)),
+                   key=lambda q: float(np.sum((q - p) ** 2)))
+
+
+def _nearest_on_segment(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> np.ndarray:
+    d = b - a
+    span = float(d @ d)
+    return a + d * (float(np.clip((p - a) @ d / span, 0.0, 1.0)) if span > 0 else 0.0)

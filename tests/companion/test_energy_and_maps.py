@@ -13,6 +13,7 @@ from gammawatch.companion.neighbours import Neighbours
 from gammawatch.field import Field
 from gammawatch.params import Rates, SearchParams
 from gammawatch.protocol import Certificate, DroneState, DropReason, Fsm, PhiPatch, Quant, SenderOrder, Tile, Tiling, search_spec
+from gammawatch.sitl.vehicles.dynamics import Dynamics, DynamicsConfig
 
 
 def test_energy_units() -> None:
@@ -143,18 +144,44 @@ def test_neighbours_beyond_2R_are_ignored() -> None:
     assert list(later.covering) == [False] and list(later.homing) == [True]
 
 
+def _with(s: DroneState, **change: object) -> DroneState:
+    return DroneState(**{**{f: getattr(s, f) for f in DroneState.__struct_fields__}, **change})
+
+
 def test_a_silent_neighbour_is_kept_on_its_way_home_nearest_to_us() -> None:
     table = Neighbours("d2", R=0.6, max_age=1.0, order=SenderOrder(rate=20.0, max_speed=5.0, restart_after=2.0),
                        coast_s=1.0, pads={"d1": np.array([1.0, 0.0])})
-    moving = DroneState(**{**{f: getattr(state("d1", (0.0, 0.0)), f) for f in DroneState.__struct_fields__}, "vel": (0.0, 0.1)})
-    table.put(moving, received=0.0)
-    # heard 30 s ago: it flew its last setpoint 1 s (to (0, 0.1)), and may be anywhere from there to its pad
+    table.put(_with(state("d1", (0.0, 0.0)), vel=(0.0, 0.05), cmd=(0.0, 0.1), tau=0.3), received=0.0)
+    # heard 30 s ago: it flew its last setpoint 1 s and came to rest at (0, 0.1 + 0.05·0.3), and may
+    # be anywhere from there to its pad
+    rest = np.array([0.0, 0.1 + 0.05 * 0.3])
     near = table.near(np.array([0.5, 0.5]), now=30.0)
     assert near.ids == ("d1",) and near.silent[0]
-    np.testing.assert_allclose(near.positions[0], [0.46 / 1.01, 0.1 - 0.046 / 1.01])  # the segment's point nearest (0.5, 0.5)
-    np.testing.assert_allclose(table.near(np.array([-1.0, 0.5]), now=30.0).positions[0], [0.0, 0.1])
+    home = np.array([1.0, 0.0]) - rest
+    along = (np.array([0.5, 0.5]) - rest) @ home / (home @ home)
+    np.testing.assert_allclose(near.positions[0], rest + along * home)  # the segment's point nearest (0.5, 0.5)
+    np.testing.assert_allclose(table.near(np.array([-1.0, 0.5]), now=30.0).positions[0], rest)
     table.put(state("d1", (0.2, 0.0), seq=2), received=30.5)  # heard again: fresh, where it says
     assert not table.near(np.zeros(2), now=30.6).silent[0]
+
+
+def test_a_silent_neighbour_is_avoided_where_its_vehicle_comes_to_rest_not_where_its_coast_ends() -> None:
+    """A companion killed at 0.27 m/s (the fault mission's d6): its vehicle flies the last setpoint
+    for the coast and brakes τ·v further; taken at the coast's end, a pair came 10 cm inside."""
+    coast, tau, v = 1.05, 0.3, 0.27
+    table = Neighbours("d5", R=0.6, max_age=1.0, order=SenderOrder(rate=20.0, max_speed=5.0, restart_after=2.0), coast_s=coast)
+    table.put(_with(state("d6", (1.0, 0.4)), vel=(0.0, v), cmd=(0.0, v), tau=tau), received=0.0)
+    at = table.near(np.array([0.7, 1.2]), now=5.0)
+    assert at.silent[0]
+    np.testing.assert_allclose(at.positions[0], [1.0, 0.4 + v * coast + v * tau])
+    # and the vehicle itself, flying that setpoint to its timeout and then holding, comes to rest there
+    d = Dynamics(DynamicsConfig(time_constant_s=tau, max_accel=50.0), (1.0, 0.4, 1.2), 0.0)
+    d.velocity[:] = (0.0, v, 0.0)
+    for _ in range(round(coast / 0.001)):
+        d.step(0.001, np.array([0.0, v, 0.0]), None)
+    for _ in range(3000):
+        d.step(0.001, np.zeros(3), None)
+    np.testing.assert_allclose(d.position[:2], at.positions[0], atol=2e-3)
 
 
 def test_a_neighbour_entry_expires_by_the_receivers_clock_whatever_its_t() -> None:
