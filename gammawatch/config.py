@@ -681,9 +681,19 @@ class Deployment(msgspec.Struct, **_STRUCT):
                 f"{self.mission!r} and {sorted(ids)}: run `ground_station keys` again for this deployment"
             )
         grid = self.field.grid()
+        # a pad outside the set the fence rows hold is one its drone cannot fly over: it would land
+        # up to that far off it, or never settle to land
+        inset = self.fence_inset()
         for d in self.drones:
             if not grid.contains(d.pad):
                 raise ConfigError(f"drones.pad of {d.id} {d.pad} lies outside the field")
+            x, y = d.pad
+            if min(x - grid.x_min, grid.x_max - x, y - grid.y_min, grid.y_max - y) < inset - 1e-9:  # on its edge is in
+                raise ConfigError(
+                    f"drones.pad of {d.id} {d.pad} lies within {inset:.3g} m of the field's edge, outside the set the "
+                    f"geofence rows keep its drone in (controller.fence_margin + companion.response.max_velocity_error / "
+                    f"controller.beta_fence): it could not fly over its pad to land; move the pad in or lower those"
+                )
         simulated = any(d.camera == "sim" for d in self.drones)  # without a sim camera [sim] means nothing
         for o in self.sim.objects if simulated else ():
             if not grid.contains((o.x, o.y)):
@@ -716,6 +726,12 @@ class Deployment(msgspec.Struct, **_STRUCT):
                 f"(companion.E_full = {self.companion.E_full:g}): no drone would ever take off"
             )
 
+
+    def fence_inset(self) -> float:
+        """The most the geofence rows shrink Q by: fence_margin, and δ/β₄ at δ's ceiling
+        (docs/design.md §6)."""
+        c = self.controller
+        return c.fence_margin + (self.companion.response.max_velocity_error / c.beta_fence if c.fence_error_margin else 0.0)
 
     def relief_distance(self) -> float:
         """``surveillance.relief_distance``, or the avoidance reach plus ``RELIEF_BEYOND``."""

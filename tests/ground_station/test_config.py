@@ -48,6 +48,9 @@ def test_defaults_build_the_shared_model():
         ("[[drones]]\nid = 'a'\npad = [0.0, 0.0]\nmavlink = 'udpin://127.0.0.1:1'\n"
          "[[drones]]\nid = 'a'\npad = [1.0, 0.0]\nmavlink = 'udpin://127.0.0.1:2'", "unique"),
         ("[[drones]]\nid = 'a'\npad = [7.0, 0.0]\nmavlink = 'udpin://127.0.0.1:1'", "outside the field"),
+        # 0.1 m from the east side: inside Q, outside the 0.15 m the fence rows keep clear
+        ("[[drones]]\nid = 'a'\npad = [1.55, 0.0]\nmavlink = 'udpin://127.0.0.1:1'", "drones.pad of a"),
+        ("[controller]\nfence_margin = 0.25", "drones.pad of d3"),  # (1, 1): 0.3 m from the north side
         ("[[drones]]\nid = 'a'\npad = [0.0, 0.0]\nmavlink = '/dev/ttyUSB0'", "drones.mavlink"),
         ("[companion]\ncontrol_rate = 0", "companion.control_rate"),
         ("[companion]\nmax_control_rate = 35.0", "companion.max_control_rate"),  # above 1.5 × control_rate
@@ -74,6 +77,15 @@ def test_the_service_refuses_a_bad_config_naming_the_key(tmp_path):
         [sys.executable, "-m", "gammawatch.ground_station", "--config", str(bad)], check=False, capture_output=True, text=True, timeout=25,
     )
     assert run.returncode == 2 and "ground.integration_rate" in run.stderr and str(bad) in run.stderr
+
+
+def test_a_pad_must_lie_where_the_fence_rows_let_its_drone_fly() -> None:
+    """Q shrunk by fence_margin + max_velocity_error / beta_fence: 0.15 m with the defaults."""
+    pad = "[[drones]]\nid = 'a'\npad = [{x}, 0.0]\nmavlink = 'udpin://127.0.0.1:1'\n"
+    assert loads(pad.format(x=1.5)).drones[0].pad == (1.5, 0.0)  # 0.15 m in: on the set's edge
+    with pytest.raises(ConfigError, match="within 0.15 m of the field's edge"):
+        loads(pad.format(x=1.51))
+    assert loads("[controller]\nfence_error_margin = false\n" + pad.format(x=1.55)).drones[0].pad == (1.55, 0.0)  # 0.05 m
 
 
 def test_the_relief_distance_follows_the_avoidance_reach_unless_given():
