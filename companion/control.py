@@ -119,13 +119,16 @@ def control_step(
         raise ValueError("nothing to do: no φ around the drone and no target")
     reach = prm.d_avd + prm.avoid_margin
     hc = prm.h_chg(s.p, s.pad, s.E, s.K_chg)
+    # the ISS bound of the fence rows (eq. 17 with ṗ = u + e, ‖e‖ ≤ δ) lies δ/β₄ out of the set
+    # they hold: they hold one that much smaller (docs/design.md §6)
+    fence = prm.fence_margin + (s.response.velocity_error / prm.beta_fence if prm.fence_error_margin else 0.0)
     away = None
     if home_radius is None and prm.give_way and prm.u_max is not None and s.ways_home is not None and len(s.ways_home) \
             and not energy_binds_within(hc, s.K_chg, prm.beta_chg, 0.0):
         # once giving way, out by twice the margin: at the edge it went in and out every tick
         width = reach + prm.give_way_beyond * (2.0 if s.giving_way else 1.0)
         away = clear_of(s.p, s.ways_home, width, prm.give_way_ahead)
-        if away is not None and _room(fence_distances(s.p, field, prm.fence_margin), away) < GIVE_WAY_ROOM:
+        if away is not None and _room(fence_distances(s.p, field, fence), away) < GIVE_WAY_ROOM:
             away = None  # pinned at the fence that way: it would drop its task and stay in the way
     if away is not None:
         # give way (docs/design.md §4): the task yields for now, the safety rows stay as they are
@@ -141,9 +144,6 @@ def control_step(
     # point at what it commanded (ṡ = v + τv̇ = u for a first-order response)
     receding = None if s.avoid_vel is None or prm.u_max is None else opening(s.p, s.avoid, s.avoid_vel, prm.u_max)
     receding_stop = None if s.avoid_cmd is None or prm.u_max is None else opening(stop, stops, s.avoid_cmd, prm.u_max)
-    # the ISS bound of the fence rows (eq. 17 with ṗ = u + e, ‖e‖ ≤ δ) lies δ/β₄ out of the set
-    # they hold: they hold one that much smaller (docs/design.md §6)
-    fence = prm.fence_margin + (s.response.velocity_error / prm.beta_fence if prm.fence_error_margin else 0.0)
     sol = qp.solve(
         task,
         QpInputs(

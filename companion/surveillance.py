@@ -84,11 +84,12 @@ class Surveillance:
         self.timing = t = cfg.surveillance  # thresholds and timings, documented in the config
         self.relief_distance = cfg.relief_distance()
         # a called heir waits a quarter of the way from the avoidance reach to relief_distance,
-        # on the object's far side from the holder's pad, its target disc (d_sur) inside Q
+        # on the object's far side from the holder's pad, its target disc (d_sur) inside the set
+        # the fence rows hold
         self.pads = {d.id: np.asarray(d.pad, dtype=float) for d in cfg.drones}
         reach = cfg.controller.d_avd + cfg.controller.avoid_margin
         self._wait_radius = reach + 0.25 * (self.relief_distance - reach)
-        inset = cfg.controller.fence_margin + cfg.controller.d_sur
+        inset = cfg.fence_inset() + cfg.controller.d_sur
         self._inside = (
             np.array([self.field.x_min + inset, self.field.y_min + inset]),
             np.array([self.field.x_max - inset, self.field.y_max - inset]),

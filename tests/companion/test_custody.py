@@ -509,9 +509,12 @@ def test_a_called_heir_waits_beyond_the_object_from_its_holders_pad_and_inside_t
     hold = lambda pos: Hold(holder="d1", since=0.0, pos=pos, heard=0.0)
     assert np.allclose(w._waiting_point(hold((-0.5, 0.0))), (-0.5, 0.65))  # d1's pad (−0.5, −1) due south
     # an object near the north-east corner: the far side lies beyond the fence, so the heir waits
-    # as far out as its target disc (d_sur) stays inside Q shrunk by the fence margin
-    f, c = w.field, deployment().controller
-    corner = w._waiting_point(hold((f.x_max - 0.2, f.y_max - 0.2)))
-    inset = c.fence_margin + c.d_sur
+    # as far out as its target disc (d_sur) stays inside the set the fence rows hold, Q shrunk by
+    # the fence margin and δ/β₄ at δ's ceiling (0.15 m: with the margin alone it waited where a
+    # vehicle's velocity error keeps the rows from letting it)
+    f, cfg = w.field, deployment()
+    corner = w._waiting_point(hold((f.x_max - 0.1, f.y_max - 0.1)))
+    inset = cfg.fence_inset() + cfg.controller.d_sur
+    assert inset == pytest.approx(0.05 + 0.1 + 0.1)
     assert np.allclose(corner, (f.x_max - inset, f.y_max - inset))
     assert np.allclose(w._waiting_point(hold((-0.5, -1.0))), (-0.5, -1.0))  # over the pad: no side is better

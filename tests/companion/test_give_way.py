@@ -13,6 +13,7 @@ from gammawatch.companion.neighbours import Neighbours
 from gammawatch.config import Deployment, DroneSection
 from gammawatch.controller import CbfQp
 from gammawatch.protocol import Certificate, Fsm, SenderOrder
+from gammawatch.response import Response
 from helpers.states import Clock, drone_state
 
 REACH = 0.6 + 0.1  # d_avd + avoid_margin + give_way_beyond, the defaults
@@ -141,7 +142,7 @@ def test_neighbours_lists_the_ways_home_of_the_drones_whose_energy_certificate_f
     assert ways.tolist() == [[[0.3, 0.0], [-2.0, -1.0]], [[-0.3, 0.0], [-1.0, -1.0]]]  # d2 and d3, by id
 
 
-def _yields(p: tuple[float, float], way: tuple, giving_way: bool = False) -> bool:
+def _yields(p: tuple[float, float], way: tuple, giving_way: bool = False, velocity_error: float = 0.0) -> bool:
     cfg = Deployment()
     field, search, prm = cfg.field.grid(), cfg.search.params(), cfg.controller.qp()
     phi = np.full(field.shape, 0.5)
@@ -150,6 +151,7 @@ def _yields(p: tuple[float, float], way: tuple, giving_way: bool = False) -> boo
     situation = Situation(
         p=np.array(p), E=4000.0, K_chg=25.0, pad=np.array([-1.0, -1.0]), avoid=np.array([way[0]]), cut=np.zeros((0, 2)),
         ties=np.zeros(0, dtype=bool), phi=(window, phi[window.slices]), ways_home=np.array([way]), giving_way=giving_way,
+        response=Response(0.0, velocity_error=velocity_error),
     )
     return control_step(CbfQp(prm), field, search, team, situation, cfg.controller.certify_margin).gave_way
 
@@ -162,3 +164,12 @@ def test_a_drone_pinned_at_the_fence_keeps_its_task_and_one_giving_way_leaves_by
     # 0.75 m off the line: outside the corridor (0.7 m), inside the one it leaves by (0.8 m)
     assert not _yields((x_max - 1.25, 0.0), south)
     assert _yields((x_max - 1.25, 0.0), south, giving_way=True)
+
+
+def test_the_room_to_give_way_is_measured_to_the_set_the_fence_rows_hold() -> None:
+    """0.3 m east of the line, 0.2 m from the east side: 0.15 m of room past the fence margin,
+    but 0.05 m past the margin and a velocity error's δ/β₄ = 0.1 m, where its rows let it go no further."""
+    x_max = Deployment().field.grid().x_max
+    south = ((x_max - 0.5, 0.8), (x_max - 0.5, -1.0))
+    assert _yields((x_max - 0.2, 0.0), south)
+    assert not _yields((x_max - 0.2, 0.0), south, velocity_error=0.1)
