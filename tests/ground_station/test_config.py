@@ -83,7 +83,7 @@ def test_a_pad_must_lie_where_the_fence_rows_let_its_drone_fly() -> None:
     """Q shrunk by fence_margin + max_velocity_error / beta_fence: 0.15 m with the defaults."""
     pad = "[[drones]]\nid = 'a'\npad = [{x}, 0.0]\nmavlink = 'udpin://127.0.0.1:1'\n"
     assert loads(pad.format(x=1.5)).drones[0].pad == (1.5, 0.0)  # 0.15 m in: on the set's edge
-    with pytest.raises(ConfigError, match="within 0.15 m of the field's edge"):
+    with pytest.raises(ConfigError, match=r"within 0\.15 m of the field's edge"):
         loads(pad.format(x=1.51))
     assert loads("[controller]\nfence_error_margin = false\n" + pad.format(x=1.55)).drones[0].pad == (1.55, 0.0)  # 0.05 m
 
