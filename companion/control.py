@@ -196,6 +196,14 @@ def opening(p: np.ndarray, others: np.ndarray, vel: np.ndarray, u_max: float) ->
     return 2.0 * dist * np.clip(along, 0.0, u_max)
 
 
+def nearest_on_segments(p: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The point of each segment (k, 2) → (k, 2) nearest ``p``, and where it lies along it (0..1)."""
+    d = ends - starts
+    span = np.maximum(np.sum(d * d, axis=1), 1e-12)
+    t = np.clip(np.sum((p - starts) * d, axis=1) / span, 0.0, 1.0)
+    return starts + d * t[:, None], t
+
+
 def clear_of(p: np.ndarray, ways: np.ndarray, width: float, ahead: float) -> np.ndarray | None:
     """The unit vector out of the corridors ``p`` stands in, or None when it stands in none.
 
@@ -205,10 +213,10 @@ def clear_of(p: np.ndarray, ways: np.ndarray, width: float, ahead: float) -> np.
     point; squarely on a segment, to its right as the neighbour flies (the same side for both
     drones of a pair, so they part), and on its end (the pad) straight on.
     """
-    q, d = ways[:, 0], ways[:, 1] - ways[:, 0]
+    d = ways[:, 1] - ways[:, 0]
     span = np.maximum(np.sum(d * d, axis=1), 1e-12)
-    t = np.clip(np.sum((p - q) * d, axis=1) / span, 0.0, 1.0)
-    off = p - (q + d * t[:, None])
+    nearest, t = nearest_on_segments(p, ways[:, 0], ways[:, 1])
+    off = p - nearest
     dist = np.hypot(off[:, 0], off[:, 1])
     inside = (t > 0.0) & (dist < width) & (t * np.sqrt(span) <= ahead)
     if not inside.any():

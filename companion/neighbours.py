@@ -18,7 +18,6 @@ of the coast, not where the vehicle comes to rest, a pair came to 0.498 m (d_avd
 
 from __future__ import annotations
 
-import itertools
 import math
 import threading
 from collections.abc import Callable
@@ -27,6 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from gammawatch.protocol import DroneState, Dropped, Fsm, SenderOrder
+
+from .control import nearest_on_segments
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,11 +140,6 @@ class Neighbours:
         path = [pos + cmd * flown + (vel - cmd) * lagged, pos + cmd * self.coast_s + vel * s.tau]
         if s.id in self.pads:
             path.append(self.pads[s.id])
-        return min((_nearest_on_segment(a, b, p) for a, b in itertools.pairwise(path)),
-                   key=lambda q: float(np.sum((q - p) ** 2)))
-
-
-def _nearest_on_segment(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> np.ndarray:
-    d = b - a
-    span = float(d @ d)
-    return a + d * (float(np.clip((p - a) @ d / span, 0.0, 1.0)) if span > 0 else 0.0)
+        points = np.array(path)
+        nearest, _ = nearest_on_segments(p, points[:-1], points[1:])
+        return nearest[int(np.argmin(np.sum((nearest - p) ** 2, axis=1)))]
