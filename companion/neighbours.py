@@ -133,8 +133,11 @@ class Neighbours:
         """The point nearest ``p`` of a silent drone's path: from where it flies its last setpoint
         to (``age`` after its last state, ``coast_s`` at most), to where it comes to rest, to its
         pad (if known). Flying ``cmd`` from ``vel`` with lag τ and braking from ``cmd``, a
-        first-order vehicle comes to rest at pos + cmd·coast + vel·τ."""
+        first-order vehicle comes to rest at pos + cmd·coast + vel·τ; one its companion did not
+        fly is taken to fly on at ``vel`` (never nearer than the coast's end, as before)."""
         pos, vel, cmd = (np.asarray(v, dtype=float) for v in (s.pos, s.vel, s.cmd))
+        if not s.fsm.covers:  # not its companion's setpoints (a pilot, a failsafe, a take-off): it flies on as it was
+            cmd = vel
         flown = min(age, self.coast_s)
         lagged = s.tau * -math.expm1(-flown / s.tau) if s.tau > 0 else 0.0  # τ(1 − e^(−t/τ)): what the lag has not flown
         path = [pos + cmd * flown + (vel - cmd) * lagged, pos + cmd * self.coast_s + vel * s.tau]

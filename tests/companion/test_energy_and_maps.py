@@ -182,6 +182,9 @@ def test_a_silent_neighbour_is_avoided_where_its_vehicle_comes_to_rest_not_where
     for _ in range(3000):
         d.step(0.001, np.zeros(3), None)
     np.testing.assert_allclose(d.position[:2], at.positions[0], atol=2e-3)
+    # one a pilot flew (its companion commanded nothing) is taken to fly on at its velocity
+    table.put(_with(state("d6", (1.0, 0.4), fsm=Fsm.OVERRIDDEN, seq=2), vel=(0.0, v), tau=tau), received=5.0)
+    np.testing.assert_allclose(table.near(np.array([0.7, 1.2]), now=10.0).positions[0], [1.0, 0.4 + v * coast + v * tau])
 
 
 def test_a_neighbour_entry_expires_by_the_receivers_clock_whatever_its_t() -> None:
