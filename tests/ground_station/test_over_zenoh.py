@@ -101,8 +101,14 @@ def test_the_record_holds_the_flight(flight):
 def test_killed_and_restarted_it_resumes_phi(tmp_path, ground):
     config = write_config(tmp_path, "crash", initial_phi=PHI0)
     gs = ground(config)
-    drones = agent("drones", config, duration=6.0)
-    time.sleep(2.5)
+    drones = agent("drones", config, duration=12.0)
+    # killed once the first run has recorded a second of the team's states, not a fixed time
+    # after the agent's launch: its start took 1.75 s of a 2.5 s wait on a loaded machine
+    deadline = time.monotonic() + 30.0
+    while (recorded := _rows(config, "SELECT count(*) FROM drone_state")[0][0]) < 60:
+        assert time.monotonic() < deadline, f"the station recorded {recorded} states in 30 s"
+        time.sleep(0.1)
+    time.sleep(1.0)
     killed_at = time.time()
     assert gs.kill() == -9
     time.sleep(0.5)
@@ -121,7 +127,7 @@ def test_killed_and_restarted_it_resumes_phi(tmp_path, ground):
     assert killed_at - snapshot_t <= 1.0 and last_tick - snapshot_t <= 1.0  # ≤ 1 s of history lost
     assert _rows(config, "SELECT count(DISTINCT epoch) FROM tick WHERE n = 3") == [(2,)]
     states = _rows(config, "SELECT count(*) FROM drone_state WHERE recv < ?".replace("?", str(killed_at)))
-    assert states[0][0] > 50  # the first run's states survived the kill
+    assert states[0][0] >= recorded  # the first run's states, committed before the kill, survived it
 
     got = np.load(tmp_path / "late.npz")
     assert int(got["epoch"]) == 2
