@@ -18,6 +18,7 @@ import time
 
 import msgspec
 import numpy as np
+import zenoh
 
 from gammawatch.config import load
 from gammawatch.protocol import Globals, Inbox, Keys, Kind, Tiling, Validator, encode
@@ -99,7 +100,9 @@ def hostile(cfg, args) -> None:
         if not up.wait(10.0):
             sys.exit("the ground station never published its globals")
         for key, payload, _reason in messages:
-            session.put(key, payload)
+            # blocking: with Zenoh's default (drop under congestion) the oversized message filled
+            # the queue of a loaded machine and the 11 after it never left (14 of 25 counted)
+            session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
         counted.wait(10.0)
 
 
