@@ -90,7 +90,8 @@ def test_a_level_above_J_ub_is_kept_from_the_fleet_and_the_page_says_so(page) ->
     page.once("dialog", lambda dialog: dialog.accept())
     page.click("#gamma-form button[type=submit]")
     page.wait_for_selector('#log li[data-kind="command"]:has-text("set_gamma γ = -0.05 by tester")', timeout=5000)
-    page.wait_for_function("() => document.querySelector('#cmd-status').textContent.includes('kept')", timeout=8000)
+    # the page says so on the first globals 2 s after the command; a CI run under load waited more than 8 s for them
+    page.wait_for_function("() => document.querySelector('#cmd-status').textContent.includes('kept')", timeout=30_000)
     assert "above J_ub" in page.text_content("#cmd-status")
     assert page.text_content("#g-gamma") == before
     # and the station's own words, from its record
