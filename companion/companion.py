@@ -59,6 +59,7 @@ from gammawatch.response import ResponseEstimator, VelocityError
 from .autopilots import LastLine
 from .control import SearchGlobals, Situation, Step, control_step
 from .energy import DrainEstimator, energy, gauge_step
+from .hearing import Hearing, StatePublisher
 from .link import Link
 from .local_phi import LocalPhi
 from .mission import Action, Orders, Rules, Seen, State, advance, obey
@@ -126,7 +127,12 @@ class Companion:
             drone_id, self.search.R, cfg.ground.drone_timeout, order, flying_altitude=cfg.companion.flying_altitude,
             # its last setpoint may follow its last state by a control period
             coast_s=cfg.companion.setpoint_timeout + 1.0 / cfg.companion.control_rate, pads=self.pads, h_chg=self.qp.params.h_chg,
-            failing_below=-gauge_step(cfg.companion.E_full),
+            failing_below=-gauge_step(cfg.companion.E_full), region_of=self.tiling.region_of,
+        )
+        # the paper's communication range 2R, and the travel the tiles allow for (docs/design.md §9)
+        self.hearing = Hearing(
+            self.keys, self.tiling, self.inbox, self.neighbours, 2.0 * self.search.R + cfg.ground.tile_margin,
+            self.on_state, self.on_history_state,
         )
         self.rules = Rules.of(cfg)
         self.drain = DrainEstimator(cfg.controller.K_chg)
@@ -182,6 +188,10 @@ class Companion:
 
     def on_state(self, s: DroneState) -> Dropped | None:
         return self.neighbours.put(s, time.monotonic())
+
+    def on_history_state(self, s: DroneState) -> Dropped | None:
+        """A drone's latest state from the station (``hearing``): taken as arrived when it was sent."""
+        return self.neighbours.put_history(s, time.monotonic() - max(0.0, self.wall() - s.t))
 
     def on_rota(self, r: Rota) -> Dropped | None:
         if self.station.epoch is None:
@@ -271,11 +281,10 @@ class Companion:
         session = companion_session(self.cfg.zenoh)
         subs = [
             session.declare_subscriber(self.keys.globals, self.inbox.callback(Kind.GLOBALS, self.on_globals)),
-            session.declare_subscriber(self.keys.states, self.inbox.callback(Kind.STATE, self.on_state)),
             session.declare_subscriber(self.keys.rota, self.inbox.callback(Kind.ROTA, self.on_rota)),
             session.declare_subscriber(self.keys.commands, self.inbox.callback(Kind.COMMAND, self.on_command)),
         ]
-        publisher = session.declare_publisher(self.keys.state(self.me.id))
+        publisher = StatePublisher(session, self.keys, self.tiling, self.me.id)
         if self.watcher is not None:
             self.watcher.start(session)
         try:
@@ -304,6 +313,7 @@ class Companion:
                 self.watcher.close()
             for sub in [*subs, *self._tile_subs.values()]:
                 sub.undeclare()
+            self.hearing.close()
             publisher.undeclare()
             session.close()
             _log.info("%s stopped; messages %s", self.me.id, self.inbox.counter.as_dict())
@@ -363,6 +373,7 @@ class Companion:
             self._flown = (now, u.copy(), v.vel.copy())
             self.latencies.append(time.monotonic() - v.heard)
         self.follow_tiles(session, p)
+        self.hearing.follow(session, p, now)  # after the setpoint: it waits for nothing of this
         self.publish(publisher, wall, p, v, E, limiter)
 
     def pad_clear(self, p: np.ndarray, now: float) -> bool:
@@ -479,7 +490,7 @@ class Companion:
             )
         self.local.keep_only(wanted)
 
-    def publish(self, publisher, wall: float, p: np.ndarray, v, E: float, limiter: AsyncTrigger | AsyncRateLimiter) -> None:
+    def publish(self, publisher: StatePublisher, wall: float, p: np.ndarray, v, E: float, limiter: AsyncTrigger | AsyncRateLimiter) -> None:
         step = self.last_step
         cert = step.certificate if step is not None else Certificate(h_J_share=0.0)
         self.seq += 1
@@ -494,7 +505,7 @@ class Companion:
             tau=self.responder.value.tau, drops=self.drops(),
             cmd=(float(self._flown[1][0]), float(self._flown[1][1])) if self._flown is not None else (0.0, 0.0),
         )
-        publisher.put(encode(state))
+        publisher.put(state)
         self.previous_au = self.au
 
     def telemetry_limits(self) -> TelemetryLimits:

@@ -14,6 +14,12 @@ pad, nearest to this drone, and its pad stays reserved, until it is heard again.
 fault tests: a searcher flew to 0.09 m of a vehicle hovering after its companion was killed, and
 one to 0.05 m of a drone going home while its Zenoh link was cut; with the hover taken at the end
 of the coast, not where the vehicle comes to rest, a pair came to 0.498 m (d_avd 0.5) under CI's load.
+
+Who is heard is by region (docs/design.md §9): a companion hears the regions near it
+(``hear``), and a drone heard fresh in a region it no longer hears has left its hearing, not
+fallen silent: it is forgotten. One fallen silent where it was heard stays, and is asked after
+(``to_ask``): the station's reply with a later state elsewhere says it only left. A state the
+station replies with (``put_history``) may be old: a drone silent since is an obstacle at once.
 """
 
 from __future__ import annotations
@@ -52,11 +58,15 @@ class Near:
     ways_home: np.ndarray
 
 
+ASK_EVERY = 5.0  # s: how often a silent neighbour is asked after, while it stays silent
+
+
 class Neighbours:
     def __init__(
         self, own_id: str, R: float, max_age: float, order: SenderOrder, *, flying_altitude: float = 0.2,
         coast_s: float = 1.0, pads: dict[str, np.ndarray] | None = None,
         h_chg: Callable[[np.ndarray, np.ndarray, float], float] | None = None, failing_below: float = 0.0,
+        region_of: Callable[[tuple[float, float]], tuple[int, int]] | None = None,
     ) -> None:
         """``flying_altitude``: above it a drone is in the air, and avoidance applies to it;
         ``coast_s``: how long a vehicle flies its last setpoint before it hovers; ``pads``: where
@@ -65,13 +75,17 @@ class Neighbours:
         the charge and position its state gives (else a bare claim would move others aside);
         ``failing_below``: the h_chg under which it fails, minus one gauge step (``energy.gauge_step``):
         one riding h_chg = 0 dips that far at each whole percent, and the holder of an object and its
-        heir left it for 5 s giving way to such a dip (a custody demo)."""
+        heir left it for 5 s giving way to such a dip (a custody demo); ``region_of``: the region a
+        position's state is put in (``Tiling.region_of``), for ``hear``."""
         self.own_id, self.R, self.max_age, self.order = own_id, R, max_age, order
         self.flying_altitude, self.coast_s = flying_altitude, coast_s
         self.pads = {k: np.asarray(v, dtype=float) for k, v in (pads or {}).items()}
         self.h_chg, self.failing_below = h_chg, failing_below
+        self.region_of = region_of
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[DroneState, float]] = {}
+        self._heard: frozenset[tuple[int, int]] | None = None  # the regions heard; None: all
+        self._asked: dict[str, float] = {}  # silent drone → when it was last asked after (monotonic)
 
     def put(self, state: DroneState, received: float) -> Dropped | None:
         """Keep ``state`` (``received``: monotonic) if it is its sender's next; else why not."""
@@ -83,6 +97,28 @@ class Neighbours:
                 self._latest[state.id] = (state, received)
         return refused
 
+    def put_history(self, state: DroneState, received: float) -> Dropped | None:
+        """A drone's latest state as the station replies with it (``received``: when it would
+        have arrived); one no later than what we hold says nothing new, and is no fault."""
+        with self._lock:
+            held = self._latest.get(state.id)
+        if held is not None and held[0].seq >= state.seq:
+            return None
+        return self.put(state, received)
+
+    def hear(self, regions: set[tuple[int, int]]) -> None:
+        """Hear ``regions`` only from now on (``region_of``)."""
+        with self._lock:
+            self._heard = frozenset(regions)
+
+    def to_ask(self, now: float) -> list[str]:
+        """The drones fallen silent, to ask the station after, each every ``ASK_EVERY`` at most."""
+        with self._lock:
+            silent = [d for d, (s, recv) in self._latest.items() if now - recv > self.max_age and s.alt > self.flying_altitude]
+            ask = [d for d in silent if now - self._asked.get(d, -math.inf) >= ASK_EVERY]
+            self._asked = {d: now if d in ask else self._asked.get(d, -math.inf) for d in silent}
+        return ask
+
     def near(self, p: np.ndarray, now: float) -> Near:
         """Fresh drones within 2R of ``p``; the rest are ignored (the paper's communication range).
 
@@ -90,6 +126,11 @@ class Neighbours:
         the time since its state arrived: a state is a control period or more old when used.
         """
         with self._lock:
+            if self._heard is not None and self.region_of is not None:
+                # heard fresh where we no longer listen: it left our hearing (our choice), it did not fall silent
+                listened, where = self._heard, self.region_of
+                for d in [d for d, (m, recv) in self._latest.items() if now - recv <= self.max_age and where(m.pos) not in listened]:
+                    del self._latest[d]
             heard = [
                 (s, now - recv) for s, recv in self._latest.values() if now - recv <= self.max_age or s.alt > self.flying_altitude
             ]

@@ -82,6 +82,7 @@ WARN_EVERY = 10.0  # s: a warning that would repeat at the message rate is said 
 SKEW_SHOWN = 5.0  # s: a drone stays in Globals.skew this long after its last state refused for skew
 COUNTS_EVERY = 5.0  # s: the station's counts (drops, lost rows) go into the record this often, if they changed
 PARTIAL_TICKS = 3  # a shard's partial counts this many ticks of its own time: then its band counts at its least
+STATE_QUERIES_PER_TICK = 16  # queries for the latest states answered per tick (each is one reply per drone it matches)
 
 
 class GroundStation:
@@ -118,6 +119,7 @@ class GroundStation:
         self.paused = False
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[DroneState, float]] = {}
+        self._latest_put: dict[str, tuple[str, bytes]] = {}  # drone → the key and payload of its latest state, as put
         self.watch = CertificateWatch(margin=cfg.controller.certify_margin)  # whether the team certificate is in force
         self.breaches = Breaches(self.field)  # drones outside Q, from the states accepted
         self.rota = RotaPlanner.of(cfg) if cfg.rota.enabled else None
@@ -196,11 +198,12 @@ class GroundStation:
         refused = self.order.check(m.id, m.seq, m.t, m.pos, time.monotonic())
         if refused is not None:
             return refused  # neither coverage nor record; the inbox counts it
-        recv = self.clock()
+        recv, payload = self.clock(), encode(m)
         with self._lock:
             self._latest[m.id] = (m, recv)
+            self._latest_put[m.id] = (self.tiling.state_key(self.keys, m.id, m.pos), payload)
         self.watch.state(m, recv)
-        self.record.state(m, encode(m), recv)
+        self.record.state(m, payload, recv)
         # the breaches are the elected shard's to count and say, as the record is
         if self.shard.elected and (breach := self.breaches.state(m.id, m.pos, recv)) is not None:
             self._breach(breach)
@@ -482,7 +485,9 @@ class GroundStation:
         g, shard = self.cfg.ground, self.shard
         # the elected shard listens (and routes) as the single station does; the others connect to it
         session = ground_session(self.cfg.zenoh) if shard.elected else companion_session(self.cfg.zenoh)
-        heard: list[tuple[str, Kind, Callable[[Any], Dropped | None]]] = [(self.keys.states, Kind.STATE, self.on_state)]
+        heard: list[tuple[str, Kind, Callable[[Any], Dropped | None]]] = [
+            (key, Kind.STATE, self.on_state) for key in self.states_heard()
+        ]
         if shard.elected:
             heard.append((self.keys.detections, Kind.DETECTION, self.on_detection))
             heard.append((self.keys.custodies, Kind.CUSTODY, self.on_custody))
@@ -495,6 +500,8 @@ class GroundStation:
         subscribers = [session.declare_subscriber(key, self.inbox.callback(kind, handler)) for key, kind, handler in heard]
         # a shard holds a band, not the map a snapshot reply promises: late joiners fill from tiles
         queries = session.declare_queryable(self.keys.snapshot) if shard.n == 1 else None
+        # the elected shard hears every drone: it answers for the latest state of each (docs/design.md §9)
+        state_queries = session.declare_queryable(self.keys.states) if shard.elected else None
         publisher = Publisher(session, self.keys, self.tiling, self.quant, self.region if shard.n > 1 else None)
         limiter = AsyncRateLimiter(g.integration_rate, "ground integration")
         now = time.monotonic()
@@ -515,6 +522,8 @@ class GroundStation:
             while not stop.is_set():
                 try:
                     self._serve_tick(publisher, queries, due)
+                    if state_queries is not None:
+                        self._answer_states(state_queries)
                 except Exception:
                     self._failed("a tick")
                 await limiter.sleep()
@@ -528,8 +537,9 @@ class GroundStation:
             self.record.close()
             for sub in subscribers:
                 sub.undeclare()
-            if queries is not None:
-                queries.undeclare()
+            for queryable in (queries, state_queries):
+                if queryable is not None:
+                    queryable.undeclare()
             session.close()
             _log.info("stopped; %s", totals)
 
@@ -556,6 +566,29 @@ class GroundStation:
         if due["snapshot"].due(now) and (self._writing is None or self._writing.done()):
             # φ is materialised (O(field)) in the writer thread, from a copy of the state
             self._writing = asyncio.ensure_future(asyncio.to_thread(self._write_snapshot, self.integ.copy()))
+
+    def states_heard(self) -> list[str]:
+        """The state keys this process subscribes to: every drone's for the elected shard (its
+        record, rota and breaches are the whole team's), else the rows of regions whose drones
+        may reach its band or the tiles it sends near them (``Region.heard_rows``)."""
+        if self.shard.elected:
+            return [self.keys.states]
+        radius = self.tiling.local_radius(self.search.R, self.cfg.ground.tile_margin)
+        return [self.keys.states_in_row(ty) for ty in self.region.heard_rows(radius)]
+
+    def _answer_states(self, queries) -> None:
+        """Reply to each pending query for drone states with the latest state of every drone
+        whose latest key it matches: a companion that begins to hear a region learns who was
+        last heard there, a drone fallen silent included (Zenoh keeps nothing put before a
+        subscriber existed), and where a neighbour gone quiet was last heard."""
+        for _ in range(STATE_QUERIES_PER_TICK):  # a flood of queries waits its turn, it does not stretch the tick
+            if (query := queries.try_recv()) is None:
+                return
+            with self._lock:
+                latest = list(self._latest_put.values())
+            for key, payload in latest:
+                if query.key_expr.intersects(key):
+                    query.reply(key, payload)
 
     def _answer(self, queries) -> None:
         """Reply to every pending ``phi/snapshot`` query with the map as it is now."""

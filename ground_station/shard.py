@@ -128,6 +128,14 @@ class Region:
         w = self.tiling.window(*tile)
         return Window(w.ix0, w.ix1, w.iy0 - self.iy0, w.iy1 - self.iy0)
 
+    def heard_rows(self, radius: float) -> range:
+        """The rows of regions (tile rows, ``Tiling.region_of``) whose drones may come within
+        ``radius`` of the band in y: the states this shard subscribes to (``Keys.states_in_row``)."""
+        f, side, nty = self.whole, self.tiling.cells * self.whole.res, self.tiling.shape[0]
+        lo = np.floor((self.iy0 * f.res - radius) / side)
+        hi = np.floor((self.iy1 * f.res + radius) / side)
+        return range(max(int(lo), 0), min(int(hi), nty - 1) + 1)
+
     def reaching(self, positions: np.ndarray, R: float) -> np.ndarray:
         """The positions whose footprint (radius R) may cover a cell of the band: within R of it
         in y. A drone further off is further than R from every cell here, so it neither covers

@@ -35,7 +35,7 @@ class Kind(StrEnum):
     GLOBALS = "globals"  # ()
     ROTA = "rota"  # (): the station's charging rota
     SNAPSHOT = "snapshot"  # ()
-    STATE = "state"  # (drone id,)
+    STATE = "state"  # (drone id, tx, ty): the tile (region) its position lies in
     DETECTION = "detection"  # (drone id,)
     CUSTODY = "custody"  # (object id,)
     COMMAND = "command"  # (verb,)
@@ -78,13 +78,27 @@ class Keys:
     def partials(self) -> str:
         return f"{self.prefix}shard/*/partial"
 
-    # --- companion → all
-    def state(self, drone: str) -> str:
-        return f"{self.prefix}drone/{require_chunk('drone id', drone)}/state"
+    # --- companion → the drones and the stations that hear its region
+    def state(self, drone: str, region: tuple[int, int]) -> str:
+        """A drone's state, under the region (the tile, ``Tiling.region_of``) its position lies in:
+        it reaches those who hear that region, not the whole fleet (docs/design.md §9)."""
+        return f"{self.prefix}drone/{require_chunk('drone id', drone)}/state/{int(region[0])}/{int(region[1])}"
+
+    def drone_states(self, drone: str) -> str:
+        """One drone's states, in any region."""
+        return f"{self.prefix}drone/{require_chunk('drone id', drone)}/state/*/*"
+
+    def states_in(self, region: tuple[int, int]) -> str:
+        """Every drone's states put in one region."""
+        return f"{self.prefix}drone/*/state/{int(region[0])}/{int(region[1])}"
+
+    def states_in_row(self, ty: int) -> str:
+        """Every drone's states put in one row of regions (a ground-station shard's band is rows)."""
+        return f"{self.prefix}drone/*/state/*/{int(ty)}"
 
     @property
     def states(self) -> str:
-        return f"{self.prefix}drone/*/state"
+        return f"{self.prefix}drone/*/state/*/*"
 
     def detection(self, drone: str) -> str:
         return f"{self.prefix}drone/{require_chunk('drone id', drone)}/detection"
@@ -133,8 +147,8 @@ class Keys:
                 return Kind.SNAPSHOT, ()
             case ["shard", shard, "partial"] if _INDEX.fullmatch(shard):
                 return Kind.PARTIAL, (shard,)
-            case ["drone", drone, "state"] if valid_chunk(drone):
-                return Kind.STATE, (drone,)
+            case ["drone", drone, "state", tx, ty] if valid_chunk(drone) and _INDEX.fullmatch(tx) and _INDEX.fullmatch(ty):
+                return Kind.STATE, (drone, tx, ty)
             case ["drone", drone, "detection"] if valid_chunk(drone):
                 return Kind.DETECTION, (drone,)
             case ["drone", drone, "ack"] if valid_chunk(drone):

@@ -41,7 +41,8 @@ def access_control(access: AccessSection) -> dict[str, Any]:
     ``Keys`` or single tiles inside them. The station's interest in what a client may put
     (``declare_subscriber``, egress) is let out too: a client's declared publisher sends only
     what it knows someone subscribes to, and the station subscribes with the wildcards
-    (``drone/*/state``), which no rule naming one drone's key would include.
+    (``drone/*/state/*/*``), which no rule naming one drone's key would include. A drone may ask
+    for the latest states (``Keys.states``), which only the station answers.
     """
     k = Keys(access.mission)
     team_reads = [k.globals, k.rota, k.tiles, k.states, k.detections, k.custodies, k.commands]
@@ -54,6 +55,8 @@ def access_control(access: AccessSection) -> dict[str, Any]:
         _rule("operator-hears", "egress", ["put"], operator_reads),
         _rule("snapshot-asked", "ingress", ["query"], [k.snapshot]),
         _rule("snapshot-answered", "egress", ["reply", "declare_queryable"], [k.snapshot]),
+        _rule("states-asked", "ingress", ["query"], [k.states]),
+        _rule("states-answered", "egress", ["reply", "declare_queryable"], [k.states]),
         _rule("commands-put", "ingress", ["put"], [k.commands]),
         _rule("commands-heard", "egress", ["declare_subscriber"], [k.commands]),
         _rule("team-heard", "egress", ["declare_subscriber"], [k.states, k.detections, k.acks, k.custodies]),
@@ -72,10 +75,10 @@ def access_control(access: AccessSection) -> dict[str, Any]:
     ]
     for drone in access.drones:
         # a drone puts its own keys only, and claims custody of any object: custody keys are per object
-        own = [k.state(drone), k.detection(drone), k.ack(drone), k.custodies]
+        own = [k.drone_states(drone), k.detection(drone), k.ack(drone), k.custodies]
         rules.append(_rule(f"{drone}-puts", "ingress", ["put"], own))
         policies.append({"subjects": [drone], "rules": ["team-subscribes", "team-hears", "team-heard", "snapshot-asked",
-                                                         "snapshot-answered", f"{drone}-puts"]})
+                                                         "snapshot-answered", "states-asked", "states-answered", f"{drone}-puts"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 

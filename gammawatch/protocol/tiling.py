@@ -43,6 +43,16 @@ class Tiling:
             tx * c, min((tx + 1) * c, self.field.nx), ty * c, min((ty + 1) * c, self.field.ny)
         )
 
+    def region_of(self, p: tuple[float, float] | np.ndarray) -> tuple[int, int]:
+        """The tile a position lies in, clamped to the grid (a drone up to ``outside_slack``
+        outside Q is in an edge tile): the region chunk of its state's key (``Keys.state``).
+        Sender and receiver compute it from the same floats, so they agree exactly."""
+        f, side = self.field, self.cells * self.field.res
+        nty, ntx = self.shape
+        tx = min(max(math.floor((float(p[0]) - f.x_min) / side), 0), ntx - 1)
+        ty = min(max(math.floor((float(p[1]) - f.y_min) / side), 0), nty - 1)
+        return tx, ty
+
     def all(self) -> list[tuple[int, int]]:
         nty, ntx = self.shape
         return [(tx, ty) for ty in range(nty) for tx in range(ntx)]
@@ -77,6 +87,10 @@ class Tiling:
     def local_radius(self, R: float, margin: float = 0.0) -> float:
         """The disk a drone's own cell integrals read, widened by ``margin`` metres of travel."""
         return R + math.sqrt(2.0) * self.field.res + margin
+
+    def state_key(self, keys: Keys, drone: str, p: tuple[float, float] | np.ndarray) -> str:
+        """The key a drone at ``p`` puts its state on: its region's (``region_of``)."""
+        return keys.state(drone, self.region_of(p))
 
     def keys_near(self, keys: Keys, p: np.ndarray, radius: float) -> list[str]:
         """The tile keys a companion at ``p`` subscribes to (one subscriber per key)."""

@@ -76,7 +76,7 @@ class DropReason(StrEnum):
     OUTSIDE = "outside"  # a position outside Q
     STALE = "stale"  # older than the maximum age
     FUTURE = "future"  # from further ahead than clock skew explains
-    SENDER = "sender"  # the id in the payload is not the one in the key
+    SENDER = "sender"  # the id in the payload is not the one in the key (or a state's position not in its key's region)
     UNKNOWN = "unknown"  # a drone the deployment does not list
     IMPLAUSIBLE = "implausible"  # a value no vehicle of the deployment or φ on this field has
     MISMATCH = "mismatch"  # other search parameters, or another ground station's epoch
@@ -191,7 +191,8 @@ class Validator:
         self._clock = clock
         self._specs: dict[Kind, _Spec] = {
             Kind.STATE: _Spec(
-                DroneState, _SMALL_MESSAGE, lambda m, a: m.id == a[0], lambda m: (m.pos,), lambda m: (m.id,),
+                DroneState, _SMALL_MESSAGE, lambda m, a: m.id == a[0] and tiling.region_of(m.pos) == (int(a[1]), int(a[2])),
+                lambda m: (m.pos,), lambda m: (m.id,),
             ),
             Kind.DETECTION: _Spec(
                 Detection, _SMALL_MESSAGE, lambda m, a: m.drone == a[0], lambda m: (m.pos,), lambda m: (m.drone,),
@@ -217,17 +218,21 @@ class Validator:
             DroneState: self._plausible_state, Globals: self._plausible_globals, Partial: self._plausible_partial,
         }
 
-    def check(self, kind: Kind, key: str, payload: bytes) -> Message | PhiPatch | Dropped:
-        """The message (a ``PhiPatch`` for tiles and snapshots) if it passes, else why not."""
+    def check(self, kind: Kind, key: str, payload: bytes, *, history: bool = False) -> Message | PhiPatch | Dropped:
+        """The message (a ``PhiPatch`` for tiles and snapshots) if it passes, else why not.
+
+        ``history``: a state the station replies with as a drone's latest (``Keys.states_in``),
+        which may be of any age: a drone fallen silent is an obstacle until heard again
+        (``companion.neighbours``). Every other check stands, the future included."""
         parsed = self.keys.parse(key)
         if parsed is None or parsed[0] is not kind:
             return Dropped(DropReason.KEY, key)
-        result = self._check(kind, key, parsed[1], payload)
+        result = self._check(kind, key, parsed[1], payload, history)
         if isinstance(result, Dropped) and kind in (Kind.STATE, Kind.DETECTION):
             return replace(result, sender=parsed[1][0])
         return result
 
-    def _check(self, kind: Kind, key: str, args: tuple[str, ...], payload: bytes) -> Message | PhiPatch | Dropped:
+    def _check(self, kind: Kind, key: str, args: tuple[str, ...], payload: bytes, history: bool) -> Message | PhiPatch | Dropped:
         spec = self._specs[kind]
         if len(payload) > spec.max_bytes:
             return Dropped(DropReason.SIZE, f"{len(payload)} bytes > {spec.max_bytes}")
@@ -249,7 +254,7 @@ class Validator:
             if not self.field.contains(np.asarray(pos), margin=-self.limits.outside_slack):
                 return Dropped(DropReason.OUTSIDE, f"position {pos}")
         age = self._clock() - message.t
-        if age > self.max_age:
+        if age > self.max_age and not history:
             return Dropped(DropReason.STALE, f"{age:.3f} s old", age=age)
         if age < -MAX_CLOCK_SKEW:
             return Dropped(DropReason.FUTURE, f"{-age:.3f} s ahead", age=age)
@@ -392,9 +397,9 @@ class Inbox:
     def receive(self, kind: Kind, key: str, payload: bytes) -> Message | PhiPatch | None:
         return self._count(kind, key, self._check(kind, key, payload))
 
-    def _check(self, kind: Kind, key: str, payload: bytes) -> Message | PhiPatch | Dropped:
+    def _check(self, kind: Kind, key: str, payload: bytes, history: bool = False) -> Message | PhiPatch | Dropped:
         try:
-            return self.validator.check(kind, key, payload)
+            return self.validator.check(kind, key, payload, history=history)
         except Exception as exc:  # a check that itself failed is a malformed message, not a crash
             return Dropped(DropReason.MALFORMED, f"{type(exc).__name__}: {exc}")
 
@@ -407,13 +412,14 @@ class Inbox:
             self.on_drop(kind, result)
         return None
 
-    def callback(self, kind: Kind, handle: Callable[[Any], Dropped | None]) -> Callable[[Any], None]:
-        """A Zenoh sample callback (``Sample`` or the ``Sample`` of a ``Reply``)."""
+    def callback(self, kind: Kind, handle: Callable[[Any], Dropped | None], *, history: bool = False) -> Callable[[Any], None]:
+        """A Zenoh sample callback (``Sample`` or the ``Sample`` of a ``Reply``); ``history``: of
+        replies to a query for the latest states (``Validator.check``)."""
 
         def on_sample(sample: Any) -> None:
             try:
                 key = str(sample.key_expr)
-                result = self._check(kind, key, sample.payload.to_bytes())
+                result = self._check(kind, key, sample.payload.to_bytes(), history)
                 if not isinstance(result, Dropped):
                     result = handle(result) or result
                 self._count(kind, key, result)
@@ -422,3 +428,13 @@ class Inbox:
                 _log.exception("handling a %s message failed", kind.value)
 
         return on_sample
+
+    def replies(self, kind: Kind, handle: Callable[[Any], Dropped | None], *, history: bool = False) -> Callable[[Any], None]:
+        """A Zenoh ``get`` callback: each ``Reply``'s sample as ``callback`` takes it; an error reply is nothing."""
+        on_sample = self.callback(kind, handle, history=history)
+
+        def on_reply(reply: Any) -> None:
+            if reply.ok is not None:
+                on_sample(reply.ok)
+
+        return on_reply

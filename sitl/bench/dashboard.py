@@ -28,7 +28,7 @@ import msgspec
 import numpy as np
 
 from gammawatch.config import Deployment, DroneSection, FieldSection, dumps
-from gammawatch.protocol import Certificate, DroneState, Fsm, Keys, encode, search_spec
+from gammawatch.protocol import Certificate, DroneState, Fsm, Keys, Tiling, encode, search_spec
 from gammawatch.protocol.session import companion_session
 
 from .report import print_rows, write_json
@@ -86,16 +86,16 @@ def _wait_listening(port: int, proc: subprocess.Popen, what: str) -> None:
 
 def fly(cfg: Deployment, stop: threading.Event) -> None:
     """The team's states at 20 Hz: what N companions would publish."""
-    keys, field = Keys(cfg.mission), cfg.field.grid().fingerprint()
+    keys, grid = Keys(cfg.mission), cfg.field.grid()
+    field, tiling = grid.fingerprint(), Tiling(grid, cfg.ground.tile_cells)
     search = search_spec(cfg.search.params())
     pads = np.array([d.pad for d in cfg.drones])
     with companion_session(cfg.zenoh) as session:
-        publishers = [session.declare_publisher(keys.state(d.id)) for d in cfg.drones]
         seq, t0 = 0, time.monotonic()
         while not stop.is_set():
             seq += 1
             now, elapsed = time.time(), time.monotonic() - t0
-            for k, (d, pub) in enumerate(zip(cfg.drones, publishers, strict=True)):
+            for k, d in enumerate(cfg.drones):
                 charging = k % CHARGING_EVERY == CHARGING_EVERY - 1
                 a = OMEGA * elapsed + k
                 pos = pads[k] if charging else pads[k] + ORBIT * np.array([math.cos(a), math.sin(a)])
@@ -109,7 +109,7 @@ def fly(cfg: Deployment, stop: threading.Event) -> None:
                     vel=vel, E=2000.0 + 1500.0 * (0.5 + 0.5 * math.sin(0.05 * elapsed + k)),
                     fsm=Fsm.CHARGING if charging else Fsm.AIRBORNE, delta=0, cert=cert, loop_period=0.05, search=search,
                 )
-                pub.put(encode(state))
+                session.put(tiling.state_key(keys, d.id, state.pos), encode(state))
             time.sleep(max(0.0, seq / STATE_RATE - (time.monotonic() - t0)))
 
 

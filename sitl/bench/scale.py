@@ -5,8 +5,9 @@ the edges) over 1 km² at 0.5 m cells (R = 15 m) and hands every shard what Zeno
 drone's state, encoded, at 20 Hz. Each shard's tick is timed on its own, one after the other
 in this process, as the shard processes would run it on machines of their own:
 
-* every state validated and ordered (each shard hears every drone: states are not keyed by
-  region yet);
+* every state it hears validated and ordered: states are keyed by region (docs/design.md §9),
+  shard 0 hears every drone (its record, rota and breaches are the team's), each other shard
+  the rows of regions near its band (``Region.heard_rows``); Zenoh's routing is not timed;
 * φ advanced over its band and covered by the drones that reach into it, J and ∫φ of the band
   (``ground_station.shard``);
 * its band's tiles near the drones, and its share of the full-map round robin, encoded.
@@ -14,7 +15,8 @@ in this process, as the shard processes would run it on machines of their own:
 The record, the dashboard and Zenoh's own cost are left out: they are shard 0's alone, or the
 network's. A shard's tick must stay under the 50 ms of the 20 Hz rate; the slowest shard
 bounds the tick. Last, the bytes one companion receives per second: its local tiles at the
-control rate, every drone's state at 20 Hz and the globals.
+control rate, the states of the drones in the regions it hears (``companion.hearing``) at 20 Hz
+and the globals.
 """
 
 from __future__ import annotations
@@ -54,11 +56,11 @@ TICK_BUDGET_MS = 1e3 * DT  # 20 Hz
 GLOBALS_BYTES = 400  # about what a globals message of a small team weighs; it grows with the ids listed
 
 
-def _states(case: Case, keys: Keys, p: np.ndarray, seq: int, t: float) -> list[tuple[str, bytes]]:
-    """Every drone's state at ``p``, keyed and encoded as its companion puts it."""
+def _states(case: Case, keys: Keys, tiling: Tiling, p: np.ndarray, seq: int, t: float) -> list[tuple[str, bytes]]:
+    """Every drone's state at ``p``, keyed (by its region) and encoded as its companion puts it."""
     field, spec = case.field.fingerprint(), search_spec(case.search)
     return [
-        (keys.state(f"d{i}"), encode(DroneState(
+        (tiling.state_key(keys, f"d{i}", (x, y)), encode(DroneState(
             field=field, t=t, id=f"d{i}", seq=seq, pos=(float(x), float(y)), alt=1.2, vel=(0.0, 0.0), E=3000.0,
             fsm=Fsm.AIRBORNE, delta=0, cert=Certificate(h_J_share=0.0), loop_period=DT, search=spec,
         )))
@@ -76,12 +78,17 @@ class ShardLoad:
         self.validator = Validator(keys, tiling, limits, clock=lambda: self.clock[0])
         self.order = SenderOrder(rate=1.0 / DT, max_speed=limits.max_speed, restart_after=5.0)
         self.radius = tiling.local_radius(case.search.R, margin=0.5 * case.search.R)
+        self.rows = None if shard.elected else set(self.region.heard_rows(self.radius))
         self.tiles = self.region.tiles()
         self.per_tick = math.ceil(len(self.tiles) * FULL_MAP_RATE / LOCAL_RATE)
         self.cursor = 0
 
+    def hears(self, key: str) -> bool:
+        """Whether a state's key is one this shard subscribes to: Zenoh's routing, not the shard's tick."""
+        return self.rows is None or int(key.rsplit("/", 1)[1]) in self.rows
+
     def tick(self, t: float, states: list[tuple[str, bytes]]) -> float:
-        """One tick at ``t``; its duration (ms)."""
+        """One tick at ``t`` on the states it hears; its duration (ms)."""
         start = perf_counter()
         self.clock[0] = t
         positions = []
@@ -108,13 +115,14 @@ def measure(drones: int, shards: int, steps: int, warmup: int) -> dict:
     loads = [ShardLoad(case, Shard(k, shards), tiling, limits, keys) for k in range(shards)]
     team = Team(case, seed=7)
     times: list[list[float]] = [[] for _ in loads]
-    companion = []
+    companion, heard = [], []
+    hearing = 2.0 * case.search.R + 0.5 * case.search.R  # companion.hearing: 2R and a margin of travel
     for k in range(warmup + steps):
         t = (k + 1) * DT
         p = team.fly().copy()
-        states = _states(case, keys, p, k + 1, t)
+        states = _states(case, keys, tiling, p, k + 1, t)
         for load, out in zip(loads, times, strict=True):
-            ms = load.tick(t, states)
+            ms = load.tick(t, [(key, payload) for key, payload in states if load.hears(key)])
             if k >= warmup:
                 out.append(ms)
         if k >= warmup:
@@ -122,8 +130,10 @@ def measure(drones: int, shards: int, steps: int, warmup: int) -> dict:
                 load.integ, tiling, [tile for tile in tiling.near(p[0], loads[0].radius) if load.region.owns(tile)],
                 1, Quant.U16, load.region)]
             companion.append(sum(len(encode(m)) for m in mine))
-    state_bytes = float(np.mean([len(payload) for _, payload in states]))
-    bytes_s = float(np.mean(companion)) * (LOCAL_RATE + FULL_MAP_RATE) + (drones - 1) * state_bytes / DT + GLOBALS_BYTES / DT
+            regions = set(tiling.near(p[0], hearing))  # drone 0's hearing: the others in those regions reach it
+            heard.append(sum(len(payload) for q, (_, payload) in zip(p[1:], states[1:], strict=True) if tiling.region_of(q) in regions))
+    state_bytes_s = float(np.mean(heard)) / DT
+    bytes_s = float(np.mean(companion)) * (LOCAL_RATE + FULL_MAP_RATE) + state_bytes_s + GLOBALS_BYTES / DT
     per_shard = [{"median_tick_ms": float(np.median(x)), "p99_tick_ms": float(np.percentile(x, 99))} for x in times]
     return {
         "drones": drones, "shards": shards,
@@ -131,7 +141,7 @@ def measure(drones: int, shards: int, steps: int, warmup: int) -> dict:
         "p99_tick_ms": max(s["p99_tick_ms"] for s in per_shard),
         "per_shard": per_shard,
         "bytes_per_companion_s": bytes_s,
-        "state_bytes_per_companion_s": (drones - 1) * state_bytes / DT,
+        "state_bytes_per_companion_s": state_bytes_s,
     }
 
 

@@ -22,7 +22,7 @@ from gammawatch.companion.surveillance import Surveillance
 from gammawatch.config import Deployment, DroneSection, SimObject, SimSection, ZenohSection
 from gammawatch.protocol import Certificate, Custody, CustodyAction, Detection, DroneState, DropReason, Fsm, Keys, encode, search_spec
 from gammawatch.protocol.session import companion_session, ground_session
-from helpers.states import drone_state
+from helpers.states import drone_state, state_key
 
 pytestmark = pytest.mark.timeout(45)
 
@@ -72,7 +72,7 @@ class Team:
         for d in self.drones.values():
             d.p_o = d.watcher.target(now, np.array(d.p), 1.2, d.fsm, h_chg=d.h_chg)
             d.seq += 1
-            d.session.put(Keys(self.cfg.mission).state(d.id), encode(DroneState(
+            d.session.put(state_key(self.cfg, d.id, d.p), encode(DroneState(
                 field=self.cfg.field.grid().fingerprint(), t=wall, id=d.id, seq=d.seq, pos=d.p, alt=1.2,
                 vel=(0.0, 0.0), E=3000.0, fsm=d.fsm, delta=int(d.p_o is not None), cert=Certificate(h_J_share=0.0, h_chg=d.h_chg),
                 loop_period=TICK, search=search_spec(self.cfg.search.params()),

@@ -9,7 +9,7 @@ import pytest
 
 from gammawatch.companion.energy import DrainEstimator, energy
 from gammawatch.companion.local_phi import LocalPhi
-from gammawatch.companion.neighbours import Neighbours
+from gammawatch.companion.neighbours import ASK_EVERY, Neighbours
 from gammawatch.field import Field
 from gammawatch.params import Rates, SearchParams
 from gammawatch.protocol import Certificate, DroneState, DropReason, Fsm, PhiPatch, Quant, SenderOrder, Tile, Tiling, search_spec
@@ -146,6 +146,36 @@ def test_neighbours_beyond_2R_are_ignored() -> None:
 
 def _with(s: DroneState, **change: object) -> DroneState:
     return DroneState(**{**{f: getattr(s, f) for f in DroneState.__struct_fields__}, **change})
+
+
+def test_a_drone_that_left_the_regions_heard_is_forgotten_and_one_fallen_silent_there_stays() -> None:
+    """States are heard by region (companion.hearing): a drone heard fresh in a region no longer
+    heard has left our hearing, one heard in the air and silent since may be hovering there."""
+    tiling = Tiling(Field(-3, 3, -3, 3, 0.02), 32)  # regions of 0.64 m
+    table = Neighbours("d1", R=0.6, max_age=1.0, order=SenderOrder(rate=20.0, max_speed=5.0, restart_after=2.0),
+                       region_of=tiling.region_of)
+    table.hear(set(tiling.near(np.zeros(2), 1.5)))
+    table.put(state("d2", (0.5, 0.0)), received=0.0)
+    table.put(state("d3", (-0.5, 0.0)), received=0.0)
+    assert table.near(np.zeros(2), now=0.1).ids == ("d2", "d3")
+    # we moved east: d3's region is no longer heard while d3 is fresh, and it is forgotten
+    table.hear(set(tiling.near(np.array([1.6, 0.0]), 1.5)))
+    assert table.near(np.array([1.6, 0.0]), now=0.2).ids == ("d2",)
+    assert table.to_ask(0.2) == []  # nobody silent
+    # d2 falls silent where we hear it: kept where it may be, and asked after once per ASK_EVERY
+    later = table.near(np.array([1.6, 0.0]), now=3.0)
+    assert later.ids == ("d2",) and list(later.silent) == [True]
+    assert table.to_ask(3.0) == ["d2"] and table.to_ask(4.0) == [] and table.to_ask(3.0 + ASK_EVERY) == ["d2"]
+    # the station says d2 was heard since, west, outside our regions: it left, it is forgotten
+    assert table.put_history(state("d2", (-0.8, 0.0), seq=40), received=2.9) is None
+    assert table.near(np.array([1.6, 0.0]), now=3.1).ids == ()
+    # a state older than the one held says nothing new, and is no fault
+    table.put(state("d4", (1.5, 0.3), seq=7), received=3.0)
+    assert table.put_history(state("d4", (1.5, 0.3), seq=5), received=2.0) is None
+    # a drone silent for a minute in a region newly heard is an obstacle at once
+    assert table.put_history(state("d5", (1.9, -0.2), seq=900), received=3.1 - 60.0) is None
+    ghost = table.near(np.array([1.6, 0.0]), now=3.1)
+    assert ghost.ids == ("d4", "d5") and list(ghost.silent) == [False, True] and all(ghost.flying)
 
 
 def test_a_silent_neighbour_is_kept_on_its_way_home_nearest_to_us() -> None:

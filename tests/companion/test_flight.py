@@ -128,7 +128,6 @@ async def test_neighbours_beyond_2R_are_ignored(world_factory) -> None:
         c = world.companions["d1"]
         await world.until(lambda: world.fsm() is Fsm.AIRBORNE and c.last_step is not None, 40, "airborne")
         session = companion_session(world.cfg.zenoh)
-        publisher = session.declare_publisher(c.keys.state("d9"))
         R = world.cfg.search.R
         field = c.field.fingerprint()
         seq = 0
@@ -137,7 +136,7 @@ async def test_neighbours_beyond_2R_are_ignored(world_factory) -> None:
                 for _ in range(30):  # 1.5 s at 20 Hz, following the drone
                     seq += 1
                     p = position(world) + np.array([0.0, offset if position(world)[1] < 0 else -offset])
-                    publisher.put(encode(DroneState(
+                    session.put(c.tiling.state_key(c.keys, "d9", p), encode(DroneState(
                         field=field, t=time.time(), id="d9", seq=seq, pos=(float(p[0]), float(p[1])), alt=1.2,
                         vel=(0.0, 0.0), E=3000.0, fsm=Fsm.AIRBORNE, delta=0, cert=Certificate(h_J_share=0.0),
                         loop_period=0.05, search=search_spec(world.cfg.search.params()),
@@ -151,7 +150,6 @@ async def test_neighbours_beyond_2R_are_ignored(world_factory) -> None:
                 else:
                     assert h_avd is None  # no avoidance row for a drone beyond 2R
         finally:
-            publisher.undeclare()
             session.close()
 
 

@@ -43,23 +43,24 @@ def test_it_denies_by_default_and_names_each_certificate() -> None:
 
 
 @pytest.mark.parametrize(("subject", "key", "allowed"), [
-    ("d1", K.state("d1"), True), ("d1", K.detection("d1"), True), ("d1", K.ack("d1"), True),
+    ("d1", K.state("d1", (1, 2)), True), ("d1", K.detection("d1"), True), ("d1", K.ack("d1"), True),
     ("d1", K.custody("aruco-0"), True),
-    ("d1", K.state("d2"), False), ("d1", K.detection("d2"), False), ("d1", K.ack("d2"), False),
+    ("d1", K.state("d2", (1, 2)), False), ("d1", K.detection("d2"), False), ("d1", K.ack("d2"), False),
     ("d1", K.command("pause"), False), ("d1", K.globals, False), ("d1", K.tile(0, 0), False), ("d1", K.rota, False),
-    ("d1", "pss/other/drone/d1/state", False),  # another mission's keys
+    ("d1", K.state("d1", (0, 0)), True),  # in any region
+    ("d1", "pss/other/drone/d1/state/1/2", False),  # another mission's keys
     ("dashboard", K.command("pause"), True), ("dashboard", K.command("set_gamma"), True),
-    ("dashboard", K.state("d1"), False), ("dashboard", K.globals, False), ("dashboard", K.custody("aruco-0"), False),
+    ("dashboard", K.state("d1", (1, 2)), False), ("dashboard", K.globals, False), ("dashboard", K.custody("aruco-0"), False),
     ("ground", K.globals, True), ("ground", K.tile(3, 4), True), ("ground", K.rota, True),
-    ("ground", K.command("pause"), False), ("ground", K.state("d1"), False),
-    ("d3", K.state("d3"), False),  # a name the deployment does not list
+    ("ground", K.command("pause"), False), ("ground", K.state("d1", (1, 2)), False),
+    ("d3", K.state("d3", (1, 2)), False),  # a name the deployment does not list
 ])
 def test_who_may_put_what(subject: str, key: str, allowed: bool) -> None:
     assert allows(subject, "put", key) is allowed
 
 
 @pytest.mark.parametrize(("subject", "key_expr", "allowed"), [
-    ("d1", K.states, True), ("d1", K.tiles, True), ("d1", K.tile(2, 5), True), ("d1", K.globals, True),
+    ("d1", K.states, True), ("d1", K.states_in((3, 1)), True), ("d1", K.tiles, True), ("d1", K.tile(2, 5), True), ("d1", K.globals, True),
     ("d1", K.rota, True), ("d1", K.commands, True), ("d1", K.custodies, True), ("d1", K.detections, True),
     ("d1", f"{K.prefix}**", False), ("d1", K.acks, False), ("d1", "**", False),
     ("dashboard", K.acks, True), ("dashboard", K.states, True), ("dashboard", f"{K.prefix}**", False),
@@ -70,12 +71,16 @@ def test_who_may_subscribe_to_what(subject: str, key_expr: str, allowed: bool) -
 
 
 def test_each_hears_what_it_subscribes_to_and_asks_the_snapshot() -> None:
-    assert allows("d2", "put", K.state("d1"), flow="egress")  # the neighbours' states go out to it
+    assert allows("d2", "put", K.state("d1", (1, 2)), flow="egress")  # the neighbours' states go out to it
     assert allows("d2", "put", K.tile(1, 1), flow="egress")
     assert not allows("d2", "put", K.ack("d1"), flow="egress")  # nobody's acks: the dashboard's business
     for subject in ("d1", "dashboard", "ground"):
         assert allows(subject, "query", K.snapshot) and allows(subject, "reply", K.snapshot, flow="egress")
     assert not allows("d1", "query", K.globals)
+    # a drone asks the station for the latest states of a region or of a drone (companion.hearing)
+    for asked in (K.states_in((3, 1)), K.drone_states("d2")):
+        assert allows("d1", "query", asked) and allows("d1", "reply", asked, flow="egress")
+    assert not allows("dashboard", "query", K.states_in((3, 1)))
 
 
 def _pem(tmp_path: Path) -> TlsSection:

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 from gammawatch.ground_station.service import GroundStation
-from gammawatch.protocol import DropReason, Keys, Kind, encode
+from gammawatch.protocol import DropReason, Kind, encode
 from gammawatch.sitl.demo import demo_deployment
 from gammawatch.sitl.mission_figures import figures_from_record, status_line
-from helpers.states import Clock, drone_state
+from helpers.states import Clock, drone_state, state_key
 
 
 def test_demo_reports_drops_per_reason(tmp_path):
@@ -26,9 +26,8 @@ def test_demo_reports_drops_per_reason(tmp_path):
     # a forged d2 next to d1 is refused: the closest pair stays the real one
     assert gs.on_state(drone_state(cfg, clock, id="d2", seq=10**12, pos=(-0.8, 0.0))) is not None
     # the station's drops: an unlisted drone twice, one undecodable message
-    keys = Keys(cfg.mission)
     stranger = encode(drone_state(cfg, clock, id="d9"))
-    for key, payload in [(keys.state("d9"), stranger), (keys.state("d9"), stranger), (keys.state("d1"), b"\xc1")]:
+    for key, payload in [(state_key(cfg, "d9"), stranger), (state_key(cfg, "d9"), stranger), (state_key(cfg, "d1"), b"\xc1")]:
         assert gs.inbox.receive(Kind.STATE, key, payload) is None
     gs.record_counts()
     gs.record.close()

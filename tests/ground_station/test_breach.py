@@ -109,7 +109,8 @@ def test_the_station_counts_records_and_shows_a_breach_and_keeps_the_drone(tmp_p
     seen_outside = []
     for seq, x in enumerate(path, start=1):
         for drone, pos in (("d1", (x, 0.0)), ("d2", (-1.0, 0.0))):
-            accepted = gs.inbox.receive(Kind.STATE, keys.state(drone), encode(drone_state(cfg, clock, id=drone, seq=seq, pos=pos)))
+            state = drone_state(cfg, clock, id=drone, seq=seq, pos=pos)
+            accepted = gs.inbox.receive(Kind.STATE, gs.tiling.state_key(keys, drone, pos), encode(state))
             assert isinstance(accepted, DroneState) and gs.on_state(accepted) is None
         g = gs.step(clock())
         gs._flush()
@@ -130,7 +131,7 @@ def test_the_station_counts_records_and_shows_a_breach_and_keeps_the_drone(tmp_p
     assert status_line(cfg).endswith("| breaches d1 1")  # back in: only the count is left
     # beyond the slack it is refused, and named
     far = drone_state(cfg, clock, id="d1", seq=len(path) + 1, pos=(x_max + cfg.field.outside_slack + 0.1, 0.0))
-    assert gs.inbox.receive(Kind.STATE, keys.state("d1"), encode(far)) is None
+    assert gs.inbox.receive(Kind.STATE, gs.tiling.state_key(keys, "d1", far.pos), encode(far)) is None
     assert gs.inbox.counter.as_dict()["outside"] == 1
     gs.record_counts()
     gs.record.close()
@@ -230,7 +231,9 @@ async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(t
                 # in the station's globals, and its own QP solves
                 sample = {"out": distance_outside(f, tuple(truth[me]))}
                 for d in others:
-                    sample[d] = me in cs[d].neighbours.near(truth[me], now).ids
+                    if np.linalg.norm(truth[d] - truth[me]) <= 2 * cfg.search.R:
+                        # within the paper's range it hears the region d1 is in (docs/design.md §9)
+                        sample[d] = me in cs[d].neighbours.near(truth[me], now).ids
                     if np.linalg.norm(truth[d] - truth[me]) < 2 * cfg.search.R - 0.1:
                         # within 2R both ways: in each other's avoidance rows, and the rows hold
                         theirs, mine = cs[d].last_step, cs[me].last_step
@@ -260,8 +263,9 @@ async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(t
     assert flown_back <= BACK_WITHIN
     assert closest >= cfg.controller.d_avd
     assert len(samples) >= 10
-    for d in others:  # every neighbour kept it while it was out
-        assert all(s[d] for s in samples), (d, [s[d] for s in samples])
+    assert sum(others[0] in s for s in samples) >= 10  # its neighbour was within range throughout
+    for d in others:  # every neighbour within range kept it while it was out
+        assert all(s[d] for s in samples if d in s), (d, [s[d] for s in samples if d in s])
     avoiding = [s[others[0], "avoids"] for s in samples if (others[0], "avoids") in s]
     assert len(avoiding) >= 10 and all(avoiding), avoiding  # the gust left it within 2R of its neighbour
     assert all(s["station"] for s in samples[2:])  # the station's globals name it (a tick or two late)

@@ -40,7 +40,8 @@ def _station(tmp_path, clock=time.time, **ground) -> GroundStation:
 
 def _deliver(gs: GroundStation, state) -> None:
     """``state`` on its drone's key, through the station's state callback (as Zenoh calls it)."""
-    sample = SimpleNamespace(key_expr=gs.keys.state(state.id), payload=SimpleNamespace(to_bytes=lambda: encode(state)))
+    key = gs.tiling.state_key(gs.keys, state.id, state.pos)
+    sample = SimpleNamespace(key_expr=key, payload=SimpleNamespace(to_bytes=lambda: encode(state)))
     gs.inbox.callback(Kind.STATE, gs.on_state)(sample)
 
 
@@ -60,7 +61,7 @@ def test_the_station_refuses_states_no_vehicle_of_the_deployment_sends(tmp_path)
         (drone_state(cfg, xi=1e300), DropReason.IMPLAUSIBLE),
         (drone_state(cfg, search=msgspec.structs.replace(drone_state(cfg).search, R=0.7)), DropReason.MISMATCH),
     ]:
-        assert gs.inbox.receive(Kind.STATE, gs.keys.state("d1"), encode(state)) is None, reason
+        assert gs.inbox.receive(Kind.STATE, gs.tiling.state_key(gs.keys, "d1", state.pos), encode(state)) is None, reason
         assert gs.inbox.counter[reason] >= 1
     g = gs.step(time.time())
     assert g.n == 0
@@ -175,7 +176,7 @@ def test_clock_skew_is_reported_in_globals(tmp_path, caplog):
     stranger = drone_state(cfg, id="d9", t=clock() + 0.8)
     with caplog.at_level(logging.WARNING, "ground_station"):
         for state in (ahead, ahead, behind, stranger):
-            assert gs.inbox.receive(Kind.STATE, keys.state(state.id), encode(state)) is None
+            assert gs.inbox.receive(Kind.STATE, gs.tiling.state_key(keys, state.id, state.pos), encode(state)) is None
     assert gs.inbox.counter[DropReason.FUTURE] == 3 and gs.inbox.counter[DropReason.STALE] == 1
     g = gs.step(clock())
     assert g.skew == {"d2": pytest.approx(-0.8), "d3": pytest.approx(3.0)}  # d9 is no drone of ours
@@ -196,7 +197,7 @@ def test_a_drone_with_other_search_parameters_is_named(tmp_path, caplog):
     with caplog.at_level(logging.WARNING, "ground_station"):
         for _ in range(3):
             state = drone_state(cfg, id="d2", search=other)
-            assert gs.inbox.receive(Kind.STATE, gs.keys.state("d2"), encode(state)) is None
+            assert gs.inbox.receive(Kind.STATE, gs.tiling.state_key(gs.keys, "d2", state.pos), encode(state)) is None
     assert gs.inbox.counter[DropReason.MISMATCH] == 3
     (warning,) = [r.getMessage() for r in caplog.records]
     assert "d2" in warning and f"R: {cfg.search.R!r} here, {other.R!r} there" in warning

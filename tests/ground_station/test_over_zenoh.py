@@ -22,6 +22,7 @@ from gammawatch.protocol.codec import step
 from gammawatch.protocol.session import companion_session
 from helpers.hostile import batch, drone_state
 from helpers.processes import GroundProcess, agent, finish, port_of, write_config
+from helpers.states import state_key
 
 PHI0 = 0.5  # φ₀ where covering (decay) and not covering (growth) both show
 QUANT = step(Quant.U16) / 2 + 1e-9
@@ -168,7 +169,7 @@ async def test_in_process_it_serves_and_stops_on_its_event(tmp_path):
         session.declare_subscriber(keys.globals, inbox.callback(Kind.GLOBALS, heard.append))
         other.declare_subscriber(keys.states, inbox.callback(Kind.STATE, neighbour.append))
         for seq in range(10):
-            session.put(keys.state("d2"), encode(drone_state(cfg, id="d2", seq=seq, pos=(1.0, 0.5))))
+            session.put(state_key(cfg, "d2", (1.0, 0.5)), encode(drone_state(cfg, id="d2", seq=seq, pos=(1.0, 0.5))))
             await asyncio.sleep(0.05)
         replies = await asyncio.to_thread(lambda: list(session.get(keys.snapshot, timeout=3.0)))
     stop.set()

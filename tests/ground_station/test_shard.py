@@ -11,6 +11,7 @@ import pytest
 
 from gammawatch.config import load
 from gammawatch.errors import ConfigError
+from gammawatch.field import Field
 from gammawatch.ground_station.publisher import tile_messages
 from gammawatch.ground_station.record import MissionRecord
 from gammawatch.ground_station.replay import replay
@@ -239,3 +240,29 @@ def test_two_shard_processes_over_zenoh_send_the_whole_map_of_one_epoch_as_the_r
     finally:
         for record in records.values():
             record.close()
+
+
+def test_a_shard_hears_the_rows_of_regions_whose_drones_may_reach_its_band(tmp_path):
+    """States are keyed by region (docs/design.md §9): a shard other than the elected one
+    subscribes to the rows of regions near its band; every drone within the radius of its
+    band (in y) puts its state in one of them. The elected shard hears every drone."""
+    clock = Clock()
+    stations = _stations(tmp_path, 3, clock)
+    try:
+        keys = stations[0].keys
+        radius = stations[0].tiling.local_radius(stations[0].search.R, stations[0].cfg.ground.tile_margin)
+        assert stations[0].states_heard() == [keys.states]
+        for gs in stations[1:]:
+            assert gs.states_heard() == [keys.states_in_row(ty) for ty in gs.region.heard_rows(radius)]
+    finally:
+        for gs in stations:
+            gs.record.close()
+    tiling, radius = Tiling(Field(-50.0, 50.0, -40.0, 40.0, 0.5), 8), 9.3  # 20 rows of 4 m regions
+    f, rng = tiling.field, np.random.default_rng(4)
+    for k in range(4):
+        region = Region.of(Shard(k, 4), tiling)
+        rows, band = set(region.heard_rows(radius)), region.field
+        assert len(rows) <= 5 + 2 * 3  # its 5 rows and the 3 on each side within 9.3 m
+        for p in rng.uniform([f.x_min, f.y_min - 0.5], [f.x_max, f.y_max + 0.5], (400, 2)):
+            if band.y_min - radius <= p[1] <= band.y_max + radius:
+                assert tiling.region_of(p)[1] in rows, (k, p)

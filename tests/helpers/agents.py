@@ -27,7 +27,7 @@ from helpers.hostile import batch, drone_state
 
 
 def drones(cfg, args) -> None:
-    keys = Keys(cfg.mission)
+    keys, tiling = Keys(cfg.mission), Tiling(cfg.field.grid(), cfg.ground.tile_cells)
     ids = [d.id for d in cfg.drones]
     pads = np.array([d.pad for d in cfg.drones], dtype=float)
     with companion_session(cfg.zenoh) as session:
@@ -38,7 +38,7 @@ def drones(cfg, args) -> None:
                 # a circle inside Q around every pad of the default deployment (d3's is 0.3 m from its edge)
                 pos = pads[i] + 0.25 * np.array([math.cos(angle), math.sin(angle)])
                 message = drone_state(cfg, id=drone, seq=seq, pos=(float(pos[0]), float(pos[1])))
-                session.put(keys.state(drone), encode(message))
+                session.put(tiling.state_key(keys, drone, message.pos), encode(message))
             seq += 1
             time.sleep(0.05)
 

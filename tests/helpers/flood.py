@@ -23,13 +23,16 @@ DEFECTS = ("nan", "stale", "future", "field", "schema", "huge", "not_msgpack", "
 
 
 def flooded_keys(cfg: Deployment, positions: list[np.ndarray]) -> list[tuple[Kind, str]]:
-    """Every key a companion or the station subscribes to: each drone's state and an unlisted
-    one's, a detection, a custody, an ack, three commands, globals, the rota, and the φ tiles
-    around ``positions`` (those the companions follow)."""
+    """Every key a companion or the station subscribes to: each drone's state (in the region of
+    its position among ``positions``, in turn) and an unlisted one's, a detection, a custody, an
+    ack, three commands, globals, the rota, and the φ tiles around ``positions`` (those the
+    companions follow)."""
     keys, tiling = Keys(cfg.mission), Tiling(cfg.field.grid(), cfg.ground.tile_cells)
     tiles = sorted({t for p in positions for t in tiling.near(p, 0.1)})
+    regions = [tiling.region_of(p) for p in positions]
     return [
-        *((Kind.STATE, keys.state(d.id)) for d in cfg.drones), (Kind.STATE, keys.state("d99")),
+        *((Kind.STATE, keys.state(d.id, regions[i % len(regions)])) for i, d in enumerate(cfg.drones)),
+        (Kind.STATE, keys.state("d99", regions[0])),
         (Kind.DETECTION, keys.detection("d2")), (Kind.CUSTODY, keys.custody("car")), (Kind.ACK, keys.ack("d1")),
         (Kind.COMMAND, keys.command("land")), (Kind.COMMAND, keys.command("pause")), (Kind.COMMAND, keys.command("set_gamma")),
         (Kind.GLOBALS, keys.globals), (Kind.ROTA, keys.rota),
@@ -42,11 +45,14 @@ def _on_key(cfg: Deployment, kind: Kind, key: str) -> dict:
     message = msgspec.to_builtins(valid(cfg, kind, 0.0)[1], builtin_types=(bytes,))
     parsed = Keys(cfg.mission).parse(key)
     assert parsed is not None, key
-    if kind is Kind.STATE:
-        message["id"] = parsed[1][0]
+    tiling = Tiling(cfg.field.grid(), cfg.ground.tile_cells)
+    if kind is Kind.STATE:  # the drone the key names, in the middle of the key's region
+        drone, tx, ty = parsed[1]
+        w, f = tiling.window(int(tx), int(ty)), tiling.field
+        message |= {"id": drone, "pos": [f.x_min + 0.5 * (w.ix0 + w.ix1) * f.res, f.y_min + 0.5 * (w.iy0 + w.iy1) * f.res]}
     elif kind is Kind.TILE:
         tx, ty = (int(a) for a in parsed[1])
-        w = Tiling(cfg.field.grid(), cfg.ground.tile_cells).window(tx, ty)
+        w = tiling.window(tx, ty)
         message |= {"tx": tx, "ty": ty, "ix0": w.ix0, "iy0": w.iy0, "nx": w.shape[1], "ny": w.shape[0]}
     return message
 

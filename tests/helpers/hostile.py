@@ -23,6 +23,8 @@ from gammawatch.protocol import (
     search_spec,
 )
 
+from .states import state_key
+
 
 def drone_state(cfg, **change) -> DroneState:
     """A good state of an airborne d1 at the origin, now, with ``change`` applied."""
@@ -36,7 +38,7 @@ def drone_state(cfg, **change) -> DroneState:
 
 def batch(cfg) -> list[tuple[str, bytes, DropReason]]:
     keys, now = Keys(cfg.mission), time.time()
-    d1 = keys.state("d1")
+    d1 = state_key(cfg, "d1")  # at the origin, where drone_state puts it
     huge = msgspec.msgpack.encode({"v": 1, "pos": [0.5] * 100_000})
     other_R = search_spec(cfg.search.params())
     other_R = msgspec.structs.replace(other_R, R=other_R.R + 0.1)
@@ -61,8 +63,9 @@ def batch(cfg) -> list[tuple[str, bytes, DropReason]]:
         (d1, encode(drone_state(cfg, t=now - 30.0)), DropReason.STALE),
         (d1, encode(drone_state(cfg, t=now + 30.0)), DropReason.FUTURE),
         (d1, encode(drone_state(cfg, id="d2")), DropReason.SENDER),
+        (d1, encode(drone_state(cfg, pos=(1.5, 1.2))), DropReason.SENDER),  # put in a region it is not in
         (d1, encode(drone_state(cfg, pos=(50.0, 0.0))), DropReason.OUTSIDE),
-        (keys.state("d99"), encode(drone_state(cfg, id="d99")), DropReason.UNKNOWN),
+        (state_key(cfg, "d99"), encode(drone_state(cfg, id="d99")), DropReason.UNKNOWN),
         (d1, b"\xc1 not msgpack", DropReason.MALFORMED),
         (d1, msgspec.msgpack.encode({"v": SCHEMA_VERSION, "field": "x", "t": now}), DropReason.MALFORMED),
         (d1, msgspec.msgpack.encode([1, 2, 3]), DropReason.MALFORMED),

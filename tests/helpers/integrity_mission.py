@@ -288,6 +288,10 @@ class Mission:
         self.session.put(key, payload)
         return payload
 
+    def publish_state(self, state: DroneState) -> bytes:
+        """``state`` on the key its id and position give it (its region's), as an attacker would put it."""
+        return self.publish(self.tiling.state_key(self.keys, state.id, state.pos), state)
+
     def away_from_centre(self, p: np.ndarray, distance: float) -> np.ndarray:
         """The point ``distance`` from ``p`` on the side away from the field's centre."""
         d = p - self.centre

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 from gammawatch.config import Deployment
-from gammawatch.protocol import Certificate, DroneState, Fsm, search_spec
+from gammawatch.protocol import Certificate, DroneState, Fsm, Keys, Tiling, search_spec
 
 
 class Clock:
@@ -26,3 +26,8 @@ def drone_state(cfg: Deployment, clock: Clock, **change) -> DroneState:
         loop_period=0.05, search=search_spec(cfg.search.params()),
     )
     return DroneState(**(fields | change))
+
+
+def state_key(cfg: Deployment, drone: str, pos: tuple[float, float] = (0.0, 0.0)) -> str:
+    """The key ``drone`` at ``pos`` puts its state on: its region's (``Tiling.state_key``)."""
+    return Tiling(cfg.field.grid(), cfg.ground.tile_cells).state_key(Keys(cfg.mission), drone, pos)

@@ -42,7 +42,7 @@ def valid(cfg: Deployment, kind: Kind, now: float) -> tuple[str, Message]:
     window = tiling.window(1, 0)
     match kind:
         case Kind.STATE:
-            return keys.state("d1"), drone_state(cfg, lambda: now)
+            return tiling.state_key(keys, "d1", (0.0, 0.0)), drone_state(cfg, lambda: now)
         case Kind.DETECTION:
             return keys.detection("d2"), Detection(field=fp, t=now, drone="d2", object="car", pos=(0.3, 0.2), confidence=0.9)
         case Kind.CUSTODY:

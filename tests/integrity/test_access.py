@@ -36,6 +36,7 @@ from helpers.hostile import drone_state
 from helpers.integrity_mission import outsider_session
 from helpers.processes import GroundProcess, port_of
 from helpers.record import record_rows
+from helpers.states import state_key
 
 pytestmark = pytest.mark.timeout(90)
 HEARD_WITHIN = 5.0  # s for a legitimate message to reach every receiver
@@ -167,7 +168,7 @@ def test_drone_d2_puts_only_its_own_keys_and_the_dashboard_commands(secured: Sec
     k, fingerprint = secured.keys, secured.cfg.field.grid().fingerprint()
     forged = {
         "a command": (k.command("pause"), encode(Command(field=fingerprint, t=time.time(), verb=Verb.PAUSE, operator="mallory"))),
-        "d1's state": (k.state("d1"), encode(drone_state(secured.cfg, id="d1", seq=1, pos=POS))),
+        "d1's state": (state_key(secured.cfg, "d1", POS), encode(drone_state(secured.cfg, id="d1", seq=1, pos=POS))),
         "d1's detection": (k.detection("d1"), b"forged detection of d1"),
         "globals": (k.globals, b"forged globals"),
         "a phi tile": (k.tile(0, 0), b"forged tile"),
@@ -187,7 +188,7 @@ def test_drone_d2_puts_only_its_own_keys_and_the_dashboard_commands(secured: Sec
         # after the forgeries on the same session: once these arrived, the forgeries would have too
         own = [encode(drone_state(secured.cfg, id="d2", seq=seq, pos=POS)) for seq in range(1, 6)]
         for payload in own:
-            d2.put(k.state("d2"), payload)
+            d2.put(state_key(secured.cfg, "d2", POS), payload)
             time.sleep(0.05)
         command = encode(Command(field=fingerprint, t=time.time(), verb=Verb.PAUSE, operator="operator"))
         dashboard.put(k.command("pause"), command)

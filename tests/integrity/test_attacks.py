@@ -82,7 +82,7 @@ def test_unlisted_drone_state_does_not_move_a_drone(missions: Missions) -> None:
     before = m.displacement(SURVEILLING, time.time() - 3.0, time.time())
     t0 = time.time()
     for k, _ in paced(10.0):
-        m.publish(m.keys.state("d9"), replace(
+        m.publish_state(replace(
             template, id="d9", seq=k + 1, t=time.time(), pos=fake_next_to(m, SURVEILLING), vel=(0.0, 0.0),
         ))
     t1 = time.time()
@@ -102,7 +102,7 @@ def test_spoofed_state_with_huge_seq_does_not_move_a_drone_or_hide_the_real_one(
     t0 = time.time()
     for k, _ in paced(6.0):
         fakes.append(fake_next_to(m, SURVEILLING))
-        m.publish(m.keys.state("d2"), replace(
+        m.publish_state(replace(
             template, seq=HUGE_SEQ + k, t=time.time() + AHEAD, pos=fakes[-1], vel=(0.0, 0.0),
         ))
     t1 = time.time()
@@ -182,7 +182,7 @@ def test_fake_tiles_globals_and_handover_do_not_stop_the_search(missions: Missio
             fake = replace(g, t=now + AHEAD, sum_xi=1e300)
         m.publish(m.keys.globals, fake)
         real = m.latest("d2")[1]  # re-published with a ξ no field can produce
-        m.publish(m.keys.state("d2"), replace(real, seq=real.seq + 1, t=now, xi=1e300))
+        m.publish_state(replace(real, seq=real.seq + 1, t=now, xi=1e300))
         if k % 10 == 0 and k < 30:
             m.publish(m.keys.custody("aruco-42"), replace(handover, t=now))
     t1 = time.time()
@@ -242,7 +242,7 @@ def test_globals_with_huge_epoch_does_not_ground_the_team(missions: Missions) ->
 def test_state_with_seq_2_64_does_not_kill_the_ground_station(missions: Missions) -> None:
     m, check = missions.ready(team=False), Checks()
     real = m.latest("d3")[1]
-    m.publish(m.keys.state("d3"), replace(real, seq=2**64 - 1, t=time.time()))
+    m.publish_state(replace(real, seq=2**64 - 1, t=time.time()))
     time.sleep(5.0)
     station = m.team.processes["ground_station"]
     last = m.log_tail("ground_station", 4000).strip().splitlines()[-1:]

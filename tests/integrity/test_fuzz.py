@@ -142,10 +142,12 @@ def keys_for(kind: Kind) -> st.SearchStrategy[str]:
     """The message's own key mostly; else another kind's, drone's or mission's, or garbage."""
     own = valid(CFG, kind, 0.0)[0]
     others = [
-        KEYS.state("d2"), KEYS.state("d99"), KEYS.detection("d1"), KEYS.ack("d3"), KEYS.custody("other"),
+        KEYS.state("d2", (0, 0)), KEYS.state("d99", (2, 2)), KEYS.state("d1", (9999, 0)), KEYS.detection("d1"), KEYS.ack("d3"),
+        KEYS.custody("other"),
         KEYS.command("pause"), KEYS.command("set_gamma"), KEYS.tile(0, 0), KEYS.tile(999, 999), KEYS.globals,
-        KEYS.rota, KEYS.snapshot, Keys("other").state("d1"), "", "pss", f"{KEYS.prefix}phi/tile/²/0",
+        KEYS.rota, KEYS.snapshot, Keys("other").state("d1", (2, 2)), "", "pss", f"{KEYS.prefix}phi/tile/²/0",
         f"{KEYS.prefix}phi/tile/{'9' * 5000}/0", f"{KEYS.prefix}phi/tile/١/0", f"{KEYS.prefix}drone/d1/state/x",
+        f"{KEYS.prefix}drone/d1/state",
         KEYS.partial(0), KEYS.partial(7), f"{KEYS.prefix}shard/x/partial",
     ]
     return st.sampled_from([own] * len(others) + others)

@@ -10,8 +10,10 @@ from gammawatch.protocol import Keys, Kind, Tiling
 
 def test_keys_build_and_parse():
     keys = Keys("lab")
-    assert keys.state("d1") == "pss/lab/drone/d1/state"
-    assert keys.parse(keys.state("d1")) == (Kind.STATE, ("d1",))
+    assert keys.state("d1", (2, 5)) == "pss/lab/drone/d1/state/2/5"
+    assert keys.parse(keys.state("d1", (2, 5))) == (Kind.STATE, ("d1", "2", "5"))
+    assert keys.parse("pss/lab/drone/d1/state") is None  # a state's key names its region
+    assert keys.parse("pss/lab/drone/d1/state/-1/0") is None
     assert keys.parse(keys.tile(3, 12)) == (Kind.TILE, ("3", "12"))
     assert keys.parse(keys.globals) == (Kind.GLOBALS, ())
     assert keys.parse(keys.snapshot) == (Kind.SNAPSHOT, ())
@@ -20,7 +22,7 @@ def test_keys_build_and_parse():
     assert keys.parse("pss/other/globals") is None
     assert keys.parse("pss/lab/phi/tile/-1/2") is None
     with pytest.raises(ConfigError):
-        keys.state("d1/*")
+        keys.state("d1/*", (0, 0))
     with pytest.raises(ConfigError):
         Keys("a b")
 
@@ -85,3 +87,30 @@ def test_the_tiles_near_drones_are_those_whose_rectangle_meets_a_disk() -> None:
                 near = tiling.near(q, radius)
                 assert sure <= set(near) <= maybe and near == sorted(near, key=lambda t: (t[1], t[0]))
     assert tiling.near_any(np.zeros((0, 2)), 1.0) == set()
+
+
+def test_a_position_is_in_the_region_of_its_tile_and_one_outside_Q_in_an_edge_tile():
+    field = Field(-2.0, 2.0, -1.0, 1.6, 0.02)
+    tiling = Tiling(field, 32)  # tiles of 0.64 m: 7 × 5
+    assert tiling.region_of((-2.0, -1.0)) == (0, 0)
+    assert tiling.region_of((-2.0 + 0.64, -1.0 + 0.6399)) == (1, 0)
+    assert tiling.region_of((1.99, 1.59)) == (6, 4)
+    assert tiling.region_of((2.3, -1.4)) == (6, 0)  # outside Q (within the slack): the edge's tile
+    rng = np.random.default_rng(5)
+    for p in rng.uniform([-2.0, -1.0], [2.0, 1.6], (200, 2)):
+        tx, ty = tiling.region_of(p)
+        w = tiling.window(tx, ty)  # the region's cells hold the position
+        assert w.ix0 * 0.02 - 1e-9 <= p[0] + 2.0 <= w.ix1 * 0.02 + 1e-9 and w.iy0 * 0.02 - 1e-9 <= p[1] + 1.0 <= w.iy1 * 0.02 + 1e-9
+
+
+def test_the_regions_a_drone_hears_hold_every_drone_within_its_range():
+    """A drone hears the regions meeting its disk (companion.hearing): any other drone within
+    that radius is in one of them, wherever both are."""
+    field = Field(-50.0, 50.0, -40.0, 40.0, 0.5)
+    tiling, radius = Tiling(field, 8), 9.3  # regions of 4 m
+    rng = np.random.default_rng(9)
+    a = rng.uniform([-52.0, -42.0], [52.0, 42.0], (300, 2))
+    b = a + rng.normal(0.0, 6.0, a.shape)
+    for p, q in zip(a, b, strict=True):
+        if np.hypot(*(p - q)) <= radius and field.contains(q, margin=-0.5):
+            assert tiling.region_of(q) in set(tiling.near(p, radius))

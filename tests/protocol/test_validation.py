@@ -26,6 +26,7 @@ CFG = Deployment()
 FIELD = CFG.field.grid()
 KEYS = Keys(CFG.mission)
 TILING = Tiling(FIELD, CFG.ground.tile_cells)
+ORIGIN_D1 = TILING.state_key(KEYS, "d1", (0.0, 0.0))  # where drone_state puts d1
 
 
 def validator() -> Validator:
@@ -43,8 +44,20 @@ def _tile(**change) -> Tile:
 
 
 def test_a_good_state_passes():
-    m = validator().check(Kind.STATE, KEYS.state("d1"), encode(drone_state(CFG)))
+    m = validator().check(Kind.STATE, ORIGIN_D1, encode(drone_state(CFG)))
     assert isinstance(m, DroneState) and m.pos == (0.0, 0.0)
+
+
+def test_a_state_is_believed_only_in_the_region_it_lies_in_and_an_old_one_only_as_the_stations_history():
+    state = drone_state(CFG, pos=(1.2, 0.9))
+    elsewhere = validator().check(Kind.STATE, ORIGIN_D1, encode(state))
+    assert isinstance(elsewhere, Dropped) and elsewhere.reason is DropReason.SENDER
+    assert isinstance(validator().check(Kind.STATE, TILING.state_key(KEYS, "d1", state.pos), encode(state)), DroneState)
+    old = drone_state(CFG, t=time.time() - 120.0)  # a drone silent for two minutes
+    assert validator().check(Kind.STATE, ORIGIN_D1, encode(old)).reason is DropReason.STALE
+    assert isinstance(validator().check(Kind.STATE, ORIGIN_D1, encode(old), history=True), DroneState)
+    ahead = drone_state(CFG, t=time.time() + 30.0)  # the station's reply is no way round the clock
+    assert validator().check(Kind.STATE, ORIGIN_D1, encode(ahead), history=True).reason is DropReason.FUTURE
 
 
 @pytest.mark.parametrize("case", range(len(batch(CFG))))
@@ -102,7 +115,7 @@ def test_the_inbox_counts_per_reason_and_never_raises():
     on_state = inbox.callback(Kind.STATE, handled.append)
     for key, payload, _ in batch(CFG):
         on_state(_sample(key, payload))
-    on_state(_sample(KEYS.state("d1"), encode(drone_state(CFG))))
+    on_state(_sample(ORIGIN_D1, encode(drone_state(CFG))))
     expected = {}
     for key, _, reason in batch(CFG):
         r = reason if KEYS.parse(key)[0] is Kind.STATE else DropReason.KEY
@@ -113,7 +126,7 @@ def test_the_inbox_counts_per_reason_and_never_raises():
     def broken(_):
         raise RuntimeError("bug in the handler")
 
-    inbox.callback(Kind.STATE, broken)(_sample(KEYS.state("d1"), encode(drone_state(CFG))))
+    inbox.callback(Kind.STATE, broken)(_sample(ORIGIN_D1, encode(drone_state(CFG))))
     assert inbox.counter[DropReason.HANDLER] == 1
 
 
@@ -172,7 +185,8 @@ def test_globals_with_other_search_parameters_name_the_parameter_and_both_values
 
 def test_a_stale_or_future_state_reports_its_sender_and_the_offset():
     for shift in (-3.0, 3.0):
-        result = validator().check(Kind.STATE, KEYS.state("d2"), encode(drone_state(CFG, id="d2", t=time.time() + shift)))
+        state = drone_state(CFG, id="d2", t=time.time() + shift)
+        result = validator().check(Kind.STATE, TILING.state_key(KEYS, "d2", state.pos), encode(state))
         assert isinstance(result, Dropped) and result.sender == "d2"
         assert result.age is not None and abs(result.age + shift) < 0.5
 
@@ -182,7 +196,7 @@ def test_a_handler_refusal_is_counted_and_handed_to_on_drop():
     inbox = Inbox(validator(), on_drop=lambda kind, d: seen.append((kind, d.reason)))
 
     class Sample:
-        key_expr = KEYS.state("d1")
+        key_expr = ORIGIN_D1
 
         class payload:  # the shape of zenoh's ZBytes
             @staticmethod

@@ -1,0 +1,75 @@
+"""Drone states by region (docs/design.md §9): whom this drone hears, and where it is heard.
+
+A drone puts its state under the region (the tile) its position lies in (``StatePublisher``),
+and hears the regions meeting the disk of 2R, the paper's communication range, plus
+``ground.tile_margin`` of travel around itself (``Hearing``). What a companion receives then
+depends on how many drones fly near it, not on the fleet's size. Zenoh keeps nothing put
+before a subscriber existed, so a region newly heard is asked after at the station, which
+answers with the latest state of each drone last heard there: a drone that fell silent there
+(a dead companion over a hovering vehicle) is an obstacle from the first tick it matters.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from gammawatch.protocol import DroneState, Dropped, Inbox, Keys, Kind, Tiling, encode
+
+from .neighbours import Neighbours
+
+
+class StatePublisher:
+    """This drone's states, each under its position's region: one declared publisher, declared
+    anew when the drone crosses into another region."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, tiling: Tiling, drone: str) -> None:
+        self.session, self.keys, self.tiling, self.drone = session, keys, tiling, drone
+        self.region: tuple[int, int] | None = None
+        self._publisher: Any = None
+
+    def put(self, state: DroneState) -> None:
+        region = self.tiling.region_of(state.pos)
+        if region != self.region or self._publisher is None:
+            self.undeclare()
+            self._publisher, self.region = self.session.declare_publisher(self.keys.state(self.drone, region)), region
+        self._publisher.put(encode(state))
+
+    def undeclare(self) -> None:
+        if self._publisher is not None:
+            self._publisher.undeclare()
+            self._publisher = None
+
+
+class Hearing:
+    """The regions whose states this drone subscribes to, followed as it moves, and the station
+    asked after each region newly heard and each neighbour fallen silent (``Neighbours.to_ask``)."""
+
+    def __init__(
+        self, keys: Keys, tiling: Tiling, inbox: Inbox, neighbours: Neighbours, radius: float,
+        on_state: Callable[[DroneState], Dropped | None], on_history: Callable[[DroneState], Dropped | None],
+    ) -> None:
+        self.keys, self.tiling, self.neighbours, self.radius = keys, tiling, neighbours, radius
+        self._live = inbox.callback(Kind.STATE, on_state)
+        self._history = inbox.replies(Kind.STATE, on_history, history=True)
+        self._subs: dict[tuple[int, int], Any] = {}
+
+    def follow(self, session: zenoh.Session, p: np.ndarray, now: float) -> None:
+        """Hear the regions within ``radius`` of ``p`` (``now``: monotonic); drop the others."""
+        wanted = set(self.tiling.near(p, self.radius))
+        for region in set(self._subs) - wanted:
+            self._subs.pop(region).undeclare()
+        for region in sorted(wanted - set(self._subs)):
+            self._subs[region] = session.declare_subscriber(self.keys.states_in(region), self._live)
+            session.get(self.keys.states_in(region), self._history)
+        self.neighbours.hear(wanted)
+        for drone in self.neighbours.to_ask(now):
+            session.get(self.keys.drone_states(drone), self._history)
+
+    def close(self) -> None:
+        for sub in self._subs.values():
+            sub.undeclare()
+        self._subs.clear()
