@@ -86,11 +86,15 @@ class Neighbours:
         self._latest: dict[str, tuple[DroneState, float]] = {}
         self._heard: frozenset[tuple[int, int]] | None = None  # the regions heard; None: all
         self._asked: dict[str, float] = {}  # silent drone → when it was last asked after (monotonic)
+        self._replied: dict[str, tuple[int, float]] = {}  # drone → (seq, t) of the state a reply brought
 
     def put(self, state: DroneState, received: float) -> Dropped | None:
         """Keep ``state`` (``received``: monotonic) if it is its sender's next; else why not."""
         if state.id == self.own_id:
             return None  # our own, heard back
+        with self._lock:
+            if self._replied.pop(state.id, None) == (state.seq, state.t):
+                return None  # the state the station's reply brought, heard live after it: no replay
         refused = self.order.check(state.id, state.seq, state.t, state.pos, received)
         if refused is None:
             with self._lock:
@@ -104,7 +108,11 @@ class Neighbours:
             held = self._latest.get(state.id)
         if held is not None and held[0].seq >= state.seq:
             return None
-        return self.put(state, received)
+        refused = self.put(state, received)
+        if refused is None:
+            with self._lock:
+                self._replied[state.id] = (state.seq, state.t)
+        return refused
 
     def hear(self, regions: set[tuple[int, int]]) -> None:
         """Hear ``regions`` only from now on (``region_of``)."""

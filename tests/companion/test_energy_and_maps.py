@@ -169,13 +169,18 @@ def test_a_drone_that_left_the_regions_heard_is_forgotten_and_one_fallen_silent_
     # the station says d2 was heard since, west, outside our regions: it left, it is forgotten
     assert table.put_history(state("d2", (-0.8, 0.0), seq=40), received=2.9) is None
     assert table.near(np.array([1.6, 0.0]), now=3.1).ids == ()
+    # the reply's state heard live after it is no replay; a second copy is
+    replied = state("d6", (1.4, 0.1), seq=12)
+    assert table.put_history(replied, received=3.0) is None and table.put(replied, received=3.01) is None
+    refused = table.put(replied, received=3.02)
+    assert refused is not None and refused.reason is DropReason.ORDER
     # a state older than the one held says nothing new, and is no fault
     table.put(state("d4", (1.5, 0.3), seq=7), received=3.0)
     assert table.put_history(state("d4", (1.5, 0.3), seq=5), received=2.0) is None
     # a drone silent for a minute in a region newly heard is an obstacle at once
     assert table.put_history(state("d5", (1.9, -0.2), seq=900), received=3.1 - 60.0) is None
     ghost = table.near(np.array([1.6, 0.0]), now=3.1)
-    assert ghost.ids == ("d4", "d5") and list(ghost.silent) == [False, True] and all(ghost.flying)
+    assert ghost.ids == ("d4", "d5", "d6") and list(ghost.silent) == [False, True, False] and all(ghost.flying)
 
 
 def test_a_silent_neighbour_is_kept_on_its_way_home_nearest_to_us() -> None:
