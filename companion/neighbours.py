@@ -103,10 +103,12 @@ class Neighbours:
 
     def put_history(self, state: DroneState, received: float) -> Dropped | None:
         """A drone's latest state as the station replies with it (``received``: when it would
-        have arrived); one no later than what we hold says nothing new, and is no fault."""
+        have arrived); one no later than what we hold says nothing new, and is no fault. Later
+        by its sender's time, not by its seq: a forged state with a huge seq must not keep the
+        station's later word out (its order is ``SenderOrder``'s, as for any state)."""
         with self._lock:
             held = self._latest.get(state.id)
-        if held is not None and held[0].seq >= state.seq:
+        if held is not None and held[0].t >= state.t:
             return None
         refused = self.put(state, received)
         if refused is None:

@@ -167,20 +167,24 @@ def test_a_drone_that_left_the_regions_heard_is_forgotten_and_one_fallen_silent_
     assert later.ids == ("d2",) and list(later.silent) == [True]
     assert table.to_ask(3.0) == ["d2"] and table.to_ask(4.0) == [] and table.to_ask(3.0 + ASK_EVERY) == ["d2"]
     # the station says d2 was heard since, west, outside our regions: it left, it is forgotten
-    assert table.put_history(state("d2", (-0.8, 0.0), seq=40), received=2.9) is None
+    assert table.put_history(_with(state("d2", (-0.8, 0.0), seq=40), t=2.9), received=2.9) is None
     assert table.near(np.array([1.6, 0.0]), now=3.1).ids == ()
     # the reply's state heard live after it is no replay; a second copy is
-    replied = state("d6", (1.4, 0.1), seq=12)
+    replied = _with(state("d6", (1.4, 0.1), seq=12), t=3.0)
     assert table.put_history(replied, received=3.0) is None and table.put(replied, received=3.01) is None
     refused = table.put(replied, received=3.02)
     assert refused is not None and refused.reason is DropReason.ORDER
     # a state older than the one held says nothing new, and is no fault
-    table.put(state("d4", (1.5, 0.3), seq=7), received=3.0)
-    assert table.put_history(state("d4", (1.5, 0.3), seq=5), received=2.0) is None
+    table.put(_with(state("d4", (1.5, 0.3), seq=7), t=3.0), received=3.0)
+    assert table.put_history(_with(state("d4", (1.5, 0.3), seq=5), t=2.0), received=2.0) is None
+    # a forged reply's huge seq does not keep the station's later word out
+    assert table.put_history(_with(state("d7", (1.2, -0.4), seq=10**9), t=0.9), received=0.9) is None
+    assert table.put_history(_with(state("d7", (1.3, -0.4), seq=50), t=3.05), received=3.05) is None
     # a drone silent for a minute in a region newly heard is an obstacle at once
-    assert table.put_history(state("d5", (1.9, -0.2), seq=900), received=3.1 - 60.0) is None
+    assert table.put_history(_with(state("d5", (1.9, -0.2), seq=900), t=3.1 - 60.0), received=3.1 - 60.0) is None
     ghost = table.near(np.array([1.6, 0.0]), now=3.1)
-    assert ghost.ids == ("d4", "d5", "d6") and list(ghost.silent) == [False, True, False] and all(ghost.flying)
+    assert ghost.ids == ("d4", "d5", "d6", "d7") and list(ghost.silent) == [False, True, False, False] and all(ghost.flying)
+    assert np.allclose(ghost.positions[3], (1.3, -0.4))
 
 
 def test_a_silent_neighbour_is_kept_on_its_way_home_nearest_to_us() -> None:
