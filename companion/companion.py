@@ -373,7 +373,8 @@ class Companion:
             self._flown = (now, u.copy(), v.vel.copy())
             self.latencies.append(time.monotonic() - v.heard)
         self.follow_tiles(session, p)
-        self.hearing.follow(session, p, now)  # after the setpoint: it waits for nothing of this
+        # after the setpoint: it waits for nothing of this
+        self.hearing.follow(session, p, now, self.globals.silent if self.globals is not None else ())
         self.publish(publisher, wall, p, v, E, limiter)
 
     def pad_clear(self, p: np.ndarray, now: float) -> bool:

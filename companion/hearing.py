@@ -6,12 +6,14 @@ and hears the regions meeting the disk of 2R, the paper's communication range, p
 depends on how many drones fly near it, not on the fleet's size. Zenoh keeps nothing put
 before a subscriber existed, so a region newly heard is asked after at the station, which
 answers with the latest state of each drone last heard there: a drone that fell silent there
-(a dead companion over a hovering vehicle) is an obstacle from the first tick it matters.
+(a dead companion over a hovering vehicle) is an obstacle from the first tick it matters. So
+is each drone the station's globals name silent (``Globals.silent``), wherever it fell silent:
+its way home may cross this drone's (``companion.neighbours``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -57,8 +59,9 @@ class Hearing:
         self._history = inbox.replies(Kind.STATE, on_history, history=True)
         self._subs: dict[tuple[int, int], Any] = {}
 
-    def follow(self, session: zenoh.Session, p: np.ndarray, now: float) -> None:
-        """Hear the regions within ``radius`` of ``p`` (``now``: monotonic); drop the others."""
+    def follow(self, session: zenoh.Session, p: np.ndarray, now: float, silent: Iterable[str] = ()) -> None:
+        """Hear the regions within ``radius`` of ``p`` (``now``: monotonic); drop the others.
+        ``silent``: the drones the followed station's globals name silent (``Globals.silent``)."""
         wanted = set(self.tiling.near(p, self.radius))
         for region in set(self._subs) - wanted:
             self._subs.pop(region).undeclare()
@@ -66,7 +69,7 @@ class Hearing:
             self._subs[region] = session.declare_subscriber(self.keys.states_in(region), self._live)
             session.get(self.keys.states_in(region), self._history)
         self.neighbours.hear(wanted)
-        for drone in self.neighbours.to_ask(now):
+        for drone in self.neighbours.to_ask(now, silent):
             session.get(self.keys.drone_states(drone), self._history)
 
     def close(self) -> None:

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,10 +121,12 @@ class Neighbours:
         with self._lock:
             self._heard = frozenset(regions)
 
-    def to_ask(self, now: float) -> list[str]:
-        """The drones fallen silent, to ask the station after, each every ``ASK_EVERY`` at most."""
+    def to_ask(self, now: float, named: Iterable[str] = ()) -> list[str]:
+        """The drones fallen silent, to ask the station after, each every ``ASK_EVERY`` at most:
+        those silent here, and those the station ``named`` silent that we hold nothing of."""
         with self._lock:
             silent = [d for d, (s, recv) in self._latest.items() if now - recv > self.max_age and s.alt > self.flying_altitude]
+            silent += [d for d in named if d not in self._latest and d != self.own_id]
             ask = [d for d in silent if now - self._asked.get(d, -math.inf) >= ASK_EVERY]
             self._asked = {d: now if d in ask else self._asked.get(d, -math.inf) for d in silent}
         return ask

@@ -291,6 +291,14 @@ class GroundStation:
             fresh = [m for m, recv in self._latest.values() if now - recv <= self.cfg.ground.drone_timeout]
         return {m.id: out for m in sorted(fresh, key=lambda m: m.id) if (out := distance_outside(self.field, m.pos)) > 0.0}
 
+    def silent(self, now: float) -> list[str]:
+        """The drones last heard in the air and not heard for ``drone_timeout`` since, by id."""
+        with self._lock:
+            return sorted(
+                m.id for m, recv in self._latest.values()
+                if now - recv > self.cfg.ground.drone_timeout and m.alt > self.cfg.companion.flying_altitude
+            )
+
     def covering(self, now: float) -> list[DroneState]:
         """The latest states of the drones covering ground (airborne, heard from recently), by id."""
         with self._lock:
@@ -401,6 +409,7 @@ class GroundStation:
             tile_cells=self.tiling.cells, paused=self.paused, drops=self.inbox.counter.as_dict(),
             record_errors=self.record_errors, skew=self.skew(now), sum_xi=sum_xi, sum_a2=sum_a2,
             searching=seekers, in_force=in_force, over_subscribed=over, outside=self.outside(now),
+            silent=self.silent(now),
         )
 
     def partial(self) -> Partial | None:

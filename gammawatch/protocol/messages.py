@@ -248,6 +248,10 @@ class Globals(Message, frozen=True, kw_only=True):
     # drones whose latest state (heard within ground.drone_timeout) lies outside Q, and how far
     # (m): believed up to field.outside_slack, counted as breaches (ground_station.breaches)
     outside: Annotated[dict[Name, float], msgspec.Meta(max_length=1024)] = {}
+    # drones last heard in the air and silent for ground.drone_timeout since: every companion asks
+    # the station after each (companion.hearing), so that its way home stays an obstacle to all,
+    # not only to those that heard it fall silent (docs/design.md §9)
+    silent: Annotated[list[Name], msgspec.Meta(max_length=1024)] = []
 
 
 class Rota(Message, frozen=True, kw_only=True):

@@ -310,6 +310,8 @@ class Validator:
             if g.sum_a2 is not None and not 0.0 <= g.sum_a2 <= n * lim.a2
             else f"outside {g.outside} is not of listed drones within [0, {lim.outside_slack:g}] m"
             if not lim.drones.issuperset(g.outside) or not all(0.0 <= d <= lim.outside_slack for d in g.outside.values())
+            else f"silent {g.silent} is not a set of the deployment's drones"
+            if not lim.drones.issuperset(g.silent) or len(set(g.silent)) != len(g.silent)
             else None
         )
         return Dropped(DropReason.IMPLAUSIBLE, why) if why is not None else self._same_search(g.search)

@@ -166,6 +166,8 @@ def test_a_drone_that_left_the_regions_heard_is_forgotten_and_one_fallen_silent_
     later = table.near(np.array([1.6, 0.0]), now=3.0)
     assert later.ids == ("d2",) and list(later.silent) == [True]
     assert table.to_ask(3.0) == ["d2"] and table.to_ask(4.0) == [] and table.to_ask(3.0 + ASK_EVERY) == ["d2"]
+    # one the station names silent that we hold nothing of is asked after too; ourselves never
+    assert table.to_ask(4.0, named=["d9", "d1", "d2"]) == ["d9"] and table.to_ask(4.5, named=["d9"]) == []
     # the station says d2 was heard since, west, outside our regions: it left, it is forgotten
     assert table.put_history(_with(state("d2", (-0.8, 0.0), seq=40), t=2.9), received=2.9) is None
     assert table.near(np.array([1.6, 0.0]), now=3.1).ids == ()

@@ -12,13 +12,15 @@ from gammawatch.companion.hearing import Hearing, StatePublisher
 from gammawatch.companion.neighbours import Neighbours
 from gammawatch.config import load
 from gammawatch.ground_station.service import GroundStation
-from gammawatch.protocol import Inbox, Keys, SenderOrder, Tiling, Validator
+from gammawatch.protocol import Globals, Inbox, Keys, Kind, SenderOrder, Tiling, Validator
 from gammawatch.protocol.session import companion_session
 from helpers.hostile import drone_state
 from helpers.processes import write_config
 
 FAR, NEAR = np.array([-1.4, -1.1]), (-1.0, -0.8)  # a listener's corner and a drone beside it
 SILENT_AT = (1.2, 0.9)  # where d2 falls silent, beyond the corner's hearing
+THERE = np.array([0.9, 0.6])  # where the listener flies, to d2's region
+FAR_AWAY = (-1.5, -1.2)  # where d3 falls silent later, beyond the hearing of THERE
 
 
 async def _until(check, seconds: float) -> bool:
@@ -30,14 +32,21 @@ async def _until(check, seconds: float) -> bool:
     return check()
 
 
+def _silent_near(table: Neighbours, drone: str, p) -> bool:
+    """``drone`` is in the table as a silent obstacle to whoever passes near ``p``."""
+    near = table.near(np.asarray(p, dtype=float), time.monotonic())
+    return drone in near.ids and bool(near.silent[near.ids.index(drone)])
+
+
 @pytest.mark.timeout(60)
-async def test_a_drone_hears_its_regions_only_and_learns_of_one_fallen_silent_in_a_region_it_comes_to(tmp_path):
+async def test_a_drone_hears_its_regions_only_and_learns_of_the_drones_fallen_silent_elsewhere(tmp_path):
     cfg = load(write_config(tmp_path, "hearing"))
     keys, tiling, stop = Keys(cfg.mission), Tiling(cfg.field.grid(), cfg.ground.tile_cells), asyncio.Event()
     service = asyncio.create_task(GroundStation(cfg).run(stop))
     await asyncio.sleep(0.3)
     radius = 2.0 * cfg.search.R + cfg.ground.tile_margin
     assert tiling.region_of(SILENT_AT) not in set(tiling.near(FAR, radius))
+    assert tiling.region_of(FAR_AWAY) not in set(tiling.near(THERE, radius))
     order = SenderOrder(rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after)
     table = Neighbours("d1", cfg.search.R, cfg.ground.drone_timeout, order, region_of=tiling.region_of)
     inbox = Inbox(Validator(keys, tiling, cfg.limits(), max_age=cfg.ground.max_age))
@@ -47,28 +56,47 @@ async def test_a_drone_hears_its_regions_only_and_learns_of_one_fallen_silent_in
     )
     try:
         with companion_session(cfg.zenoh) as listener, companion_session(cfg.zenoh) as senders:
+            heard_globals: list[Globals] = []
+            listener.declare_subscriber(keys.globals, inbox.callback(Kind.GLOBALS, heard_globals.append))
             hearing.follow(listener, FAR, time.monotonic())
             d2, d3 = StatePublisher(senders, keys, tiling, "d2"), StatePublisher(senders, keys, tiling, "d3")
             await asyncio.sleep(0.5)  # the subscriptions reach the station
-            for seq in range(1, 21):  # 1 s of both; then d2 falls silent, d3 flies on
-                d2.put(drone_state(cfg, id="d2", seq=seq, pos=SILENT_AT))
-                d3.put(drone_state(cfg, id="d3", seq=seq, pos=NEAR))
-                await asyncio.sleep(0.05)
+            seq = 0
+
+            async def fly_d3(pos, seconds: float) -> None:
+                nonlocal seq
+                for _ in range(round(seconds / 0.05)):
+                    seq += 1
+                    d3.put(drone_state(cfg, id="d3", seq=seq, pos=pos))
+                    await asyncio.sleep(0.05)
+
+            for k in range(1, 21):  # 1 s of both; then d2 falls silent, d3 flies on
+                d2.put(drone_state(cfg, id="d2", seq=k, pos=SILENT_AT))
+                await fly_d3(NEAR, 0.05)
             assert d2.region == tiling.region_of(SILENT_AT)
             heard = table.near(FAR, time.monotonic())
             assert heard.ids == ("d3",), "the corner heard a drone outside its regions, or not the one beside it"
-            assert inbox.counter.accepted >= 15 and inbox.counter.dropped == 0
-            await asyncio.sleep(cfg.ground.drone_timeout + 0.5)  # d2 has been silent a while now
-            # the listener flies to d2's region: it learns at once of d2 from the station's reply
-            there = np.array(SILENT_AT) + np.array([-0.3, -0.3])
-            hearing.follow(listener, there, time.monotonic())
-            assert await _until(lambda: "d2" in table.near(there, time.monotonic()).ids, 5.0), \
-                "the drone fallen silent there was never learned of"
-            near = table.near(there, time.monotonic())
-            k = near.ids.index("d2")
-            assert near.silent[k] and near.flying[k] and np.allclose(near.positions[k], SILENT_AT, atol=0.05)
-            d2.undeclare()
-            d3.undeclare()
+            assert inbox.counter.dropped == 0
+            await fly_d3(NEAR, cfg.ground.drone_timeout + 0.5)  # d2 has been silent a while now
+
+            # the listener flies to d2's region: it learns of d2 at once, from the station's reply
+            hearing.follow(listener, THERE, time.monotonic())
+            assert await _until(lambda: _silent_near(table, "d2", THERE), 5.0), "the drone fallen silent there was never learned of"
+            near = table.near(THERE, time.monotonic())
+            assert near.flying[near.ids.index("d2")] and np.allclose(near.positions[near.ids.index("d2")], SILENT_AT, atol=0.05)
+            # d3, heard fresh where the listener no longer hears, left its hearing: forgotten
+            await fly_d3(FAR_AWAY, 0.5)
+            assert "d3" not in table.near(np.array(FAR_AWAY), time.monotonic()).ids
+
+            # d3 falls silent there, where the listener does not hear: the station's globals name it,
+            # the listener asks after it, and its way home is kept clear by this drone too
+            assert await _until(lambda: bool(heard_globals) and "d3" in heard_globals[-1].silent, 5.0), \
+                "the station never named d3 silent"
+            hearing.follow(listener, THERE, time.monotonic(), heard_globals[-1].silent)
+            assert await _until(lambda: _silent_near(table, "d3", FAR_AWAY), 5.0), \
+                "the drone the station named silent was never asked after"
+            for publisher in (d2, d3):
+                publisher.undeclare()
     finally:
         hearing.close()
         stop.set()

@@ -18,7 +18,7 @@ import pytest
 
 from gammawatch.config import load
 from gammawatch.ground_station.service import SKEW_SHOWN, GroundStation
-from gammawatch.protocol import Command, DropReason, Globals, Inbox, Keys, Kind, Validator, Verb, encode
+from gammawatch.protocol import Command, DropReason, Fsm, Globals, Inbox, Keys, Kind, Validator, Verb, encode
 from gammawatch.protocol.session import companion_session
 from helpers.hostile import drone_state
 from helpers.processes import write_config
@@ -203,3 +203,20 @@ def test_a_drone_with_other_search_parameters_is_named(tmp_path, caplog):
     assert "d2" in warning and f"R: {cfg.search.R!r} here, {other.R!r} there" in warning
     assert dict(_recorded(gs, "SELECT kind, text FROM event"))["mismatch"] == warning
     gs.record.close()
+
+
+def test_the_globals_name_the_drones_last_heard_in_the_air_and_silent_since(tmp_path):
+    """Companions hear by region (docs/design.md §9): the station, which hears every drone, names
+    the silent ones, so that each companion asks after them and keeps their way home clear."""
+    clock = Clock()
+    gs = _station(tmp_path, clock=clock)
+    try:
+        _deliver(gs, drone_state(gs.cfg, id="d1", t=clock(), pos=(0.5, 0.2)))
+        _deliver(gs, drone_state(gs.cfg, id="d2", t=clock(), alt=0.0, fsm=Fsm.CHARGING))
+        assert gs.inbox.counter.accepted == 2 and gs.step(clock()).silent == []
+        clock.t += gs.cfg.ground.drone_timeout + 0.1
+        assert gs.step(clock()).silent == ["d1"]  # d2 fell silent on its pad: no obstacle
+        _deliver(gs, drone_state(gs.cfg, id="d1", t=clock(), seq=2, pos=(0.5, 0.2)))
+        assert gs.step(clock()).silent == []  # heard again
+    finally:
+        gs.record.close()

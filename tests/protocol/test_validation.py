@@ -162,6 +162,8 @@ def test_good_globals_pass():
         (dict(outside={"d9": 0.1}), DropReason.IMPLAUSIBLE),  # nor here
         (dict(outside={"d1": 7.0}), DropReason.IMPLAUSIBLE),  # beyond the outside slack: it would have been refused
         (dict(outside={"d1": float("nan")}), DropReason.NON_FINITE),
+        (dict(silent=["d9"]), DropReason.IMPLAUSIBLE),  # the silent a companion asks after are listed drones
+        (dict(silent=["d2", "d2"]), DropReason.IMPLAUSIBLE),
         (dict(airborne=["d1", "d1"], n=2), DropReason.IMPLAUSIBLE),
         (dict(n=3), DropReason.IMPLAUSIBLE),
         (dict(tile_cells=TILING.cells + 1), DropReason.MISMATCH),
