@@ -160,6 +160,7 @@ def test_the_station_counts_records_and_shows_a_breach_and_keeps_the_drone(tmp_p
 OUT = 0.3  # m past the side
 # the gust leaves it this far west of its neighbour (and about 0.8 m south: within 2R = 1.2 m of it)
 WEST_OF = 0.4
+NEIGHBOUR_SOUTH = 0.6  # m: d1 pushed out below it is then within hypot(0.4, 0.9) = 0.98 m of it, inside 2R = 1.2
 GUST_SPEED = 1.5  # m/s: under ground.max_speed, so that every state on the way is believed
 BACK_WITHIN = 6.0  # s: 0.3 m at the fence rows' 0.15 m/s is 2 s, then the vehicle's lag and the loop's
 
@@ -184,7 +185,7 @@ async def _gust(world, k: int, target: Callable[[], np.ndarray]) -> np.ndarray:
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(270)
 async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(tmp_path) -> None:
     """Issue 10's must-show, on the built-in vehicles in real time.
 
@@ -209,6 +210,10 @@ async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(t
             )
 
         await world.until(searching, 60, "every drone searching")
+        # pushed out WEST_OF it, d1 lands within 2R of its neighbour only while that one is near the
+        # south side: a loaded run that began the gust with d2 further north had none to avoid
+        await world.until(lambda: searching() and _truth(world, neighbour)[1] <= f.y_min + NEIGHBOUR_SOUTH, 90,
+                          f"d2 searching within {NEIGHBOUR_SOUTH} m of the south side")
         # to 0.3 m past the south side (the pads are 0.4 m inside it), WEST_OF its neighbour
         def target() -> np.ndarray:
             return np.array([_truth(world, neighbour)[0] - WEST_OF, f.y_min - OUT])
