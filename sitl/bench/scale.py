@@ -15,8 +15,8 @@ in this process, as the shard processes would run it on machines of their own:
 The record, the dashboard and Zenoh's own cost are left out: they are shard 0's alone, or the
 network's. A shard's tick must stay under the 50 ms of the 20 Hz rate; the slowest shard
 bounds the tick. Last, the bytes one companion receives per second: its local tiles at the
-control rate, the states of the drones in the regions it hears (``companion.hearing``) at 20 Hz
-and the globals.
+control rate, the states of the drones in the regions it hears (``companion.hearing``, averaged
+over the team) at 20 Hz and the globals.
 """
 
 from __future__ import annotations
@@ -66,6 +66,17 @@ def _states(case: Case, keys: Keys, tiling: Tiling, p: np.ndarray, seq: int, t: 
         )))
         for i, (x, y) in enumerate(p)
     ]
+
+
+def _heard_bytes(tiling: Tiling, p: np.ndarray, sizes: list[int], hearing: float) -> float:
+    """The state bytes of one tick a companion receives, averaged over the team: each drone
+    hears the others in the regions within ``hearing`` of itself (``companion.hearing``)."""
+    in_region: dict[tuple[int, int], list[int]] = {}
+    for i, q in enumerate(p):
+        in_region.setdefault(tiling.region_of(q), []).append(i)
+    return float(np.mean([
+        sum(sizes[j] for r in tiling.near(q, hearing) for j in in_region.get(r, ()) if j != i) for i, q in enumerate(p)
+    ]))
 
 
 class ShardLoad:
@@ -130,8 +141,7 @@ def measure(drones: int, shards: int, steps: int, warmup: int) -> dict:
                 load.integ, tiling, [tile for tile in tiling.near(p[0], loads[0].radius) if load.region.owns(tile)],
                 1, Quant.U16, load.region)]
             companion.append(sum(len(encode(m)) for m in mine))
-            regions = set(tiling.near(p[0], hearing))  # drone 0's hearing: the others in those regions reach it
-            heard.append(sum(len(payload) for q, (_, payload) in zip(p[1:], states[1:], strict=True) if tiling.region_of(q) in regions))
+            heard.append(_heard_bytes(tiling, p, [len(payload) for _, payload in states], hearing))
     state_bytes_s = float(np.mean(heard)) / DT
     bytes_s = float(np.mean(companion)) * (LOCAL_RATE + FULL_MAP_RATE) + state_bytes_s + GLOBALS_BYTES / DT
     per_shard = [{"median_tick_ms": float(np.median(x)), "p99_tick_ms": float(np.percentile(x, 99))} for x in times]
