@@ -96,7 +96,8 @@ class ShardLoad:
 
     def hears(self, key: str) -> bool:
         """Whether a state's key is one this shard subscribes to: Zenoh's routing, not the shard's tick."""
-        return self.rows is None or int(key.rsplit("/", 1)[1]) in self.rows
+        parsed = self.validator.keys.parse(key)
+        return self.rows is None or (parsed is not None and int(parsed[1][2]) in self.rows)
 
     def tick(self, t: float, states: list[tuple[str, bytes]]) -> float:
         """One tick at ``t`` on the states it hears; its duration (ms)."""
