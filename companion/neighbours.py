@@ -17,9 +17,10 @@ of the coast, not where the vehicle comes to rest, a pair came to 0.498 m (d_avd
 
 Who is heard is by region (docs/design.md §9): a companion hears the regions near it
 (``hear``), and a drone heard fresh in a region it no longer hears has left its hearing, not
-fallen silent: it is forgotten. One fallen silent where it was heard stays, and is asked after
-(``to_ask``): the station's reply with a later state elsewhere says it only left. A state the
-station replies with (``put_history``) may be old: a drone silent since is an obstacle at once.
+fallen silent: it is forgotten, until the station's reply with that same last state says it fell
+silent after all. One fallen silent where it was heard stays, and is asked after (``to_ask``):
+the station's reply with a later state elsewhere says it only left. A state the station replies
+with (``put_history``) may be old: a drone silent since is an obstacle at once.
 """
 
 from __future__ import annotations
@@ -87,6 +88,8 @@ class Neighbours:
         self._heard: frozenset[tuple[int, int]] | None = None  # the regions heard; None: all
         self._asked: dict[str, float] = {}  # silent drone → when it was last asked after (monotonic)
         self._replied: dict[str, tuple[int, float]] = {}  # drone → (seq, t) of the state a reply brought
+        # drone → the state it was last heard with, fresh, before it left our hearing (``near``)
+        self._left: dict[str, tuple[DroneState, float]] = {}
 
     def put(self, state: DroneState, received: float) -> Dropped | None:
         """Keep ``state`` (``received``: monotonic) if it is its sender's next; else why not."""
@@ -99,6 +102,7 @@ class Neighbours:
         if refused is None:
             with self._lock:
                 self._latest[state.id] = (state, received)
+                self._left.pop(state.id, None)
         return refused
 
     def put_history(self, state: DroneState, received: float) -> Dropped | None:
@@ -107,9 +111,16 @@ class Neighbours:
         by its sender's time, not by its seq: a forged state with a huge seq must not keep the
         station's later word out (its order is ``SenderOrder``'s, as for any state)."""
         with self._lock:
-            held = self._latest.get(state.id)
-        if held is not None and held[0].t >= state.t:
-            return None
+            held, left = self._latest.get(state.id), self._left.get(state.id)
+            if held is not None and held[0].t >= state.t:
+                return None
+            if left is not None and left[0].t >= state.t:
+                # the very state it left our hearing with, and fell silent after: its sender's
+                # order has it already (the fault mission: refused as a replay, the drone going
+                # home blind was no obstacle to the one that had heard it last, 0.29 m apart)
+                if left[0] == state:
+                    self._latest[state.id] = self._left.pop(state.id)
+                return None
         refused = self.put(state, received)
         if refused is None:
             with self._lock:
@@ -142,7 +153,7 @@ class Neighbours:
                 # heard fresh where we no longer listen: it left our hearing (our choice), it did not fall silent
                 listened, where = self._heard, self.region_of
                 for d in [d for d, (m, recv) in self._latest.items() if now - recv <= self.max_age and where(m.pos) not in listened]:
-                    del self._latest[d]
+                    self._left[d] = self._latest.pop(d)
             heard = [
                 (s, now - recv) for s, recv in self._latest.values() if now - recv <= self.max_age or s.alt > self.flying_altitude
             ]

@@ -189,6 +189,39 @@ def test_a_drone_that_left_the_regions_heard_is_forgotten_and_one_fallen_silent_
     assert np.allclose(ghost.positions[3], (1.3, -0.4))
 
 
+def test_a_drone_forgotten_as_it_left_our_hearing_is_an_obstacle_again_when_the_station_says_it_fell_silent() -> None:
+    """The fault mission under load: d5 was heard fresh, left d6's hearing as d6 flew east, and
+    fell silent (its Zenoh link cut) as it flew home. The station named it silent; its reply was
+    d5's last state, which d6's ``SenderOrder`` had accepted already, and it was refused as a
+    replay: d6 flew to 0.29 m of d5 (d_avd 0.5)."""
+    tiling = Tiling(Field(-3, 3, -3, 3, 0.02), 32)
+    table = Neighbours("d6", R=0.6, max_age=1.0, order=SenderOrder(rate=20.0, max_speed=5.0, restart_after=2.0),
+                       region_of=tiling.region_of, pads={"d5": np.array([-0.5, 0.4])})
+    table.hear(set(tiling.near(np.zeros(2), 1.5)))
+    last = _with(state("d5", (-1.2, 0.0), seq=30), t=0.0)
+    assert table.put(last, received=0.0) is None
+    table.hear(set(tiling.near(np.array([1.6, 0.0]), 1.5)))  # we moved east while d5 was fresh
+    assert table.near(np.array([1.6, 0.0]), now=0.2).ids == ()  # forgotten: it left our hearing
+    assert table.to_ask(2.5, named=["d5"]) == ["d5"]  # the station names it silent
+    # its reply: the very state we heard last, the sender's order had it already
+    assert table.put_history(last, received=0.0) is None
+    back = table.near(np.array([0.0, 0.0]), now=2.6)
+    assert back.ids == ("d5",) and list(back.silent) == [True]  # silent, on its way home
+    # a reply with a different state as old as that one is no word on it (a forgery, or a replay)
+    other = Neighbours("d6", R=0.6, max_age=1.0, order=SenderOrder(rate=20.0, max_speed=5.0, restart_after=2.0),
+                       region_of=tiling.region_of)
+    other.hear(set(tiling.near(np.zeros(2), 1.5)))
+    other.put(last, received=0.0)
+    other.hear(set(tiling.near(np.array([1.6, 0.0]), 1.5)))
+    other.near(np.array([1.6, 0.0]), now=0.2)
+    assert other.put_history(_with(state("d5", (1.4, 0.0), seq=30), t=0.0), received=0.0) is None
+    assert other.near(np.array([1.6, 0.0]), now=2.6).ids == ()
+    # heard live again as we come back west: as any state, and no longer kept aside
+    table.hear(set(tiling.near(np.zeros(2), 1.5)))
+    assert table.put(_with(state("d5", (-0.9, 0.1), seq=31), t=2.7), received=2.7) is None
+    assert not table.near(np.zeros(2), now=2.8).silent[0]
+
+
 def test_a_silent_neighbour_is_kept_on_its_way_home_nearest_to_us() -> None:
     table = Neighbours("d2", R=0.6, max_age=1.0, order=SenderOrder(rate=20.0, max_speed=5.0, restart_after=2.0),
                        coast_s=1.0, pads={"d1": np.array([1.0, 0.0])})
