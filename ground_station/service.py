@@ -117,6 +117,9 @@ class GroundStation:
         self.record = MissionRecord(shard.record(Path(cfg.ground.record_path)))
         self.gamma = self.search.gamma
         self.paused = False
+        # J_ub of the last tick with a searching team: a level is checked against it while nobody
+        # searches (a hand-over, every drone charging), as the operator's page last showed it
+        self.last_J_ub: float | None = None
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[DroneState, float]] = {}
         self._latest_put: dict[str, tuple[str, bytes]] = {}  # drone → the key and payload of its latest state, as put
@@ -396,7 +399,8 @@ class GroundStation:
         sum_xi, sum_a2, seekers = team_sums(covering)
         parts = self.parts(now)
         J, phi_total, J_ub = parts.J, parts.phi_total, self.J_ub(len(seekers))
-        self._apply_commands(now, J_ub)
+        self.last_J_ub = J_ub if J_ub is not None else self.last_J_ub
+        self._apply_commands(now, self.last_J_ub)
         in_force = self.watch.update(now, seekers, J, self.gamma)
         over = J_ub is not None and self.gamma > J_ub
         self.record.tick(

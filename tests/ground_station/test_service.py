@@ -55,6 +55,25 @@ def test_operator_commands_change_gamma_and_pause(tmp_path):
     gs.record.close()
 
 
+def test_while_nobody_searches_a_level_is_checked_against_the_last_searching_teams_bound(tmp_path):
+    """A dashboard test sent γ above the J_ub its page showed; under load the station applied it
+    in a tick with nobody searching (J_ub none) and flew it."""
+    gs = _station(tmp_path)
+    gs.on_command(_command(gs, verb=Verb.SET_GAMMA, gamma=-0.5))  # nobody has searched yet: no bound
+    now = time.time()
+    assert gs.step(now).gamma == -0.5
+    gs.on_state(drone_state(gs.cfg, id="d1"))
+    bound = gs.step(now + 0.05).J_ub
+    assert bound is not None and bound < -0.001
+    gs.on_command(_command(gs, verb=Verb.SET_GAMMA, gamma=-0.001))
+    g = gs.step(now + gs.cfg.ground.drone_timeout + 1.0)  # d1 silent: nobody searches now
+    assert g.J_ub is None and g.gamma == -0.5
+    gs.record.flush()
+    refused = [row["text"] for row in gs.record.rows("event") if row["kind"] == "refused"]
+    assert len(refused) == 1 and f"above J_ub = {bound:.3g}" in refused[0]
+    gs.record.close()
+
+
 def test_an_unusable_snapshot_is_logged_and_the_mission_starts_afresh(tmp_path):
     gs = _station(tmp_path)
     gs.step(time.time())
