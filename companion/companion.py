@@ -63,7 +63,7 @@ from .hearing import Hearing, StatePublisher
 from .link import Link
 from .local_phi import LocalPhi
 from .mission import Action, Orders, Rules, Seen, State, advance, obey
-from .neighbours import Neighbours
+from .neighbours import Neighbours, kept_clear
 from .telemetry import Intake, TelemetryLimits
 
 _log = logging.getLogger("companion")
@@ -418,9 +418,7 @@ class Companion:
         counted: Literal["searching", "covering", "none"] = "none" if g is None else (
             "searching" if self.me.id in g.searching else "covering" if self.me.id in g.airborne else "none"
         )
-        # the pads of neighbours going home are theirs: kept clear like a drone hovering there (a
-        # searcher over a neighbour's pad walled it off its pad, 260 below E_min when it landed)
-        reserved = np.array([self.pads[i] for i, h in zip(near.ids, near.homing, strict=True) if h]).reshape(-1, 2)
+        reserved = kept_clear(near, self.pads)
         last = self.last_step
         situation = Situation(
             # a silent gauge (NaN) counts as E_min: the energy row then asks for home at once

@@ -50,6 +50,11 @@ class Near:
     # or a take-off moves, whose velocity no identified response explains
     stops: np.ndarray
     silent: np.ndarray  # (k,) bool: last heard in the air, not since max_age: where it may be
+    # (k, 2): where each silent drone's vehicle is, on its way to rest (its way home left out);
+    # the position of the others. Kept clear on its own: over a silent drone's way home, the row
+    # of the path's nearest point has no direction, and a searcher on the pad of a companion
+    # killed flew along that way to 0.45 m of its vehicle (the fault mission, d_avd 0.5)
+    resting: np.ndarray
     # (k, 2): the velocity of each drone its companion flies (covering ground), and the velocity
     # it commanded, as its state gives them; 0 for the others, as for ``stops``
     velocities: np.ndarray
@@ -57,6 +62,14 @@ class Near:
     # (m, 2, 2): (position, pad) of each heard flying drone whose energy certificate fails (its
     # h_chg below minus a gauge step: it cannot keep its way home): others give way (control.clear_of)
     ways_home: np.ndarray
+
+
+def kept_clear(near: Near, pads: dict[str, np.ndarray]) -> np.ndarray:
+    """(m, 2): the still points avoided besides the flying neighbours: where each silent drone's
+    vehicle is, and the pads of those going home, theirs (a searcher over a neighbour's pad
+    walled it off its pad, 260 below E_min when it landed)."""
+    homing = [pads[i] for i, h in zip(near.ids, near.homing, strict=True) if h]
+    return np.vstack([near.resting[near.silent], np.array(homing).reshape(-1, 2)])
 
 
 ASK_EVERY = 5.0  # s: how often a silent neighbour is asked after, while it stays silent
@@ -162,11 +175,13 @@ class Neighbours:
         ages = np.array([age for _, age in heard]).reshape(-1, 1)
         positions = (np.array([s.pos for s in states], dtype=float).reshape(-1, 2)
                      + np.array([s.vel for s in states], dtype=float).reshape(-1, 2) * ages)
+        resting = positions.copy()
         for k in np.flatnonzero(silent):
-            positions[k] = self._where_it_may_be(states[k], float(ages[k, 0]), p)
+            positions[k], resting[k] = self._where_it_may_be(states[k], float(ages[k, 0]), p)
         keep = np.sum((positions - p) ** 2, axis=1) <= (2.0 * self.R) ** 2
         order = sorted(np.flatnonzero(keep), key=lambda k: states[k].id)
         states, positions, silent = [states[k] for k in order], positions[order].reshape(-1, 2), silent[order]
+        resting = resting[order].reshape(-1, 2)
         flown = np.array([s.fsm.covers and not quiet for s, quiet in zip(states, silent, strict=True)], dtype=bool).reshape(-1, 1)
         velocities = np.array([s.vel for s in states], dtype=float).reshape(-1, 2) * flown
         commands = np.array([s.cmd for s in states], dtype=float).reshape(-1, 2) * flown
@@ -188,15 +203,17 @@ class Neighbours:
             stops=positions + lag,
             homing=np.array([s.fsm in (Fsm.RETURNING, Fsm.LANDING) for s in states], dtype=bool) | silent,
             silent=silent,
+            resting=resting,
             velocities=velocities,
             commands=commands,
             ways_home=np.array([[positions[k], self.pads[states[k].id]] for k in failing]).reshape(-1, 2, 2),
         )
 
-    def _where_it_may_be(self, s: DroneState, age: float, p: np.ndarray) -> np.ndarray:
+    def _where_it_may_be(self, s: DroneState, age: float, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The point nearest ``p`` of a silent drone's path: from where it flies its last setpoint
         to (``age`` after its last state, ``coast_s`` at most), to where it comes to rest, to its
-        pad (if known). Flying ``cmd`` from ``vel`` with lag τ and braking from ``cmd``, a
+        pad (if known); and the point nearest ``p`` of that path without the way home, where its
+        vehicle is now. Flying ``cmd`` from ``vel`` with lag τ and braking from ``cmd``, a
         first-order vehicle comes to rest at pos + cmd·coast + vel·τ; one its companion did not
         fly is taken to fly on at ``vel`` (never nearer than the coast's end, as before)."""
         pos, vel, cmd = (np.asarray(v, dtype=float) for v in (s.pos, s.vel, s.cmd))
@@ -209,4 +226,4 @@ class Neighbours:
             path.append(self.pads[s.id])
         points = np.array(path)
         nearest, _ = nearest_on_segments(p, points[:-1], points[1:])
-        return nearest[int(np.argmin(np.sum((nearest - p) ** 2, axis=1)))]
+        return nearest[int(np.argmin(np.sum((nearest - p) ** 2, axis=1)))], nearest[0]

@@ -9,7 +9,7 @@ import pytest
 
 from gammawatch.companion.control import SearchGlobals, Situation, clear_of, control_step
 from gammawatch.companion.energy import gauge_step
-from gammawatch.companion.neighbours import Neighbours
+from gammawatch.companion.neighbours import Neighbours, kept_clear
 from gammawatch.config import Deployment, DroneSection
 from gammawatch.controller import CbfQp
 from gammawatch.protocol import Certificate, Fsm, SenderOrder
@@ -173,3 +173,38 @@ def test_the_room_to_give_way_is_measured_to_the_set_the_fence_rows_hold() -> No
     south = ((x_max - 0.5, 0.8), (x_max - 0.5, -1.0))
     assert _yields((x_max - 0.2, 0.0), south)
     assert not _yields((x_max - 0.2, 0.0), south, velocity_error=0.1)
+
+
+def test_a_searcher_on_the_way_home_of_a_drone_fallen_silent_keeps_clear_of_its_vehicle() -> None:
+    """The fault mission: d3 searched over d6's pad when d6's companion was killed, inside the
+    corridor of d6's way home. There the row of the path's nearest point only asks it out, slowly,
+    across the corridor; along it d3 flew to 0.45 m of d6's hovering vehicle (d_avd 0.5). Here,
+    with the vehicle's lag (τ = 0.45 s, as identified in the demo) and nothing else kept clear,
+    0.43 m; with the vehicle kept clear on its own, 0.609."""
+    pads = {"d3": (-1.25, -0.9), "d6": (0.95, 0.9)}
+    cfg = Deployment(drones=[DroneSection(id=k, pad=v, mavlink=f"udpin://127.0.0.1:{14540 + i}") for i, (k, v) in enumerate(pads.items())])
+    prm, field, search = cfg.controller.qp(), cfg.field.grid(), cfg.search.params()
+    table = Neighbours("d3", R=search.R, max_age=cfg.ground.drone_timeout, coast_s=1.0,
+                       order=SenderOrder(rate=20.0, max_speed=5.0, restart_after=2.0),
+                       pads={k: np.array(v) for k, v in pads.items()})
+    vehicle = np.array([0.92, -0.39])  # hovering: its companion died a while ago
+    table.put(drone_state(cfg, Clock(), id="d6", pos=tuple(vehicle)), received=0.0)
+    p, v, tau, qp, closest = np.array([1.0, 0.4]), np.zeros(2), 0.45, CbfQp(prm), np.inf
+    phi = np.full(field.shape, 0.5)
+    team = SearchGlobals(n=2, phi_total=float(phi.sum()) * field.res**2, gamma=search.gamma, sum_xi=1.0, sum_a2=0.5)
+    for k in range(200):  # 10 s, its surveillance target beyond the vehicle
+        near = table.near(p, now=5.0 + 0.05 * k)
+        assert near.silent.all()
+        still = kept_clear(near, table.pads)
+        window = field.window(p, search.R)
+        situation = Situation(
+            p=p, E=3500.0, K_chg=25.0, pad=np.array(pads["d3"]), avoid=np.vstack([near.positions[near.flying], still]),
+            avoid_stops=np.vstack([near.stops[near.flying], still]), v=v, response=Response(tau),
+            cut=np.zeros((0, 2)), ties=np.zeros(0, dtype=bool), phi=(window, phi[window.slices]), target=np.array([0.9, -0.9]),
+        )
+        u = control_step(qp, field, search, team, situation, cfg.controller.certify_margin).solution.u
+        for _ in range(10):  # a first-order vehicle, at 200 Hz
+            v = v + (u - v) * 0.005 / tau
+            p = p + v * 0.005
+        closest = min(closest, float(np.hypot(*(p - vehicle))))
+    assert closest >= prm.d_avd + prm.avoid_margin - 0.01, closest
