@@ -23,6 +23,9 @@ from typing import IO
 import pytest
 
 HEAVY = frozenset({
+    # two missions of five processes each at once starve both: the CI run in which a soak's drone
+    # landed 1 s late (E 100 below E_min) also had an overshooting demo's QP fail once
+    "tests/demo/test_demo.py",
     "tests/faults/test_drone_faults.py",
     "tests/faults/test_station_faults.py",
     "tests/integrity/test_flood.py",

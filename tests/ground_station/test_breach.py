@@ -162,6 +162,7 @@ OUT = 0.3  # m past the side
 WEST_OF = 0.4
 NEIGHBOUR_SOUTH = 0.6  # m: d1 pushed out below it is then within hypot(0.4, 0.9) = 0.98 m of it, inside 2R = 1.2
 GUST_SPEED = 1.5  # m/s: under ground.max_speed, so that every state on the way is believed
+MIN_SAMPLES = 5  # of d1 outside, and of its neighbour within range and avoiding it: none would pass vacuously
 BACK_WITHIN = 6.0  # s: 0.3 m at the fence rows' 0.15 m/s is 2 s, then the vehicle's lag and the loop's
 
 
@@ -267,12 +268,13 @@ async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(t
     )
     assert flown_back <= BACK_WITHIN
     assert closest >= cfg.controller.d_avd
-    assert len(samples) >= 10
-    assert sum(others[0] in s for s in samples) >= 10  # its neighbour was within range throughout
+    # a sample every 0.05 s and a loaded loop's latency: 8 in a CI run whose drone flew back in 2 s
+    assert len(samples) >= MIN_SAMPLES
+    assert sum(others[0] in s for s in samples) >= MIN_SAMPLES  # its neighbour was within range throughout
     for d in others:  # every neighbour within range kept it while it was out
         assert all(s[d] for s in samples if d in s), (d, [s[d] for s in samples if d in s])
     avoiding = [s[others[0], "avoids"] for s in samples if (others[0], "avoids") in s]
-    assert len(avoiding) >= 10 and all(avoiding), avoiding  # the gust left it within 2R of its neighbour
+    assert len(avoiding) >= MIN_SAMPLES and all(avoiding), avoiding  # the gust left it within 2R of its neighbour
     assert all(s["station"] for s in samples[2:])  # the station's globals name it (a tick or two late)
     assert all(s["solved"] for s in samples)
 
