@@ -63,7 +63,7 @@ from .hearing import Hearing, StatePublisher
 from .link import Link
 from .local_phi import LocalPhi
 from .mission import Action, Orders, Rules, Seen, State, advance, obey
-from .neighbours import Neighbours, kept_clear
+from .neighbours import Neighbours, avoided
 from .telemetry import Intake, TelemetryLimits
 
 _log = logging.getLogger("companion")
@@ -418,20 +418,18 @@ class Companion:
         counted: Literal["searching", "covering", "none"] = "none" if g is None else (
             "searching" if self.me.id in g.searching else "covering" if self.me.id in g.airborne else "none"
         )
-        reserved = kept_clear(near, self.pads)
+        avoid, avoid_stops, avoid_vel, avoid_cmd = avoided(near, self.pads)
         last = self.last_step
         situation = Situation(
             # a silent gauge (NaN) counts as E_min: the energy row then asks for home at once
             p=p, E=E if math.isfinite(E) else self.rules.E_min, K_chg=K_chg, pad=self.pad,
-            avoid=np.vstack([near.positions[near.flying], reserved]),
+            avoid=avoid,
             cut=near.positions[near.covering], ties=near.ties[near.covering], phi=phi,
             target=self.pad if f is Fsm.RETURNING or climbing else None if f is Fsm.HOLDING else self.p_o,
             counted=counted, previous_xi=last.xi if last else 0.0, previous_a2=last.a2 if last else 0.0,
             previous_au=self.previous_au, v=vel,
             response=dataclasses.replace(self.responder.value, velocity_error=self.velocity_error.value),
-            avoid_stops=np.vstack([near.stops[near.flying], reserved]),
-            avoid_vel=np.vstack([near.velocities[near.flying], np.zeros_like(reserved)]),
-            avoid_cmd=np.vstack([near.commands[near.flying], np.zeros_like(reserved)]),
+            avoid_stops=avoid_stops, avoid_vel=avoid_vel, avoid_cmd=avoid_cmd,
             ways_home=near.ways_home, giving_way=last.gave_way if last is not None else False,
         )
         self.last_step = step = control_step(

@@ -42,7 +42,7 @@ class Situation:
     E: float  # battery, in the units of E_min
     K_chg: float  # drain rate estimate (E per second)
     pad: np.ndarray
-    avoid: np.ndarray  # (k, 2): the flying drones within 2R (eq. 15, one row each)
+    avoid: np.ndarray  # (k, 2): the flying drones within 2R and the still points kept clear (eq. 15, one row each)
     cut: np.ndarray  # (m, 2): the covering drones within 2R (they cut the Voronoi cell)
     ties: np.ndarray  # (m,) bool: their id < own id, so cells equidistant to both are theirs
     phi: tuple[Window, np.ndarray] | None  # φ around p (LocalPhi.window); None without tiles

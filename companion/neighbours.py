@@ -64,12 +64,20 @@ class Near:
     ways_home: np.ndarray
 
 
-def kept_clear(near: Near, pads: dict[str, np.ndarray]) -> np.ndarray:
-    """(m, 2): the still points avoided besides the flying neighbours: where each silent drone's
-    vehicle is, and the pads of those going home, theirs (a searcher over a neighbour's pad
+def avoided(near: Near, pads: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What the avoidance rows keep clear (eq. 15, one row each, nearest first): positions,
+    stopping points, velocities and commands, each (k, 2). The flying neighbours, then still
+    points: where each silent drone's vehicle is, where that is not already the point of its
+    path kept clear, and the pads of those going home, theirs (a searcher over a neighbour's pad
     walled it off its pad, 260 below E_min when it landed)."""
-    homing = [pads[i] for i, h in zip(near.ids, near.homing, strict=True) if h]
-    return np.vstack([near.resting[near.silent], np.array(homing).reshape(-1, 2)])
+    apart = np.any(near.resting != near.positions, axis=1)
+    homing = [pads[i] for i, h in zip(near.ids, near.homing, strict=True) if h and i in pads]
+    still = np.vstack([near.resting[near.silent & apart], np.array(homing).reshape(-1, 2)])
+    nothing = np.zeros_like(still)
+    return (
+        np.vstack([near.positions[near.flying], still]), np.vstack([near.stops[near.flying], still]),
+        np.vstack([near.velocities[near.flying], nothing]), np.vstack([near.commands[near.flying], nothing]),
+    )
 
 
 ASK_EVERY = 5.0  # s: how often a silent neighbour is asked after, while it stays silent
@@ -128,11 +136,13 @@ class Neighbours:
             if held is not None and held[0].t >= state.t:
                 return None
             if left is not None and left[0].t >= state.t:
-                # the very state it left our hearing with, and fell silent after: its sender's
-                # order has it already (the fault mission: refused as a replay, the drone going
-                # home blind was no obstacle to the one that had heard it last, 0.29 m apart)
-                if left[0] == state:
-                    self._latest[state.id] = self._left.pop(state.id)
+                # the station heard nothing later of it than we did before it left our hearing: it
+                # fell silent after. What we heard is kept (its sender's order has it already: the
+                # fault mission refused that reply as a replay, and the drone going home blind was
+                # no obstacle to the one that had heard it last, 0.29 m apart); a reply older
+                # still, the station having missed our last, says as much. A forger gains a real
+                # drone where it was really heard, until the station's later word or its own
+                self._latest[state.id] = self._left.pop(state.id)
                 return None
         refused = self.put(state, received)
         if refused is None:

@@ -207,15 +207,18 @@ def test_a_drone_forgotten_as_it_left_our_hearing_is_an_obstacle_again_when_the_
     assert table.put_history(last, received=0.0) is None
     back = table.near(np.array([0.0, 0.0]), now=2.6)
     assert back.ids == ("d5",) and list(back.silent) == [True]  # silent, on its way home
-    # a reply with a different state as old as that one is no word on it (a forgery, or a replay)
-    other = Neighbours("d6", R=0.6, max_age=1.0, order=SenderOrder(rate=20.0, max_speed=5.0, restart_after=2.0),
-                       region_of=tiling.region_of)
-    other.hear(set(tiling.near(np.zeros(2), 1.5)))
-    other.put(last, received=0.0)
-    other.hear(set(tiling.near(np.array([1.6, 0.0]), 1.5)))
-    other.near(np.array([1.6, 0.0]), now=0.2)
-    assert other.put_history(_with(state("d5", (1.4, 0.0), seq=30), t=0.0), received=0.0) is None
-    assert other.near(np.array([1.6, 0.0]), now=2.6).ids == ()
+    # a reply older than what we heard (the station missed our last), or a forgery as old: what we
+    # heard is kept, where we heard it, not what the reply says
+    for reply in (_with(state("d5", (-1.25, 0.0), seq=29), t=-0.05), _with(state("d5", (1.4, 0.0), seq=30), t=0.0)):
+        other = Neighbours("d6", R=0.6, max_age=1.0, order=SenderOrder(rate=20.0, max_speed=5.0, restart_after=2.0),
+                           region_of=tiling.region_of)
+        other.hear(set(tiling.near(np.zeros(2), 1.5)))
+        other.put(last, received=0.0)
+        other.hear(set(tiling.near(np.array([1.6, 0.0]), 1.5)))
+        assert other.near(np.array([1.6, 0.0]), now=0.2).ids == ()
+        assert other.put_history(reply, received=reply.t) is None
+        kept = other.near(np.array([-0.6, 0.0]), now=2.6)
+        assert kept.ids == ("d5",) and kept.silent[0] and np.allclose(kept.positions[0], last.pos)
     # heard live again as we come back west: as any state, and no longer kept aside
     table.hear(set(tiling.near(np.zeros(2), 1.5)))
     assert table.put(_with(state("d5", (-0.9, 0.1), seq=31), t=2.7), received=2.7) is None
