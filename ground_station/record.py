@@ -163,6 +163,11 @@ class MissionRecord:
         cursor.row_factory = sqlite3.Row
         return cursor.fetchall()
 
+    def last_J_ub(self) -> float | None:
+        """J_ub of the last tick recorded with a searching team (None if none was)."""
+        row = self._db.execute("SELECT J_ub FROM tick WHERE J_ub IS NOT NULL ORDER BY rowid DESC LIMIT 1").fetchone()
+        return None if row is None else float(row[0])
+
     def last_epoch(self) -> int:
         """The highest epoch the record has seen (0 for a new record)."""
         (epoch,) = self._db.execute("SELECT max(epoch) FROM event").fetchone()

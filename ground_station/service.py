@@ -118,8 +118,9 @@ class GroundStation:
         self.gamma = self.search.gamma
         self.paused = False
         # J_ub of the last tick with a searching team: a level is checked against it while nobody
-        # searches (a hand-over, every drone charging), as the operator's page last showed it
-        self.last_J_ub: float | None = None
+        # searches (a hand-over, every drone charging), as the operator's page last showed it;
+        # the record's, after a restart
+        self.last_J_ub = self.record.last_J_ub()
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[DroneState, float]] = {}
         self._latest_put: dict[str, tuple[str, bytes]] = {}  # drone → the key and payload of its latest state, as put

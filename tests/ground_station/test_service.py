@@ -72,6 +72,12 @@ def test_while_nobody_searches_a_level_is_checked_against_the_last_searching_tea
     refused = [row["text"] for row in gs.record.rows("event") if row["kind"] == "refused"]
     assert len(refused) == 1 and f"above J_ub = {bound:.3g}" in refused[0]
     gs.record.close()
+    # restarted on its record, before anybody searches again: the record's bound
+    again = _station(tmp_path)
+    assert again.last_J_ub == bound
+    again.on_command(_command(again, verb=Verb.SET_GAMMA, gamma=-0.001))
+    assert again.step(time.time()).gamma == again.search.gamma
+    again.record.close()
 
 
 def test_an_unusable_snapshot_is_logged_and_the_mission_starts_afresh(tmp_path):

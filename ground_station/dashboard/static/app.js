@@ -33,6 +33,7 @@ let decoding = false;             // φ blocks being inflated
 const queued = new Map();         // window → the newest block for it not yet inflated
 const rows = new Map();           // drone id → its table row's cells
 let pendingGamma = null;          // a set_gamma awaiting the station's globals
+let lastJub;                      // the last J_ub published: the station checks γ against it while nobody searches
 
 // --- colour map: inferno-like stops, φ = 1 (unwatched) hot
 const LUT = (() => {
@@ -95,6 +96,7 @@ function onFrame(f) {
   if (stats.pushAt.length > 10000) stats.pushAt.splice(0, 5000);
   frame = f;
   const g = f.globals;
+  if (g && g.J_ub !== null) lastJub = g.J_ub;
   if (g && (series[0].length === 0 || g.t > series[0][series[0].length - 1])) pushSample(g.t, g.J, g.gamma, g.J_ub);
   logEvents(f.events);
   checkGamma(g);
@@ -424,8 +426,7 @@ async function command(body) {
   if (res.status === 202) {
     status(`${what} sent (t = ${answer.t.toFixed(3)}); the acks come in the event log`, "ok");
     if (body.verb === "set_gamma") {
-      const J_ub = frame && frame.globals && frame.globals.J_ub !== null ? frame.globals.J_ub : undefined;
-      pendingGamma = { gamma: body.gamma, t: answer.t, force: body.force, J_ub };
+      pendingGamma = { gamma: body.gamma, t: answer.t, force: body.force, J_ub: lastJub };
     }
   } else if (res.status === 401) {
     sessionStorage.removeItem("gw-token");
