@@ -163,6 +163,7 @@ WEST_OF = 0.4
 NEIGHBOUR_SOUTH = 0.6  # m: d1 pushed out below it is then within hypot(0.4, 0.9) = 0.98 m of it, inside 2R = 1.2
 GUST_SPEED = 1.5  # m/s: under ground.max_speed, so that every state on the way is believed
 MIN_SAMPLES = 5  # of d1 outside, and of its neighbour within range and avoiding it: none would pass vacuously
+ATTEMPTS = 3  # pushes, until one leaves d1 out within 2R of its neighbour
 BACK_WITHIN = 6.0  # s: 0.3 m at the fence rows' 0.15 m/s is 2 s, then the vehicle's lag and the loop's
 
 
@@ -186,7 +187,7 @@ async def _gust(world, k: int, target: Callable[[], np.ndarray]) -> np.ndarray:
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(270)
+@pytest.mark.timeout(420)
 async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(tmp_path) -> None:
     """Issue 10's must-show, on the built-in vehicles in real time.
 
@@ -195,6 +196,10 @@ async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(t
     flown (about 0.3 s here, docs/design.md §10), which is that rule working, not this one.
     Measured on an idle machine: back inside 2.6 s after the gust, the pair 0.82 m apart at
     the closest (d_avd 0.5 m), one breach of 2.8 s and 0.30 m in the record.
+
+    Its neighbour searches on meanwhile: a loaded run's gust took 1.8 s, d2 flew north out of
+    range, and none of d1's time outside was within 2R of it. Then d1 is pushed out again, up to
+    ``ATTEMPTS`` times; each push is a breach of its own in the record.
     """
     async with flying_world(tmp_path, drones=3) as world:
         cfg, f = world.cfg, world.cfg.field.grid()
@@ -210,75 +215,40 @@ async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(t
                 for d in ids
             )
 
-        await world.until(searching, 60, "every drone searching")
-        # pushed out WEST_OF it, d1 lands within 2R of its neighbour only while that one is near the
-        # south side: a loaded run that began the gust with d2 further north had none to avoid
-        await world.until(lambda: searching() and _truth(world, neighbour)[1] <= f.y_min + NEIGHBOUR_SOUTH, 90,
-                          f"d2 searching within {NEIGHBOUR_SOUTH} m of the south side")
-        # to 0.3 m past the south side (the pads are 0.4 m inside it), WEST_OF its neighbour
-        def target() -> np.ndarray:
-            return np.array([_truth(world, neighbour)[0] - WEST_OF, f.y_min - OUT])
+        closest, attempts = math.inf, 0
+        while attempts < ATTEMPTS:
+            attempts += 1
+            await world.until(searching, 60, "every drone searching")
+            # pushed out WEST_OF it, d1 lands within 2R of its neighbour only while that one is near
+            # the south side, and stays near it while it does not head north
+            await world.until(
+                lambda: searching() and _truth(world, neighbour)[1] <= f.y_min + NEIGHBOUR_SOUTH
+                and world.server.vehicles[neighbour].dynamics.velocity[1] <= 0.0,
+                90, f"d2 searching within {NEIGHBOUR_SOUTH} m of the south side",
+            )
+            samples, nearest, flown_back, gust = await _excursion(world, pushed, neighbour)
+            closest = min(closest, nearest)
+            avoiding = [s[others[0], "avoids"] for s in samples if (others[0], "avoids") in s]
+            apart = [s[others[0], "apart"] for s in samples if (others[0], "apart") in s]
+            print(
+                f"push {attempts}: back in {flown_back:.2f} s after the gust ({gust:.2f} s), closest pair {nearest:.3f} m; "
+                f"{len(samples)} samples outside, {len(apart)} within 2R of {others[0]} ({min(apart, default=math.nan):.2f}–"
+                f"{max(apart, default=math.nan):.2f} m)"
+            )
+            assert flown_back <= BACK_WITHIN
+            # a sample every 0.05 s and a loaded loop's latency: 8 in a CI run whose drone flew back in 2 s
+            assert len(samples) >= MIN_SAMPLES
+            for d in others:  # every neighbour within range kept it while it was out
+                assert all(s[d] for s in samples if d in s), (d, [s[d] for s in samples if d in s])
+            assert all(s["station"] for s in samples[2:])  # the station's globals name it (a tick or two late)
+            assert all(s["solved"] for s in samples)
+            assert all(avoiding), avoiding
+            if sum(others[0] in s for s in samples) >= MIN_SAMPLES and len(avoiding) >= MIN_SAMPLES:
+                break  # its neighbour was within range throughout, and the two avoided each other
+        assert len(avoiding) >= MIN_SAMPLES, f"in none of {attempts} pushes was d1 out within 2R of {others[0]}"
+        assert closest >= cfg.controller.d_avd
 
-        pushed_at = time.monotonic()
-        left_at = await _gust(world, pushed, target)
-        out_at = time.monotonic()
-        assert distance_outside(f, tuple(left_at)) == pytest.approx(OUT, abs=0.01)
-
-        closest, back, samples = math.inf, None, []
-        while back is None or time.monotonic() - back < 1.0:
-            now = time.monotonic()
-            assert now - out_at < BACK_WITHIN + 1.0, f"{me} still {distance_outside(f, tuple(_truth(world, pushed))):.2f} m out"
-            truth = {d: _truth(world, k) for k, d in enumerate(ids)}
-            closest = min(closest, *(np.linalg.norm(truth[a] - truth[b]) for a in ids for b in ids if a < b))
-            if back is None and f.contains(truth[me]):
-                back = now
-            elif back is None:
-                # while it is outside: in every neighbour's table, within 2R in its avoidance rows,
-                # in the station's globals, and its own QP solves
-                sample = {"out": distance_outside(f, tuple(truth[me]))}
-                for d in others:
-                    if np.linalg.norm(truth[d] - truth[me]) <= 2 * cfg.search.R:
-                        # within the paper's range it hears the region d1 is in (docs/design.md §9)
-                        sample[d] = me in cs[d].neighbours.near(truth[me], now).ids
-                    if np.linalg.norm(truth[d] - truth[me]) < 2 * cfg.search.R - 0.1:
-                        # within 2R both ways: in each other's avoidance rows, and the rows hold
-                        theirs, mine = cs[d].last_step, cs[me].last_step
-                        sample[d, "avoids"] = (
-                            me in cs[d].neighbours.near(truth[d], now).ids
-                            and d in cs[me].neighbours.near(truth[me], now).ids
-                            and all(
-                                step is not None and step.certificate.h_avd is not None and step.certificate.h_avd > 0
-                                for step in (theirs, mine)
-                            )
-                        )
-                        sample[d, "apart"] = float(np.linalg.norm(truth[d] - truth[me]))
-                g = cs[others[0]].globals
-                sample["station"] = g is not None and me in g.outside
-                step = cs[me].last_step
-                sample["solved"] = step is not None and step.certificate.solver_ok
-                samples.append(sample)
-            await asyncio.sleep(0.05)
-        flown_back = back - out_at
-
-    apart = [s[others[0], "apart"] for s in samples if (others[0], "apart") in s]
-    print(
-        f"back in {flown_back:.2f} s after the gust ({out_at - pushed_at:.2f} s), closest pair {closest:.3f} m; "
-        f"{len(samples)} samples outside, {len(apart)} within 2R of {others[0]} ({min(apart, default=math.nan):.2f}–"
-        f"{max(apart, default=math.nan):.2f} m)"
-    )
-    assert flown_back <= BACK_WITHIN
-    assert closest >= cfg.controller.d_avd
-    # a sample every 0.05 s and a loaded loop's latency: 8 in a CI run whose drone flew back in 2 s
-    assert len(samples) >= MIN_SAMPLES
-    assert sum(others[0] in s for s in samples) >= MIN_SAMPLES  # its neighbour was within range throughout
-    for d in others:  # every neighbour within range kept it while it was out
-        assert all(s[d] for s in samples if d in s), (d, [s[d] for s in samples if d in s])
-    avoiding = [s[others[0], "avoids"] for s in samples if (others[0], "avoids") in s]
-    assert len(avoiding) >= MIN_SAMPLES and all(avoiding), avoiding  # the gust left it within 2R of its neighbour
-    assert all(s["station"] for s in samples[2:])  # the station's globals name it (a tick or two late)
-    assert all(s["solved"] for s in samples)
-
-    # the record: one breach, as far out as it was pushed, as long as it was out; its QP never failed
+    # the record: one breach a push, as far out as it was pushed, as long as it was out; its QP never failed
     db = sqlite3.connect(cfg.ground.record_path)
     db.row_factory = sqlite3.Row
     rows = db.execute("SELECT * FROM breach ORDER BY rowid").fetchall()
@@ -287,14 +257,70 @@ async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(t
         for r in db.execute("SELECT payload FROM drone_state WHERE drone = ? ORDER BY rowid", (me,))
     ]
     db.close()
-    assert [(r["drone"], r["kind"], r["count"]) for r in rows] == [(me, "out", 1), (me, "in", 1)]
-    assert OUT - 0.05 <= rows[1]["outside_m"] <= OUT + 0.02  # the states' fix: MAVLink's 1e-7° (1 cm)
+    assert [(r["drone"], r["kind"], r["count"]) for r in rows] == [
+        (me, kind, k) for k in range(1, attempts + 1) for kind in ("out", "in")
+    ]
+    ends = [r for r in rows if r["kind"] == "in"]
+    assert all(OUT - 0.05 <= r["outside_m"] <= OUT + 0.02 for r in ends)  # the states' fix: MAVLink's 1e-7° (1 cm)
     outside = [s for s in states if distance_outside(f, s.pos) > 0.0]
     assert outside and all(s.cert.solver_ok for s in outside)
     figures = figures_from_record(cfg, 0.0)
-    assert figures["breaches"] == 1 and figures["breaches_per_drone"] == {me: 1}
-    assert figures["max_outside_m"] == pytest.approx(rows[1]["outside_m"], abs=1e-4)
+    assert figures["breaches"] == attempts and figures["breaches_per_drone"] == {me: attempts}
+    assert figures["max_outside_m"] == pytest.approx(max(r["outside_m"] for r in ends), abs=1e-4)
     print(
-        f"breach: {rows[1]['seconds']:.2f} s, at most {rows[1]['outside_m']:.3f} m out; "
+        f"breaches: {[round(r['seconds'], 2) for r in ends]} s, at most {max(r['outside_m'] for r in ends):.3f} m out; "
         f"figures: {figures['time_outside_field_s']} s outside"
     )
+
+
+async def _excursion(world, pushed: int, neighbour: int) -> tuple[list[dict], float, float, float]:
+    """One gust of vehicle ``pushed`` to OUT past the south side, WEST_OF vehicle ``neighbour``, and
+    what is sampled until it is back inside: the samples taken while it is out, the closest pair,
+    the seconds it took back after the gust, and the gust's own seconds."""
+    cfg, f = world.cfg, world.cfg.field.grid()
+    ids = [d.id for d in cfg.drones]
+    me, others = ids[pushed], [d for d in ids if d != ids[pushed]]
+    cs = world.companions
+
+    def target() -> np.ndarray:  # 0.3 m past the south side (the pads are 0.4 m inside it)
+        return np.array([_truth(world, neighbour)[0] - WEST_OF, f.y_min - OUT])
+
+    pushed_at = time.monotonic()
+    left_at = await _gust(world, pushed, target)
+    out_at = time.monotonic()
+    assert distance_outside(f, tuple(left_at)) == pytest.approx(OUT, abs=0.01)
+    closest, back, samples = math.inf, None, []
+    while back is None or time.monotonic() - back < 1.0:
+        now = time.monotonic()
+        assert now - out_at < BACK_WITHIN + 1.0, f"{me} still {distance_outside(f, tuple(_truth(world, pushed))):.2f} m out"
+        truth = {d: _truth(world, k) for k, d in enumerate(ids)}
+        closest = min(closest, *(np.linalg.norm(truth[a] - truth[b]) for a in ids for b in ids if a < b))
+        if back is None and f.contains(truth[me]):
+            back = now
+        elif back is None:
+            # while it is outside: in every neighbour's table, within 2R in its avoidance rows,
+            # in the station's globals, and its own QP solves
+            sample: dict = {"out": distance_outside(f, tuple(truth[me]))}
+            for d in others:
+                if np.linalg.norm(truth[d] - truth[me]) <= 2 * cfg.search.R:
+                    # within the paper's range it hears the region d1 is in (docs/design.md §9)
+                    sample[d] = me in cs[d].neighbours.near(truth[me], now).ids
+                if np.linalg.norm(truth[d] - truth[me]) < 2 * cfg.search.R - 0.1:
+                    # within 2R both ways: in each other's avoidance rows, and the rows hold
+                    theirs, mine = cs[d].last_step, cs[me].last_step
+                    sample[d, "avoids"] = (
+                        me in cs[d].neighbours.near(truth[d], now).ids
+                        and d in cs[me].neighbours.near(truth[me], now).ids
+                        and all(
+                            step is not None and step.certificate.h_avd is not None and step.certificate.h_avd > 0
+                            for step in (theirs, mine)
+                        )
+                    )
+                    sample[d, "apart"] = float(np.linalg.norm(truth[d] - truth[me]))
+            g = cs[others[0]].globals
+            sample["station"] = g is not None and me in g.outside
+            step = cs[me].last_step
+            sample["solved"] = step is not None and step.certificate.solver_ok
+            samples.append(sample)
+        await asyncio.sleep(0.05)
+    return samples, closest, back - out_at, out_at - pushed_at
