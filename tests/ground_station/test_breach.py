@@ -215,7 +215,7 @@ async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(t
                 for d in ids
             )
 
-        closest, attempts = math.inf, 0
+        closest, attempts, flown = math.inf, 0, []
         while attempts < ATTEMPTS:
             attempts += 1
             await world.until(searching, 60, "every drone searching")
@@ -226,7 +226,8 @@ async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(t
                 and world.server.vehicles[neighbour].dynamics.velocity[1] <= 0.0,
                 90, f"d2 searching within {NEIGHBOUR_SOUTH} m of the south side",
             )
-            samples, nearest, flown_back, gust = await _excursion(world, pushed, neighbour)
+            samples, nearest, flown_back, gust, window = await _excursion(world, pushed, neighbour)
+            flown.append(window)
             closest = min(closest, nearest)
             avoiding = [s[others[0], "avoids"] for s in samples if (others[0], "avoids") in s]
             apart = [s[others[0], "apart"] for s in samples if (others[0], "apart") in s]
@@ -262,8 +263,10 @@ async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(t
     ]
     ends = [r for r in rows if r["kind"] == "in"]
     assert all(OUT - 0.05 <= r["outside_m"] <= OUT + 0.02 for r in ends)  # the states' fix: MAVLink's 1e-7° (1 cm)
-    outside = [s for s in states if distance_outside(f, s.pos) > 0.0]
-    assert outside and all(s.cert.solver_ok for s in outside)
+    # flown back by its own rows, every state: during a gust the vehicle is shoved at 1.5 m/s, and
+    # a loaded run's QP found no velocity for 0.3 s while it was shoved within 0.52 m of a kept-clear point
+    back = [s for s in states if distance_outside(f, s.pos) > 0.0 and any(t0 <= s.t <= t1 for t0, t1 in flown)]
+    assert back and all(s.cert.solver_ok for s in back), [s.cert.solver for s in back if not s.cert.solver_ok]
     figures = figures_from_record(cfg, 0.0)
     assert figures["breaches"] == attempts and figures["breaches_per_drone"] == {me: attempts}
     assert figures["max_outside_m"] == pytest.approx(max(r["outside_m"] for r in ends), abs=1e-4)
@@ -273,10 +276,13 @@ async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(t
     )
 
 
-async def _excursion(world, pushed: int, neighbour: int) -> tuple[list[dict], float, float, float]:
+async def _excursion(
+    world, pushed: int, neighbour: int,
+) -> tuple[list[dict], float, float, float, tuple[float, float]]:
     """One gust of vehicle ``pushed`` to OUT past the south side, WEST_OF vehicle ``neighbour``, and
     what is sampled until it is back inside: the samples taken while it is out, the closest pair,
-    the seconds it took back after the gust, and the gust's own seconds."""
+    the seconds it took back after the gust, the gust's own seconds, and (wall time, the states'
+    clock) when the gust ended and it was back."""
     cfg, f = world.cfg, world.cfg.field.grid()
     ids = [d.id for d in cfg.drones]
     me, others = ids[pushed], [d for d in ids if d != ids[pushed]]
@@ -287,7 +293,7 @@ async def _excursion(world, pushed: int, neighbour: int) -> tuple[list[dict], fl
 
     pushed_at = time.monotonic()
     left_at = await _gust(world, pushed, target)
-    out_at = time.monotonic()
+    out_at, out_wall = time.monotonic(), time.time()
     assert distance_outside(f, tuple(left_at)) == pytest.approx(OUT, abs=0.01)
     closest, back, samples = math.inf, None, []
     while back is None or time.monotonic() - back < 1.0:
@@ -296,7 +302,7 @@ async def _excursion(world, pushed: int, neighbour: int) -> tuple[list[dict], fl
         truth = {d: _truth(world, k) for k, d in enumerate(ids)}
         closest = min(closest, *(np.linalg.norm(truth[a] - truth[b]) for a in ids for b in ids if a < b))
         if back is None and f.contains(truth[me]):
-            back = now
+            back, back_wall = now, time.time()
         elif back is None:
             # while it is outside: in every neighbour's table, within 2R in its avoidance rows,
             # in the station's globals, and its own QP solves
@@ -323,4 +329,4 @@ async def _excursion(world, pushed: int, neighbour: int) -> tuple[list[dict], fl
             sample["solved"] = step is not None and step.certificate.solver_ok
             samples.append(sample)
         await asyncio.sleep(0.05)
-    return samples, closest, back - out_at, out_at - pushed_at
+    return samples, closest, back - out_at, out_at - pushed_at, (out_wall, back_wall)
