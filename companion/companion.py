@@ -54,7 +54,7 @@ from gammawatch.protocol import (
 from gammawatch.protocol.messages import Rota
 from gammawatch.protocol.session import companion_session
 from gammawatch.rate import AsyncRateLimiter, AsyncTrigger, Throttle
-from gammawatch.response import ResponseEstimator, VelocityError
+from gammawatch.response import ResponseEstimator, VelocityError, flown_against
 
 from .autopilots import LastLine
 from .control import SearchGlobals, Situation, Step, control_step
@@ -143,7 +143,9 @@ class Companion:
             period=1.0 / cfg.companion.control_rate,
         )
         self.velocity_error = VelocityError(r.velocity_error_window_s, r.max_velocity_error, r.velocity_error_hold_s)
-        self._flown: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, u sent, v measured then)
+        self._flown: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, setpoint sent, v measured then)
+        self._asked = np.zeros(2)  # the QP's u of the last setpoint: the motion the others avoid
+        self._correction = np.zeros(2)  # flown against the velocity estimate's bias since then (§6)
         self.state = State()
         self.globals: Globals | None = None
         self.globals_heard = -math.inf  # monotonic
@@ -326,9 +328,10 @@ class Companion:
         K_chg = self.drain.update(now, E, flying=v.in_air and self.state.fsm.covers)
         p = v.p if np.all(np.isfinite(v.p)) else self.pad
         if v.in_air:
-            self.velocity_error.update(v.heard, v.p, v.vel)  # at the pose's own time
+            self.velocity_error.update(v.heard, v.p, v.vel, self._correction)  # at the pose's own time
         else:
             self.velocity_error.reset()
+            self._correction = np.zeros(2)
         # φ around the drone, cut once a tick: Algorithm 1 asks whether it is there, the QP uses it
         phi = self.local.window(p, self.search.R, now, 2.0 * self.cfg.ground.max_age)
         if self.state.fsm not in (Fsm.AIRBORNE, Fsm.HOLDING) or phi is not None:
@@ -369,13 +372,24 @@ class Companion:
         if u is not None and link.commanded() and self._busy is None:
             c = self.cfg.companion
             climb = float(np.clip(c.altitude_gain * (c.altitude - v.alt), -c.max_climb, c.max_climb)) if math.isfinite(v.alt) else 0.0
-            await link.fly(u, climb)
-            self._flown = (now, u.copy(), v.vel.copy())
+            sent = self.corrected(u)
+            await link.fly(sent, climb)
+            self._flown = (now, sent, v.vel.copy())
+            self._asked = u.copy()
             self.latencies.append(time.monotonic() - v.heard)
+        else:
+            self._correction = np.zeros(2)  # the vehicle flies no setpoint of ours: nothing corrected
         self.follow_tiles(session, p)
         # after the setpoint: it waits for nothing of this
         self.hearing.follow(session, p, now, self.globals.silent if self.globals is not None else ())
         self.publish(publisher, wall, p, v, E, limiter)
+
+    def corrected(self, u: np.ndarray) -> np.ndarray:
+        """The setpoint for the QP's ``u``, flown against the velocity estimate's bias (§6); the
+        correction kept is the one sent, clipping included, since δ measures what it leaves."""
+        sent = flown_against(u, self.velocity_error.bias, self.cfg.companion.response.max_bias_correction, self.qp.params.u_max)
+        self._correction = sent - u
+        return sent
 
     def pad_clear(self, p: np.ndarray, now: float) -> bool:
         """No flying drone within the certified avoidance distance of this drone, where it sits.
@@ -500,7 +514,7 @@ class Companion:
             xi=step.xi if step else 0.0, a2=step.a2 if step else 0.0, au=self.au,
             search=search_spec(self.search, self.globals.gamma if self.globals else None),
             tau=self.responder.value.tau, drops=self.drops(),
-            cmd=(float(self._flown[1][0]), float(self._flown[1][1])) if self._flown is not None else (0.0, 0.0),
+            cmd=(float(self._asked[0]), float(self._asked[1])) if self._flown is not None else (0.0, 0.0),
         )
         publisher.put(state)
         self.previous_au = self.au

@@ -490,6 +490,10 @@ class ResponseSection(msgspec.Struct, **_STRUCT):
     # windows read pose arrival times, and under load their jitter was held too (docs/px4.md)
     velocity_error_hold_s: Annotated[float, msgspec.Meta(ge=0.0, le=3600.0)] = 0.0
     max_velocity_error: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.1  # m/s
+    # m/s: the window's bias b̂ is flown against, told u + b̂ (clipped to this and the box), so the
+    # vehicle flies u + b̂ − b; 0 (the default) flies none. For an estimate that drifts from its
+    # own position, as PX4 SIH's does (docs/px4.md); a GPS's metres would steer the drone by it
+    max_bias_correction: Annotated[float, msgspec.Meta(ge=0.0, le=0.5)] = 0.0
 
     def __post_init__(self) -> None:
         if not self.tau_min <= self.tau <= self.tau_max:

@@ -23,6 +23,11 @@ estimate (PX4 SITL's wanders by 0.02–0.12 m/s, docs/px4.md) is flown as ``u �
 over a window against the position's own motion over it. Its size δ tightens each hard row by
 what a velocity error of δ can do to it (an input-to-state safe barrier: ‖∇h‖ δ, i.e. δ for a
 fence row and 2‖p_i − p_j‖ δ for eq. 15), so the drone keeps δ/β further in.
+
+The same window's bias ``b̂`` may also be flown against: told ``u + b̂``, the vehicle flies
+``u + b̂ − b`` (``companion.response.max_bias_correction``, off by default). δ then measures
+what is left, the window's bias against the correction flown over it, ``‖mean(c) − b‖``: the rows
+certify the corrected vehicle's own error, and with no correction δ is the bias as before.
 """
 
 from __future__ import annotations
@@ -127,6 +132,10 @@ class VelocityError:
     """δ: the largest ‖(∫v dt − Δp) / T‖ over a window of ``window_s``, the reported velocity's
     drift from the position's motion, seen in the last ``hold_s`` of flight; at most ``limit``.
 
+    ``bias`` is the latest window's ``(∫v dt − Δp) / T`` itself (zero until half a window is in,
+    and after ``reset``), the vector a correction flies against; ``update``'s ``correction`` is the
+    one flown since the last sample, whose mean over the window δ then measures the bias against.
+
     A bias of the velocity estimate shows as the difference; the position estimate's own noise
     σ adds about √2 σ / T (0.01 m/s for SITL's 2 cm over 3 s; GPS's metres saturate at
     ``limit``, which is then a fixed margin). Until half a window is in, δ keeps its last value
@@ -146,38 +155,45 @@ class VelocityError:
         if not (window_s > 0 and math.isfinite(window_s) and 0 <= limit < math.inf and 0 <= hold_s < math.inf):
             raise ConfigError(f"velocity error: need window_s > 0, limit ≥ 0 and hold_s ≥ 0, got {window_s}, {limit}, {hold_s}")
         self.window_s, self.limit, self.hold_s = window_s, limit, hold_s
-        self._samples: deque[tuple[float, np.ndarray, np.ndarray]] = deque()  # (t, p, ∫v dt since the window began)
+        # (t, p, ∫v dt, ∫c dt since the window began): the reported velocity and the correction flown
+        self._samples: deque[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = deque()
         self._last_v = np.zeros(2)
+        self.bias = np.zeros(2)
         self._flown = 0.0  # s of flight seen, across landings: the clock the peak ages by
         self._peaks: deque[tuple[float, float]] = deque()  # (flown, δ of a window), δ decreasing
         self.value = 0.0
 
     def reset(self) -> None:
         self._samples.clear()
+        self.bias = np.zeros(2)
 
-    def update(self, t: float, p: np.ndarray, v: np.ndarray) -> float:
-        if not (math.isfinite(t) and np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+    def update(self, t: float, p: np.ndarray, v: np.ndarray, correction: np.ndarray | None = None) -> float:
+        """One pose at its time ``t``; ``correction``: what was flown against the bias since the last one."""
+        c = np.zeros(2) if correction is None else np.asarray(correction, dtype=float)[:2]
+        if not (math.isfinite(t) and np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(c))):
             return self.value
         v = np.asarray(v, dtype=float)[:2]
         if self._samples:
-            t_prev, _, integral = self._samples[-1]
+            t_prev, _, integral, flown = self._samples[-1]
             if t <= t_prev:
                 return self.value
             integral = integral + 0.5 * (v + self._last_v) * (t - t_prev)  # trapezoid
+            flown = flown + c * (t - t_prev)  # held from the last sample on, as a setpoint is
             # a silence counts as no more flight than half a window: a link lost for 30 s in the
             # air must not expire the peak with nothing measured
             self._flown += min(t - t_prev, 0.5 * self.window_s)
         else:
-            integral = np.zeros(2)
-        self._samples.append((t, np.asarray(p, dtype=float)[:2].copy(), integral))
+            integral, flown = np.zeros(2), np.zeros(2)
+        self._samples.append((t, np.asarray(p, dtype=float)[:2].copy(), integral, flown))
         self._last_v = v
         while t - self._samples[0][0] > self.window_s:
             self._samples.popleft()
-        t0, p0, integral0 = self._samples[0]
+        t0, p0, integral0, flown0 = self._samples[0]
         span = t - t0
         if span >= 0.5 * self.window_s:
-            bias = ((integral - integral0) - (self._samples[-1][1] - p0)) / span
-            latest = min(self.limit, float(np.linalg.norm(bias)))
+            self.bias = ((integral - integral0) - (self._samples[-1][1] - p0)) / span
+            # what the vehicle flew beside what it was told to, the correction included
+            latest = min(self.limit, float(np.linalg.norm((flown - flown0) / span - self.bias)))
             # a running maximum: a window's δ that a later, larger one outlives never counts again
             while self._peaks and self._peaks[-1][1] <= latest:
                 self._peaks.pop()
@@ -186,3 +202,15 @@ class VelocityError:
                 self._peaks.popleft()
             self.value = self._peaks[0][1]
         return self.value
+
+
+def flown_against(u: np.ndarray, bias: np.ndarray, limit: float, u_max: float | None) -> np.ndarray:
+    """The setpoint ``u + b̂`` for the QP's ``u`` (docs/design.md §6): ``b̂`` the bias at most
+    ``limit`` long, the sum at most ``u_max``, so that the autopilot's own speed limit (set to
+    u_max) never cuts it and nothing is sent faster than the QP's box allows. ``limit`` 0: ``u``."""
+    size = float(np.linalg.norm(bias))
+    if limit == 0.0 or size == 0.0:
+        return np.array(u, dtype=float)
+    sent = u + bias * min(1.0, limit / size)
+    speed = float(np.linalg.norm(sent))
+    return sent * (u_max / speed) if u_max is not None and speed > u_max else sent

@@ -147,6 +147,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--response", choices=("first", "second"), default="first",
         help="built-in vehicles' velocity response: first order (default) or second order with overshoot (PX4-like)",
     )
+    parser.add_argument(
+        "--estimate-bias", type=float, default=0.0, metavar="M/S",
+        help="built-in vehicles' velocity estimate drifts by this RMS per axis, flown as u - b (PX4 SIH-like: 0.08; "
+        "companion.response.max_bias_correction answers it); default 0",
+    )
     parser.add_argument("--config", type=Path, help="a deployment to start from (its ports and pads are replaced)")
     parser.add_argument(
         "--battery-speed", type=float, default=1.0,
@@ -200,6 +205,8 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--drones must be at least 1, got {args.drones}")
         if args.duration is not None and not args.duration > 0:
             raise ConfigError(f"--duration must be positive, got {args.duration}")
+        if not 0.0 <= args.estimate_bias <= 1.0:
+            raise ConfigError(f"--estimate-bias must be in [0, 1] m/s, got {args.estimate_bias}")
         if not args.battery_speed > 0:
             raise ConfigError(f"--battery-speed must be positive, got {args.battery_speed}")
         workdir = args.workdir or Path(tempfile.mkdtemp(prefix="gammawatch-demo-"))
@@ -216,6 +223,11 @@ def run(args: argparse.Namespace) -> int:
             cfg = msgspec.structs.replace(cfg, drones=tuple(
                 msgspec.structs.replace(d, mavlink=px4.connection_url(k)) for k, d in enumerate(cfg.drones)
             ))
+            if base is None:  # the built-in defaults, with SIH's drifting estimate answered
+                r = px4.sih_response(cfg.companion.response)
+                cfg = msgspec.structs.replace(cfg, companion=msgspec.structs.replace(cfg.companion, response=r))
+                print(f"  PX4 SIH: companion.response.velocity_error_hold_s = {r.velocity_error_hold_s:g}, "
+                      f"max_bias_correction = {r.max_bias_correction:g} (docs/px4.md)", flush=True)
         config_path = workdir / "demo.toml"
         config_path.write_text(dumps(cfg))
         # each process's own deployment: the one above, or its role's with its own credentials
@@ -250,7 +262,7 @@ def run(args: argparse.Namespace) -> int:
             "vehicles", "-m", "gammawatch.sitl", "swarm", "--autopilot", args.autopilot, "--config", str(config_path),
             "--drain", f"{drain:g}", "--charge", f"{charge:g}", "--workdir", str(workdir / "sitl"),
             "--initial-charge", ",".join(f"{c:.1f}" for c in staggered_charges(cfg)),
-            *(["--response", args.response] if args.autopilot == "builtin" else []),
+            *(["--response", args.response, "--estimate-bias", f"{args.estimate_bias:g}"] if args.autopilot == "builtin" else []),
         )
         for d, name in zip(cfg.drones, companions, strict=True):
             team.start(name, "-m", "gammawatch.companion", "--config", str(configs[d.id]), "--drone", d.id)

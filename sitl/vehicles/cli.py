@@ -104,13 +104,18 @@ def add_builtin_arguments(parser: argparse.ArgumentParser) -> None:
         "--response", choices=("first", "second"), default="first",
         help="velocity response: first order (ArduCopter-like, default) or second order with overshoot (PX4-like)",
     )
+    group.add_argument(
+        "--estimate-bias", type=float, default=0.0, metavar="M/S",
+        help="RMS per axis of a wandering bias of the reported velocity, which the vehicle's loop flies as u - b "
+        "(PX4 SIH-like: 0.08; default 0, none)",
+    )
 
 
 def serve_builtin(layout: Layout, args: argparse.Namespace, params: tuple[tuple[str, float], ...] = ()) -> int:
     """Run the built-in vehicles for ``layout`` (ArduCopter parameters ``params``) until SIGINT/SIGTERM."""
     battery = BatteryConfig(drain_mah_per_s=args.drain, charge_mah_per_s=args.charge)
     vehicle = VehicleConfig(
-        dynamics=DynamicsConfig(response=args.response), battery=battery, ekf_settle_s=args.ekf_settle,
+        dynamics=DynamicsConfig(response=args.response, estimate_bias=args.estimate_bias), battery=battery, ekf_settle_s=args.ekf_settle,
         params=params, initial_charge=args.initial_charge,
     )
     deployment = deployment_from_args(args)

@@ -26,6 +26,10 @@ import fcntl
 from collections.abc import Mapping
 from pathlib import Path
 
+import msgspec
+
+from gammawatch.config import ResponseSection
+
 AIRFRAME_SIH_QUADX = 10040
 SIM_MODEL = "sihsim_quadx"
 
@@ -84,6 +88,13 @@ def mission_params(drain_percent_per_s: float) -> dict[str, float]:
         "EKF2_ACC_NOISE": 1.0,
         "EKF2_GYR_NOISE": 0.1,
     }
+
+
+def sih_response(r: ResponseSection) -> ResponseSection:
+    """The companion's response tunables for SIH's velocity estimate, which drifts from its own
+    position by 0.04-0.07 m/s median and up to 0.2 within seconds (docs/px4.md): the largest drift
+    of the last 30 s of flight is certified, and up to 0.2 m/s of it is flown against."""
+    return msgspec.structs.replace(r, velocity_error_hold_s=30.0, max_bias_correction=0.2)
 
 
 def user_params(environ: Mapping[str, str]) -> dict[str, str]:

@@ -69,7 +69,7 @@ def heartbeat(v: Vehicle, now: float) -> mavlink.MAVLink_message:
 def global_position_int(v: Vehicle, now: float) -> mavlink.MAVLink_message:
     x, y, z = _reported_position(v)
     lat, lon, alt = v.layout.geodetic(x, y, z)
-    ve, vn, vu = v.dynamics.velocity
+    ve, vn, vu = v.dynamics.reported_velocity
     return mavlink.MAVLink_global_position_int_message(
         _ms(v, now),
         round(lat * 1e7),
@@ -85,7 +85,7 @@ def global_position_int(v: Vehicle, now: float) -> mavlink.MAVLink_message:
 
 def local_position_ned(v: Vehicle, now: float) -> mavlink.MAVLink_message:
     x, y, z = _reported_position(v) - np.asarray(v.home)
-    ve, vn, vu = v.dynamics.velocity
+    ve, vn, vu = v.dynamics.reported_velocity
     return mavlink.MAVLink_local_position_ned_message(_ms(v, now), y, x, -z, vn, ve, -vu)
 
 
@@ -112,7 +112,7 @@ def attitude_quaternion(v: Vehicle, now: float) -> mavlink.MAVLink_message:
 
 
 def vfr_hud(v: Vehicle, now: float) -> mavlink.MAVLink_message:
-    ve, vn, vu = v.dynamics.velocity
+    ve, vn, vu = v.dynamics.reported_velocity
     speed = math.hypot(ve, vn)
     throttle = 0 if not v.airborne else 50
     return mavlink.MAVLink_vfr_hud_message(
@@ -165,7 +165,7 @@ def home_position(v: Vehicle, now: float) -> mavlink.MAVLink_message:
 def gps_raw_int(v: Vehicle, now: float) -> mavlink.MAVLink_message:
     x, y, z = _reported_position(v)
     lat, lon, alt = v.layout.geodetic(x, y, z)
-    ve, vn, _ = v.dynamics.velocity
+    ve, vn, _ = v.dynamics.reported_velocity
     ready = v.ekf_ready(now)
     course = round(math.degrees(math.atan2(ve, vn)) * 100) % 36000
     return mavlink.MAVLink_gps_raw_int_message(

@@ -106,7 +106,7 @@ class Vehicle:
         self.boot_time = now
         self.last_update = now
         self.ekf_ready_at = now + config.ekf_settle_s
-        self.dynamics = Dynamics(config.dynamics, (self.pad.x, self.pad.y, 0.0), self.pad.yaw_deg)
+        self.dynamics = Dynamics(config.dynamics, (self.pad.x, self.pad.y, 0.0), self.pad.yaw_deg, rng)
         scale = config.drain_scale[instance] if instance < len(config.drain_scale) else 1.0
         self.battery = Battery(replace(config.battery, drain_mah_per_s=scale * config.battery.drain_mah_per_s))
         if instance < len(config.initial_charge):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gammawatch.errors import ConfigError
-from gammawatch.response import Response, ResponseEstimator, VelocityError
+from gammawatch.response import Response, ResponseEstimator, VelocityError, flown_against
 from gammawatch.sitl.vehicles.dynamics import Dynamics, DynamicsConfig
 
 PERIOD, TICK = 0.05, 0.01  # the companion's control period, the simulator's step
@@ -128,17 +128,43 @@ def test_the_stopping_point_moves_as_the_command_says() -> None:
 
 def wander(
     bias: np.ndarray, sigma: float, seconds: float, seed: int = 0, est: VelocityError | None = None, t: float = 0.0,
+    correction: np.ndarray | None = None,
 ) -> VelocityError:
     """A vehicle flying circles at 0.25 m/s whose reported velocity is off by ``bias`` and whose
-    reported position has noise ``sigma``, sampled at 20 Hz with jittered arrival times from ``t``."""
+    reported position has noise ``sigma``, sampled at 20 Hz with jittered arrival times from ``t``;
+    ``correction``: what its companion flies against the bias meanwhile."""
     rng = np.random.default_rng(seed)
     est = VelocityError(window_s=3.0, limit=0.1, hold_s=0.0) if est is None else est
     for _ in range(int(seconds * 20)):
         t += rng.uniform(0.04, 0.06)
         true_p = 0.25 / 0.5 * np.array([np.sin(0.5 * t), -np.cos(0.5 * t)])
         true_v = 0.25 * np.array([np.cos(0.5 * t), np.sin(0.5 * t)])
-        est.update(t, true_p + rng.normal(0.0, sigma, 2) if sigma else true_p, true_v + bias)
+        est.update(t, true_p + rng.normal(0.0, sigma, 2) if sigma else true_p, true_v + bias, correction)
     return est
+
+
+def test_the_bias_flown_against_is_the_windows_own_and_the_velocity_error_is_what_it_leaves() -> None:
+    b = np.array([0.06, -0.08])  # reported minus flown: b̂ = (∫v dt − Δp) / T
+    est = wander(b, 0.0, 10.0)
+    np.testing.assert_allclose(est.bias, b, atol=0.003)
+    assert est.value == pytest.approx(0.1, abs=0.003)  # nothing flown against it: δ is the bias
+    assert wander(b, 0.0, 10.0, correction=b).value < 0.003  # all of it flown against: none left
+    assert wander(b, 0.0, 10.0, correction=0.5 * b).value == pytest.approx(0.05, abs=0.003)  # half
+    assert wander(b, 0.0, 10.0, correction=-b).value == 0.1  # the wrong way: twice the bias, at the cap
+    est.reset()  # landed: no bias until half a window is in again
+    assert not est.bias.any()
+    assert wander(b, 0.0, 10.0, correction=np.array([np.nan, 0.0])).value == 0.0  # a bad sample changes nothing
+
+
+def test_a_setpoint_flown_against_the_bias_is_bounded_by_the_correction_limit_and_the_speed_limit() -> None:
+    u, b = np.array([0.1, 0.0]), np.array([0.0, 0.3])
+    np.testing.assert_allclose(flown_against(u, b, 0.0, 0.3), u)  # off
+    np.testing.assert_allclose(flown_against(u, b, 0.2, 0.3), [0.1, 0.2])  # the bias cut to the limit
+    np.testing.assert_allclose(flown_against(u, 0.1 * b, 0.2, 0.3), [0.1, 0.03])  # within it: all of it
+    fast = flown_against(np.array([0.3, 0.0]), b, 0.2, 0.3)
+    assert np.linalg.norm(fast) == pytest.approx(0.3)  # never past u_max: the autopilot cuts nothing
+    np.testing.assert_allclose(fast / np.linalg.norm(fast), np.array([0.3, 0.2]) / np.linalg.norm([0.3, 0.2]))
+    np.testing.assert_allclose(flown_against(u, np.zeros(2), 0.2, 0.3), u)
 
 
 def test_the_velocity_error_is_the_reported_velocitys_drift_from_the_positions_motion() -> None:

@@ -40,6 +40,38 @@ def test_first_order_response_with_speed_and_acceleration_limits() -> None:
     assert slow.velocity[0] == pytest.approx(0.05)  # acceleration limit
 
 
+def test_a_drifting_velocity_estimate_is_reported_and_flown_against_as_an_autopilots_loop_does() -> None:
+    """``estimate_bias``: the estimate wanders (PX4 SIH-like), the loop drives it to the command."""
+    config = DynamicsConfig(estimate_bias=0.08, estimate_bias_time_s=5.0)
+    d = Dynamics(config, (0, 0, 1), 0, np.random.default_rng(3))
+    biases, reported, true = [], [], []
+    for k in range(60_000):  # 10 simulated minutes at 100 Hz, told to hover
+        d.step(0.01, np.zeros(3), None)
+        if k > 1000:
+            biases.append(d.bias[:2].copy())
+            reported.append(d.reported_velocity[:2])
+            true.append(d.velocity[:2].copy())
+    b, v_reported, v = np.array(biases), np.array(reported), np.array(true)
+    assert np.sqrt(np.mean(b**2, axis=0)) == pytest.approx([0.08, 0.08], rel=0.3)  # the RMS asked, per axis
+    np.testing.assert_allclose(v_reported - v, b, atol=1e-12)  # it reports the truth plus the bias
+    # its estimate is held at the command (0), up to the loop's lag; so it truly drifts, at −b
+    assert np.sqrt(np.mean(v_reported**2)) < 0.4 * np.sqrt(np.mean(b**2))
+    assert np.sqrt(np.mean(v**2)) == pytest.approx(np.sqrt(np.mean(b**2)), rel=0.2)
+    again = Dynamics(config, (0, 0, 1), 0, np.random.default_rng(3))
+    for _ in range(500):
+        again.step(0.01, np.zeros(3), None)
+    d2 = Dynamics(config, (0, 0, 1), 0, np.random.default_rng(3))
+    for _ in range(500):
+        d2.step(0.01, np.zeros(3), None)
+    np.testing.assert_array_equal(again.bias, d2.bias)  # the seed decides it
+    d2.stop_on_ground()
+    assert not d2.bias.any() and not d2.reported_velocity.any()  # none on the ground
+    with pytest.raises(ConfigError, match="random generator"):
+        Dynamics(config, (0, 0, 1), 0)
+    with pytest.raises(ConfigError, match="estimate_bias"):
+        DynamicsConfig(estimate_bias=-0.1)
+
+
 def test_yaw_slews_at_the_rate_limit_the_short_way_round() -> None:
     d = Dynamics(DynamicsConfig(max_yaw_rate_deg=90.0), (0, 0, 1), 350.0)
     d.step(0.1, np.zeros(3), 20.0)
