@@ -432,18 +432,18 @@ class Companion:
         counted: Literal["searching", "covering", "none"] = "none" if g is None else (
             "searching" if self.me.id in g.searching else "covering" if self.me.id in g.airborne else "none"
         )
-        avoid, avoid_stops, avoid_vel, avoid_cmd = avoided(near, self.pads)
+        kept = avoided(near, self.pads)
         last = self.last_step
         situation = Situation(
             # a silent gauge (NaN) counts as E_min: the energy row then asks for home at once
             p=p, E=E if math.isfinite(E) else self.rules.E_min, K_chg=K_chg, pad=self.pad,
-            avoid=avoid,
+            avoid=kept.positions,
             cut=near.positions[near.covering], ties=near.ties[near.covering], phi=phi,
             target=self.pad if f is Fsm.RETURNING or climbing else None if f is Fsm.HOLDING else self.p_o,
             counted=counted, previous_xi=last.xi if last else 0.0, previous_a2=last.a2 if last else 0.0,
             previous_au=self.previous_au, v=vel,
             response=dataclasses.replace(self.responder.value, velocity_error=self.velocity_error.value),
-            avoid_stops=avoid_stops, avoid_vel=avoid_vel, avoid_cmd=avoid_cmd,
+            avoid_stops=kept.stops, avoid_vel=kept.velocities, avoid_cmd=kept.commands, avoid_closing=kept.closing,
             ways_home=near.ways_home, giving_way=last.gave_way if last is not None else False,
         )
         self.last_step = step = control_step(

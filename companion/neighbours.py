@@ -29,6 +29,7 @@ import math
 import threading
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -55,28 +56,41 @@ class Near:
     # of the path's nearest point has no direction, and a searcher on the pad of a companion
     # killed flew along that way to 0.45 m of its vehicle (the fault mission, d_avd 0.5)
     resting: np.ndarray
-    # (k, 2): the velocity of each drone its companion flies (covering ground), and the velocity
-    # it commanded, as its state gives them; 0 for the others, as for ``stops``
+    # (k, 2): the velocity of each drone its companion flies (covering ground) or nobody does
+    # (``uncommanded``), and the velocity its companion commanded, as its state gives them; 0 for
+    # the others, as for ``stops``
     velocities: np.ndarray
     commands: np.ndarray
+    # (k,) bool: heard in the air, flown by a pilot or an autopilot's failsafe (OVERRIDDEN): no row
+    # of its own keeps it from us, so what its velocity closes counts as well as what it opens
+    uncommanded: np.ndarray
     # (m, 2, 2): (position, pad) of each heard flying drone whose energy certificate fails (its
     # h_chg below minus a gauge step: it cannot keep its way home): others give way (control.clear_of)
     ways_home: np.ndarray
 
 
-def avoided(near: Near, pads: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """What the avoidance rows keep clear (eq. 15, one row each, nearest first): positions,
-    stopping points, velocities and commands, each (k, 2). The flying neighbours, then still
-    points: where each silent drone's vehicle is, where that is not already the point of its
-    path kept clear, and the pads of those going home, theirs (a searcher over a neighbour's pad
-    walled it off its pad, 260 below E_min when it landed)."""
+class Avoided(NamedTuple):
+    """What the avoidance rows keep clear (eq. 15, one row each, nearest first), row by row."""
+
+    positions: np.ndarray  # (k, 2)
+    stops: np.ndarray  # (k, 2) where each comes to rest
+    velocities: np.ndarray  # (k, 2)
+    commands: np.ndarray  # (k, 2)
+    closing: np.ndarray  # (k,) bool: nobody flies it, so what its velocity closes counts (Near.uncommanded)
+
+
+def avoided(near: Near, pads: dict[str, np.ndarray]) -> Avoided:
+    """The flying neighbours, then still points: where each silent drone's vehicle is, where that
+    is not already the point of its path kept clear, and the pads of those going home, theirs (a
+    searcher over a neighbour's pad walled it off its pad, 260 below E_min when it landed)."""
     apart = np.any(near.resting != near.positions, axis=1)
     homing = [pads[i] for i, h in zip(near.ids, near.homing, strict=True) if h and i in pads]
     still = np.vstack([near.resting[near.silent & apart], np.array(homing).reshape(-1, 2)])
     nothing = np.zeros_like(still)
-    return (
+    return Avoided(
         np.vstack([near.positions[near.flying], still]), np.vstack([near.stops[near.flying], still]),
         np.vstack([near.velocities[near.flying], nothing]), np.vstack([near.commands[near.flying], nothing]),
+        np.concatenate([near.uncommanded[near.flying], np.zeros(len(still), dtype=bool)]),
     )
 
 
@@ -193,10 +207,11 @@ class Neighbours:
         states, positions, silent = [states[k] for k in order], positions[order].reshape(-1, 2), silent[order]
         resting = resting[order].reshape(-1, 2)
         flown = np.array([s.fsm.covers and not quiet for s, quiet in zip(states, silent, strict=True)], dtype=bool).reshape(-1, 1)
-        velocities = np.array([s.vel for s in states], dtype=float).reshape(-1, 2) * flown
-        commands = np.array([s.cmd for s in states], dtype=float).reshape(-1, 2) * flown
-        lag = np.array([s.tau for s in states]).reshape(-1, 1) * velocities
         flying = np.array([s.alt > self.flying_altitude or s.fsm is Fsm.TAKING_OFF for s in states], dtype=bool) | silent
+        uncommanded = flying & ~silent & np.array([s.fsm is Fsm.OVERRIDDEN for s in states], dtype=bool)
+        velocities = np.array([s.vel for s in states], dtype=float).reshape(-1, 2) * (flown | uncommanded.reshape(-1, 1))
+        commands = np.array([s.cmd for s in states], dtype=float).reshape(-1, 2) * flown
+        lag = np.array([s.tau for s in states]).reshape(-1, 1) * velocities * flown
         failing = [
             k for k, s in enumerate(states)
             if flying[k] and not silent[k] and s.id in self.pads and s.cert.h_chg is not None and s.cert.h_chg < self.failing_below
@@ -216,6 +231,7 @@ class Neighbours:
             resting=resting,
             velocities=velocities,
             commands=commands,
+            uncommanded=uncommanded,
             ways_home=np.array([[positions[k], self.pads[states[k].id]] for k in failing]).reshape(-1, 2, 2),
         )
 

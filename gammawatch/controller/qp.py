@@ -191,8 +191,9 @@ class QpInputs(NamedTuple):
     s: np.ndarray | None = None  # own stopping point
     stops: np.ndarray | None = None  # (k, 2) the neighbours' stopping points, same order
     h_avd_stop: np.ndarray | None = None  # h_avd between the stopping points
-    # per neighbour, same order (m²/s, ≥ 0): how fast its own velocity opens the pair, of the
-    # positions and of the stopping points; each row with h ≥ 0 asks that much less
+    # per neighbour, same order (m²/s): how fast its own velocity opens the pair, of the
+    # positions and of the stopping points; each row with h ≥ 0 asks that much less. Negative
+    # (a neighbour nobody flies, closing): each row asks that much more, up to the way back
     receding: np.ndarray | None = None
     receding_stop: np.ndarray | None = None
     fence_stop: np.ndarray | None = None  # fence_distances(...) of s
@@ -269,9 +270,17 @@ class CbfQp:
                 if receding is not None and prm.credit_receding:
                     # ḣ = 2(p_i − p_j)ᵀ(u_i − v_j): outside the set, what v_j opens is counted, at
                     # most β₂h more, so that whatever a state claims the row still holds
-                    # ḣ ≥ −2β₂h and the credit fades to nothing at the boundary
-                    bh = np.where(bh >= 0.0, bh + np.minimum(receding[order], np.maximum(bh, 0.0)), bh)
-                h[rows] = np.maximum(_tightened(bh, grad * inputs.velocity_error), -back * grad)
+                    # ḣ ≥ −2β₂h and the credit fades to nothing at the boundary. What the
+                    # velocity of a neighbour nobody flies closes (receding < 0) is asked in full,
+                    # inside the set too, up to the octagon's apothem, not the way back's half of
+                    # it: no row of its own pays the other half (0.25 m/s at us: 0.31 m apart
+                    # with the way back's cap, 0.60 with this; tests/companion/test_uncommanded.py)
+                    rate = receding[order]
+                    bh = bh + np.where(rate < 0.0, rate, np.where(bh >= 0.0, np.minimum(rate, np.maximum(bh, 0.0)), 0.0))
+                    cap = np.where(rate < 0.0, back / _RETURN, back)
+                else:
+                    cap = np.full(len(order), back)
+                h[rows] = np.maximum(_tightened(bh, grad * inputs.velocity_error), -cap * grad)
         r = 1 + 2 * m
         if prm.energy and inputs.pad is not None and inputs.h_chg is not None:
             # eq. 16/17e: −(K/k) êᵀu − K + β₃ h_chg ≥ ε_ν ν, ê the unit vector from the pad

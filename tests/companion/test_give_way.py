@@ -195,11 +195,11 @@ def test_a_searcher_on_the_way_home_of_a_drone_fallen_silent_keeps_clear_of_its_
     for k in range(200):  # 10 s, its surveillance target beyond the vehicle
         near = table.near(p, now=5.0 + 0.05 * k)
         assert near.silent.all()
-        avoid, stops, vel, cmd = avoided(near, table.pads)  # as the companion keeps them clear
+        avoid, stops, vel, cmd, closing = avoided(near, table.pads)  # as the companion keeps them clear
         window = field.window(p, search.R)
         situation = Situation(
             p=p, E=3500.0, K_chg=25.0, pad=np.array(pads["d3"]), avoid=avoid, avoid_stops=stops, avoid_vel=vel,
-            avoid_cmd=cmd, v=v, response=Response(tau),
+            avoid_cmd=cmd, avoid_closing=closing, v=v, response=Response(tau),
             cut=np.zeros((0, 2)), ties=np.zeros(0, dtype=bool), phi=(window, phi[window.slices]), target=np.array([0.9, -0.9]),
         )
         u = control_step(qp, field, search, team, situation, cfg.controller.certify_margin).solution.u
