@@ -226,8 +226,9 @@ def run(args: argparse.Namespace) -> int:
             if base is None:  # the built-in defaults, with SIH's drifting estimate answered
                 r = px4.sih_response(cfg.companion.response)
                 cfg = msgspec.structs.replace(cfg, companion=msgspec.structs.replace(cfg.companion, response=r))
-                print(f"  PX4 SIH: companion.response.velocity_error_hold_s = {r.velocity_error_hold_s:g}, "
-                      f"max_bias_correction = {r.max_bias_correction:g} (docs/px4.md)", flush=True)
+                print(f"  PX4 SIH: companion.response.velocity_error_window_s = {r.velocity_error_window_s:g}, "
+                      f"velocity_error_hold_s = {r.velocity_error_hold_s:g}, max_bias_correction = {r.max_bias_correction:g} "
+                      "(docs/px4.md)", flush=True)
         config_path = workdir / "demo.toml"
         config_path.write_text(dumps(cfg))
         # each process's own deployment: the one above, or its role's with its own credentials

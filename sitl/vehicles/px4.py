@@ -93,8 +93,10 @@ def mission_params(drain_percent_per_s: float) -> dict[str, float]:
 def sih_response(r: ResponseSection) -> ResponseSection:
     """The companion's response tunables for SIH's velocity estimate, which drifts from its own
     position by 0.04-0.07 m/s median and up to 0.2 within seconds (docs/px4.md): the largest drift
-    of the last 30 s of flight is certified, and up to 0.2 m/s of it is flown against."""
-    return msgspec.structs.replace(r, velocity_error_hold_s=30.0, max_bias_correction=0.2)
+    of the last 30 s of flight is certified, and up to 0.2 m/s of it is flown against, measured
+    over 1.5 s (a 3-s window lagged a change of 0.12 m/s in 2 s, and a drone left Q by 1.7 cm;
+    the position's 1.1 cm steps, 1e-7 degree, read as 0.01 m/s over 1.5 s)."""
+    return msgspec.structs.replace(r, velocity_error_window_s=1.5, velocity_error_hold_s=30.0, max_bias_correction=0.2)
 
 
 def user_params(environ: Mapping[str, str]) -> dict[str, str]:

@@ -13,12 +13,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
 from gammawatch.certificate import performance_from
 from gammawatch.companion.link import BATTERY_HZ
-from gammawatch.config import Deployment, load
+from gammawatch.config import Deployment, dumps, load
 from gammawatch.density import nearest_sq_distance, step_phi
 from gammawatch.ground_station.record import MissionRecord
 
@@ -113,6 +114,19 @@ def test_a_vehicle_that_overshoots_stays_inside_apart_and_near_its_speed(tmp_pat
     check_mission(figures, tmp_path / "work")
     # its lag reads as at least the true mean lag (0.3 s): the stopping point never lags the vehicle
     assert all(tau >= 0.3 for tau in figures["tau_s"].values()), figures["tau_s"]
+
+
+def test_a_vehicle_whose_velocity_estimate_drifts_is_flown_against_it(tmp_path: Path) -> None:
+    """The built-in vehicles' velocity estimates wander as PX4 SIH's do (0.08 m/s RMS per axis,
+    flown as u − b), and the companions fly against the bias they measure (``max_bias_correction``,
+    docs/design.md §6): the mission stays inside, apart and near its speed (issue 10)."""
+    base = Deployment()
+    response = msgspec.structs.replace(base.companion.response, max_bias_correction=0.2)
+    config = tmp_path / "base.toml"
+    config.write_text(dumps(msgspec.structs.replace(base, companion=msgspec.structs.replace(base.companion, response=response))))
+    figures, _ = run_demo(tmp_path, "--estimate-bias", "0.08", "--config", str(config))
+    check_mission(figures, tmp_path / "work")
+    assert load(tmp_path / "work" / "demo.toml").companion.response.max_bias_correction == 0.2
 
 
 def test_the_planners_level_is_the_one_the_mission_holds(tmp_path: Path) -> None:
