@@ -293,7 +293,13 @@ class Companion:
             async with Link.open(self.me.mavlink, self.cfg.field.origin, limits=self.telemetry_limits()) as link:
                 self.intake = link.intake
                 if self.cfg.controller.u_max is not None:
-                    await link.limit_speed(self.cfg.controller.u_max)
+                    # the autopilot limits its estimate's speed: room for the bias flown against
+                    # (docs/design.md §6), or the way back it is added to would be cut
+                    room = self.cfg.companion.response.max_bias_correction
+                    await link.limit_speed(
+                        self.cfg.controller.u_max + room,
+                        "the QP's u_max" + (f" + {room:g} m/s flown against the velocity estimate's bias" if room else ""),
+                    )
                 await link.hold_last_line(self.last_line(), apply=self.cfg.companion.autopilot_failsafes)
                 c, name = self.cfg.companion, f"{self.me.id} control"
                 limiter: AsyncTrigger | AsyncRateLimiter
@@ -386,8 +392,8 @@ class Companion:
 
     def corrected(self, u: np.ndarray) -> np.ndarray:
         """The setpoint for the QP's ``u``, flown against the velocity estimate's bias (§6); the
-        correction kept is the one sent, clipping included, since δ measures what it leaves."""
-        sent = flown_against(u, self.velocity_error.bias, self.cfg.companion.response.max_bias_correction, self.qp.params.u_max)
+        correction kept is the one sent, since δ measures what it leaves."""
+        sent = flown_against(u, self.velocity_error.bias, self.cfg.companion.response.max_bias_correction)
         self._correction = sent - u
         return sent
 

@@ -250,7 +250,7 @@ class Link:
                 raise RefusedError("the vehicle never reported the mode it accepted")
             await asyncio.sleep(0.05)
 
-    async def limit_speed(self, u_max: float) -> None:
+    async def limit_speed(self, u_max: float, why: str = "the QP's u_max") -> None:
         """Set the autopilot's own horizontal speed limit to ``u_max``, where it has one; say so.
 
         A refusal is logged, not raised: the QP's speed limit still holds, and the vehicle flies.
@@ -266,7 +266,7 @@ class Link:
         except ParamError as exc:
             _log.warning("%s: %s not set to %g: %s; the QP's limit still holds", self.quirks.name, name, u_max * scale, exc)
             return
-        _log.info("%s: %s set to %g (was %g), the QP's u_max", self.quirks.name, name, u_max * scale, before)
+        _log.info("%s: %s set to %g (was %g), %s", self.quirks.name, name, u_max * scale, before, why)
 
     async def hold_last_line(self, line: LastLine, apply: bool) -> dict[str, str]:
         """Read the autopilot's geofence, failsafes and setpoint timeout (docs/design.md §11);

@@ -490,9 +490,10 @@ class ResponseSection(msgspec.Struct, **_STRUCT):
     # windows read pose arrival times, and under load their jitter was held too (docs/px4.md)
     velocity_error_hold_s: Annotated[float, msgspec.Meta(ge=0.0, le=3600.0)] = 0.0
     max_velocity_error: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.1  # m/s
-    # m/s: the window's bias b̂ is flown against, told u + b̂ (clipped to this and the box), so the
-    # vehicle flies u + b̂ − b; 0 (the default) flies none. For an estimate that drifts from its
-    # own position, as PX4 SIH's does (docs/px4.md); a GPS's metres would steer the drone by it
+    # m/s: the window's bias b̂ is flown against, told u + b̂ (b̂ at most this), so the vehicle
+    # flies u + b̂ − b, and the autopilot's speed limit is u_max plus this; 0 (the default) flies
+    # none. For an estimate that drifts from its own position, as PX4 SIH's does (docs/px4.md);
+    # a GPS's metres would steer the drone by it
     max_bias_correction: Annotated[float, msgspec.Meta(ge=0.0, le=0.5)] = 0.0
 
     def __post_init__(self) -> None:
@@ -707,11 +708,13 @@ class Deployment(msgspec.Struct, **_STRUCT):
         markers = [o.object for o in self.sim.objects]
         if len(set(markers)) != len(markers):
             raise ConfigError(f"sim.objects: marker ids and names must be unique, got {markers}")
-        fastest = None if self.controller.u_max is None else (1.0 + self.companion.response.max_overshoot) * self.controller.u_max
+        r = self.companion.response
+        fastest = None if self.controller.u_max is None else (1.0 + r.max_overshoot) * self.controller.u_max + r.max_bias_correction
         if fastest is not None and self.ground.max_speed < fastest:
             raise ConfigError(
                 f"ground.max_speed ({self.ground.max_speed:g} m/s) is below what a vehicle may fly (controller.u_max "
-                f"× (1 + companion.response.max_overshoot) = {fastest:.3g}): its states would be refused"
+                f"× (1 + companion.response.max_overshoot) + companion.response.max_bias_correction = {fastest:.3g}): "
+                "its states would be refused"
             )
         reach = self.controller.d_avd + self.controller.avoid_margin
         if self.surveillance.relief_distance is not None and self.surveillance.relief_distance <= reach:

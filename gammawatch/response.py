@@ -204,13 +204,14 @@ class VelocityError:
         return self.value
 
 
-def flown_against(u: np.ndarray, bias: np.ndarray, limit: float, u_max: float | None) -> np.ndarray:
-    """The setpoint ``u + b̂`` for the QP's ``u`` (docs/design.md §6): ``b̂`` the bias at most
-    ``limit`` long, the sum at most ``u_max``, so that the autopilot's own speed limit (set to
-    u_max) never cuts it and nothing is sent faster than the QP's box allows. ``limit`` 0: ``u``."""
+def flown_against(u: np.ndarray, bias: np.ndarray, limit: float) -> np.ndarray:
+    """The setpoint ``u + b̂`` for the QP's ``u`` (docs/design.md §6), ``b̂`` the bias at most
+    ``limit`` long; ``limit`` 0: ``u``. Not clipped to u_max: the QP's box bounds what the vehicle
+    truly flies, u, and the setpoint is the estimate's, which the bias shifts. Clipped, the
+    correction was cut where it mattered: a way back of 0.139 m/s beside a task at 0.25 left too
+    little of a 0.17 m/s bias flown against, and a PX4 drone left Q by 12 cm. The autopilot's own
+    limit leaves it the room (``Link.limit_speed`` at u_max + ``limit``)."""
     size = float(np.linalg.norm(bias))
     if limit == 0.0 or size == 0.0:
         return np.array(u, dtype=float)
-    sent = u + bias * min(1.0, limit / size)
-    speed = float(np.linalg.norm(sent))
-    return sent * (u_max / speed) if u_max is not None and speed > u_max else sent
+    return u + bias * min(1.0, limit / size)

@@ -68,7 +68,7 @@ def _farthest_east_wandering(hold_s: float, seconds: float = 16.0, correction: f
             response=Response(0.0, velocity_error=est.update(t, p, sent, c)),  # it reports flying what it was told
         )
         u = control_step(qp, field, search, team, situation, CFG.controller.certify_margin).solution.u
-        sent = flown_against(u, est.bias, correction, CFG.controller.u_max)
+        sent = flown_against(u, est.bias, correction)
         c = sent - u
         bias = BIAS if t < 3.0 or t >= 9.0 else 0.0
         p = p + (sent + np.array([bias, 0.0])) * dt

@@ -156,15 +156,15 @@ def test_the_bias_flown_against_is_the_windows_own_and_the_velocity_error_is_wha
     assert wander(b, 0.0, 10.0, correction=np.array([np.nan, 0.0])).value == 0.0  # a bad sample changes nothing
 
 
-def test_a_setpoint_flown_against_the_bias_is_bounded_by_the_correction_limit_and_the_speed_limit() -> None:
+def test_a_setpoint_flown_against_the_bias_is_bounded_by_the_correction_limit_alone() -> None:
     u, b = np.array([0.1, 0.0]), np.array([0.0, 0.3])
-    np.testing.assert_allclose(flown_against(u, b, 0.0, 0.3), u)  # off
-    np.testing.assert_allclose(flown_against(u, b, 0.2, 0.3), [0.1, 0.2])  # the bias cut to the limit
-    np.testing.assert_allclose(flown_against(u, 0.1 * b, 0.2, 0.3), [0.1, 0.03])  # within it: all of it
-    fast = flown_against(np.array([0.3, 0.0]), b, 0.2, 0.3)
-    assert np.linalg.norm(fast) == pytest.approx(0.3)  # never past u_max: the autopilot cuts nothing
-    np.testing.assert_allclose(fast / np.linalg.norm(fast), np.array([0.3, 0.2]) / np.linalg.norm([0.3, 0.2]))
-    np.testing.assert_allclose(flown_against(u, np.zeros(2), 0.2, 0.3), u)
+    np.testing.assert_allclose(flown_against(u, b, 0.0), u)  # off
+    np.testing.assert_allclose(flown_against(u, b, 0.2), [0.1, 0.2])  # the bias cut to the limit
+    np.testing.assert_allclose(flown_against(u, 0.1 * b, 0.2), [0.1, 0.03])  # within it: all of it
+    # not cut to u_max: the vehicle truly flies u, the setpoint is its estimate's (a way back
+    # beside a task, with the bias at 0.17 m/s outward, PX4 SITL)
+    np.testing.assert_allclose(flown_against(np.array([-0.139, 0.25]), np.array([-0.17, 0.0]), 0.2), [-0.309, 0.25])
+    np.testing.assert_allclose(flown_against(u, np.zeros(2), 0.2), u)
 
 
 def test_the_velocity_error_is_the_reported_velocitys_drift_from_the_positions_motion() -> None:
