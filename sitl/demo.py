@@ -149,8 +149,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--estimate-bias", type=float, default=0.0, metavar="M/S",
-        help="built-in vehicles' velocity estimate drifts by this RMS per axis, flown as u - b (PX4 SIH-like: 0.08; "
-        "companion.response.max_bias_correction answers it); default 0",
+        help="built-in vehicles' velocity estimate drifts by this RMS per axis, flown as u - b (PX4 SIH-like: 0.08); "
+        "without --config the companions fly against it (companion.response.max_bias_correction); default 0",
     )
     parser.add_argument("--config", type=Path, help="a deployment to start from (its ports and pads are replaced)")
     parser.add_argument(
@@ -218,6 +218,11 @@ def run(args: argparse.Namespace) -> int:
         cfg = demo_deployment(args.drones, workdir, args.battery_speed, base)
         if args.autopilot == "builtin":  # the rota and the planner plan with the vehicles' own turnaround
             cfg = msgspec.structs.replace(cfg, rota=msgspec.structs.replace(cfg.rota, turnaround_s=BUILTIN_TURNAROUND_S))
+        if args.autopilot == "builtin" and args.estimate_bias > 0 and base is None:
+            # the built-in defaults, with the simulated drift answered as PX4 SIH's is (below)
+            r = msgspec.structs.replace(cfg.companion.response, max_bias_correction=px4.BIAS_CORRECTION)
+            cfg = msgspec.structs.replace(cfg, companion=msgspec.structs.replace(cfg.companion, response=r))
+            print(f"  drifting estimates: companion.response.max_bias_correction = {px4.BIAS_CORRECTION:g} (docs/design.md §6)", flush=True)
         cfg = with_level(cfg, args.gamma)
         if args.autopilot == "px4":  # PX4 SITL sends to ports of its own
             cfg = msgspec.structs.replace(cfg, drones=tuple(

@@ -13,13 +13,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-import msgspec
 import numpy as np
 import pytest
 
 from gammawatch.certificate import performance_from
 from gammawatch.companion.link import BATTERY_HZ
-from gammawatch.config import Deployment, dumps, load
+from gammawatch.config import Deployment, load
 from gammawatch.density import nearest_sq_distance, step_phi
 from gammawatch.ground_station.record import MissionRecord
 
@@ -122,14 +121,11 @@ def test_a_vehicle_whose_velocity_estimate_drifts_is_flown_against_it(tmp_path: 
     flown as u − b), and the companions fly against the bias they measure (``max_bias_correction``,
     docs/design.md §6): the mission stays inside and apart, and reports no speed past u_max's
     tolerance plus the correction (issue 10)."""
-    base = Deployment()
-    response = msgspec.structs.replace(base.companion.response, max_bias_correction=0.2)
-    config = tmp_path / "base.toml"
-    config.write_text(dumps(msgspec.structs.replace(base, companion=msgspec.structs.replace(base.companion, response=response))))
-    figures, _ = run_demo(tmp_path, "--estimate-bias", "0.08", "--config", str(config))
+    figures, done = run_demo(tmp_path, "--estimate-bias", "0.08")  # the demo answers it: no --config
+    correction = load(tmp_path / "work" / "demo.toml").companion.response.max_bias_correction
+    assert correction > 0 and "max_bias_correction" in done.stdout
     # the speed reported is the estimate's: what the vehicle truly flies plus the bias flown against
-    check_mission(figures, tmp_path / "work", speed_allowance=response.max_bias_correction)
-    assert load(tmp_path / "work" / "demo.toml").companion.response.max_bias_correction == 0.2
+    check_mission(figures, tmp_path / "work", speed_allowance=correction)
 
 
 def test_the_planners_level_is_the_one_the_mission_holds(tmp_path: Path) -> None:
