@@ -292,13 +292,10 @@ class Companion:
         try:
             async with Link.open(self.me.mavlink, self.cfg.field.origin, limits=self.telemetry_limits()) as link:
                 self.intake = link.intake
-                if self.cfg.controller.u_max is not None:
-                    # the autopilot limits its estimate's speed: room for the bias flown against
-                    # (docs/design.md §6), or the way back it is added to would be cut
+                if (limit := self.autopilot_speed_limit()) is not None:
                     room = self.cfg.companion.response.max_bias_correction
                     await link.limit_speed(
-                        self.cfg.controller.u_max + room,
-                        "the QP's u_max" + (f" + {room:g} m/s flown against the velocity estimate's bias" if room else ""),
+                        limit, "the QP's u_max" + (f" + {room:g} m/s flown against the velocity estimate's bias" if room else ""),
                     )
                 await link.hold_last_line(self.last_line(), apply=self.cfg.companion.autopilot_failsafes)
                 c, name = self.cfg.companion, f"{self.me.id} control"
@@ -374,7 +371,7 @@ class Companion:
         self._flown = None
         # an autopilot that takes off in offboard (PX4) climbs under the QP: over its pad, in Q
         climbing = self.state.fsm is Fsm.TAKING_OFF and link.quirks.offboard_takeoff and link.commanded()
-        u = self.velocity(p, v.vel, E, K_chg, now, phi, climbing=climbing)
+        u = self.velocity(p, self.moving(v.vel), E, K_chg, now, phi, climbing=climbing)
         if u is not None and link.commanded() and self._busy is None:
             c = self.cfg.companion
             climb = float(np.clip(c.altitude_gain * (c.altitude - v.alt), -c.max_climb, c.max_climb)) if math.isfinite(v.alt) else 0.0
@@ -383,12 +380,26 @@ class Companion:
             self._flown = (now, sent, v.vel.copy())
             self._asked = u.copy()
             self.latencies.append(time.monotonic() - v.heard)
-        else:
+        elif not link.commanded():
             self._correction = np.zeros(2)  # the vehicle flies no setpoint of ours: nothing corrected
         self.follow_tiles(session, p)
         # after the setpoint: it waits for nothing of this
         self.hearing.follow(session, p, now, self.globals.silent if self.globals is not None else ())
         self.publish(publisher, wall, p, v, E, limiter)
+
+    def autopilot_speed_limit(self) -> float | None:
+        """The autopilot's own horizontal speed limit, as every companion sets it: the QP's u_max
+        and room for the bias flown against (docs/design.md §6), or the way back it is added to
+        would be cut. A pilot or a failsafe may fly that fast: others count it closing that fast."""
+        u_max = self.cfg.controller.u_max
+        return None if u_max is None else u_max + self.cfg.companion.response.max_bias_correction
+
+    def moving(self, vel: np.ndarray) -> np.ndarray:
+        """The velocity the position moves at, as best known: the reported one less the bias
+        flown against (docs/design.md §6). Its stopping point and every neighbour's use of it
+        (extrapolation, stopping points, a silent drone's path) are in the position's frame: told
+        u = 0, a corrected vehicle settles reporting the correction, and is still."""
+        return np.asarray(vel, dtype=float)[:2] - self._correction
 
     def corrected(self, u: np.ndarray) -> np.ndarray:
         """The setpoint for the QP's ``u``, flown against the velocity estimate's bias (§6); the
@@ -450,6 +461,7 @@ class Companion:
             previous_au=self.previous_au, v=vel,
             response=dataclasses.replace(self.responder.value, velocity_error=self.velocity_error.value),
             avoid_stops=kept.stops, avoid_vel=kept.velocities, avoid_cmd=kept.commands, avoid_closing=kept.closing,
+            closing_speed=self.autopilot_speed_limit(),
             ways_home=near.ways_home, giving_way=last.gave_way if last is not None else False,
         )
         self.last_step = step = control_step(
@@ -511,10 +523,11 @@ class Companion:
         step = self.last_step
         cert = step.certificate if step is not None else Certificate(h_J_share=0.0)
         self.seq += 1
+        moving = self.moving(v.vel)
         state = DroneState(
             field=self.field.fingerprint(), t=wall, id=self.me.id, seq=self.seq,
             pos=(float(p[0]), float(p[1])), alt=float(v.alt) if math.isfinite(v.alt) else 0.0,
-            vel=(float(v.vel[0]), float(v.vel[1])), E=float(E) if math.isfinite(E) else 0.0,
+            vel=(float(moving[0]), float(moving[1])), E=float(E) if math.isfinite(E) else 0.0,
             fsm=self.state.fsm, delta=int(self.p_o is not None and self.state.fsm is Fsm.AIRBORNE), cert=cert,
             loop_period=limiter.measured_period,
             xi=step.xi if step else 0.0, a2=step.a2 if step else 0.0, au=self.au,

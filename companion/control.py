@@ -64,6 +64,9 @@ class Situation:
     # (k,) bool, same order: nobody flies it (a pilot, a failsafe), so what its velocity closes
     # counts as well as what it opens (Near.uncommanded); None: none such
     avoid_closing: np.ndarray | None = None
+    # m/s: the fastest such a neighbour is taken to close, its autopilot's own speed limit as the
+    # companions set it (u_max + companion.response.max_bias_correction); None: u_max
+    closing_speed: float | None = None
     # (k, 2, 2): the ways home, (from, pad), of the flying neighbours whose energy certificate
     # fails (h_chg < 0): a drone not itself pulled home leaves them clear (clear_of)
     ways_home: np.ndarray | None = None
@@ -145,7 +148,9 @@ def control_step(
     hv_stop = h_avd(stop, stops, reach + wider)
     # what each neighbour's own motion opens: its positions move at its velocity, its stopping
     # point at what it commanded (ṡ = v + τv̇ = u for a first-order response)
-    receding = None if s.avoid_vel is None or prm.u_max is None else opening(s.p, s.avoid, s.avoid_vel, prm.u_max, s.avoid_closing)
+    receding = None if s.avoid_vel is None or prm.u_max is None else opening(
+        s.p, s.avoid, s.avoid_vel, prm.u_max, s.avoid_closing, s.closing_speed,
+    )
     receding_stop = None if s.avoid_cmd is None or prm.u_max is None else opening(stop, stops, s.avoid_cmd, prm.u_max)
     sol = qp.solve(
         task,
@@ -189,16 +194,19 @@ def _room(fence: np.ndarray, direction: np.ndarray) -> float:
     return float(min(runs))
 
 
-def opening(p: np.ndarray, others: np.ndarray, vel: np.ndarray, u_max: float, closing: np.ndarray | None = None) -> np.ndarray:
+def opening(
+    p: np.ndarray, others: np.ndarray, vel: np.ndarray, u_max: float, closing: np.ndarray | None = None,
+    closing_speed: float | None = None,
+) -> np.ndarray:
     """``2 max(0, (p_j − p)ᵀv_j)`` per neighbour: the rate its own velocity opens the pair's
     ‖p − p_j‖² (eq. 15's ḣ without our part), its speed along the pair taken at most u_max: a
     state may claim any speed, a companion flies none above u_max. Where ``closing``, what it
-    closes counts too, negative, at most u_max as well: no row of its own keeps it from us, and
-    beyond u_max the way back could not outrun it anyway."""
+    closes counts too, negative, at most ``closing_speed`` (u_max when None): no row of its own
+    keeps it from us, and its autopilot, not a companion, limits it."""
     e = others - p
     dist = np.hypot(e[:, 0], e[:, 1])
     along = np.sum(e * vel, axis=1) / np.maximum(dist, 1e-12)
-    low = 0.0 if closing is None else np.where(closing, -u_max, 0.0)
+    low = 0.0 if closing is None else np.where(closing, -(u_max if closing_speed is None else closing_speed), 0.0)
     return 2.0 * dist * np.clip(along, low, u_max)
 
 

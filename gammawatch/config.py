@@ -501,6 +501,14 @@ class ResponseSection(msgspec.Struct, **_STRUCT):
             raise ConfigError(
                 f"companion.response: tau ({self.tau:g}) must lie in [tau_min, tau_max] = [{self.tau_min:g}, {self.tau_max:g}]"
             )
+        if self.max_bias_correction > self.max_velocity_error:
+            # a jump of the position estimate (an EKF reset) reads as a bias, and is flown for a
+            # window where the vehicle has none: the rows must certify that much (docs/design.md §6)
+            raise ConfigError(
+                f"companion.response.max_bias_correction ({self.max_bias_correction:g} m/s) must not exceed "
+                f"max_velocity_error ({self.max_velocity_error:g} m/s): a correction read off a jump of the position "
+                "would be flown beyond what the rows certify"
+            )
 
 
 class CompanionSection(msgspec.Struct, **_STRUCT):

@@ -35,7 +35,7 @@ SIM_MODEL = "sihsim_quadx"
 
 PARAM_PREFIX = "PX4_PARAM_"  # PX4's rcS sets any parameter from an environment variable so named
 ONBOARD_REMOTE_BASE = 14540  # the port instance k sends its onboard link to: 14540 + k
-BIAS_CORRECTION = 0.2  # m/s of SIH's velocity estimate's drift flown against (sih_response)
+BIAS_CORRECTION = 0.1  # m/s of SIH's velocity estimate's drift flown against: δ's own cap (sih_response)
 
 
 def connection_url(instance: int) -> str:
@@ -94,7 +94,8 @@ def mission_params(drain_percent_per_s: float) -> dict[str, float]:
 def sih_response(r: ResponseSection) -> ResponseSection:
     """The companion's response tunables for SIH's velocity estimate, which drifts from its own
     position by 0.04-0.07 m/s median and up to 0.2 within seconds (docs/px4.md): the largest drift
-    of the last 30 s of flight is certified, and up to 0.2 m/s of it is flown against, measured
+    of the last 30 s of flight is certified, and up to 0.1 m/s of it is flown against (what δ
+    certifies at most: a jump of the position would read as that much), measured
     over 1.5 s (a 3-s window lagged a change of 0.12 m/s in 2 s, and a drone left Q by 1.7 cm;
     the position's 1.1 cm steps, 1e-7 degree, read as 0.01 m/s over 1.5 s)."""
     return msgspec.structs.replace(r, velocity_error_window_s=1.5, velocity_error_hold_s=30.0, max_bias_correction=BIAS_CORRECTION)

@@ -6,13 +6,15 @@ import dataclasses
 import time
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
 from gammawatch.companion.companion import Companion
 from gammawatch.companion.control import SearchGlobals, Situation, control_step
-from gammawatch.config import Deployment
+from gammawatch.config import Deployment, ResponseSection
 from gammawatch.controller import CbfQp
+from gammawatch.errors import ConfigError
 from gammawatch.protocol import Fsm
 from gammawatch.sitl.demo import demo_deployment
 from helpers.states import Clock, drone_state
@@ -147,3 +149,27 @@ def test_the_pad_of_a_neighbour_going_home_is_kept_clear(tmp_path: Path) -> None
             assert h_avd == pytest.approx(1.0 - reach**2, abs=0.02)  # d2 itself, 1 m off
         else:
             assert h_avd == pytest.approx(0.4**2 - reach**2, abs=0.02)  # d2's pad, 0.4 m off: kept clear
+
+
+def test_a_companion_flies_against_the_bias_it_measures_and_reports_what_its_position_does(tmp_path: Path) -> None:
+    """docs/design.md §6: told u, it sends u + b̂ (b̂ at most max_bias_correction); the velocity it
+    uses and publishes is the reported one less what it flies against, the position's frame."""
+    base = demo_deployment(3, tmp_path, 4.0)
+    response = msgspec.structs.replace(base.companion.response, max_bias_correction=0.1)
+    cfg = msgspec.structs.replace(base, companion=msgspec.structs.replace(base.companion, response=response))
+    c = Companion(cfg, "d1")
+    b = np.array([0.06, -0.08])  # the estimate reports 0.06 east, 0.08 south more than the position moves
+    for k in range(80):  # 4 s hovering: the position still, the estimate drifting
+        c.velocity_error.update(0.05 * k, np.zeros(2), b)
+    np.testing.assert_allclose(c.velocity_error.bias, b, atol=1e-9)
+    u = np.array([0.1, 0.0])
+    sent = c.corrected(u)
+    np.testing.assert_allclose(sent, u + b * 0.1 / np.linalg.norm(b))  # cut to the limit: 0.1 of its 0.1
+    # settled on the setpoint, the estimate reports it; the position moves at u
+    np.testing.assert_allclose(c.moving(sent), u)
+    assert c.autopilot_speed_limit() == pytest.approx(cfg.controller.u_max + 0.1)
+    off = Companion(base, "d1")  # the default: none flown, the limit u_max
+    np.testing.assert_allclose(off.corrected(u), u)
+    assert off.autopilot_speed_limit() == base.controller.u_max
+    with pytest.raises(ConfigError, match="must not exceed max_velocity_error"):
+        ResponseSection(max_bias_correction=0.2)

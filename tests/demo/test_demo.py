@@ -69,8 +69,7 @@ def J_from_the_record(workdir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return np.array([r["J"] for r in ticks]), np.array([r["gamma"] for r in ticks]), np.array(recomputed)
 
 
-def check_mission(figures: dict, workdir: Path, charge_cycles: bool = True, speed_allowance: float = 0.0) -> None:
-    """``speed_allowance`` (m/s): what the reported speed may add, as the bias flown against does."""
+def check_mission(figures: dict, workdir: Path, charge_cycles: bool = True) -> None:
     cfg = Deployment()
     K = cfg.controller.K_chg * BATTERY_SPEED
     # E is read in whole percents at 2 Hz and acted on at the control rate: a drone may
@@ -82,7 +81,7 @@ def check_mission(figures: dict, workdir: Path, charge_cycles: bool = True, spee
     assert figures["min_battery"] >= figures["E_min"] - margin, (figures, margin)
     assert figures["time_outside_field_s"] == 0.0, figures
     assert figures["qp_failures"] == 0
-    assert figures["peak_speed_mps"] <= figures["u_max"] * (1 + SPEED_TOLERANCE) + speed_allowance, figures
+    assert figures["peak_speed_mps"] <= figures["u_max"] * (1 + SPEED_TOLERANCE), figures
     # whenever the certificate says it is in force, J ≥ γ (issue 11: in every demo and test mission)
     assert figures["share_J_ge_gamma_in_force"] is None or figures["share_J_ge_gamma_in_force"] >= 0.999, figures
     for drone in ("d1", "d2", "d3"):
@@ -119,13 +118,12 @@ def test_a_vehicle_that_overshoots_stays_inside_apart_and_near_its_speed(tmp_pat
 def test_a_vehicle_whose_velocity_estimate_drifts_is_flown_against_it(tmp_path: Path) -> None:
     """The built-in vehicles' velocity estimates wander as PX4 SIH's do (0.08 m/s RMS per axis,
     flown as u − b), and the companions fly against the bias they measure (``max_bias_correction``,
-    docs/design.md §6): the mission stays inside and apart, and reports no speed past u_max's
-    tolerance plus the correction (issue 10)."""
+    docs/design.md §6): the mission stays inside, apart and near its speed (issue 10)."""
     figures, done = run_demo(tmp_path, "--estimate-bias", "0.08")  # the demo answers it: no --config
-    correction = load(tmp_path / "work" / "demo.toml").companion.response.max_bias_correction
-    assert correction > 0 and "max_bias_correction" in done.stdout
-    # the speed reported is the estimate's: what the vehicle truly flies plus the bias flown against
-    check_mission(figures, tmp_path / "work", speed_allowance=correction)
+    assert load(tmp_path / "work" / "demo.toml").companion.response.max_bias_correction > 0
+    assert "max_bias_correction" in done.stdout
+    # the states carry the velocity the position moves at (the reported one less the correction)
+    check_mission(figures, tmp_path / "work")
 
 
 def test_the_planners_level_is_the_one_the_mission_holds(tmp_path: Path) -> None:
