@@ -149,7 +149,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--estimate-bias", type=float, default=0.0, metavar="M/S",
-        help="built-in vehicles' velocity estimate drifts by this RMS per axis, flown as u - b (PX4 SIH-like: 0.08); "
+        help="built-in vehicles' velocity estimate drifts by this RMS per axis, flown as u - b (PX4 SIH-like: 0.05, 0.07 in norm); "
         "without --config the companions fly against it (companion.response.max_bias_correction); default 0",
     )
     parser.add_argument("--config", type=Path, help="a deployment to start from (its ports and pads are replaced)")

@@ -107,7 +107,7 @@ def add_builtin_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--estimate-bias", type=float, default=0.0, metavar="M/S",
         help="RMS per axis of a wandering bias of the reported velocity, which the vehicle's loop flies as u - b "
-        "(PX4 SIH-like: 0.08; default 0, none)",
+        "(PX4 SIH-like: 0.05, 0.07 m/s RMS in norm; default 0, none)",
     )
 
 

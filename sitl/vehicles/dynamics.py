@@ -34,8 +34,9 @@ class DynamicsConfig:
     max_speed_z: float = 1.5  # m/s, up or down
     max_yaw_rate_deg: float = 90.0
     # m/s RMS per horizontal axis of the velocity estimate's bias: an Ornstein-Uhlenbeck process of
-    # this correlation time, smoothed over a second (PX4 SIH: 0.08 RMS, mostly below 0.5 Hz, its
-    # truth 0.004 m/s RMS above 1 Hz, docs/px4.md); 0: the estimate is the truth
+    # this correlation time, smoothed over a second (PX4 SIH: 0.076 m/s RMS off its truth, about
+    # 0.05 per axis, mostly below 0.5 Hz, its truth 0.004 m/s RMS above 1 Hz, docs/px4.md); 0:
+    # the estimate is the truth
     estimate_bias: float = 0.0
     estimate_bias_time_s: float = 5.0
 

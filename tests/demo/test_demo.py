@@ -116,10 +116,10 @@ def test_a_vehicle_that_overshoots_stays_inside_apart_and_near_its_speed(tmp_pat
 
 
 def test_a_vehicle_whose_velocity_estimate_drifts_is_flown_against_it(tmp_path: Path) -> None:
-    """The built-in vehicles' velocity estimates wander as PX4 SIH's do (0.08 m/s RMS per axis,
+    """The built-in vehicles' velocity estimates wander as PX4 SIH's do (0.05 m/s RMS per axis,
     flown as u − b), and the companions fly against the bias they measure (``max_bias_correction``,
     docs/design.md §6): the mission stays inside, apart and near its speed (issue 10)."""
-    figures, done = run_demo(tmp_path, "--estimate-bias", "0.08")  # the demo answers it: no --config
+    figures, done = run_demo(tmp_path, "--estimate-bias", "0.05")  # the demo answers it: no --config
     assert load(tmp_path / "work" / "demo.toml").companion.response.max_bias_correction > 0
     assert "max_bias_correction" in done.stdout
     # the states carry the velocity the position moves at (the reported one less the correction)
