@@ -89,12 +89,13 @@ def test_the_largest_velocity_error_of_the_last_half_minute_keeps_a_wandering_bi
 
 def test_the_bias_flown_against_keeps_a_wandering_bias_inside_q_and_leaves_only_its_steps() -> None:
     # the bias above δ's cap: certified alone, the latest window lets it out (above); flown
-    # against, the drone stays in Q on the latest window alone
-    assert _farthest_east_wandering(hold_s=0.0, correction=0.2) < 0.0
+    # against up to that cap (max_bias_correction ≤ max_velocity_error), the drone stays in Q
+    # on the latest window alone
+    assert _farthest_east_wandering(hold_s=0.0, correction=0.1) < 0.0
     # held, certified alone the drone comes to rest (bias − δ_cap)/β₄ beyond the rows' boundary;
     # flown against, only the bias's step carries it beyond (until a window shows the step), by
     # 4 cm here, and it rests on the boundary: its farthest is 8 cm further in
-    alone, against = _farthest_east_wandering(hold_s=30.0), _farthest_east_wandering(hold_s=30.0, correction=0.2)
+    alone, against = _farthest_east_wandering(hold_s=30.0), _farthest_east_wandering(hold_s=30.0, correction=0.1)
     q, r = CFG.controller, CFG.companion.response
     boundary = -(q.fence_margin + r.max_velocity_error / q.beta_fence)
     assert against > boundary  # the step is seen: the correction lags its window
