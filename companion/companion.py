@@ -144,7 +144,6 @@ class Companion:
         )
         self.velocity_error = VelocityError(r.velocity_error_window_s, r.max_velocity_error, r.velocity_error_hold_s)
         self._flown: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, setpoint sent, v measured then)
-        self._asked = np.zeros(2)  # the QP's u of the last setpoint: the motion the others avoid
         self._correction = np.zeros(2)  # flown against the velocity estimate's bias since then (§6)
         self.state = State()
         self.globals: Globals | None = None
@@ -378,7 +377,6 @@ class Companion:
             sent = self.corrected(u)
             await link.fly(sent, climb)
             self._flown = (now, sent, v.vel.copy())
-            self._asked = u.copy()
             self.latencies.append(time.monotonic() - v.heard)
         elif not link.commanded():
             self._correction = np.zeros(2)  # the vehicle flies no setpoint of ours: nothing corrected
@@ -400,6 +398,10 @@ class Companion:
         (extrapolation, stopping points, a silent drone's path) are in the position's frame: told
         u = 0, a corrected vehicle settles reporting the correction, and is still."""
         return np.asarray(vel, dtype=float)[:2] - self._correction
+
+    def asked(self) -> np.ndarray | None:
+        """The QP's u of this tick's setpoint (the setpoint less its correction); None if none was sent."""
+        return None if self._flown is None else self._flown[1] - self._correction
 
     def corrected(self, u: np.ndarray) -> np.ndarray:
         """The setpoint for the QP's ``u``, flown against the velocity estimate's bias (§6); the
@@ -533,7 +535,8 @@ class Companion:
             xi=step.xi if step else 0.0, a2=step.a2 if step else 0.0, au=self.au,
             search=search_spec(self.search, self.globals.gamma if self.globals else None),
             tau=self.responder.value.tau, drops=self.drops(),
-            cmd=(float(self._asked[0]), float(self._asked[1])) if self._flown is not None else (0.0, 0.0),
+            # the QP's u, the setpoint less the correction: the motion its reported stopping point makes
+            cmd=(float(asked[0]), float(asked[1])) if (asked := self.asked()) is not None else (0.0, 0.0),
         )
         publisher.put(state)
         self.previous_au = self.au
