@@ -34,6 +34,7 @@ from gammawatch.errors import ConfigError
 from gammawatch.ground_station.keys import make_credentials
 
 from .mission_figures import certificate_text, custody_text, drops_text, figures_from_record, safety_text, status_line
+from .ports import free_port
 from .processes import die_with_parent
 from .vehicles import px4
 from .vehicles.layout import Layout
@@ -54,12 +55,6 @@ def pack_rates(cfg: Deployment) -> tuple[float, float]:
     with E_full at 100 %), the charge twice that, so that a cycle takes about 1.5 flights."""
     drain = cfg.controller.K_chg / cfg.companion.E_full * PACK_MAH
     return drain, CHARGE_PER_DRAIN * drain
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def demo_deployment(drones: int, workdir: Path, speed: float, base: Deployment | None = None) -> Deployment:

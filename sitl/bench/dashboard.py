@@ -31,6 +31,7 @@ from gammawatch.config import Deployment, DroneSection, FieldSection, dumps
 from gammawatch.protocol import Certificate, DroneState, Fsm, Keys, Tiling, encode, search_spec
 from gammawatch.protocol.session import companion_session
 
+from ..ports import free_port
 from .report import print_rows, write_json
 
 STATE_RATE = 20.0  # Hz: a companion's
@@ -57,18 +58,12 @@ def deployment(drones: int, side: float, workdir: Path) -> Deployment:
         mission="bench",
         field=FieldSection(x_min=0.0, x_max=side, y_min=0.0, y_max=side, res=0.1),
         drones=tuple(DroneSection(id=f"d{k + 1}", pad=pad, mavlink=f"udpin://127.0.0.1:{20000 + k}") for k, pad in enumerate(pads)),
-        zenoh=msgspec.structs.replace(base.zenoh, listen=(f"tcp/127.0.0.1:{_free_port()}",)),
+        zenoh=msgspec.structs.replace(base.zenoh, listen=(f"tcp/127.0.0.1:{free_port()}",)),
         ground=msgspec.structs.replace(
             base.ground, snapshot_path=str(workdir / "phi.snapshot"), record_path=str(workdir / "mission.sqlite"),
         ),
-        dashboard=msgspec.structs.replace(base.dashboard, port=_free_port()),
+        dashboard=msgspec.structs.replace(base.dashboard, port=free_port()),
     )
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _wait_listening(port: int, proc: subprocess.Popen, what: str) -> None:

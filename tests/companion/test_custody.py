@@ -8,7 +8,6 @@ p_o at the drone's pose, and its state (Δ included) is published as the compani
 from __future__ import annotations
 
 import contextlib
-import socket
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -22,18 +21,13 @@ from gammawatch.companion.surveillance import Surveillance
 from gammawatch.config import Deployment, DroneSection, SimObject, SimSection, ZenohSection
 from gammawatch.protocol import Certificate, Custody, CustodyAction, Detection, DroneState, DropReason, Fsm, Keys, encode, search_spec
 from gammawatch.protocol.session import companion_session, ground_session
+from gammawatch.sitl.ports import free_port
 from helpers.states import drone_state, state_key
 
 pytestmark = pytest.mark.timeout(45)
 
 OBJECT, MARKER = "aruco-5", (0.8, 0.5)
 TICK = 0.05
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def deployment() -> Deployment:

@@ -25,6 +25,7 @@ import msgspec
 import pytest
 
 from gammawatch.config import Deployment, dumps, load
+from gammawatch.sitl.ports import free_port
 
 DRONES = 2
 TOKEN = "test-token-5f1c"  # a test's own token, on loopback
@@ -101,9 +102,7 @@ def mission(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Mission]:
         cfg = load(work / "demo.toml")
         token_file = tmp / "token"
         token_file.write_text(TOKEN + "\n")
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
+        port = free_port()
         cfg = msgspec.structs.replace(cfg, dashboard=msgspec.structs.replace(cfg.dashboard, token_file=str(token_file), port=port))
         config = tmp / "dashboard.toml"
         config.write_text(dumps(cfg))

@@ -14,13 +14,9 @@ import sys
 import time
 from pathlib import Path
 
+from gammawatch.sitl.ports import free_port
+
 TESTS = Path(__file__).parents[1]  # on the agents' path: they import helpers.hostile
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def write_config(directory: Path, mission: str, **ground: object) -> Path:
