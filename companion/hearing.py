@@ -1,6 +1,7 @@
 """Drone states by region (docs/design.md §9): whom this drone hears, and where it is heard.
 
 A drone puts its state under the region (the tile) its position lies in (``StatePublisher``),
+the first past a region's edge under the region it left (``Tiling.holds``),
 and hears the regions meeting the disk of 2R, the paper's communication range, plus
 ``ground.tile_margin`` of travel around itself (``Hearing``). What a companion receives then
 depends on how many drones fly near it, not on the fleet's size. Zenoh keeps nothing put
@@ -35,10 +36,19 @@ class StatePublisher:
 
     def put(self, state: DroneState) -> None:
         region = self.tiling.region_of(state.pos)
-        if region != self.region or self._publisher is None:
-            self.undeclare()
-            self._publisher, self.region = self.session.declare_publisher(self.keys.state(self.drone, region)), region
+        if self._publisher is None or self.region is None or not self.tiling.holds(self.region, state.pos):
+            self._declare(region)
         self._publisher.put(encode(state))
+        if region != self.region:
+            # that first state past the edge went under the region it left: who hears only that
+            # one sees where the drone went, and forgets it rather than take it for silent, its
+            # way home for an obstacle (a searcher's failed solve under CI's flood); the next
+            # state goes under its own region
+            self._declare(region)
+
+    def _declare(self, region: tuple[int, int]) -> None:
+        self.undeclare()
+        self._publisher, self.region = self.session.declare_publisher(self.keys.state(self.drone, region)), region
 
     def undeclare(self) -> None:
         if self._publisher is not None:

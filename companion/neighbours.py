@@ -127,7 +127,14 @@ class Neighbours:
         self._left: dict[str, tuple[DroneState, float]] = {}
 
     def put(self, state: DroneState, received: float) -> Dropped | None:
-        """Keep ``state`` (``received``: monotonic) if it is its sender's next; else why not."""
+        """Keep ``state`` (``received``: monotonic) if it is its sender's next; else why not.
+
+        One heard live outside the regions we hear is its sender's first past their edge, put
+        under the region it left (``companion.hearing``): it has left our hearing, and is not
+        waited for (else its last state went stale, and it read as silent)."""
+        return self._keep(state, received, live=True)
+
+    def _keep(self, state: DroneState, received: float, live: bool) -> Dropped | None:
         if state.id == self.own_id:
             return None  # our own, heard back
         with self._lock:
@@ -136,8 +143,9 @@ class Neighbours:
         refused = self.order.check(state.id, state.seq, state.t, state.pos, received)
         if refused is None:
             with self._lock:
-                self._latest[state.id] = (state, received)
-                self._left.pop(state.id, None)
+                left = live and self._heard is not None and self.region_of is not None and self.region_of(state.pos) not in self._heard
+                (self._left if left else self._latest)[state.id] = (state, received)
+                (self._latest if left else self._left).pop(state.id, None)
         return refused
 
     def put_history(self, state: DroneState, received: float) -> Dropped | None:
@@ -158,7 +166,7 @@ class Neighbours:
                 # drone where it was really heard, until the station's later word or its own
                 self._latest[state.id] = self._left.pop(state.id)
                 return None
-        refused = self.put(state, received)
+        refused = self._keep(state, received, live=False)  # where it fell silent, heard or not
         if refused is None:
             with self._lock:
                 self._replied[state.id] = (state.seq, state.t)

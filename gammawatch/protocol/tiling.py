@@ -17,6 +17,11 @@ from ..errors import ConfigError
 from ..field import Field, Window
 from .keys import Keys
 
+# m: how far outside its key's region a state may lie (``Tiling.holds``): between two states at
+# 20 Hz a drone moves 0.015 m at the paper's u_max, 0.1 m at the ground station's max_speed
+# (2 m/s, the fastest state it takes as plausible)
+CROSSING_M = 0.1
+
 
 @dataclass(frozen=True, slots=True)
 class Tiling:
@@ -52,6 +57,23 @@ class Tiling:
         tx = min(max(math.floor((float(p[0]) - f.x_min) / side), 0), ntx - 1)
         ty = min(max(math.floor((float(p[1]) - f.y_min) / side), 0), nty - 1)
         return tx, ty
+
+    def holds(self, region: tuple[int, int], p: tuple[float, float] | np.ndarray) -> bool:
+        """Whether a state at ``p`` may go under ``region``'s key: ``p`` lies in it, or within
+        ``CROSSING_M`` of it (edge tiles reach beyond Q, as in ``region_of``). A drone puts its
+        first state past a region's edge under the region it left, so that those who hear only
+        that region see where it went rather than take it for silent (``companion.hearing``)."""
+        if self.region_of(p) == region:
+            return True
+        f, side = self.field, self.cells * self.field.res
+        nty, ntx = self.shape
+        tx, ty = region
+        if not self.contains(tx, ty):
+            return False
+        x, y = float(p[0]) - f.x_min, float(p[1]) - f.y_min
+        gx = max(tx * side - x if tx > 0 else 0.0, x - (tx + 1) * side if tx < ntx - 1 else 0.0, 0.0)
+        gy = max(ty * side - y if ty > 0 else 0.0, y - (ty + 1) * side if ty < nty - 1 else 0.0, 0.0)
+        return gx * gx + gy * gy <= CROSSING_M * CROSSING_M
 
     def all(self) -> list[tuple[int, int]]:
         nty, ntx = self.shape

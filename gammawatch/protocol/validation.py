@@ -76,7 +76,7 @@ class DropReason(StrEnum):
     OUTSIDE = "outside"  # a position outside Q
     STALE = "stale"  # older than the maximum age
     FUTURE = "future"  # from further ahead than clock skew explains
-    SENDER = "sender"  # the id in the payload is not the one in the key (or a state's position not in its key's region)
+    SENDER = "sender"  # the id in the payload is not the one in the key (or a state's position not in or by its key's region)
     UNKNOWN = "unknown"  # a drone the deployment does not list
     IMPLAUSIBLE = "implausible"  # a value no vehicle of the deployment or φ on this field has
     MISMATCH = "mismatch"  # other search parameters, or another ground station's epoch
@@ -191,7 +191,7 @@ class Validator:
         self._clock = clock
         self._specs: dict[Kind, _Spec] = {
             Kind.STATE: _Spec(
-                DroneState, _SMALL_MESSAGE, lambda m, a: m.id == a[0] and tiling.region_of(m.pos) == (int(a[1]), int(a[2])),
+                DroneState, _SMALL_MESSAGE, lambda m, a: m.id == a[0] and tiling.holds((int(a[1]), int(a[2])), m.pos),
                 lambda m: (m.pos,), lambda m: (m.id,),
             ),
             Kind.DETECTION: _Spec(

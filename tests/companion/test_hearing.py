@@ -101,3 +101,50 @@ async def test_a_drone_hears_its_regions_only_and_learns_of_the_drones_fallen_si
         hearing.close()
         stop.set()
         await asyncio.wait_for(service, 5.0)
+
+
+@pytest.mark.timeout(60)
+async def test_a_drone_flying_out_of_the_regions_heard_is_forgotten_not_taken_for_silent(tmp_path):
+    """Its first state past the edge comes under the region it left (``StatePublisher``): the
+    listener sees where it went. Else its last state heard went stale, it read as silent, and its
+    way home was an obstacle: a searcher's failed solve, 2 m from the drone, under CI's flood."""
+    cfg = load(write_config(tmp_path, "leaving"))
+    keys, tiling, stop = Keys(cfg.mission), Tiling(cfg.field.grid(), cfg.ground.tile_cells), asyncio.Event()
+    service = asyncio.create_task(GroundStation(cfg).run(stop))
+    await asyncio.sleep(0.3)
+    radius = 2.0 * cfg.search.R + cfg.ground.tile_margin
+    heard_regions = set(tiling.near(FAR, radius))
+    # d3 flies east along y = NEAR's at u_max, 0.015 m a state, out of the corner's regions
+    path = [np.array(NEAR) + np.array([0.015 * k, 0.0]) for k in range(400)]
+    out = next(k for k, q in enumerate(path) if tiling.region_of(q) not in heard_regions)
+    path = path[: out + 20]
+    order = SenderOrder(rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after)
+    table = Neighbours("d1", cfg.search.R, cfg.ground.drone_timeout, order, region_of=tiling.region_of)
+    inbox = Inbox(Validator(keys, tiling, cfg.limits(), max_age=cfg.ground.max_age))
+    hearing = Hearing(
+        keys, tiling, inbox, table, radius, lambda s: table.put(s, time.monotonic()),
+        lambda s: table.put_history(s, time.monotonic() - max(0.0, time.time() - s.t)),
+    )
+    try:
+        with companion_session(cfg.zenoh) as listener, companion_session(cfg.zenoh) as sender:
+            hearing.follow(listener, FAR, time.monotonic())
+            d3 = StatePublisher(sender, keys, tiling, "d3")
+            await asyncio.sleep(0.5)  # the subscription reaches the station
+            for seq, q in enumerate(path, start=1):
+                d3.put(drone_state(cfg, id="d3", seq=seq, pos=(float(q[0]), float(q[1]))))
+                await asyncio.sleep(0.05)
+            assert d3.region == tiling.region_of(path[-1]) and d3.region not in heard_regions
+            last_heard = table._latest.get("d3") or table._left.get("d3")
+            assert last_heard is not None and tiling.region_of(last_heard[0].pos) not in heard_regions, \
+                "the listener never heard where d3 went"
+            await asyncio.sleep(cfg.ground.drone_timeout + 0.5)  # what it heard of d3 is stale by now
+            # from anywhere on d3's way home (its pad unknown here: from where it was last heard)
+            for p in (FAR, np.array(NEAR), path[out - 1]):
+                assert "d3" not in table.near(np.asarray(p, dtype=float), time.monotonic()).ids
+            assert "d3" not in table.to_ask(time.monotonic())
+            assert inbox.counter.dropped == 0
+            d3.undeclare()
+    finally:
+        hearing.close()
+        stop.set()
+        await asyncio.wait_for(service, 5.0)

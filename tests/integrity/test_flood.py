@@ -154,7 +154,9 @@ def test_ten_thousand_hostile_messages_per_key_change_no_setpoint_crash_nothing_
         states = states_of(m, d, t0, time.time())
         fsm = Counter(s.fsm.value for s in states)
         check_(len(states) > 0 and set(fsm) == {"airborne"}, f"{d}: {dict(fsm)} during the flood")
-        check_(all(s.cert.solver_ok for s in states), f"{d}: a failed solve during the flood")
+        failed = [s for s in states if not s.cert.solver_ok]
+        check_(not failed, f"{d}: {len(failed)} failed solves during the flood: "
+               + "; ".join(f"{s.cert.solver} at ({s.pos[0]:.2f}, {s.pos[1]:.2f}) h_avd {s.cert.h_avd}" for s in failed[:5]))
     # the setpoints: d1 hovers as before, the searchers search as fast as before
     hover_before, hover = setpoints.speeds(SURVEILLING, t0 - HONEST_S, t0), setpoints.speeds(SURVEILLING, t0, t1)
     moved = m.displacement(SURVEILLING, t0, t1)

@@ -20,6 +20,7 @@ from gammawatch.protocol import (
     encode,
     encode_phi,
 )
+from gammawatch.protocol.tiling import CROSSING_M
 from helpers.hostile import batch, drone_state
 
 CFG = Deployment()
@@ -58,6 +59,25 @@ def test_a_state_is_believed_only_in_the_region_it_lies_in_and_an_old_one_only_a
     assert isinstance(validator().check(Kind.STATE, ORIGIN_D1, encode(old), history=True), DroneState)
     ahead = drone_state(CFG, t=time.time() + 30.0)  # the station's reply is no way round the clock
     assert validator().check(Kind.STATE, ORIGIN_D1, encode(ahead), history=True).reason is DropReason.FUTURE
+
+
+def test_a_state_just_past_its_keys_region_is_the_crossing_one_and_no_farther():
+    """A drone's first state past a region's edge goes under the region it left (companion.hearing):
+    believed within CROSSING_M of that region, never farther, nor in a region not beside it."""
+    side = CFG.ground.tile_cells * FIELD.res
+    edge = FIELD.x_min + 2 * side  # between regions (1, y) and (2, y)
+    inside = (edge - 0.01, 0.0)
+    left = TILING.state_key(KEYS, "d1", inside)
+    for dx, believed in ((0.01, True), (CROSSING_M - 0.001, True), (CROSSING_M + 0.001, False), (0.5, False)):
+        crossing = drone_state(CFG, pos=(edge + dx, 0.0))
+        assert TILING.region_of(crossing.pos) != TILING.region_of(inside)
+        m = validator().check(Kind.STATE, left, encode(crossing))
+        assert isinstance(m, DroneState) is believed, (dx, m)
+        if not believed:
+            assert m.reason is DropReason.SENDER
+    # Q's own edge: the edge tiles reach beyond Q as region_of's clamp does, whatever the distance
+    outside = drone_state(CFG, pos=(FIELD.x_max + 0.2, 0.0))
+    assert isinstance(validator().check(Kind.STATE, TILING.state_key(KEYS, "d1", outside.pos), encode(outside)), DroneState)
 
 
 @pytest.mark.parametrize("case", range(len(batch(CFG))))
