@@ -349,7 +349,8 @@ class Companion:
             position_ok=bool(np.all(np.isfinite(v.p)) and self.field.contains(v.p)),
             pad_clear=self.state.fsm is not Fsm.CHARGING or self.pad_clear(p, now),  # asked only there
             tiles_age=now - self.tiles_ok, failed=failed, busy=self._busy is not None, rota=self.rota_calls(now),
-            takeoff_commanded=link.quirks.takeoff_commanded, orders=self.orders, clock_offset=self.clock_offset(now),
+            takeoff_commanded=link.quirks.takeoff_commanded, commanded_landing=self.commanded_landing(link),
+            orders=self.orders, clock_offset=self.clock_offset(now),
             speed=float(np.hypot(*v.vel[:2])) if np.all(np.isfinite(v.vel[:2])) else math.inf,
             landing=link.landing(), landing_reserve=max(0.0, K_chg - self.cfg.controller.K_chg) * self.cfg.rota.turnaround_s / 2.0,
         )
@@ -368,12 +369,15 @@ class Companion:
             t0, u0, v0 = self._flown
             self.responder.update(now - t0, u0, v0, v.vel)
         self._flown = None
-        # an autopilot that takes off in offboard (PX4) climbs under the QP: over its pad, in Q
+        # an autopilot that takes off in offboard (PX4) climbs under the QP, and one that lands
+        # in the commanded mode descends under it: over its pad, in Q
         climbing = self.state.fsm is Fsm.TAKING_OFF and link.quirks.offboard_takeoff and link.commanded()
-        u = self.velocity(p, self.moving(v.vel), E, K_chg, now, phi, climbing=climbing)
+        descending = self.state.fsm is Fsm.LANDING and not self.state.touchdown and link.commanded()
+        u = self.velocity(p, self.moving(v.vel), E, K_chg, now, phi, over_pad=climbing or descending)
         if u is not None and link.commanded() and self._busy is None:
             c = self.cfg.companion
-            climb = float(np.clip(c.altitude_gain * (c.altitude - v.alt), -c.max_climb, c.max_climb)) if math.isfinite(v.alt) else 0.0
+            to = 0.0 if descending else c.altitude  # down through the touchdown altitude, not slowing to it
+            climb = float(np.clip(c.altitude_gain * (to - v.alt), -c.max_climb, c.max_climb)) if math.isfinite(v.alt) else 0.0
             sent = self.corrected(u)
             await link.fly(sent, climb)
             self._flown = (now, sent, v.vel.copy())
@@ -384,6 +388,12 @@ class Companion:
         # after the setpoint: it waits for nothing of this
         self.hearing.follow(session, p, now, self.globals.silent if self.globals is not None else ())
         self.publish(publisher, wall, p, v, E, limiter)
+
+    def commanded_landing(self, link: Link) -> bool:
+        """Whether a landing descends in the commanded mode first: the deployment says, or else
+        the autopilot's quirks (``companion.commanded_landing``)."""
+        wanted = self.cfg.companion.commanded_landing
+        return link.quirks.commanded_landing if wanted is None else wanted
 
     def autopilot_speed_limit(self) -> float | None:
         """The autopilot's own horizontal speed limit, as every companion sets it: the QP's u_max
@@ -424,23 +434,24 @@ class Companion:
 
     def velocity(
         self, p: np.ndarray, vel: np.ndarray, E: float, K_chg: float, now: float, phi: tuple[Window, np.ndarray] | None,
-        *, climbing: bool = False,
+        *, over_pad: bool = False,
     ) -> np.ndarray | None:
         """What to fly this tick; None when the companion must not command the vehicle.
 
         A covering drone's terms of the team certificate (ξ_i, ‖a_i‖², a_iᵀu_i) are computed in
-        every covering state, holding included: the searching drones pay for them. ``climbing``:
-        a take-off in the commanded mode, held over the pad by the same rows as the way home.
+        every covering state, holding included: the searching drones pay for them. ``over_pad``:
+        a take-off or a landing in the commanded mode, held over the pad by the same rows as the
+        way home.
         """
         f = self.state.fsm
         self.au = 0.0
-        if f not in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING) and not climbing:
+        if f not in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING) and not over_pad:
             self.last_step = None
             return None
         g = self.globals
         near = self.neighbours.near(p, now)
-        if climbing:
-            phi = None  # it covers no ground yet: its only task is to stay over its pad
+        if over_pad:
+            phi = None  # it covers no ground: its only task is to stay over its pad
         elif f is not Fsm.RETURNING and (phi is None or g is None):
             self.last_step = None
             return np.zeros(2)  # tiles not in yet (just took off, or moved fast): hover
@@ -458,7 +469,7 @@ class Companion:
             p=p, E=E if math.isfinite(E) else self.rules.E_min, K_chg=K_chg, pad=self.pad,
             avoid=kept.positions,
             cut=near.positions[near.covering], ties=near.ties[near.covering], phi=phi,
-            target=self.pad if f is Fsm.RETURNING or climbing else None if f is Fsm.HOLDING else self.p_o,
+            target=self.pad if f is Fsm.RETURNING or over_pad else None if f is Fsm.HOLDING else self.p_o,
             counted=counted, previous_xi=last.xi if last else 0.0, previous_a2=last.a2 if last else 0.0,
             previous_au=self.previous_au, v=vel,
             response=dataclasses.replace(self.responder.value, velocity_error=self.velocity_error.value),
@@ -468,7 +479,7 @@ class Companion:
         )
         self.last_step = step = control_step(
             self.qp, self.field, self.search, team, situation, self.cfg.controller.certify_margin,
-            home_radius=self.rules.home_radius if f is Fsm.RETURNING or climbing else None,
+            home_radius=self.rules.home_radius if f is Fsm.RETURNING or over_pad else None,
         )
         u = np.zeros(2) if f is Fsm.HOLDING else step.solution.u
         self.au = float(step.a @ u) if step.a is not None else 0.0
@@ -569,8 +580,12 @@ class Companion:
         if not (flying and link.state.in_air):
             return
         _log.info("%s: landing before exit", self.me.id)
-        self.state = self.state.to(Fsm.LANDING, time.monotonic(), "the companion is stopping: landing first")
-        self.start(Action.LAND, link)
+        why = "the companion is stopping: landing first"
+        if self.commanded_landing(link) and link.commanded():  # the ticks below descend it, then hand it over
+            self.state = dataclasses.replace(self.state.to(Fsm.LANDING, time.monotonic(), f"{why}, descending"), touchdown=False)
+        else:
+            self.state = self.state.to(Fsm.LANDING, time.monotonic(), why)
+            self.start(Action.LAND, link)
         deadline = time.monotonic() + timeout
         while self.state.fsm is Fsm.LANDING and time.monotonic() < deadline:
             await self.tick(link, session, publisher, limiter)

@@ -56,6 +56,11 @@ class Rules:
     retry_after: float  # s on the pad after a take-off failed max_attempts times
     E_go: float  # the charge from which a drone the rota calls up early takes off
     charge_stall_s: float = 300.0  # s on the ground with E not rising that is not charging
+    # a landing in the commanded mode hands the vehicle to the autopilot's landing this high (m),
+    # or once this long (s) has passed: an altitude estimate that drifts up (PX4 SIH's, after
+    # its barometer timed out) must not keep a drone descending on the ground
+    touchdown_altitude: float = 0.3
+    descent_timeout: float = 10.0
 
     @property
     def home_radius(self) -> float:
@@ -77,6 +82,9 @@ class Rules:
             hold_timeout=c.hold_timeout, takeoff_timeout=c.takeoff_timeout, override_grace=c.override_grace,
             altitude_tolerance=c.altitude_tolerance, max_attempts=c.max_attempts, retry_after=c.retry_after,
             E_go=cfg.rota.go_from(q.E_min, q.E_max), charge_stall_s=c.charge_stall_s,
+            touchdown_altitude=c.touchdown_altitude,
+            # twice the descent at the commanded rate, and the grace for MAVSDK to catch up
+            descent_timeout=2.0 * (c.altitude - c.touchdown_altitude) / c.max_climb + c.override_grace,
         )
 
 
@@ -126,6 +134,9 @@ class Seen:
     # the vehicle's position is known and inside Q: a PX4 SITL instance not yet settled put its
     # pad 0.47 m outside the field, took off from there and was lost to a failsafe
     position_ok: bool = True
+    # a landing descends in the commanded mode, over the pad under the QP, down to
+    # ``Rules.touchdown_altitude``; then the autopilot's landing touches down (docs/design.md §5)
+    commanded_landing: bool = False
 
 
 # states someone else put the vehicle in: no link gap hands it back to Algorithm 1
@@ -149,6 +160,7 @@ class State:
     before: Fsm | None = None  # LINK_LOST: the state the link was lost in (None: never linked)
     attempts: int = 0  # of the action this state sent, refused so far
     charged: tuple[float, float] | None = None  # CHARGING: (t, E) when E last rose
+    touchdown: bool = True  # LANDING: the autopilot's landing was asked for (False: still descending in ours)
 
     def to(self, fsm: Fsm, t: float, reason: str, *, attempts: int = 0) -> State:
         return State(fsm=fsm, since=t, reason=reason, attempts=attempts)
@@ -176,7 +188,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
 
     flying_ours = f in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING) or (
         f is Fsm.TAKING_OFF and seen.takeoff_commanded and not seen.on_ground
-    )
+    ) or (f is Fsm.LANDING and not state.touchdown)
     if flying_ours:
         if seen.commanded or seen.busy:
             # out of the commanded mode while our own command runs is not a take-over
@@ -228,7 +240,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
                 )), None
         case Fsm.TAKING_OFF:
             if seen.orders.home:
-                return state.to(Fsm.LANDING, t, "the operator's land, during the take-off"), Action.LAND
+                return _landing(state, seen, t, "the operator's land, during the take-off")
             # in the air, not merely at the altitude: a PX4 SITL instance whose home was not yet
             # set read 1.2 m on its pad, started offboard there and was taken for overridden
             if not seen.on_ground and seen.alt >= rules.altitude - rules.altitude_tolerance:
@@ -238,7 +250,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
                 return state.to(Fsm.CHARGING, t, "the take-off never happened"), None
         case Fsm.AIRBORNE:
             if battery_low and rules.lands_here(seen):
-                return state.to(Fsm.LANDING, t, f"E = {seen.E:.0f} ≤ {low} over the pad"), Action.LAND
+                return _landing(state, seen, t, f"E = {seen.E:.0f} ≤ {low} over the pad")
             if battery_low:
                 # the energy row (soft, ε_ν) did not bring it home in time: go there now
                 return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ {low} away from the pad"), None
@@ -256,7 +268,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
         case Fsm.RETURNING:
             # low battery or no ground station: either way the pad is where this ends
             if rules.lands_here(seen):
-                return state.to(Fsm.LANDING, t, "over the pad"), Action.LAND
+                return _landing(state, seen, t, "over the pad")
         case Fsm.HOLDING:
             if battery_low:
                 return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ {low} while holding"), None
@@ -269,6 +281,14 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             if t - state.since >= rules.hold_timeout:
                 return state.to(Fsm.RETURNING, t, "no ground station: going home"), None
         case Fsm.LANDING:
+            if not state.touchdown and (
+                seen.on_ground or seen.alt <= rules.touchdown_altitude or t - state.since >= rules.descent_timeout
+            ):
+                why = f"{seen.alt:.2f} m: the autopilot lands" if seen.alt <= rules.touchdown_altitude else (
+                    "on the ground: the autopilot lands" if seen.on_ground else
+                    f"still at {seen.alt:.2f} m after {t - state.since:.0f} s of descent: the autopilot lands"
+                )
+                return replace(state, touchdown=True, reason=why), Action.LAND
             if seen.on_ground and not seen.armed:
                 if seen.orders.home:
                     return state.to(Fsm.IDLE, t, "landed on the operator's order: waiting for a take-off"), None
@@ -279,6 +299,14 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             if seen.commanded and not seen.on_ground:
                 return state.to(Fsm.HOLDING, t, "command handed back"), None
     return state, None
+
+
+def _landing(state: State, seen: Seen, t: float, reason: str) -> tuple[State, Action | None]:
+    """Into LANDING: the autopilot's landing now, or first a descent in the commanded mode
+    (``Seen.commanded_landing``), which the LANDING state hands to it near the ground."""
+    if seen.commanded_landing and seen.commanded:
+        return replace(state.to(Fsm.LANDING, t, f"{reason}: descending"), touchdown=False), None
+    return state.to(Fsm.LANDING, t, reason), Action.LAND
 
 
 def _no_station(seen: Seen, since: bool = False) -> str:

@@ -539,6 +539,12 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
     # (landed off its pad, a charger down): it waits there, and says why. Autopilots report
     # whole percents: at 1 C one takes 36 s, near full far longer
     charge_stall_s: Seconds = 300.0
+    # land in the commanded mode: descend over the pad under the QP, fence and avoidance rows
+    # included, to touchdown_altitude, where the autopilot's landing touches down. PX4 SITL's
+    # AUTO.LAND flew its biased velocity estimate 0.40 m sideways in 11 s, 0.13 m out of Q
+    # (docs/px4.md). None: the autopilot's default (PX4 yes; ArduPilot no, its LAND stayed in Q)
+    commanded_landing: bool | None = None
+    touchdown_altitude: Metres = 0.3
     altitude_gain: Hz = 1.0  # 1/s: climb rate per metre of altitude error
     max_climb: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 0.5  # m/s
     E_full: Annotated[float, msgspec.Meta(gt=0.0, le=1e12)] = 4000.0  # E of a full battery (100 %)
@@ -553,6 +559,11 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
         return 1.5 * self.control_rate if self.max_control_rate is None else self.max_control_rate
 
     def __post_init__(self) -> None:
+        if not 0.0 < self.touchdown_altitude < self.altitude - self.altitude_tolerance:
+            raise ConfigError(
+                f"companion.touchdown_altitude ({self.touchdown_altitude:g} m) must lie between 0 and the mission altitude "
+                f"less its tolerance ({self.altitude - self.altitude_tolerance:g} m): a commanded landing descends from there to it"
+            )
         # every receiver takes a sender's states at up to twice control_rate (SenderOrder), and
         # half of that is its margin for jitter
         if self.max_control_rate is not None and not self.control_rate <= self.max_control_rate <= 1.5 * self.control_rate:

@@ -60,14 +60,16 @@ class World:
 @contextlib.asynccontextmanager
 async def flying_world(
     tmp_path: Path, drones: int = 1, battery_speed: float = 1.0, listed: tuple[str, ...] = (),
-    clock_offset: float = 0.0, step_on_pose: bool = True,
+    clock_offset: float = 0.0, step_on_pose: bool = True, commanded_landing: bool | None = None,
 ) -> AsyncIterator[World]:
     """``drones`` flying drones; ``listed``: more ids the deployment lists, with no vehicle
     and no companion, for a test to speak as; ``clock_offset``: s the companions' wall clocks
-    run ahead of the ground station's (a Raspberry Pi has no real-time clock); ``step_on_pose``:
-    the companions' ``companion.step_on_pose``."""
+    run ahead of the ground station's (a Raspberry Pi has no real-time clock); ``step_on_pose``,
+    ``commanded_landing``: the companions' settings of those names."""
     flying = demo_deployment(drones, tmp_path, battery_speed)
-    flying = msgspec.structs.replace(flying, companion=msgspec.structs.replace(flying.companion, step_on_pose=step_on_pose))
+    flying = msgspec.structs.replace(flying, companion=msgspec.structs.replace(
+        flying.companion, step_on_pose=step_on_pose, commanded_landing=commanded_landing,
+    ))
     drain, charge = pack_rates(flying)
     vehicle = VehicleConfig(
         battery=BatteryConfig(initial_mah=5000.0, drain_mah_per_s=drain, charge_mah_per_s=charge),

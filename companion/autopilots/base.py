@@ -49,6 +49,10 @@ class Quirks:
     offboard_takeoff: bool = False
     # whether the take-off climbs in one of ``commanded_modes`` (then leaving it is a take-over)
     takeoff_commanded: bool = False
+    # land in the commanded mode down to ``companion.touchdown_altitude``, the companion
+    # descending the vehicle over its pad with the QP, before the autopilot's landing touches
+    # down; the deployment's ``companion.commanded_landing`` overrides it
+    commanded_landing: bool = False
     # the autopilot's parameters for ``LastLine``: its geofence, failsafes and setpoint timeout
     last_line: Callable[[LastLine], dict[str, float]] = lambda line: {}
     # the parameter the pack's capacity (mAh) is read from, where ``last_line`` needs it

@@ -10,6 +10,10 @@
   is in ``mode_req_prevent_arming``; OFFBOARD without setpoints fails "No offboard signal"), both
   said only as "Resolve system health failures first". This, not an accelerometer timeout, kept
   PX4 SITL drones on their pads after their first landing (docs/px4.md).
+* Landing is in offboard too, down to ``companion.touchdown_altitude`` (0.3 m), the companion
+  descending the vehicle over its pad with its QP; AUTO.LAND takes the last of it. AUTO.LAND
+  from the mission altitude holds its position on the velocity estimate, which SIH biases:
+  one drifted 0.40 m sideways in 11 s of descent, 0.13 m out of Q, with no row applying.
 * Its health flags are reliable: arming waits for them.
 * AUTO.TAKEOFF levels off short of its target (1.05–1.09 m of 1.2 on v1.16 SITL, by MAVSDK's
   relative altitude): the take-off asks for 0.2 m more.
@@ -65,5 +69,6 @@ PX4 = Quirks(
     takeoff_extra_m=0.2,
     offboard_takeoff=True,
     takeoff_commanded=True,
+    commanded_landing=True,
     last_line=last_line,
 )

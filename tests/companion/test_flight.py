@@ -85,6 +85,34 @@ async def test_returns_lands_on_low_battery_and_takes_off_after_charging(world_f
         assert np.linalg.norm(landed_at[0] - pad) <= cfg.controller.d_chg, (landed_at[0], pad)
 
 
+async def test_a_commanded_landing_descends_in_guided_over_the_pad_and_the_autopilot_touches_down(world_factory) -> None:
+    """``companion.commanded_landing`` (PX4's default) on the built-in ArduCopter: the descent is
+    the companion's, in GUIDED under the QP, down to the touchdown altitude; LAND does the rest."""
+    async with world_factory(battery_speed=6.0, commanded_landing=True) as world:
+        c, vehicle = world.companions["d1"], world.server.vehicles[0]
+        trace = []  # (fsm, mode, altitude, setpoints sent so far) while landing
+
+        def track() -> bool:
+            if world.fsm() is Fsm.LANDING:
+                trace.append((c.state.touchdown, vehicle.mode, float(vehicle.dynamics.position[2]), len(c.latencies)))
+            return bool(trace) and world.fsm() is Fsm.CHARGING
+
+        await world.until(track, 90, "a landing")
+        cfg = world.cfg.companion
+        descent = [t for t in trace if not t[0]]
+        handed = [t for t in trace if t[0]]
+        assert descent and handed, trace[:5]
+        assert {t[1] for t in descent} == {CopterMode.GUIDED}  # ours all the way down
+        assert descent[-1][3] > descent[0][3]  # setpoints sent through it
+        assert descent[0][2] >= cfg.altitude - cfg.altitude_tolerance - 0.05
+        # handed over at the touchdown altitude (a tick's descent and a telemetry period late at most)
+        assert cfg.touchdown_altitude - 0.1 <= handed[0][2] <= cfg.touchdown_altitude + 0.02, handed[0]
+        assert CopterMode.LAND in {t[1] for t in handed}
+        pad = np.array(world.cfg.drones[0].pad)
+        assert np.linalg.norm(position(world) - pad) <= world.cfg.controller.d_chg
+        assert not vehicle.armed
+
+
 async def test_ground_station_lost_hover_then_return_and_land(world_factory) -> None:
     async with world_factory() as world:
         await world.until(lambda: world.fsm() is Fsm.AIRBORNE, 40, "airborne")

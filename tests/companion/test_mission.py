@@ -152,6 +152,49 @@ def test_the_landing_starts_within_half_d_chg_or_where_the_drone_has_settled() -
     assert state.fsm is Fsm.LANDING and commands == [Action.LAND]
 
 
+def test_a_commanded_landing_descends_in_our_mode_then_hands_the_touchdown_to_the_autopilot() -> None:
+    """PX4's AUTO.LAND flew its biased estimate 0.40 m sideways, out of Q: a landing descends under
+    the QP to the touchdown altitude first, and only there asks for the autopilot's landing."""
+    ours = replace(AIR, E=1400, pad_distance=0.1, commanded_landing=True)
+    state, commands = run(State(fsm=Fsm.RETURNING), ours)
+    assert state.fsm is Fsm.LANDING and not state.touchdown and commands == [None]
+    state, commands = run(state, replace(ours, t=1, alt=0.8), replace(ours, t=2, alt=0.45))
+    assert not state.touchdown and commands == [None, None]  # still ours, descending
+    state, commands = run(state, replace(ours, t=3, alt=0.29), replace(ours, t=3.1, alt=0.28, commanded=False, landing=True))
+    assert state.touchdown and commands == [Action.LAND, None] and "0.29 m" in state.reason  # asked once
+    state, _ = run(state, replace(GROUND, t=5, E=1390))
+    assert state.fsm is Fsm.CHARGING
+    # an autopilot that lands in its own mode, or a vehicle not in ours: its landing at once
+    for seen in (replace(ours, commanded_landing=False), replace(ours, commanded=False)):
+        state, commands = run(State(fsm=Fsm.RETURNING), seen)
+        assert state.fsm is Fsm.LANDING and state.touchdown and commands == [Action.LAND]
+
+
+def test_a_commanded_descent_that_does_not_reach_the_touchdown_altitude_is_still_handed_over() -> None:
+    """An altitude estimate that rose (PX4 SIH's barometer timed out) reads high on the ground:
+    ground contact, or the descent's timeout, hands it to the autopilot all the same."""
+    ours = replace(AIR, E=1400, pad_distance=0.1, commanded_landing=True)
+    state, _ = run(State(fsm=Fsm.RETURNING), ours)
+    touched, commands = run(state, replace(ours, t=2, alt=0.9, on_ground=True))
+    assert touched.touchdown and commands == [Action.LAND] and "on the ground" in touched.reason
+    late = state.since + RULES.descent_timeout
+    assert RULES.descent_timeout >= 2 * (1.2 - RULES.touchdown_altitude) / 0.5  # twice the descent at max_climb
+    waited, commands = run(state, replace(ours, t=late - 0.1, alt=0.9), replace(ours, t=late, alt=0.9))
+    assert waited.touchdown and commands == [None, Action.LAND]
+
+
+def test_a_pilot_taking_over_a_commanded_descent_is_never_fought() -> None:
+    ours = replace(AIR, E=1400, pad_distance=0.1, commanded_landing=True)
+    state, _ = run(State(fsm=Fsm.RETURNING), ours)
+    state, commands = run(state, replace(ours, t=1, alt=0.9, commanded=False), replace(ours, t=2.1, alt=0.8, commanded=False))
+    assert state.fsm is Fsm.OVERRIDDEN and commands == [None, None]
+    # the autopilot's own landing, once asked for, leaves our mode as it must: no take-over
+    handed = replace(state, fsm=Fsm.LANDING, touchdown=True)
+    autopilots = replace(ours, commanded=False, landing=True)
+    state, commands = run(handed, replace(autopilots, t=3, alt=0.2), replace(autopilots, t=5, alt=0.1))
+    assert state.fsm is Fsm.LANDING and commands == [None, None]
+
+
 def test_ground_station_lost_hover_then_return_then_land() -> None:
     state, _ = run(State(fsm=Fsm.AIRBORNE), replace(AIR, t=10, ground_age=1.5))
     assert state.fsm is Fsm.HOLDING

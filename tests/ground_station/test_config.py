@@ -54,6 +54,8 @@ def test_defaults_build_the_shared_model():
         ("[[drones]]\nid = 'a'\npad = [0.0, 0.0]\nmavlink = '/dev/ttyUSB0'", "drones.mavlink"),
         ("[companion]\ncontrol_rate = 0", "companion.control_rate"),
         ("[companion]\nmax_control_rate = 35.0", "companion.max_control_rate"),  # above 1.5 × control_rate
+        ("[companion]\ntouchdown_altitude = 1.15", "companion.touchdown_altitude"),  # above altitude less its tolerance
+        ("[companion]\ncommanded_landing = 'yes'", "$.companion.commanded_landing"),
         ("[surveillance]\nrelief_distance = 0.6", "surveillance.relief_distance"),  # avoidance holds the heir there
         ("[field\nres = 1", "not valid TOML"),
     ],
