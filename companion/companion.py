@@ -576,14 +576,19 @@ class Companion:
         """
         if self._busy is not None:
             await asyncio.gather(self._busy, return_exceptions=True)
-        flying = self.state.fsm in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING, Fsm.TAKING_OFF)
+        descending = self.state.fsm is Fsm.LANDING and not self.state.touchdown
+        flying = self.state.fsm in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING, Fsm.TAKING_OFF) or descending
         if not (flying and link.state.in_air):
             return
         _log.info("%s: landing before exit", self.me.id)
         why = "the companion is stopping: landing first"
-        if self.commanded_landing(link) and link.commanded():  # the ticks below descend it, then hand it over
+        # over the pad as Algorithm 1 lands there (Rules.lands_here)
+        over_pad = bool(np.all(np.isfinite(link.state.p))) and float(np.linalg.norm(link.state.p - self.pad)) <= self.rules.d_chg / 2.0
+        if descending:
+            pass  # our descent goes on: the ticks below hand it over
+        elif self.commanded_landing(link) and link.commanded() and over_pad:  # the ticks below descend it, then hand it over
             self.state = dataclasses.replace(self.state.to(Fsm.LANDING, time.monotonic(), f"{why}, descending"), touchdown=False)
-        else:
+        else:  # the autopilot's landing where it is: a descent steered to a pad it is far from would end anywhere
             self.state = self.state.to(Fsm.LANDING, time.monotonic(), why)
             self.start(Action.LAND, link)
         deadline = time.monotonic() + timeout

@@ -55,12 +55,12 @@ class Rules:
     max_attempts: int  # a refused action is sent this many times in all
     retry_after: float  # s on the pad after a take-off failed max_attempts times
     E_go: float  # the charge from which a drone the rota calls up early takes off
-    charge_stall_s: float = 300.0  # s on the ground with E not rising that is not charging
     # a landing in the commanded mode hands the vehicle to the autopilot's landing this high (m),
     # or once this long (s) has passed: an altitude estimate that drifts up (PX4 SIH's, after
     # its barometer timed out) must not keep a drone descending on the ground
-    touchdown_altitude: float = 0.3
-    descent_timeout: float = 10.0
+    touchdown_altitude: float
+    descent_timeout: float
+    charge_stall_s: float = 300.0  # s on the ground with E not rising that is not charging
 
     @property
     def home_radius(self) -> float:
@@ -182,8 +182,12 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             # our landing goes on: a telemetry gap during it had read as a take-over, and the
             # drone then sat IDLE on its pad for good (a 600 s five-drone demo under load)
             return state.to(Fsm.LANDING, t, "MAVLink back: still landing"), None
+        if state.before is Fsm.LANDING and seen.commanded and seen.commanded_landing:
+            # our descent goes on, from where the gap left it (HOLDING would climb it back)
+            return replace(state.to(Fsm.LANDING, t, "MAVLink back: still descending"), touchdown=False), None
         return state.to(Fsm.HOLDING if seen.commanded else Fsm.OVERRIDDEN, t, "MAVLink back, in the air"), None
-    if seen.failed is not None:
+    landed = seen.on_ground and not seen.armed
+    if seen.failed is not None and not (seen.failed[0] is Action.LAND and landed):  # a LAND refused once down is moot
         return _refused(state, *seen.failed, t, rules)
 
     flying_ours = f in (Fsm.AIRBORNE, Fsm.RETURNING, Fsm.HOLDING) or (
@@ -281,7 +285,10 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             if t - state.since >= rules.hold_timeout:
                 return state.to(Fsm.RETURNING, t, "no ground station: going home"), None
         case Fsm.LANDING:
-            if not state.touchdown and (
+            # the hand-over only to a vehicle in our mode: one a pilot took is left to the grace,
+            # then OVERRIDDEN (above), never given a LAND
+            ours = (seen.commanded or seen.busy) and state.not_commanded_since is None
+            if not state.touchdown and not landed and ours and (
                 seen.on_ground or seen.alt <= rules.touchdown_altitude or t - state.since >= rules.descent_timeout
             ):
                 why = f"{seen.alt:.2f} m: the autopilot lands" if seen.alt <= rules.touchdown_altitude else (

@@ -559,10 +559,12 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
         return 1.5 * self.control_rate if self.max_control_rate is None else self.max_control_rate
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.touchdown_altitude < self.altitude - self.altitude_tolerance:
+        if not self.flying_altitude <= self.touchdown_altitude < self.altitude - self.altitude_tolerance:
             raise ConfigError(
-                f"companion.touchdown_altitude ({self.touchdown_altitude:g} m) must lie between 0 and the mission altitude "
-                f"less its tolerance ({self.altitude - self.altitude_tolerance:g} m): a commanded landing descends from there to it"
+                f"companion.touchdown_altitude ({self.touchdown_altitude:g} m) must lie between flying_altitude "
+                f"({self.flying_altitude:g} m: below it the others no longer avoid a drone the QP still steers) and the "
+                f"mission altitude less its tolerance ({self.altitude - self.altitude_tolerance:g} m), "
+                "from where a commanded landing descends"
             )
         # every receiver takes a sender's states at up to twice control_rate (SenderOrder), and
         # half of that is its margin for jitter

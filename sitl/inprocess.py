@@ -34,6 +34,7 @@ class World:
     companions: dict[str, Companion]
     ground_stop: asyncio.Event
     ground_task: asyncio.Task
+    companion_stop: asyncio.Event = field(default_factory=asyncio.Event)
     tasks: list[asyncio.Task] = field(default_factory=list)
 
     async def until(self, predicate: Callable[[], bool], timeout: float, what: str) -> float:
@@ -55,6 +56,11 @@ class World:
     async def stop_ground(self) -> None:
         self.ground_stop.set()
         await self.ground_task
+
+    async def stop_companions(self) -> None:
+        """Stop every companion as a signal would: each lands its drone first (``land_before_exit``)."""
+        self.companion_stop.set()
+        await asyncio.wait_for(asyncio.gather(*self.tasks, return_exceptions=True), 60)
 
 
 @contextlib.asynccontextmanager
@@ -80,17 +86,16 @@ async def flying_world(
     cfg = msgspec.structs.replace(flying, drones=flying.drones + extra)
     links = ServerConfig(links=tuple(d.mavlink for d in flying.drones))
     server = VehicleServer(Layout.from_deployment(flying), vehicle, links)
-    ground_stop, companion_stop = asyncio.Event(), asyncio.Event()
+    ground_stop = asyncio.Event()
     with server:
         ground_task = asyncio.create_task(GroundStation(cfg).run(ground_stop))
         wall = (lambda: time.time() + clock_offset) if clock_offset else time.time
         companions = {d.id: Companion(cfg, d.id, wall=wall) for d in flying.drones}
         world = World(cfg, server, companions, ground_stop, ground_task)
-        world.tasks = [asyncio.create_task(c.run(companion_stop)) for c in companions.values()]
+        world.tasks = [asyncio.create_task(c.run(world.companion_stop)) for c in companions.values()]
         try:
             yield world
         finally:
-            companion_stop.set()
-            await asyncio.wait_for(asyncio.gather(*world.tasks, return_exceptions=True), 60)
+            await world.stop_companions()
             ground_stop.set()
             await asyncio.gather(ground_task, return_exceptions=True)

@@ -113,6 +113,18 @@ async def test_a_commanded_landing_descends_in_guided_over_the_pad_and_the_autop
         assert not vehicle.armed
 
 
+async def test_a_companion_stopped_during_its_commanded_descent_still_hands_it_to_the_autopilot(world_factory) -> None:
+    """Stopped mid-descent, the companion lands before it exits as in any other flying state:
+    it descends on, then LAND touches down. It once returned at once, the vehicle left hovering."""
+    async with world_factory(battery_speed=6.0, commanded_landing=True) as world:
+        c, vehicle = world.companions["d1"], world.server.vehicles[0]
+        await world.until(lambda: world.fsm() is Fsm.LANDING and not c.state.touchdown, 90, "a commanded descent")
+        await world.stop_companions()
+        assert c.state.fsm is Fsm.CHARGING, c.state
+        assert vehicle.mode is CopterMode.LAND and not vehicle.armed
+        assert vehicle.dynamics.position[2] == 0.0
+
+
 async def test_ground_station_lost_hover_then_return_and_land(world_factory) -> None:
     async with world_factory() as world:
         await world.until(lambda: world.fsm() is Fsm.AIRBORNE, 40, "airborne")

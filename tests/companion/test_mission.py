@@ -195,6 +195,41 @@ def test_a_pilot_taking_over_a_commanded_descent_is_never_fought() -> None:
     assert state.fsm is Fsm.LANDING and commands == [None, None]
 
 
+def test_a_pilot_taking_over_near_the_ground_is_given_no_land() -> None:
+    """Out of our mode at 0.4 m, the descent reaches the touchdown altitude within the grace: no
+    LAND goes to the pilot's vehicle, and the grace ends in OVERRIDDEN (then IDLE, not CHARGING)."""
+    ours = replace(AIR, E=1400, pad_distance=0.1, commanded_landing=True)
+    state, _ = run(State(fsm=Fsm.RETURNING), ours)
+    pilot = replace(ours, commanded=False)
+    state, commands = run(state, replace(pilot, t=1, alt=0.4), replace(pilot, t=1.5, alt=0.29), replace(pilot, t=2.1, alt=0.2))
+    assert commands == [None, None, None] and state.fsm is Fsm.OVERRIDDEN
+    state, _ = run(state, replace(GROUND, t=5, E=1390))
+    assert state.fsm is Fsm.IDLE
+
+
+def test_a_link_gap_during_the_commanded_descent_resumes_it_or_stands_aside() -> None:
+    ours = replace(AIR, E=1400, pad_distance=0.1, commanded_landing=True, alt=0.7)
+    descending, _ = run(State(fsm=Fsm.RETURNING), ours)
+    lost, _ = run(descending, replace(ours, t=1, link_ok=False))
+    assert lost.fsm is Fsm.LINK_LOST and lost.before is Fsm.LANDING
+    resumed, commands = run(lost, replace(ours, t=2.5))
+    assert resumed.fsm is Fsm.LANDING and not resumed.touchdown and commands == [None]  # not HOLDING, which climbs
+    # the autopilot held it when our setpoints stopped (PX4: COM_OBL_RC_ACT): its failsafe, not fought
+    held, commands = run(lost, replace(ours, t=2.5, commanded=False))
+    assert held.fsm is Fsm.OVERRIDDEN and commands == [None]
+
+
+def test_a_descent_that_finds_the_vehicle_landed_and_disarmed_charges_without_a_land() -> None:
+    ours = replace(AIR, E=1400, pad_distance=0.1, commanded_landing=True)
+    state, _ = run(State(fsm=Fsm.RETURNING), ours)
+    down = replace(GROUND, t=2, E=1390, commanded=True, commanded_landing=True)
+    state, commands = run(state, down)
+    assert state.fsm is Fsm.CHARGING and commands == [None]
+    # a LAND refused once down is moot: not sent again from the pad
+    state, commands = run(state, replace(down, t=3, failed=(Action.LAND, "landed")))
+    assert state.fsm is Fsm.CHARGING and state.attempts == 0 and commands == [None]
+
+
 def test_ground_station_lost_hover_then_return_then_land() -> None:
     state, _ = run(State(fsm=Fsm.AIRBORNE), replace(AIR, t=10, ground_age=1.5))
     assert state.fsm is Fsm.HOLDING

@@ -55,6 +55,7 @@ def test_defaults_build_the_shared_model():
         ("[companion]\ncontrol_rate = 0", "companion.control_rate"),
         ("[companion]\nmax_control_rate = 35.0", "companion.max_control_rate"),  # above 1.5 × control_rate
         ("[companion]\ntouchdown_altitude = 1.15", "companion.touchdown_altitude"),  # above altitude less its tolerance
+        ("[companion]\ntouchdown_altitude = 0.15", "companion.touchdown_altitude"),  # below flying_altitude
         ("[companion]\ncommanded_landing = 'yes'", "$.companion.commanded_landing"),
         ("[surveillance]\nrelief_distance = 0.6", "surveillance.relief_distance"),  # avoidance holds the heir there
         ("[field\nres = 1", "not valid TOML"),
