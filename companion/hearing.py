@@ -14,6 +14,7 @@ its way home may cross this drone's (``companion.neighbours``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -79,7 +80,9 @@ class Hearing:
             self._subs[region] = session.declare_subscriber(self.keys.states_in(region), self._live)
             session.get(self.keys.states_in(region), self._history)
         self.neighbours.hear(wanted)
-        for drone in self.neighbours.to_ask(now, silent):
+        # a region heard reaches up to its diagonal past the disk: so far a drone may leave it
+        reach = self.radius + math.sqrt(2.0) * self.tiling.cells * self.tiling.field.res
+        for drone in self.neighbours.to_ask(now, silent, hearing=(p, reach)):
             session.get(self.keys.drone_states(drone), self._history)
 
     def close(self) -> None:

@@ -177,12 +177,21 @@ class Neighbours:
         with self._lock:
             self._heard = frozenset(regions)
 
-    def to_ask(self, now: float, named: Iterable[str] = ()) -> list[str]:
+    def to_ask(self, now: float, named: Iterable[str] = (), hearing: tuple[np.ndarray, float] | None = None) -> list[str]:
         """The drones fallen silent, to ask the station after, each every ``ASK_EVERY`` at most:
-        those silent here, and those the station ``named`` silent that we hold nothing of."""
+        those silent here, those the station ``named`` silent that we hold nothing of, and those
+        that left our hearing within ``hearing`` (centre, radius) and were heard no more since
+        (``max_age``): one that fell silent just past the edge is then known from the station's reply (the same
+        last state: silent) before the station names it, drone_timeout later."""
         with self._lock:
             silent = [d for d, (s, recv) in self._latest.items() if now - recv > self.max_age and s.alt > self.flying_altitude]
-            silent += [d for d in named if d not in self._latest and d != self.own_id]
+            if hearing is not None:
+                centre, radius = hearing
+                silent += [
+                    d for d, (s, recv) in self._left.items() if now - recv > self.max_age and s.alt > self.flying_altitude
+                    and math.hypot(s.pos[0] - centre[0], s.pos[1] - centre[1]) <= radius
+                ]
+            silent += [d for d in named if d not in self._latest and d not in silent and d != self.own_id]
             ask = [d for d in silent if now - self._asked.get(d, -math.inf) >= ASK_EVERY]
             self._asked = {d: now if d in ask else self._asked.get(d, -math.inf) for d in silent}
         return ask

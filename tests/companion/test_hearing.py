@@ -38,6 +38,18 @@ def _silent_near(table: Neighbours, drone: str, p) -> bool:
     return drone in near.ids and bool(near.silent[near.ids.index(drone)])
 
 
+def _listener(cfg, keys: Keys, tiling: Tiling, radius: float) -> tuple[Neighbours, Inbox, Hearing]:
+    """d1's table of neighbours, its inbox and its hearing, as a companion wires them."""
+    order = SenderOrder(rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after)
+    table = Neighbours("d1", cfg.search.R, cfg.ground.drone_timeout, order, region_of=tiling.region_of)
+    inbox = Inbox(Validator(keys, tiling, cfg.limits(), max_age=cfg.ground.max_age))
+    hearing = Hearing(
+        keys, tiling, inbox, table, radius, lambda s: table.put(s, time.monotonic()),
+        lambda s: table.put_history(s, time.monotonic() - max(0.0, time.time() - s.t)),
+    )
+    return table, inbox, hearing
+
+
 @pytest.mark.timeout(60)
 async def test_a_drone_hears_its_regions_only_and_learns_of_the_drones_fallen_silent_elsewhere(tmp_path):
     cfg = load(write_config(tmp_path, "hearing"))
@@ -47,13 +59,7 @@ async def test_a_drone_hears_its_regions_only_and_learns_of_the_drones_fallen_si
     radius = 2.0 * cfg.search.R + cfg.ground.tile_margin
     assert tiling.region_of(SILENT_AT) not in set(tiling.near(FAR, radius))
     assert tiling.region_of(FAR_AWAY) not in set(tiling.near(THERE, radius))
-    order = SenderOrder(rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after)
-    table = Neighbours("d1", cfg.search.R, cfg.ground.drone_timeout, order, region_of=tiling.region_of)
-    inbox = Inbox(Validator(keys, tiling, cfg.limits(), max_age=cfg.ground.max_age))
-    hearing = Hearing(
-        keys, tiling, inbox, table, radius, lambda s: table.put(s, time.monotonic()),
-        lambda s: table.put_history(s, time.monotonic() - max(0.0, time.time() - s.t)),
-    )
+    table, inbox, hearing = _listener(cfg, keys, tiling, radius)
     try:
         with companion_session(cfg.zenoh) as listener, companion_session(cfg.zenoh) as senders:
             heard_globals: list[Globals] = []
@@ -118,13 +124,7 @@ async def test_a_drone_flying_out_of_the_regions_heard_is_forgotten_not_taken_fo
     path = [np.array(NEAR) + np.array([0.015 * k, 0.0]) for k in range(400)]
     out = next(k for k, q in enumerate(path) if tiling.region_of(q) not in heard_regions)
     path = path[: out + 20]
-    order = SenderOrder(rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after)
-    table = Neighbours("d1", cfg.search.R, cfg.ground.drone_timeout, order, region_of=tiling.region_of)
-    inbox = Inbox(Validator(keys, tiling, cfg.limits(), max_age=cfg.ground.max_age))
-    hearing = Hearing(
-        keys, tiling, inbox, table, radius, lambda s: table.put(s, time.monotonic()),
-        lambda s: table.put_history(s, time.monotonic() - max(0.0, time.time() - s.t)),
-    )
+    table, inbox, hearing = _listener(cfg, keys, tiling, radius)
     try:
         with companion_session(cfg.zenoh) as listener, companion_session(cfg.zenoh) as sender:
             hearing.follow(listener, FAR, time.monotonic())
@@ -141,7 +141,16 @@ async def test_a_drone_flying_out_of_the_regions_heard_is_forgotten_not_taken_fo
             # from anywhere on d3's way home (its pad unknown here: from where it was last heard)
             for p in (FAR, np.array(NEAR), path[out - 1]):
                 assert "d3" not in table.near(np.asarray(p, dtype=float), time.monotonic()).ids
-            assert "d3" not in table.to_ask(time.monotonic())
+            # asked after at the station all the same, in case it fell silent just past the edge,
+            # before the station names it (drone_timeout later): d3 did fall silent, where it flew
+            # on to, and the reply puts it there, an obstacle on its way as any silent drone
+            side = cfg.ground.tile_cells * cfg.field.res
+            assert "d3" in table.to_ask(time.monotonic(), hearing=(FAR, radius + np.sqrt(2.0) * side))
+            assert "d3" not in table.to_ask(time.monotonic(), hearing=(FAR, 0.5))  # not where it cannot matter
+            hearing.follow(listener, FAR, time.monotonic())
+            assert await _until(lambda: "d3" in table._latest, 5.0), "the station's reply never came"
+            assert table._latest["d3"][0].seq == len(path), "the reply did not bring d3's last state"
+            assert _silent_near(table, "d3", path[-1])
             assert inbox.counter.dropped == 0
             d3.undeclare()
     finally:
