@@ -82,9 +82,9 @@ class Rules:
             hold_timeout=c.hold_timeout, takeoff_timeout=c.takeoff_timeout, override_grace=c.override_grace,
             altitude_tolerance=c.altitude_tolerance, max_attempts=c.max_attempts, retry_after=c.retry_after,
             E_go=cfg.rota.go_from(q.E_min, q.E_max), charge_stall_s=c.charge_stall_s,
-            touchdown_altitude=c.touchdown_altitude,
+            touchdown_altitude=c.touchdown,
             # twice the descent at the commanded rate, and the grace for MAVSDK to catch up
-            descent_timeout=2.0 * (c.altitude - c.touchdown_altitude) / c.max_climb + c.override_grace,
+            descent_timeout=2.0 * (c.altitude - c.touchdown) / c.max_climb + c.override_grace,
         )
 
 

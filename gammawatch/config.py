@@ -511,6 +511,9 @@ class ResponseSection(msgspec.Struct, **_STRUCT):
             )
 
 
+TOUCHDOWN_ABOVE_FLYING = 0.1  # m: the default touchdown altitude over flying_altitude
+
+
 class CompanionSection(msgspec.Struct, **_STRUCT):
     """The companion's loop and Algorithm 1's failsafe timings (``gammawatch.companion.mission.Rules``)."""
 
@@ -544,7 +547,9 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
     # AUTO.LAND flew its biased velocity estimate 0.40 m sideways in 11 s, 0.13 m out of Q
     # (docs/px4.md). None: the autopilot's default (PX4 yes; ArduPilot no, its LAND stayed in Q)
     commanded_landing: bool | None = None
-    touchdown_altitude: Metres = 0.3
+    # m; None: flying_altitude + TOUCHDOWN_ABOVE_FLYING (0.3 m at the default 0.2), so that the
+    # others avoid the drone all the way down the descent the QP steers
+    touchdown_altitude: Metres | None = None
     altitude_gain: Hz = 1.0  # 1/s: climb rate per metre of altitude error
     max_climb: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 0.5  # m/s
     E_full: Annotated[float, msgspec.Meta(gt=0.0, le=1e12)] = 4000.0  # E of a full battery (100 %)
@@ -554,14 +559,19 @@ class CompanionSection(msgspec.Struct, **_STRUCT):
     response: ResponseSection = ResponseSection()
 
     @property
+    def touchdown(self) -> float:
+        """m: where a commanded landing hands the vehicle to the autopilot's (``touchdown_altitude``)."""
+        return self.flying_altitude + TOUCHDOWN_ABOVE_FLYING if self.touchdown_altitude is None else self.touchdown_altitude
+
+    @property
     def step_cap(self) -> float:
         """Hz: the most control steps a second (``max_control_rate``, or 1.5 × ``control_rate``)."""
         return 1.5 * self.control_rate if self.max_control_rate is None else self.max_control_rate
 
     def __post_init__(self) -> None:
-        if not self.flying_altitude <= self.touchdown_altitude < self.altitude - self.altitude_tolerance:
+        if not self.flying_altitude <= self.touchdown < self.altitude - self.altitude_tolerance:
             raise ConfigError(
-                f"companion.touchdown_altitude ({self.touchdown_altitude:g} m) must lie between flying_altitude "
+                f"companion.touchdown_altitude ({self.touchdown:g} m) must lie between flying_altitude "
                 f"({self.flying_altitude:g} m: below it the others no longer avoid a drone the QP still steers) and the "
                 f"mission altitude less its tolerance ({self.altitude - self.altitude_tolerance:g} m), "
                 "from where a commanded landing descends"

@@ -10,7 +10,7 @@
   is in ``mode_req_prevent_arming``; OFFBOARD without setpoints fails "No offboard signal"), both
   said only as "Resolve system health failures first". This, not an accelerometer timeout, kept
   PX4 SITL drones on their pads after their first landing (docs/px4.md).
-* Landing is in offboard too, down to ``companion.touchdown_altitude`` (0.3 m), the companion
+* Landing is in offboard too, down to ``companion.touchdown_altitude`` (0.3 m by default), the companion
   descending the vehicle over its pad with its QP; AUTO.LAND takes the last of it. AUTO.LAND
   from the mission altitude holds its position on the velocity estimate, which SIH biases:
   one drifted 0.40 m sideways in 11 s of descent, 0.13 m out of Q, with no row applying.

@@ -106,7 +106,7 @@ async def test_a_commanded_landing_descends_in_guided_over_the_pad_and_the_autop
         assert descent[-1][3] > descent[0][3]  # setpoints sent through it
         assert descent[0][2] >= cfg.altitude - cfg.altitude_tolerance - 0.05
         # handed over at the touchdown altitude (a tick's descent and a telemetry period late at most)
-        assert cfg.touchdown_altitude - 0.1 <= handed[0][2] <= cfg.touchdown_altitude + 0.02, handed[0]
+        assert cfg.touchdown - 0.1 <= handed[0][2] <= cfg.touchdown + 0.02, handed[0]
         assert CopterMode.LAND in {t[1] for t in handed}
         pad = np.array(world.cfg.drones[0].pad)
         assert np.linalg.norm(position(world) - pad) <= world.cfg.controller.d_chg

@@ -100,3 +100,7 @@ def test_the_relief_distance_follows_the_avoidance_reach_unless_given():
 def test_the_step_cap_follows_the_control_rate_unless_given():
     assert loads("").companion.step_cap == 30.0 and loads("[companion]\ncontrol_rate = 10.0").companion.step_cap == 15.0
     assert loads("[companion]\nmax_control_rate = 25.0").companion.step_cap == 25.0
+    # the touchdown altitude follows flying_altitude unless given (a site flying at 6 m: 0.5 m)
+    assert loads("").companion.touchdown == pytest.approx(0.3)
+    assert loads("[companion]\nflying_altitude = 0.5\naltitude = 6.0").companion.touchdown == pytest.approx(0.6)
+    assert loads("[companion]\ntouchdown_altitude = 0.4").companion.touchdown == 0.4
