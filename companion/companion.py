@@ -62,7 +62,7 @@ from .energy import DrainEstimator, energy, gauge_step
 from .hearing import Hearing, StatePublisher
 from .link import Link
 from .local_phi import LocalPhi
-from .mission import Action, Orders, Rules, Seen, State, advance, obey
+from .mission import Action, Orders, Rules, Seen, State, advance, land, obey
 from .neighbours import Neighbours, avoided
 from .telemetry import Intake, TelemetryLimits
 
@@ -581,16 +581,16 @@ class Companion:
         if not (flying and link.state.in_air):
             return
         _log.info("%s: landing before exit", self.me.id)
-        why = "the companion is stopping: landing first"
-        # over the pad as Algorithm 1 lands there (Rules.lands_here)
-        over_pad = bool(np.all(np.isfinite(link.state.p))) and float(np.linalg.norm(link.state.p - self.pad)) <= self.rules.d_chg / 2.0
-        if descending:
-            pass  # our descent goes on: the ticks below hand it over
-        elif self.commanded_landing(link) and link.commanded() and over_pad:  # the ticks below descend it, then hand it over
-            self.state = dataclasses.replace(self.state.to(Fsm.LANDING, time.monotonic(), f"{why}, descending"), touchdown=False)
-        else:  # the autopilot's landing where it is: a descent steered to a pad it is far from would end anywhere
-            self.state = self.state.to(Fsm.LANDING, time.monotonic(), why)
-            self.start(Action.LAND, link)
+        if not descending:  # else our descent goes on: the ticks below hand it over
+            # a descent only over the pad: one steered to a pad it is far from would end anywhere,
+            # so elsewhere the autopilot lands where it is
+            over_pad = bool(np.all(np.isfinite(link.state.p))) and self.rules.over_pad(float(np.linalg.norm(link.state.p - self.pad)))
+            self.state, command = land(
+                self.state, time.monotonic(), "the companion is stopping: landing first",
+                descend=self.commanded_landing(link) and link.commanded() and over_pad,
+            )
+            if command is not None:
+                self.start(command, link)
         deadline = time.monotonic() + timeout
         while self.state.fsm is Fsm.LANDING and time.monotonic() < deadline:
             await self.tick(link, session, publisher, limiter)

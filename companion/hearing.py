@@ -37,7 +37,7 @@ class StatePublisher:
 
     def put(self, state: DroneState) -> None:
         region = self.tiling.region_of(state.pos)
-        if self._publisher is None or self.region is None or not self.tiling.holds(self.region, state.pos):
+        if self._publisher is None or self.region is None or (region != self.region and not self.tiling.holds(self.region, state.pos)):
             self._declare(region)
         self._publisher.put(encode(state))
         if region != self.region:
@@ -66,6 +66,8 @@ class Hearing:
         on_state: Callable[[DroneState], Dropped | None], on_history: Callable[[DroneState], Dropped | None],
     ) -> None:
         self.keys, self.tiling, self.neighbours, self.radius = keys, tiling, neighbours, radius
+        # a region heard reaches up to its diagonal past the disk: so far a drone may leave it
+        self.reach = radius + math.sqrt(2.0) * tiling.cells * tiling.field.res
         self._live = inbox.callback(Kind.STATE, on_state)
         self._history = inbox.replies(Kind.STATE, on_history, history=True)
         self._subs: dict[tuple[int, int], Any] = {}
@@ -80,9 +82,7 @@ class Hearing:
             self._subs[region] = session.declare_subscriber(self.keys.states_in(region), self._live)
             session.get(self.keys.states_in(region), self._history)
         self.neighbours.hear(wanted)
-        # a region heard reaches up to its diagonal past the disk: so far a drone may leave it
-        reach = self.radius + math.sqrt(2.0) * self.tiling.cells * self.tiling.field.res
-        for drone in self.neighbours.to_ask(now, silent, hearing=(p, reach)):
+        for drone in self.neighbours.to_ask(now, silent, hearing=(p, self.reach)):
             session.get(self.keys.drone_states(drone), self._history)
 
     def close(self) -> None:

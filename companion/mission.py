@@ -70,9 +70,13 @@ class Rules:
         came down outside Q."""
         return self.d_chg / 4.0
 
+    def over_pad(self, pad_distance: float) -> bool:
+        """Within d_chg / 2 of the pad's centre: where a landing starts at any speed."""
+        return pad_distance <= self.d_chg / 2.0
+
     def lands_here(self, seen: Seen) -> bool:
         """Over the pad for a landing: within d_chg / 2, or within d_chg and settled there."""
-        return seen.pad_distance <= self.d_chg / 2.0 or (seen.pad_distance <= self.d_chg and seen.speed <= SETTLED_SPEED)
+        return self.over_pad(seen.pad_distance) or (seen.pad_distance <= self.d_chg and seen.speed <= SETTLED_SPEED)
 
     @classmethod
     def of(cls, cfg: Deployment) -> Rules:
@@ -184,7 +188,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             return state.to(Fsm.LANDING, t, "MAVLink back: still landing"), None
         if state.before is Fsm.LANDING and seen.commanded and seen.commanded_landing:
             # our descent goes on, from where the gap left it (HOLDING would climb it back)
-            return replace(state.to(Fsm.LANDING, t, "MAVLink back: still descending"), touchdown=False), None
+            return land(state, t, "MAVLink back", descend=True)
         return state.to(Fsm.HOLDING if seen.commanded else Fsm.OVERRIDDEN, t, "MAVLink back, in the air"), None
     landed = seen.on_ground and not seen.armed
     if seen.failed is not None and not (seen.failed[0] is Action.LAND and landed):  # a LAND refused once down is moot
@@ -244,7 +248,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
                 )), None
         case Fsm.TAKING_OFF:
             if seen.orders.home:
-                return _landing(state, seen, t, "the operator's land, during the take-off")
+                return land(state, t, "the operator's land, during the take-off", descend=seen.commanded_landing and seen.commanded)
             # in the air, not merely at the altitude: a PX4 SITL instance whose home was not yet
             # set read 1.2 m on its pad, started offboard there and was taken for overridden
             if not seen.on_ground and seen.alt >= rules.altitude - rules.altitude_tolerance:
@@ -254,7 +258,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
                 return state.to(Fsm.CHARGING, t, "the take-off never happened"), None
         case Fsm.AIRBORNE:
             if battery_low and rules.lands_here(seen):
-                return _landing(state, seen, t, f"E = {seen.E:.0f} ≤ {low} over the pad")
+                return land(state, t, f"E = {seen.E:.0f} ≤ {low} over the pad", descend=seen.commanded_landing and seen.commanded)
             if battery_low:
                 # the energy row (soft, ε_ν) did not bring it home in time: go there now
                 return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ {low} away from the pad"), None
@@ -272,7 +276,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
         case Fsm.RETURNING:
             # low battery or no ground station: either way the pad is where this ends
             if rules.lands_here(seen):
-                return _landing(state, seen, t, "over the pad")
+                return land(state, t, "over the pad", descend=seen.commanded_landing and seen.commanded)
         case Fsm.HOLDING:
             if battery_low:
                 return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ {low} while holding"), None
@@ -308,10 +312,11 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
     return state, None
 
 
-def _landing(state: State, seen: Seen, t: float, reason: str) -> tuple[State, Action | None]:
+def land(state: State, t: float, reason: str, *, descend: bool) -> tuple[State, Action | None]:
     """Into LANDING: the autopilot's landing now, or first a descent in the commanded mode
-    (``Seen.commanded_landing``), which the LANDING state hands to it near the ground."""
-    if seen.commanded_landing and seen.commanded:
+    (``descend``: ``Seen.commanded_landing`` and in that mode), which the LANDING state hands to
+    it near the ground. The companion's own landing before exit comes in here too."""
+    if descend:
         return replace(state.to(Fsm.LANDING, t, f"{reason}: descending"), touchdown=False), None
     return state.to(Fsm.LANDING, t, reason), Action.LAND
 
