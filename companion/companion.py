@@ -480,6 +480,7 @@ class Companion:
         self.last_step = step = control_step(
             self.qp, self.field, self.search, team, situation, self.cfg.controller.certify_margin,
             home_radius=self.rules.home_radius if f is Fsm.RETURNING or over_pad else None,
+            over_pad=over_pad,
         )
         u = np.zeros(2) if f is Fsm.HOLDING else step.solution.u
         self.au = float(step.a @ u) if step.a is not None else 0.0

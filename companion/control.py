@@ -85,11 +85,12 @@ class Step:
 
 def control_step(
     qp: CbfQp, field: Field, search: SearchParams, team: SearchGlobals, s: Situation, margin: float,
-    *, home_radius: float | None = None,
+    *, home_radius: float | None = None, over_pad: bool = False,
 ) -> Step:
     """The velocity to fly now (eq. 17) and what each constraint says about it.
 
     ``home_radius``: flying home, ``s.target`` is the pad and the row converges within it.
+    ``over_pad``: a take-off or a landing held over the pad, by the rows alone (no pull home).
     """
     prm: QpParams = qp.params
     row: TaskRow | None = None
@@ -112,10 +113,12 @@ def control_step(
         radius = prm.d_sur if home_radius is None else home_radius
         task = surveillance_row(s.p, s.target, radius, prm.beta_sur)
         hs = h_sur(s.p, s.target, radius)
-        if home_radius is None and prm.surveillance_gain > 0.0 and prm.u_max is not None:
-            # toward the object, not to the disc's edge asymptotically (controller.surveillance_gain)
+        # toward the object or the pad, not to the disc's edge asymptotically
+        # (controller.surveillance_gain, controller.home_gain)
+        gain = prm.surveillance_gain if home_radius is None else 0.0 if over_pad else prm.home_gain
+        if gain > 0.0 and prm.u_max is not None:
             offset = np.asarray(s.target, dtype=float) - s.p
-            u_nom = prm.surveillance_gain * offset * min(1.0, prm.u_max / max(prm.surveillance_gain * float(np.hypot(*offset)), 1e-12))
+            u_nom = gain * offset * min(1.0, prm.u_max / max(gain * float(np.hypot(*offset)), 1e-12))
     elif row is not None and prm.search_share > 0.0 and prm.u_max is not None:
         # search up the gradient of J at search_share of u_max (docs/design.md §3): the row still
         # certifies J ≥ γ, the speed builds the reserve that carries J over a searcher's absence

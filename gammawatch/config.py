@@ -142,6 +142,7 @@ class ControllerSection(msgspec.Struct, **_STRUCT):
     fence: bool = _QP.fence
     search_share: float = _QP.search_share
     surveillance_gain: float = _QP.surveillance_gain
+    home_gain: float = _QP.home_gain
     give_way: bool = _QP.give_way
     give_way_beyond: float = _QP.give_way_beyond
     give_way_ahead: float = _QP.give_way_ahead

@@ -98,6 +98,11 @@ class QpParams:
     # brings a drone to the edge of the d_sur disc only asymptotically: after a hand-over the
     # heir took 7 s from 0.8 m to within 0.1 m of the object (0.3 m at 3 s). 0: the paper's.
     surveillance_gain: float = 1.0
+    # a returning drone's nominal velocity toward its pad, this gain (1/s) times the offset, at
+    # most u_max (docs/design.md §8). With the minimum norm the way home's row slows as the drone
+    # nears its pad: a holder 0.6 m from its pad left its object at 0.05 m/s and kept its heir,
+    # held 0.6 m off by avoidance, outside d_sur for 5 s of a hand-over. 0: the rows alone.
+    home_gain: float = 1.0
     # a drone in the way of a neighbour whose energy certificate fails (h_chg < 0) leaves its
     # corridor (docs/design.md §4): this much wider than d_avd + avoid_margin either side of its
     # way home, over its first give_way_ahead metres. Without it three drones hovered at the
@@ -142,8 +147,9 @@ class QpParams:
                 f"controller.give_way_beyond must lie in [0, 10] m and give_way_ahead in (0, 100] m, got "
                 f"{self.give_way_beyond} and {self.give_way_ahead}"
             )
-        if not (0.0 <= self.surveillance_gain <= 100.0):
-            raise ConfigError(f"controller.surveillance_gain must lie in [0, 100] (1/s), got {self.surveillance_gain}")
+        for name in ("surveillance_gain", "home_gain"):
+            if not (0.0 <= getattr(self, name) <= 100.0):
+                raise ConfigError(f"controller.{name} must lie in [0, 100] (1/s), got {getattr(self, name)}")
 
     def h_chg(self, p: np.ndarray, pad: np.ndarray, E: float, K_chg: float | None = None) -> float:
         """Eq. 10 as the energy row certifies it: above ``E_min + K_chg · energy_margin_s``, with
@@ -156,7 +162,7 @@ class QpParams:
         """Eq. 18: the search constraint alone, hard, ``u ∈ ℝ²``."""
         return cls(
             eps_lambda=0.0, u_max=None, avoidance=False, energy=False, fence=False, max_neighbours=0,
-            search_share=0.0, surveillance_gain=0.0, give_way=False, credit_receding=False, fence_error_margin=False,
+            search_share=0.0, surveillance_gain=0.0, home_gain=0.0, give_way=False, credit_receding=False, fence_error_margin=False,
         )
 
 

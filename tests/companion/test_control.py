@@ -84,6 +84,40 @@ def test_a_surveilling_drone_flies_into_the_d_sur_disc_not_to_its_edge(offset: f
     assert paper[0] <= edge * 1.001 and nominal[0] > paper[0] * 1.4
 
 
+def test_a_returning_drone_flies_home_at_the_speed_limit_and_one_over_its_pad_is_not_pulled() -> None:
+    """The way home's row (eq. 14 with the pad as target) asks less and less as the pad nears: a
+    holder 0.2 m from its pad crawled off its object at 0.05 m/s and kept its heir out of d_sur
+    for 5 s. With ``home_gain`` it flies at the gain times its offset (at most u_max), the row
+    holding either way; a take-off or a landing held over the pad (``over_pad``) gets no pull."""
+    field, search, prm = CFG.field.grid(), CFG.search.params(), CFG.controller.qp()
+    pad, radius = np.array([1.25, 0.9]), 0.1
+    p = pad + np.array([-0.2, -0.15])  # 0.25 m from its pad
+    situation = Situation(
+        p=p, E=1800.0, K_chg=25.0, pad=pad, avoid=np.zeros((0, 2)), cut=np.zeros((0, 2)),
+        ties=np.zeros(0, dtype=bool), phi=None, target=pad,
+    )
+    team = SearchGlobals(n=1, phi_total=1.0, gamma=search.gamma)
+
+    def fly(gain: float, over_pad: bool = False) -> np.ndarray:
+        qp = CbfQp(dataclasses.replace(prm, home_gain=gain))
+        step = control_step(qp, field, search, team, situation, CFG.controller.certify_margin, home_radius=radius, over_pad=over_pad)
+        assert step.solution.ok
+        u = step.solution.u
+        offset = p - pad
+        assert -2.0 * offset @ u + prm.beta_sur * (radius**2 - offset @ offset) >= prm.eps_lambda * step.solution.slack_lambda - 1e-6
+        return u
+
+    rows_alone, pulled, held = fly(0.0), fly(1.0), fly(1.0, over_pad=True)
+    home = (pad - p) / np.hypot(*(pad - p))
+    assert np.hypot(*pulled) == pytest.approx(0.25, rel=0.02)  # 1 /s times 0.25 m, within u_max
+    assert pulled @ home == pytest.approx(np.hypot(*pulled), rel=1e-3)  # straight at the pad
+    edge = prm.beta_sur * (0.25**2 - radius**2) / (2 * 0.25)  # what the row alone asks: 0.105 m/s
+    assert np.hypot(*rows_alone) <= edge * 1.001
+    assert held == pytest.approx(rows_alone, abs=1e-6)
+    with pytest.raises(ConfigError, match="home_gain"):
+        dataclasses.replace(prm, home_gain=-1.0)
+
+
 def test_a_searching_drone_flies_its_search_share_up_the_gradient_and_still_holds_its_row() -> None:
     """J well above γ (a large shared ξ): the paper's minimum-norm QP hovers, the nominal
     velocity flies search_share · u_max along ∂J/∂p_i; the row holds either way."""
