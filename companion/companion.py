@@ -584,8 +584,8 @@ class Companion:
         _log.info("%s: landing before exit", self.me.id)
         if not descending:  # else our descent goes on: the ticks below hand it over
             # a descent only over the pad: one steered to a pad it is far from would end anywhere,
-            # so elsewhere the autopilot lands where it is
-            over_pad = bool(np.all(np.isfinite(link.state.p))) and self.rules.over_pad(float(np.linalg.norm(link.state.p - self.pad)))
+            # so elsewhere the autopilot lands where it is (an unknown position, NaN, is over none)
+            over_pad = self.rules.over_pad(float(np.linalg.norm(link.state.p - self.pad)))
             self.state, command = land(
                 self.state, time.monotonic(), "the companion is stopping: landing first",
                 descend=self.commanded_landing(link) and link.commanded() and over_pad,

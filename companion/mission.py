@@ -142,6 +142,11 @@ class Seen:
     # ``Rules.touchdown_altitude``; then the autopilot's landing touches down (docs/design.md §5)
     commanded_landing: bool = False
 
+    @property
+    def descends(self) -> bool:
+        """A landing now descends in the commanded mode: configured so, and the vehicle in it."""
+        return self.commanded_landing and self.commanded
+
 
 # states someone else put the vehicle in: no link gap hands it back to Algorithm 1
 _NOT_OURS = (Fsm.OVERRIDDEN, Fsm.IDLE)
@@ -186,7 +191,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
             # our landing goes on: a telemetry gap during it had read as a take-over, and the
             # drone then sat IDLE on its pad for good (a 600 s five-drone demo under load)
             return state.to(Fsm.LANDING, t, "MAVLink back: still landing"), None
-        if state.before is Fsm.LANDING and seen.commanded and seen.commanded_landing:
+        if state.before is Fsm.LANDING and seen.descends:
             # our descent goes on, from where the gap left it (HOLDING would climb it back)
             return land(state, t, "MAVLink back", descend=True)
         return state.to(Fsm.HOLDING if seen.commanded else Fsm.OVERRIDDEN, t, "MAVLink back, in the air"), None
@@ -248,7 +253,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
                 )), None
         case Fsm.TAKING_OFF:
             if seen.orders.home:
-                return land(state, t, "the operator's land, during the take-off", descend=seen.commanded_landing and seen.commanded)
+                return land(state, t, "the operator's land, during the take-off", descend=seen.descends)
             # in the air, not merely at the altitude: a PX4 SITL instance whose home was not yet
             # set read 1.2 m on its pad, started offboard there and was taken for overridden
             if not seen.on_ground and seen.alt >= rules.altitude - rules.altitude_tolerance:
@@ -258,7 +263,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
                 return state.to(Fsm.CHARGING, t, "the take-off never happened"), None
         case Fsm.AIRBORNE:
             if battery_low and rules.lands_here(seen):
-                return land(state, t, f"E = {seen.E:.0f} ≤ {low} over the pad", descend=seen.commanded_landing and seen.commanded)
+                return land(state, t, f"E = {seen.E:.0f} ≤ {low} over the pad", descend=seen.descends)
             if battery_low:
                 # the energy row (soft, ε_ν) did not bring it home in time: go there now
                 return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ {low} away from the pad"), None
@@ -276,7 +281,7 @@ def advance(state: State, seen: Seen, rules: Rules) -> tuple[State, Action | Non
         case Fsm.RETURNING:
             # low battery or no ground station: either way the pad is where this ends
             if rules.lands_here(seen):
-                return land(state, t, "over the pad", descend=seen.commanded_landing and seen.commanded)
+                return land(state, t, "over the pad", descend=seen.descends)
         case Fsm.HOLDING:
             if battery_low:
                 return state.to(Fsm.RETURNING, t, f"E = {seen.E:.0f} ≤ {low} while holding"), None
