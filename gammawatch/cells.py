@@ -73,7 +73,6 @@ def cell_integrals(
     R: float,
     *,
     ties: np.ndarray | None = None,
-    arc_samples: int | None = None,
 ) -> CellIntegrals:
     """Mass, first and second moments, area of ``S_i`` and the edge-arc samples of ``E_i``.
 
@@ -84,59 +83,88 @@ def cell_integrals(
 
     Each neighbour j cuts a half-plane: ``‖q − p_i‖ ≤ ‖q − p_j‖ ⟺ (q − p_i)·a_j ≤ ‖a_j‖²/2``
     with ``a_j = p_j − p_i``.
-    """
-    p = np.asarray(p, dtype=float)
-    neighbours = np.asarray(neighbours, dtype=float).reshape(-1, 2)
-    ties = np.zeros(len(neighbours), dtype=bool) if ties is None else np.asarray(ties, dtype=bool)
-    rel = neighbours - p
-    half = 0.5 * (rel * rel).sum(axis=1)
-    near = half <= 2.0 * R * R  # ‖a_j‖ ≤ 2R: only these can share a border with S_i
-    rel, half, ties = rel[near], half[near], ties[near]
-    A = field.cell_area
 
-    dx = field.xs(window.ix0, window.ix1) - p[0]
-    dy = field.ys(window.iy0, window.iy1) - p[1]
+    It runs once per drone per control step, where numpy's cost per call, not the arithmetic
+    on a few thousand cells, is what takes the time: hence few calls, the arc's samples made
+    once (``_arc``) and its cells looked up in cell units.
+    """
+    px, py = float(p[0]), float(p[1])
+    p = np.array((px, py))
+    res = field.res
+    rel = np.asarray(neighbours, dtype=float).reshape(-1, 2) - p
+    half = 0.5 * (rel * rel).sum(axis=1)
+    if ties is not None:
+        # a cell neighbour j wins is one with (q − p_i)·a_j < ‖a_j‖²/2, i.e. ≤ the float below
+        half = np.where(ties, np.nextafter(half, -np.inf), half)
+    near = half <= 2.0 * R * R  # ‖a_j‖ ≤ 2R: only these can share a border with S_i
+    rel, half = rel[near], half[near]
+    A = res * res
+
+    ny, nx = phi_window.shape
+    xs, ys = _centres(field)
+    dx, dy = xs[window.ix0 : window.ix1] - px, ys[window.iy0 : window.iy1] - py  # q − p_i at the cell centres
     dx2, dy2 = dx * dx, dy * dy
-    inside = dx2[None, :] <= (R * R - dy2)[:, None]
-    for a, h, neighbour_wins in zip(rel, half, ties, strict=True):
-        along = dy[:, None] * a[1] + dx[None, :] * a[0]
-        inside &= (along < h) if neighbour_wins else (along <= h)
+    inside = dx2 <= (R * R - dy2)[:, None]
+    for (ax, ay), h in zip(rel, half, strict=True):
+        inside &= dx * ax <= (h - dy * ay)[:, None]
     w = phi_window * inside
     cols, rows = w.sum(axis=0), w.sum(axis=1)
     mass = float(cols.sum()) * A
-    first = np.array([cols @ dx, rows @ dy]) * A
+    first = np.array((cols @ dx, rows @ dy)) * A
     second = float(cols @ dx2 + rows @ dy2) * A
     area = float(np.count_nonzero(inside)) * A
 
     # The arc E_i: the circle of radius R inside Q and nearer to p_i than to any neighbour.
-    normals = unit_normals(arc_samples or default_arc_samples(R, field.res))
-    on_arc = np.ones(len(normals), dtype=bool)
-    px, py = float(p[0]), float(p[1])
-    if not (field.x_min + R <= px <= field.x_max - R and field.y_min + R <= py <= field.y_max - R):
-        on_arc &= field.contains(p + R * normals)
-    for a, h, neighbour_wins in zip(rel, half, ties, strict=True):
-        along = R * (normals @ a)
-        on_arc &= (along < h) if neighbour_wins else (along <= h)
-    normals = normals[on_arc]
-    # φ of the cells one cell inside and one cell outside the circle; their mean stands for
-    # φ on the circle, which falls between cells.
-    phi_in, phi_out = cell_values(
-        field, window, phi_window, p + np.multiply.outer([R - field.res, R + field.res], normals)
-    )
-    ds = 2.0 * math.pi * R / len(on_arc)
+    arc = _arc(R, res)
+    # within R of Q's edge part of the circle lies outside Q; within R + 2 res the window is cut
+    # by the edge too (Field.window), and a cell just outside the circle may lie beyond it
+    reach = R + 2.0 * res
+    by_edge = not (field.x_min + reach <= px <= field.x_max - reach and field.y_min + reach <= py <= field.y_max - reach)
+    on_arc = field.contains(arc.points + p) if by_edge else None
+    if len(rel):
+        cut = (arc.points @ rel.T <= half).all(axis=1)
+        on_arc = cut if on_arc is None else on_arc & cut
+    # φ of the cells one cell inside and one cell outside the circle; their mean stands for φ
+    # on the circle, which falls between cells. A point's cell is its offset from the window's
+    # corner in cells, truncated: that is the floor but in (−1, 0), where the clamp to the
+    # window gives the floor's 0 too
+    corner = np.array(((px - field.x_min) / res - window.ix0, (py - field.y_min) / res - window.iy0))
+    cells = (arc.cells + corner).astype(np.intp)
+    if by_edge:
+        np.minimum(np.maximum(cells, 0, out=cells), (nx - 1, ny - 1), out=cells)
+    phi_in, phi_out = phi_window[cells[..., 1], cells[..., 0]]
+    normals = arc.normals
+    if on_arc is not None:
+        normals, phi_in, phi_out = normals[on_arc], phi_in[on_arc], phi_out[on_arc]
     return CellIntegrals(
         p=p, mass=mass, first=first, second=second, area=area,
-        edge=normals.T @ (0.5 * (phi_in + phi_out)) * ds,
-        arc_normals=normals, arc_phi_in=phi_in, arc_phi_out=phi_out, ds=ds,
+        edge=normals.T @ (phi_in + phi_out) * (0.5 * arc.ds),
+        arc_normals=normals, arc_phi_in=phi_in, arc_phi_out=phi_out, ds=arc.ds,
     )
 
 
-def cell_values(field: Field, window: Window, phi_window: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """φ of the window cell holding each point ``q`` (``(..., 2)``); clamped to the window."""
-    ny, nx = phi_window.shape
-    if ny == 0 or nx == 0:
-        return np.zeros(q.shape[:-1])
-    origin = np.array([field.x_min + window.ix0 * field.res, field.y_min + window.iy0 * field.res])
-    # truncation is floor but in (−1, 0), and there the clamp below gives the floor's 0 too
-    ix, iy = ((q - origin) / field.res).astype(np.intp).T
-    return phi_window[np.minimum(np.maximum(iy, 0), ny - 1), np.minimum(np.maximum(ix, 0), nx - 1)].T
+@functools.lru_cache(maxsize=4)
+def _centres(field: Field) -> tuple[np.ndarray, np.ndarray]:
+    """``Field.xs()`` and ``Field.ys()``, read-only: a window's are a slice of them."""
+    xs, ys = field.xs(), field.ys()
+    xs.flags.writeable = ys.flags.writeable = False
+    return xs, ys
+
+
+class _Arc(NamedTuple):
+    """The arc samples of a circle of radius R on a grid of cells of side ``res``, read-only."""
+
+    normals: np.ndarray  # (m, 2) unit outward normals
+    points: np.ndarray  # (m, 2) R · normals: the samples relative to the centre
+    cells: np.ndarray  # (2, m, 2): one cell inside and one outside the circle, in cells
+    ds: float  # arc length per sample
+
+
+@functools.lru_cache(maxsize=16)
+def _arc(R: float, res: float) -> _Arc:
+    normals = unit_normals(default_arc_samples(R, res))
+    points = R * normals
+    cells = np.multiply.outer(np.array((R - res, R + res)) / res, normals)
+    for a in (points, cells):
+        a.flags.writeable = False
+    return _Arc(normals, points, cells, 2.0 * math.pi * R / len(normals))

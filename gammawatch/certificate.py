@@ -42,9 +42,8 @@ def dJ_dp_along(cell: CellIntegrals, search: SearchParams, heading: np.ndarray) 
     cleans), so a constraint on ``aᵀu`` still certifies h_J. As res → 0 with a smooth φ it
     tends to ``dJ_dp``.
     """
-    ahead = cell.arc_normals @ np.asarray(heading, dtype=float) > 0.0
-    phi_side = np.where(ahead, cell.arc_phi_out, cell.arc_phi_in)
-    return 2.0 * cell.first - (search.R**2 + search.b) * (cell.arc_normals.T @ phi_side) * cell.ds
+    phi_side = np.where(cell.arc_normals @ heading > 0.0, cell.arc_phi_out, cell.arc_phi_in)
+    return 2.0 * cell.first - ((search.R**2 + search.b) * cell.ds) * (cell.arc_normals.T @ phi_side)
 
 
 def xi(
@@ -70,14 +69,14 @@ def h_sur(p: np.ndarray, p_o: np.ndarray, d_sur: float) -> float:
 def h_avd(p: np.ndarray, neighbours: np.ndarray, d_avd: float) -> np.ndarray:
     """``‖p_i − p_j‖² − d_avd²`` for every neighbour j (eq. 9, each neighbour not only the nearest)."""
     e = np.asarray(p) - np.asarray(neighbours, dtype=float).reshape(-1, 2)
-    return np.sum(e * e, axis=1) - d_avd * d_avd
+    return (e * e).sum(axis=1) - d_avd * d_avd
 
 
 def h_chg(
     p: np.ndarray, pad: np.ndarray, E: float, E_min: float, K_chg: float, k_chg: float, d_chg: float
 ) -> float:
     """``h_chg = E − E_min − (K_chg/k_chg)(‖p_i − p̂_i‖ − d_chg)`` (eq. 10)."""
-    return E - E_min - (K_chg / k_chg) * (float(np.linalg.norm(np.asarray(p) - pad)) - d_chg)
+    return E - E_min - (K_chg / k_chg) * (math.hypot(float(p[0]) - float(pad[0]), float(p[1]) - float(pad[1])) - d_chg)
 
 
 def energy_binds_within(h_chg: float, K_chg: float, beta_chg: float, lead_s: float) -> bool:

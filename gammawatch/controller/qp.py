@@ -259,20 +259,24 @@ class CbfQp:
         if prm.avoidance:
             # eq. 15/17d for each neighbour: 2(p_i − p_j)ᵀu + β₂ h_avd ≥ ε_μ μ, nearest first; then
             # the same between stopping points
-            for block, (own, others, h_avd, receding) in enumerate((
+            for block, (own, every, h_every, receding_every) in enumerate((
                 (inputs.p, inputs.neighbours, inputs.h_avd, inputs.receding),
                 (inputs.s, inputs.stops, inputs.h_avd_stop, inputs.receding_stop),
             )):
-                if own is None or others is None or not len(others):
+                if own is None or every is None or not len(every):
                     continue
-                if h_avd is None:  # a caller that forgot it must not fly without avoidance
+                if h_every is None:  # a caller that forgot it must not fly without avoidance
                     raise TypeError("QpInputs: neighbours without their h_avd")
-                order = np.argsort(h_avd)[:m]
-                rows = slice(1 + block * m, 1 + block * m + len(order))
-                G[rows, _U] = -2.0 * (own - others[order])
+                order = np.argsort(h_every)[:m] if len(every) > m else slice(None)  # the nearest m
+                others, h_avd = every[order], h_every[order]
+                receding = None if receding_every is None else receding_every[order]
+                rows = slice(1 + block * m, 1 + block * m + len(others))
+                grad_u = -2.0 * (own - others)
+                G[rows, _U] = grad_u
                 G[rows, _MU] = prm.eps_mu
-                grad = np.linalg.norm(G[rows, _U], axis=1)
-                bh = prm.beta_avd * h_avd[order]
+                grad = np.sqrt((grad_u * grad_u).sum(axis=1))
+                bh = prm.beta_avd * h_avd
+                cap: np.ndarray | float = back
                 if receding is not None and prm.credit_receding:
                     # ḣ = 2(p_i − p_j)ᵀ(u_i − v_j): outside the set, what v_j opens is counted, at
                     # most β₂h more, so that whatever a state claims the row still holds
@@ -281,12 +285,11 @@ class CbfQp:
                     # inside the set too, up to the octagon's apothem, not the way back's half of
                     # it: no row of its own pays the other half (0.25 m/s at us: 0.31 m apart
                     # with the way back's cap, 0.60 with this; tests/companion/test_uncommanded.py)
-                    rate = receding[order]
-                    bh = bh + np.where(rate < 0.0, rate, np.where(bh >= 0.0, np.minimum(rate, np.maximum(bh, 0.0)), 0.0))
-                    cap = np.where(rate < 0.0, back / _RETURN, back)
-                else:
-                    cap = np.full(len(order), back)
-                h[rows] = np.maximum(_tightened(bh, grad * inputs.velocity_error), -cap * grad)
+                    bh = bh + np.where(receding < 0.0, receding, np.where(bh >= 0.0, np.minimum(receding, np.maximum(bh, 0.0)), 0.0))
+                    cap = np.where(receding < 0.0, back / _RETURN, back)
+                if inputs.velocity_error != 0.0:  # (a NaN too: the sums then brake, solve_matrices)
+                    bh = _tightened(bh, grad * inputs.velocity_error)
+                h[rows] = np.maximum(bh, -cap * grad)
         r = 1 + 2 * m
         if prm.energy and inputs.pad is not None and inputs.h_chg is not None:
             # eq. 16/17e: −(K/k) êᵀu − K + β₃ h_chg ≥ ε_ν ν, ê the unit vector from the pad
@@ -304,7 +307,10 @@ class CbfQp:
                 if fence is not None:
                     rows = slice(r + 1 + 4 * block, r + 5 + 4 * block)
                     G[rows, _U] = _FENCE_ROWS
-                    h[rows] = np.maximum(_tightened(prm.beta_fence * fence, inputs.velocity_error), -back)
+                    bh = prm.beta_fence * fence
+                    if inputs.velocity_error != 0.0:
+                        bh = _tightened(bh, inputs.velocity_error)
+                    h[rows] = np.maximum(bh, -back)
         r += 8
         if limit is not None:
             G[r + 1 : r + 9, _U] = _OCTAGON
@@ -362,14 +368,16 @@ class CbfQp:
         c = np.zeros(_NVAR)
         if u_nom is not None:
             c[_U] = -2.0 * np.asarray(u_nom, dtype=float)  # ‖u − u_nom‖² = ‖u‖² − 2 u_nomᵀu + const
-        # a NaN or an infinity anywhere makes the sums non-finite: one cheap test for all
-        if not np.isfinite(G.sum() + h.sum() + c.sum()):
-            return _brake("non_finite_input")
         # Rows differ by orders of magnitude (energy is in battery units per m/s): scale each
         # to unit max-norm, which leaves the feasible set and the solution unchanged.
         scale = np.abs(G).max(axis=1)
         scale[scale == 0.0] = 1.0  # the unused rows 0·x ≤ 1 stay as they are
-        self._solver.update(c=c, G=np.asfortranarray(G / scale[:, None]), h_u=h / scale)
+        h_u = h / scale
+        # a NaN or an infinity anywhere in G (its row's scale then is one), h or c makes the
+        # sum non-finite: one cheap test for all
+        if not math.isfinite(float(scale.sum() + h_u.sum() + c.sum())):
+            return _brake("non_finite_input")
+        self._solver.update(c=c, G=np.asfortranarray(G / scale[:, None]), h_u=h_u)
         status = self._solver.solve()
         result = self._solver.result
         if status != piqp.PIQP_SOLVED:

@@ -23,7 +23,7 @@ def search_row(
     most density, so the row stays satisfiable by moving onto fresh ground.
     """
     heading = dJ_dp(cell, search)
-    if not np.any(np.abs(heading) > 1e-12) and len(cell.arc_normals):
+    if not (abs(heading[0]) > 1e-12 or abs(heading[1]) > 1e-12) and len(cell.arc_normals):
         heading = cell.arc_normals[np.argmax(cell.arc_phi_out)]
     return TaskRow(
         a=dJ_dp_along(cell, search, heading),

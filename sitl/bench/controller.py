@@ -64,7 +64,7 @@ def companion_step(setup: Setup, qp: CbfQp, p: np.ndarray, phi: np.ndarray, i: i
     f, search, prm = setup.field, setup.search, qp.params
     w = f.window(p[i], search.R)
     local = np.ascontiguousarray(phi[w.slices])  # a companion assembles this from its tiles
-    others = np.delete(p, i, axis=0)
+    others = p[np.arange(len(p)) != i]
     cell = cell_integrals(f, w, local, p[i], others, search.R)
     row = search_row(cell, search, len(p), 0.5 * f.area, f.area, search.gamma + 0.2)
     pad = np.array([f.x_min + 0.5, f.y_min + 0.5])

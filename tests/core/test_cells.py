@@ -76,3 +76,43 @@ def test_cells_partition_the_covered_set() -> None:
         for i in range(len(p))
     ]
     assert sum(areas) == pytest.approx(covered_mask(field, p, R).sum() * field.cell_area, abs=1e-12)
+
+
+def test_integrals_are_the_sums_of_the_definition_over_the_whole_field() -> None:
+    # cell_integrals works in a window and in few numpy calls; here the sets are written as
+    # the paper's, over every cell of Q: the disk, each neighbour's half-plane, the arc inside Q
+    rng = np.random.default_rng(7)
+    field = Field(-2, 2, -1.5, 1.5, 0.025)
+    xs, ys = np.meshgrid(field.xs(), field.ys())
+    for _ in range(200):
+        r = rng.uniform(0.2, 0.9)
+        p = rng.uniform([-2.1, -1.6], [2.1, 1.6])  # some by the edges, some just outside Q
+        others = p + rng.normal(scale=r, size=(rng.integers(0, 5), 2))
+        phi = rng.random(field.shape)
+        w = field.window(p, r)
+        c = cell_integrals(field, w, phi[w.slices], p, others, r)
+        qx, qy = xs - p[0], ys - p[1]
+        in_cell = qx**2 + qy**2 <= r * r
+        for a in others - p:
+            in_cell &= qx * a[0] + qy * a[1] <= 0.5 * (a @ a)
+        A = field.cell_area
+        assert c.mass == pytest.approx((phi * in_cell).sum() * A, rel=1e-12, abs=1e-15)
+        np.testing.assert_allclose(c.first, [(phi * qx * in_cell).sum() * A, (phi * qy * in_cell).sum() * A], atol=1e-13)
+        assert c.second == pytest.approx((phi * (qx**2 + qy**2) * in_cell).sum() * A, rel=1e-12, abs=1e-15)
+        assert c.area == pytest.approx(in_cell.sum() * A, abs=1e-15)
+        m = max(64, math.ceil(2 * math.pi * r / field.res))
+        theta = np.arange(m) * (2 * math.pi / m)
+        n = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+        keep = field.contains(p + r * n)
+        for a in others - p:
+            keep &= r * (n @ a) <= 0.5 * (a @ a)
+        np.testing.assert_allclose(c.arc_normals, n[keep], atol=1e-15)
+        np.testing.assert_array_equal(c.arc_phi_in, phi_at(field, phi, p + (r - field.res) * n[keep]))
+        np.testing.assert_array_equal(c.arc_phi_out, phi_at(field, phi, p + (r + field.res) * n[keep]))
+
+
+def phi_at(field: Field, phi: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """φ of the cell holding each point q, or of the nearest cell of Q to it."""
+    ix = np.clip(np.floor((q[:, 0] - field.x_min) / field.res).astype(int), 0, field.nx - 1)
+    iy = np.clip(np.floor((q[:, 1] - field.y_min) / field.res).astype(int), 0, field.ny - 1)
+    return phi[iy, ix]
