@@ -1,11 +1,13 @@
 import math
 import time
 
+import msgspec
 import numpy as np
 import pytest
 
 from gammawatch.config import Deployment
 from gammawatch.protocol import (
+    Certificate,
     DroneState,
     Dropped,
     DropReason,
@@ -86,6 +88,38 @@ def test_each_hostile_message_is_dropped_for_its_reason(case):
     kind = KEYS.parse(key)[0]
     result = validator().check(kind, key, payload)
     assert isinstance(result, Dropped) and result.reason is reason, result
+
+
+def _float_paths(value, path=()):
+    """The path to every float in a message: struct fields, then tuple items."""
+    if isinstance(value, float):
+        yield path
+    elif isinstance(value, msgspec.Struct):
+        for name in value.__struct_fields__:
+            yield from _float_paths(getattr(value, name), (*path, name))
+    elif isinstance(value, tuple):
+        for i, item in enumerate(value):
+            yield from _float_paths(item, (*path, i))
+
+
+def _with(value, path, new):
+    if not path:
+        return new
+    head, rest = path[0], path[1:]
+    if isinstance(value, tuple):
+        return (*value[:head], _with(value[head], rest, new), *value[head + 1 :])
+    return msgspec.structs.replace(value, **{head: _with(getattr(value, head), rest, new)})
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_a_state_with_any_float_not_finite_is_dropped_as_such(bad):
+    # every float, nested in the certificate, the search parameters and the tuples too
+    good = drone_state(CFG, xi=1.0, a2=2.0, tau=0.3, cmd=(0.1, 0.0), cert=Certificate(h_J_share=0.5, h_avd=0.2, h_chg=10.0))
+    paths = list(_float_paths(good))
+    assert len(paths) > 20 and ("cert", "h_avd") in paths and ("vel", 1) in paths
+    for path in paths:
+        dropped = validator().check(Kind.STATE, ORIGIN_D1, encode(_with(good, path, bad)))
+        assert isinstance(dropped, Dropped) and dropped.reason is DropReason.NON_FINITE, path
 
 
 def test_a_key_of_another_kind_or_mission_is_dropped():
