@@ -70,10 +70,17 @@ def footprints(
     gap = p[:, None, :] - p[None, :, :]
     i, j = np.nonzero((np.einsum("ijk,ijk->ij", gap, gap) <= 4.0 * R * R) & (everyone[:, None] != everyone))
     if len(i):
-        other = sq_distance(i, j)
-        lost = (other < d2[i]) | ((other == d2[i]) & (j < i)[:, None, None])
-        starts = np.flatnonzero(np.r_[True, i[1:] != i[:-1]])  # i is sorted: one run per drone
-        mine[i[starts]] &= ~np.logical_or.reduceat(lost, starts, axis=0)
+        # a drone's stencil loses the cells a nearer drone takes (or an equally near one of lower
+        # index). i is sorted, one run of pairs per drone: taken a pair per drone at a time, each
+        # round is one update of distinct stencils (reducing every pair at once took a fifth of a
+        # shard's tick with 1000 drones, bench scale)
+        starts = np.flatnonzero(np.r_[True, i[1:] != i[:-1]])
+        runs = np.diff(np.r_[starts, len(i)])
+        for k in range(int(runs.max())):
+            pair = starts[runs > k] + k
+            a, b = i[pair], j[pair]
+            other, own = sq_distance(a, b), d2[a]
+            mine[a] &= ~((other < own) | ((other == own) & (b < a)[:, None, None]))
     flat = (iy - iy0)[:, :, None] * field.nx + ix[:, None, :]
     return flat[mine], d2[mine]
 
