@@ -112,8 +112,10 @@ class Companion:
         self.qp = CbfQp(cfg.controller.qp())
         self.keys = Keys(cfg.mission)
         self.tiling = Tiling(self.field, cfg.ground.tile_cells)
+        limits = cfg.limits()
+        self.roster = limits.roster
         self.inbox = Inbox(
-            Validator(self.keys, self.tiling, cfg.limits(), max_age=cfg.ground.max_age, clock=wall),
+            Validator(self.keys, self.tiling, limits, max_age=cfg.ground.max_age, clock=wall),
             on_drop=self.on_drop,
         )
         self.local = LocalPhi(self.tiling, self.search.rates)
@@ -460,7 +462,8 @@ class Companion:
             sum_xi=g.sum_xi if g else None, sum_a2=g.sum_a2 if g else None,
         )
         counted: Literal["searching", "covering", "none"] = "none" if g is None else (
-            "searching" if self.me.id in g.searching else "covering" if self.me.id in g.airborne else "none"
+            "searching" if self.roster.has(g.searching, self.me.id)
+            else "covering" if self.roster.has(g.airborne, self.me.id) else "none"
         )
         kept = avoided(near, self.pads)
         last = self.last_step

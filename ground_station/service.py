@@ -407,13 +407,14 @@ class GroundStation:
         self.record.tick(
             self.integ.t, self.epoch, ids, positions, J, self.gamma, J_ub, phi_total, seekers, in_force, over,
         )
+        roster = self.limits.roster
         return Globals(
             field=self.field.fingerprint(), t=self.integ.t, epoch=self.epoch, n=len(ids),
-            airborne=ids, phi_total=phi_total, area=self.field.area, J=J, gamma=self.gamma,
+            roster=roster.digest, airborne=roster.bits(ids), phi_total=phi_total, area=self.field.area, J=J, gamma=self.gamma,
             J_ub=J_ub, field_spec=field_spec(self.cfg), search=search_spec(self.search, self.gamma),
             tile_cells=self.tiling.cells, paused=self.paused, drops=self.inbox.counter.as_dict(),
             record_errors=self.record_errors, skew=self.skew(now), sum_xi=sum_xi, sum_a2=sum_a2,
-            searching=seekers, in_force=in_force, over_subscribed=over, outside=self.outside(now),
+            searching=roster.bits(seekers), in_force=in_force, over_subscribed=over, outside=self.outside(now),
             silent=self.silent(now),
         )
 

@@ -8,6 +8,8 @@ are in the field's local ENU frame (metres).
 
 from __future__ import annotations
 
+import hashlib
+from collections.abc import Iterable
 from enum import StrEnum
 from typing import Annotated
 
@@ -20,13 +22,56 @@ from ..params import SearchParams
 # 4: commands LAND and TAKE_OFF name their drone, companions acknowledge commands (Ack)
 # 5: a holder's claim names the heir it has called (an older drone would never come)
 # 6: tiles and snapshots in Zstandard, not zlib (an older reader would drop every one)
-SCHEMA_VERSION = 6
+# 7: globals give the airborne and searching drones as bits over the roster (Roster), not names
+SCHEMA_VERSION = 7
 
 # Every counter on the wire fits SQLite's INTEGER and numpy's int64: a larger one is refused
 # at decoding (as malformed), before any code can choke on it.
 Count = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
 Index = Annotated[int, msgspec.Meta(ge=0, le=2**31 - 1)]  # cells and tiles of a grid
 Name = Annotated[str, msgspec.Meta(max_length=64)]  # ids, operators, reasons
+
+
+MAX_DRONES = 8192  # a roster's bits fit 1 kB
+
+
+class Roster:
+    """The deployment's drones in one order, their ids sorted: a set of them goes on the wire as
+    one bit each (``Globals.airborne``, ``Globals.searching``). As names, the globals every
+    companion hears at 20 Hz weighed 8.3 kB with 1000 drones: 165 kB/s, more than its tiles and
+    its neighbours' states together (``bench scale``)."""
+
+    __slots__ = ("digest", "ids", "index")
+
+    def __init__(self, ids: Iterable[str]) -> None:
+        self.ids = tuple(sorted(set(ids)))
+        self.index = {d: k for k, d in enumerate(self.ids)}
+        # a receiver whose deployment lists other drones would read the bits as other drones
+        self.digest = hashlib.blake2s("\n".join(self.ids).encode(), digest_size=8).hexdigest()
+
+    @property
+    def size(self) -> int:
+        """Bytes of a set of them."""
+        return (len(self.ids) + 7) // 8
+
+    def bits(self, members: Iterable[str]) -> bytes:
+        """``members`` (each on the roster): bit k % 8 of byte k // 8 is ``ids[k]``."""
+        word = 0
+        for d in members:
+            word |= 1 << self.index[d]
+        return word.to_bytes(self.size, "little")
+
+    def members(self, bits: bytes) -> list[str]:
+        """The drones whose bits are set, in roster order."""
+        word = int.from_bytes(bits, "little")
+        return [d for k, d in enumerate(self.ids) if word >> k & 1]
+
+    def has(self, bits: bytes, drone: str) -> bool:
+        k = self.index.get(drone)
+        return k is not None and k // 8 < len(bits) and bool(bits[k // 8] >> k % 8 & 1)
+
+
+Bits = Annotated[bytes, msgspec.Meta(max_length=MAX_DRONES // 8)]
 
 
 class Message(msgspec.Struct, frozen=True, kw_only=True):
@@ -222,7 +267,8 @@ class FieldSpec(msgspec.Struct, frozen=True, kw_only=True):
 class Globals(Message, frozen=True, kw_only=True):
     epoch: Count  # bumped at every (re)start of the ground station
     n: Count  # airborne drones taking part in the partition
-    airborne: list[Name]
+    roster: Name  # Roster.digest of the drones the bits below are of
+    airborne: Bits  # the drones taking part in the partition, as bits over the roster
     phi_total: float  # ∫_Q φ
     area: float  # |Q|
     J: float
@@ -241,7 +287,7 @@ class Globals(Message, frozen=True, kw_only=True):
     # Σ ‖∂J/∂p_j‖² over the searching drones: what they share (controller.team_share)
     sum_xi: float | None = None
     sum_a2: float | None = None
-    searching: list[Name] = []  # the drones that search, a subset of ``airborne``
+    searching: Bits  # the drones that search, bits over the roster, a subset of ``airborne``
     # every searching drone's search row held without slack for the last second, from J ≥ γ on
     in_force: bool = False
     over_subscribed: bool = False  # γ above J_ub: more than the searching team can hold

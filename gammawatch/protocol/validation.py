@@ -47,6 +47,7 @@ from .messages import (
     Partial,
     PhiBlock,
     Quant,
+    Roster,
     Rota,
     SearchSpec,
     Snapshot,
@@ -102,6 +103,7 @@ class Limits:
     """
 
     drones: frozenset[str]  # the ids the deployment lists: no other drone exists
+    roster: Roster  # the same, in the order sets of them go on the wire
     search: SearchSpec  # this process's search parameters (γ not compared)
     max_speed: float  # m/s: faster than any vehicle of the deployment flies
     E_max: float  # the largest battery reading (units of E_min) a companion can report
@@ -120,8 +122,9 @@ class Limits:
         cls, search: SearchParams, area: float, *, drones: Iterable[str], max_speed: float, E_max: float,
         outside_slack: float = 0.5, max_tau: float = 1.5,
     ) -> Limits:
+        drones = frozenset(drones)
         return cls(
-            drones=frozenset(drones), search=search_spec(search), max_speed=max_speed, E_max=E_max,
+            drones=drones, roster=Roster(drones), search=search_spec(search), max_speed=max_speed, E_max=E_max,
             outside_slack=outside_slack, max_tau=max_tau,
             J=J_bound(area, search), xi=xi_bound(area, search), a2=a2_bound(search),
             au=math.sqrt(a2_bound(search)) * max_speed,
@@ -313,18 +316,23 @@ class Validator:
         return Dropped(DropReason.IMPLAUSIBLE, why) if why is not None else self._same_search(m.search)
 
     def _plausible_globals(self, g: Globals) -> Dropped | None:
-        lim, n, area = self.limits, len(g.airborne), self.field.area
+        lim, area, roster = self.limits, self.field.area, self.limits.roster
         if g.field_spec.hash != self.field_hash or g.tile_cells != self.tiling.cells:
             return Dropped(DropReason.MISMATCH, f"field {g.field_spec.hash} in tiles of {g.tile_cells} cells")
+        if g.roster != roster.digest:
+            return Dropped(DropReason.MISMATCH, f"roster {g.roster!r}, expected {roster.digest!r}: other drones listed")
+        airborne, searching = int.from_bytes(g.airborne, "little"), int.from_bytes(g.searching, "little")
+        n = airborne.bit_count()
         why = (
-            f"airborne {g.airborne} (n = {g.n}) is not a set of the deployment's drones"
-            if not lim.drones.issuperset(g.airborne) or len(set(g.airborne)) != n or g.n != n
+            f"airborne and searching of {len(g.airborne)} and {len(g.searching)} bytes for {len(roster.ids)} drones"
+            if len(g.airborne) != roster.size or len(g.searching) != roster.size
+            else f"airborne bits {g.airborne.hex()} (n = {g.n}) beyond the {len(roster.ids)} drones listed, or not n"
+            if airborne >> len(roster.ids) or g.n != n
             else f"|Q| = {g.area:.6g} on a field of {area:.6g} m²" if abs(g.area - area) > 1e-6 * area
             else f"∫φ = {g.phi_total:.6g} outside [0, |Q|]" if not 0.0 <= g.phi_total <= area
             else f"J = {g.J:.4g} or γ = {g.gamma:.4g} outside [−{lim.J:.4g}, 0)"
             if not (-lim.J <= g.J <= 0.0 and -lim.J <= g.gamma < 0.0)
-            else f"searching {g.searching} is not a set of the covering drones"
-            if not set(g.airborne).issuperset(g.searching) or len(set(g.searching)) != len(g.searching)
+            else f"searching bits {g.searching.hex()} are not of the covering drones" if searching & ~airborne
             else f"Σξ = {g.sum_xi:.3g} beyond {n} × {lim.xi + lim.au:.3g}"
             if g.sum_xi is not None and abs(g.sum_xi) > n * (lim.xi + lim.au)
             else f"Σ‖a‖² = {g.sum_a2:.3g} outside [0, {n} × {lim.a2:.3g}]"

@@ -22,7 +22,7 @@ from typing import Any
 from gammawatch.config import Deployment
 from gammawatch.protocol import Ack, Command, Custody, CustodyAction, Detection, DroneState, DropCounter, Fsm, Globals, PhiPatch
 from gammawatch.protocol.codec import deflate_phi
-from gammawatch.protocol.messages import Quant, Rota
+from gammawatch.protocol.messages import Quant, Roster, Rota
 
 EVENTS_KEPT = 500  # the log a late-opened page starts from
 SERIES_KEPT = 3000  # J samples: ten minutes at the 5 Hz the series is sampled at
@@ -56,6 +56,7 @@ class MissionView:
 
     def __init__(self, cfg: Deployment, dashboard_drops: DropCounter, *, clock: Callable[[], float] = time.time) -> None:
         self.cfg, self.clock, self.drops = cfg, clock, dashboard_drops
+        self.roster = cfg.limits().roster
         grid = cfg.field.grid()
         self._cells = grid.nx * grid.ny
         self._lock = threading.Lock()
@@ -237,7 +238,7 @@ class MissionView:
         return {
             "type": "frame", "v": version, "t": now, "blocks_seen": block_version, "events_seen": last_event,
             "drones": [_drone(m, heading, now - recv > timeout) for m, recv, heading in sorted(states, key=lambda s: s[0].id)],
-            "globals": None if g is None else _globals(g),
+            "globals": None if g is None else _globals(g, self.roster),
             "rota": None if rota is None else {"take_off": rota.take_off, "go_home": rota.go_home},
             "custody": [
                 {"object": c.object, "holder": c.holder, "pos": [_r(c.pos[0]), _r(c.pos[1])], "action": c.action.value}
@@ -263,10 +264,10 @@ def _drone(m: DroneState, heading: float | None, stale: bool) -> dict[str, Any]:
     }
 
 
-def _globals(g: Globals) -> dict[str, Any]:
+def _globals(g: Globals, roster: Roster) -> dict[str, Any]:
     return {
         "t": round(g.t, 3), "epoch": g.epoch, "J": _r(g.J), "gamma": g.gamma, "J_ub": _r(g.J_ub), "n": g.n,
-        "searching": g.searching, "in_force": g.in_force, "over_subscribed": g.over_subscribed, "paused": g.paused,
+        "searching": roster.members(g.searching), "in_force": g.in_force, "over_subscribed": g.over_subscribed, "paused": g.paused,
         "drops": sum(v for k, v in g.drops.items() if k != "accepted"), "outside": g.outside,
     }
 

@@ -34,7 +34,9 @@ from gammawatch.ground_station.shard import Region, Shard
 from gammawatch.protocol import (
     Certificate,
     DroneState,
+    FieldSpec,
     Fsm,
+    Globals,
     Keys,
     Kind,
     Limits,
@@ -53,7 +55,6 @@ SIDE, RES = 1000.0, 0.5  # 1 km² at 0.5 m cells
 DRONES = (50, 200, 1000)
 SHARDS = (1, 2, 4)
 TICK_BUDGET_MS = 1e3 * DT  # 20 Hz
-GLOBALS_BYTES = 400  # about what a globals message of a small team weighs; it grows with the ids listed
 
 
 def _states(case: Case, keys: Keys, tiling: Tiling, p: np.ndarray, seq: int, t: float) -> list[tuple[str, bytes]]:
@@ -66,6 +67,20 @@ def _states(case: Case, keys: Keys, tiling: Tiling, p: np.ndarray, seq: int, t: 
         )))
         for i, (x, y) in enumerate(p)
     ]
+
+
+def _globals_bytes(case: Case, limits: Limits, t: float) -> int:
+    """The globals every companion hears, as the station makes them, with the whole team airborne and searching."""
+    f, roster = case.field, limits.roster
+    return len(encode(Globals(
+        field=f.fingerprint(), t=t, epoch=1, n=len(roster.ids), roster=roster.digest, airborne=roster.bits(roster.ids),
+        phi_total=0.5 * f.area, area=f.area, J=-1.0, gamma=case.search.gamma, J_ub=-0.5,
+        field_spec=FieldSpec(
+            x_min=f.x_min, x_max=f.x_max, y_min=f.y_min, y_max=f.y_max, res=f.res, lat=0.0, lon=0.0, alt=0.0, hash=f.fingerprint(),
+        ),
+        search=search_spec(case.search), tile_cells=TILE_CELLS, paused=False, sum_xi=0.0, sum_a2=1.0,
+        searching=roster.bits(roster.ids),
+    )))
 
 
 def _heard_bytes(tiling: Tiling, p: np.ndarray, sizes: list[int], hearing: float) -> float:
@@ -144,7 +159,7 @@ def measure(drones: int, shards: int, steps: int, warmup: int) -> dict:
             companion.append(sum(len(encode(m)) for m in mine))
             heard.append(_heard_bytes(tiling, p, [len(payload) for _, payload in states], hearing))
     state_bytes_s = float(np.mean(heard)) / DT
-    bytes_s = float(np.mean(companion)) * (LOCAL_RATE + FULL_MAP_RATE) + state_bytes_s + GLOBALS_BYTES / DT
+    bytes_s = float(np.mean(companion)) * (LOCAL_RATE + FULL_MAP_RATE) + state_bytes_s + _globals_bytes(case, limits, t) / DT
     per_shard = [{"median_tick_ms": float(np.median(x)), "p99_tick_ms": float(np.percentile(x, 99))} for x in times]
     return {
         "drones": drones, "shards": shards,

@@ -125,7 +125,8 @@ def test_rows_the_station_record_loses_are_told_from_its_globals_every_10_s_at_m
     cfg = Deployment()
     view = MissionView(cfg, DropCounter())
     g = Globals(
-        field=cfg.field.grid().fingerprint(), t=100.0, epoch=1, n=0, airborne=[], phi_total=1.0, area=1.0, J=0.0, gamma=-1.0,
+        field=cfg.field.grid().fingerprint(), t=100.0, epoch=1, n=0, roster=cfg.limits().roster.digest,
+        airborne=cfg.limits().roster.bits([]), searching=cfg.limits().roster.bits([]), phi_total=1.0, area=1.0, J=0.0, gamma=-1.0,
         J_ub=None, field_spec=field_spec(cfg), search=search_spec(cfg.search.params()), tile_cells=32, paused=False,
     )
     for t, lost in ((100.0, 0), (100.05, 3), (100.1, 9), (110.2, 40)):

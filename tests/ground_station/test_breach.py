@@ -114,7 +114,7 @@ def test_the_station_counts_records_and_shows_a_breach_and_keeps_the_drone(tmp_p
             assert isinstance(accepted, DroneState) and gs.on_state(accepted) is None
         g = gs.step(clock())
         gs._flush()
-        assert g.airborne == ["d1", "d2"]  # never dropped from the covering set
+        assert cfg.limits().roster.members(g.airborne) == ["d1", "d2"]  # never dropped from the covering set
         if x > x_max:
             seen_outside.append(g.outside["d1"])
             assert np.allclose(gs.positions[0], (x, 0.0))  # it covers ground from where it is
@@ -211,7 +211,7 @@ async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(t
         def searching() -> bool:
             return all(
                 cs[d].state.fsm is Fsm.AIRBORNE and cs[d].last_step is not None
-                and cs[d].globals is not None and d in cs[d].globals.searching
+                and cs[d].globals is not None and cs[d].roster.has(cs[d].globals.searching, d)
                 for d in ids
             )
 

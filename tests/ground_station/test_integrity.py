@@ -86,7 +86,7 @@ def test_state_with_a_seq_jump_is_refused_and_not_recorded(tmp_path):
     assert gs.inbox.counter[DropReason.ORDER] == 1
     assert gs.inbox.counter[DropReason.IMPLAUSIBLE] == 1
     g = gs.step(time.time())
-    assert g.airborne == ["d2"] and gs.positions.tolist() == [[1.0, 0.5]]  # the real d2 covers
+    assert gs.limits.roster.members(g.airborne) == ["d2"] and gs.positions.tolist() == [[1.0, 0.5]]  # the real d2 covers
     _deliver(gs, drone_state(cfg, id="d2", seq=4, t=real[-1].t + 0.1, pos=(1.01, 0.5)))  # the real d2 goes on
     assert _recorded(gs, "SELECT seq, x FROM drone_state") == [(1, 1.0), (2, 1.0), (3, 1.0), (4, 1.01)]
     gs.record.close()
@@ -121,7 +121,7 @@ async def test_record_write_failure_is_counted_and_the_service_goes_on(tmp_path,
     bad = drone_state(cfg, id="d2", seq=2**64 - 1, pos=(1.0, 0.5))
     with caplog.at_level(logging.ERROR, "ground_station"):
         heard = await _serve(gs, lambda: (gs.on_state(bad), gs.on_state(drone_state(cfg, id="d1"))))
-    assert heard[-1].record_errors == 1 and heard[-1].airborne == ["d1", "d2"]  # the integrator went on
+    assert heard[-1].record_errors == 1 and gs.limits.roster.members(heard[-1].airborne) == ["d1", "d2"]  # the integrator went on
     assert sum(g.record_errors == 1 for g in heard) >= 5  # and the broadcast
     assert "1 row(s) lost" in caplog.text and "OverflowError" in caplog.text
     with sqlite3.connect(cfg.ground.record_path) as db:

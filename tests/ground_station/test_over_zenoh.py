@@ -174,7 +174,7 @@ async def test_in_process_it_serves_and_stops_on_its_event(tmp_path):
         replies = await asyncio.to_thread(lambda: list(session.get(keys.snapshot, timeout=3.0)))
     stop.set()
     await asyncio.wait_for(service, 5.0)
-    assert heard[-1].airborne == ["d2"] and heard[-1].J_ub is not None and heard[-1].epoch == 1
+    assert cfg.limits().roster.members(heard[-1].airborne) == ["d2"] and heard[-1].J_ub is not None and heard[-1].epoch == 1
     assert len(neighbour) >= 5  # companions hear each other through the station
     patch = inbox.receive(Kind.SNAPSHOT, str(replies[0].ok.key_expr), replies[0].ok.payload.to_bytes())
     x, y = np.searchsorted(cfg.field.grid().xs(), 1.0), np.searchsorted(cfg.field.grid().ys(), 0.5)

@@ -25,7 +25,7 @@ def test_only_airborne_fresh_drones_cover(tmp_path):
     gs.on_state(drone_state(cfg, id="d1", pos=(-1.0, 0.0)))
     gs.on_state(drone_state(cfg, id="d2", pos=(1.0, 0.0), fsm=Fsm.CHARGING))
     g = gs.step(time.time())
-    assert (g.n, g.airborne) == (1, ["d1"]) and g.J_ub is not None and g.J < 0.0
+    assert (g.n, gs.limits.roster.members(g.airborne)) == (1, ["d1"]) and g.J_ub is not None and g.J < 0.0
     later = gs.step(time.time() + cfg.ground.drone_timeout + 0.1)  # d1 went silent
     assert later.n == 0 and later.J_ub is None
     assert later.phi_total == gs.integ.phi_total()
@@ -40,7 +40,7 @@ def test_operator_commands_change_gamma_and_pause(tmp_path):
     gs.on_command(_command(gs, verb=Verb.SET_GAMMA, gamma=2.0))  # not a level: refused
     gs.on_command(_command(gs, verb=Verb.PAUSE))
     g = gs.step(time.time())
-    assert g.gamma == -2.0 and g.paused and g.searching == ["d1"] and g.J_ub is not None
+    assert g.gamma == -2.0 and g.paused and gs.limits.roster.members(g.searching) == ["d1"] and g.J_ub is not None
     gs.on_command(_command(gs, verb=Verb.SET_GAMMA, gamma=-0.001, force=True))  # forced: taken, warned
     g = gs.step(time.time())
     assert g.gamma == -0.001 and g.search.gamma == -0.001 and g.over_subscribed

@@ -54,15 +54,15 @@ def valid(cfg: Deployment, kind: Kind, now: float) -> tuple[str, Message]:
         case Kind.ACK:
             return keys.ack("d1"), Ack(field=fp, t=now, drone="d1", verb=Verb.PAUSE, command_t=now - 0.2, operator="op", ok=True)
         case Kind.GLOBALS:
-            f = cfg.field
+            f, roster = cfg.field, cfg.limits().roster
             field_spec = FieldSpec(
                 x_min=f.x_min, x_max=f.x_max, y_min=f.y_min, y_max=f.y_max, res=f.res,
                 lat=f.origin.lat, lon=f.origin.lon, alt=f.origin.alt, hash=fp,
             )
             return keys.globals, Globals(
-                field=fp, t=now, epoch=3, n=2, airborne=["d1", "d2"], phi_total=0.4 * field.area, area=field.area,
-                J=-1.0, gamma=spec.gamma, J_ub=-0.5, field_spec=field_spec, search=spec, tile_cells=tiling.cells,
-                paused=False, searching=["d1"], sum_xi=0.1, sum_a2=0.2,
+                field=fp, t=now, epoch=3, n=2, roster=roster.digest, airborne=roster.bits(["d1", "d2"]),
+                phi_total=0.4 * field.area, area=field.area, J=-1.0, gamma=spec.gamma, J_ub=-0.5, field_spec=field_spec,
+                search=spec, tile_cells=tiling.cells, paused=False, searching=roster.bits(["d1"]), sum_xi=0.1, sum_a2=0.2,
             )
         case Kind.ROTA:
             return keys.rota, Rota(field=fp, t=now, epoch=3, take_off=["d3"], go_home=["d1"])

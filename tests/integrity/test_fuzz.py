@@ -183,7 +183,14 @@ def believable(kind: Kind, key: str, result: Message | PhiPatch, now: float) -> 
         if pos is not None and not FIELD.contains(np.asarray(pos), margin=-LIMITS.outside_slack):
             wrong.append(f"position {pos}")
     ids = [i for i in (getattr(m, name, None) for name in ("id", "drone", "sender", "holder", "heir")) if i is not None]
-    ids += [*getattr(m, "airborne", ()), *getattr(m, "take_off", ()), *getattr(m, "go_home", ())]
+    ids += [*getattr(m, "take_off", ()), *getattr(m, "go_home", ())]
+    if isinstance(m, Globals):
+        roster, airborne, searching = LIMITS.roster, int.from_bytes(m.airborne, "little"), int.from_bytes(m.searching, "little")
+        wrong += [f"roster {m.roster}"] if m.roster != roster.digest else []
+        wrong += [f"bits {m.airborne!r} {m.searching!r}"] if {len(m.airborne), len(m.searching)} != {roster.size} else []
+        wrong += [f"airborne {m.airborne!r} beyond the roster"] if airborne >> len(roster.ids) else []
+        wrong += [f"searching {m.searching!r} not airborne"] if searching & ~airborne else []
+        wrong += [f"n {m.n} of {m.airborne!r}"] if m.n != airborne.bit_count() else []
     wrong += [f"unlisted {sorted(set(ids) - LIMITS.drones)}"] if not LIMITS.drones.issuperset(ids) else []
     if parsed is not None and kind in (Kind.STATE, Kind.DETECTION, Kind.ACK):
         sender = m.id if kind is Kind.STATE else m.drone  # type: ignore[attr-defined]

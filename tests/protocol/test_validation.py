@@ -16,6 +16,7 @@ from gammawatch.protocol import (
     Kind,
     PhiPatch,
     Quant,
+    Roster,
     Tile,
     Tiling,
     Validator,
@@ -30,6 +31,7 @@ FIELD = CFG.field.grid()
 KEYS = Keys(CFG.mission)
 TILING = Tiling(FIELD, CFG.ground.tile_cells)
 ORIGIN_D1 = TILING.state_key(KEYS, "d1", (0.0, 0.0))  # where drone_state puts d1
+ROSTER = CFG.limits().roster  # d1, d2, d3
 
 
 def validator() -> Validator:
@@ -189,7 +191,8 @@ def _globals(**change):
     from gammawatch.protocol import Globals, search_spec
 
     fields = dict(
-        field=FIELD.fingerprint(), t=time.time(), epoch=3, n=1, airborne=["d1"], phi_total=1.0,
+        field=FIELD.fingerprint(), t=time.time(), epoch=3, n=1, roster=ROSTER.digest, airborne=ROSTER.bits(["d1"]),
+        searching=ROSTER.bits(["d1"]), phi_total=1.0,
         area=FIELD.area, J=-1.0, gamma=-2.0, J_ub=None, field_spec=field_spec(CFG),
         search=search_spec(CFG.search.params()), tile_cells=TILING.cells, paused=False,
         sum_xi=0.1, sum_a2=0.2,
@@ -212,13 +215,15 @@ def test_good_globals_pass():
         (dict(sum_a2=-1.0), DropReason.IMPLAUSIBLE),
         (dict(J=0.5), DropReason.IMPLAUSIBLE),
         (dict(phi_total=1e6), DropReason.IMPLAUSIBLE),
-        (dict(airborne=["d1", "d9"], n=2), DropReason.IMPLAUSIBLE),  # d9 is not listed
+        (dict(airborne=bytes([0b1001]), n=2), DropReason.IMPLAUSIBLE),  # a fourth drone: three are listed
+        (dict(airborne=ROSTER.bits(["d1"]) + b"\0"), DropReason.IMPLAUSIBLE),  # bits for more drones than listed
+        (dict(roster=Roster(["d1", "d2", "d9"]).digest), DropReason.MISMATCH),  # a deployment of other drones
         (dict(outside={"d9": 0.1}), DropReason.IMPLAUSIBLE),  # nor here
         (dict(outside={"d1": 7.0}), DropReason.IMPLAUSIBLE),  # beyond the outside slack: it would have been refused
         (dict(outside={"d1": float("nan")}), DropReason.NON_FINITE),
         (dict(silent=["d9"]), DropReason.IMPLAUSIBLE),  # the silent a companion asks after are listed drones
         (dict(silent=["d2", "d2"]), DropReason.IMPLAUSIBLE),
-        (dict(airborne=["d1", "d1"], n=2), DropReason.IMPLAUSIBLE),
+        (dict(searching=ROSTER.bits(["d2"])), DropReason.IMPLAUSIBLE),  # d2 searches without covering
         (dict(n=3), DropReason.IMPLAUSIBLE),
         (dict(tile_cells=TILING.cells + 1), DropReason.MISMATCH),
     ],
@@ -263,3 +268,26 @@ def test_a_handler_refusal_is_counted_and_handed_to_on_drop():
     inbox.callback(Kind.STATE, lambda m: None)(Sample())
     assert inbox.counter[DropReason.ORDER] == 1 and inbox.counter.accepted == 1
     assert seen == [(Kind.STATE, DropReason.ORDER)]
+
+
+def test_a_roster_gives_each_listed_drone_one_bit_whatever_order_it_is_listed_in():
+    roster = Roster(["d3", "d10", "d1", "d2", "d1"])
+    assert roster.ids == ("d1", "d10", "d2", "d3") and roster.size == 1
+    assert roster.digest == Roster(["d1", "d2", "d3", "d10"]).digest != Roster(["d1", "d2", "d3"]).digest
+    bits = roster.bits(["d2", "d10"])
+    assert bits == bytes([0b0110]) and roster.members(bits) == ["d10", "d2"]
+    assert roster.has(bits, "d2") and not roster.has(bits, "d3") and not roster.has(bits, "d9") and not roster.has(b"", "d2")
+    big = Roster(f"d{k}" for k in range(1000))
+    every = big.bits(big.ids)
+    assert len(every) == 125 and big.members(every) == list(big.ids) and big.members(big.bits(["d999"])) == ["d999"]
+    with pytest.raises(KeyError):
+        roster.bits(["d9"])  # the station sets bits of states it believed, of listed drones only
+
+
+def test_globals_of_1000_drones_weigh_what_their_numbers_do_not_their_names():
+    # as names, the airborne and searching lists of 1000 drones made the globals 8.3 kB (bench scale)
+    from gammawatch.protocol import Globals
+
+    big = Roster(f"d{k}" for k in range(1000))
+    g = _globals(roster=big.digest, n=1000, airborne=big.bits(big.ids), searching=big.bits(big.ids))
+    assert isinstance(g, Globals) and len(encode(g)) < len(encode(_globals())) + 2 * 125 + 16
