@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 from pathlib import Path
 from time import perf_counter
 
@@ -30,7 +31,7 @@ import numpy as np
 
 from gammawatch.ground_station.integrator import DensityIntegrator
 from gammawatch.ground_station.publisher import tile_messages
-from gammawatch.ground_station.shard import Region, Shard
+from gammawatch.ground_station.shard import MAX_SHARDS, Region, Shard
 from gammawatch.protocol import (
     Certificate,
     DroneState,
@@ -47,6 +48,7 @@ from gammawatch.protocol import (
     encode,
     search_spec,
 )
+from gammawatch.protocol.messages import MAX_DRONES
 
 from .ground import DT, FULL_MAP_RATE, LOCAL_RATE, TILE_CELLS, Case, Team
 from .report import print_rows, write_json
@@ -171,16 +173,33 @@ def measure(drones: int, shards: int, steps: int, warmup: int) -> dict:
     }
 
 
+def _count(low: int, high: int) -> Callable[[str], int]:
+    """An argparse type: a whole number in ``[low, high]``, refused with the bounds otherwise."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{value} is not in [{low}, {high}]")
+        return value
+    return parse
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, help="write the figures to this file")
     parser.add_argument("--steps", type=int, default=40, help="timed ticks per run (default 40)")
-    parser.add_argument("--drones", type=int, nargs="+", default=list(DRONES), help="team sizes (default 50 200 1000)")
+    parser.add_argument("--drones", type=_count(1, MAX_DRONES), nargs="+", default=list(DRONES), help="team sizes (default 50 200 1000)")
+    parser.add_argument(
+        "--shards", type=_count(1, MAX_SHARDS), nargs="+", default=list(SHARDS),
+        help="shard counts (default 1 2 4; the bytes' growth is the first's)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     runs = []
     for n in args.drones:
-        for s in SHARDS:
+        for s in args.shards:
             runs.append(measure(n, s, args.steps, warmup=5))
             r = runs[-1]
             print(f"  {n} drones, {s} shard(s): slowest shard {r['median_tick_ms']:.1f} ms median, {r['p99_tick_ms']:.1f} p99", flush=True)
@@ -198,7 +217,7 @@ def run(args: argparse.Namespace) -> int:
     figures: dict = {"runs": runs}
     sizes = sorted({r["drones"] for r in runs})
     if len(sizes) > 1:
-        by = {r["drones"]: r["bytes_per_companion_s"] for r in runs if r["shards"] == SHARDS[0]}
+        by = {r["drones"]: r["bytes_per_companion_s"] for r in runs if r["shards"] == args.shards[0]}
         figures["bytes_growth_50_to_1000" if sizes[0] == 50 and sizes[-1] == 1000 else "bytes_growth"] = by[sizes[-1]] / by[sizes[0]]
         print(f"\nbytes per companion grow {by[sizes[-1]] / by[sizes[0]]:.1f}× from {sizes[0]} to {sizes[-1]} drones (target ≤ 1.2×)")
     if args.json:
