@@ -159,9 +159,10 @@ class Companion:
         self._queued: Action | None = None  # asked for while another ran: runs next (the latest wins)
         self._failed: tuple[Action, str] | None = None  # refused since the last tick: for Algorithm 1
         self._say = Throttle(10.0)  # per kind of warning: "skew", "mismatch"
-        # (s this clock is ahead of the station's, monotonic time seen) of the latest globals
-        # refused as stale or future: Algorithm 1 then names the clock as the cause
-        self._clock_off: tuple[float, float] | None = None
+        # (why, monotonic time seen) of the latest globals refused for this clock (stale or future)
+        # or as another deployment's (mismatch): the station is there, and Algorithm 1 names the
+        # cause where it would say "no ground station"
+        self._refused: tuple[str, float] | None = None
         self._tile_subs: dict[tuple[int, int], zenoh.Subscriber] = {}
         self.watcher = watcher
         self.intake: Intake | None = None  # the link's, once it is open
@@ -220,12 +221,12 @@ class Companion:
             altitude_m=c.altitude,
         )
 
-    def clock_offset(self, now: float) -> float | None:
-        """How far this clock is off the station's, while its globals are refused for it (else None)."""
-        off = self._clock_off
-        if off is None or now - off[1] > self.cfg.companion.ground_timeout or now - self.globals_heard < now - off[1]:
+    def globals_refused(self, now: float) -> str | None:
+        """Why the station's globals are refused, while they are (else None)."""
+        refused = self._refused
+        if refused is None or now - refused[1] > self.cfg.companion.ground_timeout or now - self.globals_heard < now - refused[1]:
             return None  # none refused lately, or globals accepted since
-        return off[0]
+        return refused[0]
 
     def rota_calls(self, now: float) -> tuple[bool, bool] | None:
         """(called up, called home) by a rota heard within ground_timeout; None: Algorithm 1 alone."""
@@ -269,7 +270,10 @@ class Companion:
     def on_drop(self, kind: Kind, dropped: Dropped) -> None:
         """Say what would otherwise be silent: the station refused for our clock, or for its parameters."""
         if kind is Kind.GLOBALS and dropped.age is not None:
-            self._clock_off = (dropped.age, time.monotonic())
+            # to the tenth of a second, so that a reason logged once is not logged again every tick
+            self._refused = (f"this clock is {dropped.age:+.1f} s off the station's (time sync)", time.monotonic())
+        elif kind is Kind.GLOBALS and dropped.reason is DropReason.MISMATCH:
+            self._refused = (f"they describe another deployment: {dropped.detail}", time.monotonic())
         if kind is Kind.GLOBALS and dropped.age is not None and self._say("skew"):
             _log.warning(
                 "%s: the ground station's globals refused as %s: this clock is %+.3f s off the station's",
@@ -352,7 +356,7 @@ class Companion:
             pad_clear=self.state.fsm is not Fsm.CHARGING or self.pad_clear(p, now),  # asked only there
             tiles_age=now - self.tiles_ok, failed=failed, busy=self._busy is not None, rota=self.rota_calls(now),
             takeoff_commanded=link.quirks.takeoff_commanded, commanded_landing=self.commanded_landing(link),
-            orders=self.orders, clock_offset=self.clock_offset(now),
+            orders=self.orders, refused=self.globals_refused(now),
             speed=float(np.hypot(*v.vel[:2])) if np.all(np.isfinite(v.vel[:2])) else math.inf,
             landing=link.landing(), landing_reserve=max(0.0, K_chg - self.cfg.controller.K_chg) * self.cfg.rota.turnaround_s / 2.0,
         )

@@ -125,9 +125,10 @@ class Seen:
     rota: tuple[bool, bool] | None = None
     orders: Orders = Orders()
     speed: float = math.inf  # measured horizontal speed (m/s); unknown: not settled
-    # s this clock runs ahead of the ground station's (behind: negative), when its globals are
-    # being refused as stale or future for it: the station is there, and the clock is the fault
-    clock_offset: float | None = None
+    # why the ground station's globals are being refused, when they are: for this clock (stale or
+    # future) or as another deployment's (its roster, field or search differ). The station is
+    # there, and this, not its absence, is the fault to name
+    refused: str | None = None
     # E a landing drains beyond what the config's K_chg says (the measured drain's excess over a
     # landing's time), kept above E_min: a pack draining faster than the deployment says still
     # lands with the reserve the autopilot's failsafe is set below (the fault tests: a pack at
@@ -327,12 +328,11 @@ def land(state: State, t: float, reason: str, *, descend: bool) -> tuple[State, 
 
 
 def _no_station(seen: Seen, since: bool = False) -> str:
-    """Why the station is not heard: gone, or there and refused for this clock (said to the tenth
-    of a second, so that a reason logged once is not logged again every tick). Built only when a
-    transition says it, not every control tick."""
-    if seen.clock_offset is None:
+    """Why the station is not heard: gone, or there and its globals refused (``Seen.refused``).
+    Built only when a transition says it, not every control tick."""
+    if seen.refused is None:
         return f"no ground station for {seen.ground_age:.1f} s" if since else "no ground station"
-    return f"the station's globals are refused: this clock is {seen.clock_offset:+.1f} s off the station's (time sync)"
+    return f"the station's globals are refused: {seen.refused}"
 
 
 def _refused(state: State, command: Action, why: str, t: float, rules: Rules) -> tuple[State, Action | None]:

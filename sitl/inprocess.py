@@ -67,11 +67,13 @@ class World:
 async def flying_world(
     tmp_path: Path, drones: int = 1, battery_speed: float = 1.0, listed: tuple[str, ...] = (),
     clock_offset: float = 0.0, step_on_pose: bool = True, commanded_landing: bool | None = None,
+    station_lists: tuple[str, ...] = (),
 ) -> AsyncIterator[World]:
     """``drones`` flying drones; ``listed``: more ids the deployment lists, with no vehicle
     and no companion, for a test to speak as; ``clock_offset``: s the companions' wall clocks
     run ahead of the ground station's (a Raspberry Pi has no real-time clock); ``step_on_pose``,
-    ``commanded_landing``: the companions' settings of those names."""
+    ``commanded_landing``: the companions' settings of those names; ``station_lists``: more ids
+    only the station's deployment lists, so that its roster is not the companions'."""
     flying = demo_deployment(drones, tmp_path, battery_speed)
     flying = msgspec.structs.replace(flying, companion=msgspec.structs.replace(
         flying.companion, step_on_pose=step_on_pose, commanded_landing=commanded_landing,
@@ -82,13 +84,16 @@ async def flying_world(
         ekf_settle_s=0.5,
         params=tuple(MISSION_PARAMS.items()),
     )
-    extra = tuple(DroneSection(id=k, pad=(0.0, 0.0), mavlink="udpin://127.0.0.1:9") for k in listed)
-    cfg = msgspec.structs.replace(flying, drones=flying.drones + extra)
+    def unflown(ids: tuple[str, ...]) -> tuple[DroneSection, ...]:
+        return tuple(DroneSection(id=k, pad=(0.0, 0.0), mavlink="udpin://127.0.0.1:9") for k in ids)
+
+    cfg = msgspec.structs.replace(flying, drones=flying.drones + unflown(listed))
     links = ServerConfig(links=tuple(d.mavlink for d in flying.drones))
     server = VehicleServer(Layout.from_deployment(flying), vehicle, links)
     ground_stop = asyncio.Event()
     with server:
-        ground_task = asyncio.create_task(GroundStation(cfg).run(ground_stop))
+        station = msgspec.structs.replace(cfg, drones=cfg.drones + unflown(station_lists))
+        ground_task = asyncio.create_task(GroundStation(station).run(ground_stop))
         wall = (lambda: time.time() + clock_offset) if clock_offset else time.time
         companions = {d.id: Companion(cfg, d.id, wall=wall) for d in flying.drones}
         world = World(cfg, server, companions, ground_stop, ground_task)

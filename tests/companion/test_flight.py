@@ -256,6 +256,18 @@ async def test_a_companion_whose_clock_is_5_s_off_stays_on_its_pad_and_says_why(
         assert c.inbox.counter.per_reason().get("stale", 0) > 0  # the station's globals, refused for this clock
 
 
+async def test_a_companion_of_another_deployment_than_the_stations_stays_on_its_pad_and_says_why(world_factory) -> None:
+    # the station lists a drone the companion's deployment does not: its globals' bits would
+    # name other drones, so the companion refuses them (mismatch), as it would no station at all
+    async with world_factory(station_lists=("d9",)) as world:
+        c = world.companions["d1"]
+        await world.until(lambda: "another deployment" in c.state.reason, 20, "the deployments' difference named as the cause")
+        assert "other drones listed" in c.state.reason
+        await asyncio.sleep(2.0)
+        assert world.fsm() is Fsm.CHARGING and not world.server.vehicles[0].armed  # charged, and not taking off
+        assert c.inbox.counter.per_reason().get("mismatch", 0) > 0
+
+
 async def test_the_autopilots_own_fence_failsafes_and_setpoint_timeout_are_set_at_start(world_factory) -> None:
     async with world_factory() as world:
         await world.until(lambda: world.fsm() is Fsm.AIRBORNE, 40, "airborne")
