@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from gammawatch.config import Deployment
-from gammawatch.protocol import Ack, Command, Custody, CustodyAction, Detection, DroneState, DropCounter, Fsm, Globals, PhiPatch
+from gammawatch.protocol import Ack, Command, Custody, CustodyAction, Detection, DroneState, DropCounter, DropReason, Fsm, Globals, PhiPatch
 from gammawatch.protocol.codec import deflate_phi
 from gammawatch.protocol.messages import Quant, Roster, Rota
 
@@ -30,6 +30,10 @@ SERIES_STEP = 0.2  # s between J samples: more than a chart of minutes shows
 # s between two notes of rows the station's record keeps losing: a full disk loses every tick's
 RECORD_NOTE_EVERY = 10.0
 DETECTION_QUIET = 10.0  # s: a drone that keeps seeing the same object is said once per this
+# s: a drone whose mismatch drops keep rising is said once per this. It refuses the station's
+# messages as another deployment's and holds on its pad or goes home as with no station; its own
+# reason says so, but only its log shows that reason
+MISMATCH_QUIET = 10.0
 HEADING_SPEED = 0.02  # m/s: slower, the velocity's direction is noise and the last heading stays
 
 # what a change into each FSM state is, for the log
@@ -66,6 +70,7 @@ class MissionView:
         self._rota: Rota | None = None
         self._custody: dict[str, Custody] = {}
         self._seen: dict[tuple[str, str], float] = {}  # (drone, object) → last detection said
+        self._mismatch_said: dict[str, float] = {}  # drone → when its rising mismatch drops were last said
         self._blocks: dict[tuple[int, int, int, int], _Block] = {}  # window → its newest block
         self._block_version = 0
         self._events: deque[Event] = deque(maxlen=EVENTS_KEPT)
@@ -103,6 +108,15 @@ class MissionView:
                 was = before[0].fsm
                 kind = _FSM_EVENT.get(m.fsm) or ("landed" if was is Fsm.LANDING else "airborne" if m.fsm is Fsm.AIRBORNE else "fsm")
                 self._event(kind, f"{m.id} {was.value} → {m.fsm.value} (E = {m.E:.0f})", m.t)
+            mismatch = m.drops.get(DropReason.MISMATCH.value, 0)
+            if mismatch > (0 if before is None else before[0].drops.get(DropReason.MISMATCH.value, 0)) and (
+                m.t - self._mismatch_said.get(m.id, -math.inf) >= MISMATCH_QUIET
+            ):
+                self._mismatch_said[m.id] = m.t
+                self._event(
+                    "mismatch", f"{m.id} refuses the station's messages as another deployment's ({mismatch} so far): "
+                    "do its deployment's drones, field and search match the station's?", m.t,
+                )
 
     def on_globals(self, g: Globals) -> None:
         with self._lock:

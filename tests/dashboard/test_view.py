@@ -120,6 +120,34 @@ def test_the_stations_refusals_come_from_its_record(tmp_path) -> None:
     ]
 
 
+def test_a_drone_refusing_the_stations_messages_as_another_deployments_is_said_every_10_s_at_most() -> None:
+    # its own reason says why it holds on its pad, but only its log shows it: the page says it
+    cfg = Deployment()
+    view, t = MissionView(cfg, DropCounter()), 1000.0
+    for seq, (dt, mismatch) in enumerate(((0.0, 0), (0.05, 2), (0.1, 7), (5.0, 9), (10.05, 9), (10.1, 12)), 1):
+        view.on_state(drone_state(cfg, seq=seq, t=t + dt, fsm=Fsm.CHARGING, drops={"mismatch": mismatch, "stale": seq}))
+    said = [e for e in view.frame(0, 0)["events"] if e["kind"] == "mismatch"]
+    assert [(e["t"], e["text"].startswith("d1 refuses the station's messages as another deployment's")) for e in said] == [
+        (t + 0.05, True), (t + 10.1, True),
+    ]
+    assert "(2 so far)" in said[0]["text"] and "(12 so far)" in said[1]["text"]
+
+
+def test_the_searching_drones_reach_the_page_as_names() -> None:
+    cfg = replace(Deployment(), drones=Deployment().drones[:3])
+    roster = cfg.limits().roster
+    ids = [d.id for d in cfg.drones]
+    g = Globals(
+        field=cfg.field.grid().fingerprint(), t=100.0, epoch=1, n=2, roster=roster.digest,
+        airborne=roster.bits(ids[1:]), searching=roster.bits([ids[2]]), phi_total=1.0, area=1.0, J=0.0, gamma=-1.0,
+        J_ub=None, field_spec=field_spec(cfg), search=search_spec(cfg.search.params()), tile_cells=32, paused=False,
+    )
+    view = MissionView(cfg, DropCounter())
+    view.on_globals(g)
+    frame = view.frame(0, 0)["globals"]
+    assert frame["searching"] == [ids[2]] and frame["n"] == 2
+
+
 def test_rows_the_station_record_loses_are_told_from_its_globals_every_10_s_at_most() -> None:
     """A full disk loses the record's own note of its lost rows: the globals say it instead."""
     cfg = Deployment()
