@@ -24,6 +24,7 @@ from .errors import ConfigError
 from .field import Field
 from .params import Rates, SearchParams
 from .protocol.keys import require_chunk
+from .protocol.messages import MAX_DRONES
 from .protocol.validation import Limits
 
 if TYPE_CHECKING:
@@ -709,6 +710,8 @@ class Deployment(msgspec.Struct, **_STRUCT):
         ids = [d.id for d in self.drones]
         if len(set(ids)) != len(ids):
             raise ConfigError(f"drones: ids must be unique, got {ids}")
+        if len(ids) > MAX_DRONES:  # the globals' bits would not fit, and every receiver would refuse them
+            raise ConfigError(f"drones: at most {MAX_DRONES} in one deployment, got {len(ids)}")
         access = self.zenoh.access
         if access is not None and (access.mission != self.mission or set(access.drones) != set(ids)):
             # the station's access rules name the mission and its drones: rules of another

@@ -62,7 +62,7 @@ _log = logging.getLogger(__name__)
 MAX_CLOCK_SKEW = 0.5  # s
 MAX_SHARDS = 64  # ground-station shards of one field (ground_station.shard)
 _SMALL_MESSAGE = 4096  # bytes: states, detections, custody, commands are a few hundred
-_GLOBALS_BYTES = 65536  # room for the airborne id list of a large team
+_GLOBALS_BYTES = 65536  # room for the silent drones' names and the drops of a large team
 _BLOCK_OVERHEAD = 512  # bytes of a tile's header fields
 _CODEC_WORST = 1.01  # Zstandard grows incompressible data by 0.4 % at most (plus its header)
 

@@ -8,6 +8,7 @@ import pytest
 from gammawatch.config import Deployment, load, loads
 from gammawatch.controller import QpParams
 from gammawatch.errors import ConfigError
+from gammawatch.protocol.messages import MAX_DRONES
 
 DEMO = Path(__file__).parents[2] / "deploy" / "demo.toml"
 
@@ -80,6 +81,16 @@ def test_the_service_refuses_a_bad_config_naming_the_key(tmp_path):
         [sys.executable, "-m", "gammawatch.ground_station", "--config", str(bad)], check=False, capture_output=True, text=True, timeout=25,
     )
     assert run.returncode == 2 and "ground.integration_rate" in run.stderr and str(bad) in run.stderr
+
+
+def test_a_deployment_of_more_drones_than_the_globals_can_name_is_refused() -> None:
+    # the globals name the covering drones as a bit each, 1 kB at most: with more, every
+    # receiver would refuse them as malformed and the team would hold as if no station ran
+    drone = "[[drones]]\nid = 'd{k}'\npad = [0.0, 0.0]\nmavlink = 'udpin://127.0.0.1:{port}'\n"
+    text = lambda n: "".join(drone.format(k=k, port=20000 + k) for k in range(n))
+    assert len(loads(text(MAX_DRONES)).drones) == MAX_DRONES
+    with pytest.raises(ConfigError, match=f"at most {MAX_DRONES} in one deployment, got {MAX_DRONES + 1}"):
+        loads(text(MAX_DRONES + 1))
 
 
 def test_a_pad_must_lie_where_the_fence_rows_let_its_drone_fly() -> None:

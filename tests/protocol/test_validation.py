@@ -224,6 +224,8 @@ def test_good_globals_pass():
         (dict(silent=["d9"]), DropReason.IMPLAUSIBLE),  # the silent a companion asks after are listed drones
         (dict(silent=["d2", "d2"]), DropReason.IMPLAUSIBLE),
         (dict(searching=ROSTER.bits(["d2"])), DropReason.IMPLAUSIBLE),  # d2 searches without covering
+        (dict(searching=ROSTER.bits(["d1"]) + b"\0"), DropReason.IMPLAUSIBLE),  # bits for more drones than listed
+        (dict(searching=b""), DropReason.IMPLAUSIBLE),  # nor fewer
         (dict(n=3), DropReason.IMPLAUSIBLE),
         (dict(tile_cells=TILING.cells + 1), DropReason.MISMATCH),
     ],
