@@ -43,6 +43,7 @@ from gammawatch.protocol import (
     Keys,
     Kind,
     PhiPatch,
+    Refusal,
     SenderOrder,
     StationFollow,
     Tiling,
@@ -78,6 +79,12 @@ LAST_LINE_LANDINGS = 1.5
 LAST_LINE_LOW, LAST_LINE_CRITICAL = 0.12, 0.06
 # the pose-triggered step's watchdog fires this many periods of control_rate after the last step
 WATCHDOG_PERIODS = 1.5
+# what of another deployment a station's globals describe, as a reason says it (Refusal)
+_OTHER = {
+    Refusal.DRONES: "its drones are not this deployment's",
+    Refusal.FIELD: "its field or tiling is not this deployment's",
+    Refusal.SEARCH: "its search parameters are not this deployment's",
+}
 
 
 class Watcher(Protocol):
@@ -159,10 +166,10 @@ class Companion:
         self._queued: Action | None = None  # asked for while another ran: runs next (the latest wins)
         self._failed: tuple[Action, str] | None = None  # refused since the last tick: for Algorithm 1
         self._say = Throttle(10.0)  # per kind of warning: "skew", "mismatch"
-        # (why, monotonic time seen) of the latest globals refused for this clock (stale or future)
-        # or as another deployment's (mismatch): the station is there, and Algorithm 1 names the
-        # cause where it would say "no ground station"
-        self._refused: tuple[str, float] | None = None
+        # (why, the clock offset seen if that is why, monotonic time seen) of the latest globals
+        # refused for this clock (stale or future) or as another deployment's: the station is
+        # there, and Algorithm 1 names the cause where it would say "no ground station"
+        self._refused: tuple[Refusal, float | None, float] | None = None
         self._tile_subs: dict[tuple[int, int], zenoh.Subscriber] = {}
         self.watcher = watcher
         self.intake: Intake | None = None  # the link's, once it is open
@@ -221,12 +228,18 @@ class Companion:
             altitude_m=c.altitude,
         )
 
-    def globals_refused(self, now: float) -> str | None:
-        """Why the station's globals are refused, while they are (else None)."""
+    def globals_refused(self, now: float) -> tuple[Refusal, str] | None:
+        """Why the station's globals are refused, while they are (else None): as the state says it,
+        and as Algorithm 1 gives it for a reason, in this companion's words only."""
         refused = self._refused
-        if refused is None or now - refused[1] > self.cfg.companion.ground_timeout or now - self.globals_heard < now - refused[1]:
+        if refused is None or now - refused[2] > self.cfg.companion.ground_timeout or now - self.globals_heard < now - refused[2]:
             return None  # none refused lately, or globals accepted since
-        return refused[0]
+        refusal, age = refused[0], refused[1]
+        if refusal is not Refusal.CLOCK or age is None:
+            return refusal, f"they describe another deployment: {_OTHER[refusal]}"
+        # to the tenth of a second, so that a reason logged once is not logged again every tick,
+        # and within a few hours, so that a forged t cannot write a reason of 300 digits
+        return refusal, f"this clock is {max(-1e4, min(1e4, age)):+.1f} s off the station's (time sync)"
 
     def rota_calls(self, now: float) -> tuple[bool, bool] | None:
         """(called up, called home) by a rota heard within ground_timeout; None: Algorithm 1 alone."""
@@ -268,19 +281,16 @@ class Companion:
         return self.local.put(patch, self.station.epoch, time.monotonic(), age=self.wall() - patch.message.t)
 
     def on_drop(self, kind: Kind, dropped: Dropped) -> None:
-        """Say what would otherwise be silent: the station refused for our clock, or for its parameters."""
-        if kind is Kind.GLOBALS and dropped.age is not None:
-            # to the tenth of a second, so that a reason logged once is not logged again every tick
-            self._refused = (f"this clock is {dropped.age:+.1f} s off the station's (time sync)", time.monotonic())
-        elif kind is Kind.GLOBALS and dropped.reason is DropReason.MISMATCH:
-            self._refused = (f"they describe another deployment: {dropped.detail}", time.monotonic())
+        """Say what would otherwise be silent: the station's globals refused for our clock, or as another deployment's."""
+        if kind is Kind.GLOBALS and (refusal := Refusal.CLOCK if dropped.age is not None else dropped.refusal) is not None:
+            self._refused = (refusal, dropped.age, time.monotonic())
         if kind is Kind.GLOBALS and dropped.age is not None and self._say("skew"):
             _log.warning(
                 "%s: the ground station's globals refused as %s: this clock is %+.3f s off the station's",
                 self.me.id, dropped.reason.value, dropped.age,
             )
-        elif dropped.reason is DropReason.MISMATCH and self._say("mismatch"):
-            _log.warning("%s: %s refused: %s", self.me.id, kind.value, dropped.detail)
+        elif (dropped.reason is DropReason.MISMATCH or dropped.refusal is not None) and self._say("mismatch"):
+            _log.warning("%s: %s refused: %.200s", self.me.id, kind.value, dropped.detail)  # the detail may quote a sender
 
     # --- the loop
 
@@ -356,7 +366,7 @@ class Companion:
             pad_clear=self.state.fsm is not Fsm.CHARGING or self.pad_clear(p, now),  # asked only there
             tiles_age=now - self.tiles_ok, failed=failed, busy=self._busy is not None, rota=self.rota_calls(now),
             takeoff_commanded=link.quirks.takeoff_commanded, commanded_landing=self.commanded_landing(link),
-            orders=self.orders, refused=self.globals_refused(now),
+            orders=self.orders, refused=None if (refused := self.globals_refused(now)) is None else refused[1],
             speed=float(np.hypot(*v.vel[:2])) if np.all(np.isfinite(v.vel[:2])) else math.inf,
             landing=link.landing(), landing_reserve=max(0.0, K_chg - self.cfg.controller.K_chg) * self.cfg.rota.turnaround_s / 2.0,
         )
@@ -554,6 +564,7 @@ class Companion:
             xi=step.xi if step else 0.0, a2=step.a2 if step else 0.0, au=self.au,
             search=search_spec(self.search, self.globals.gamma if self.globals else None),
             tau=self.responder.value.tau, drops=self.drops(),
+            refused=None if (refused := self.globals_refused(time.monotonic())) is None else refused[0],
             # the QP's u, the setpoint less the correction: the motion its reported stopping point makes
             cmd=(float(asked[0]), float(asked[1])) if (asked := self.asked()) is not None else (0.0, 0.0),
         )

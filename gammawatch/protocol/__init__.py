@@ -36,6 +36,7 @@ from .messages import (
     Partial,
     PhiBlock,
     Quant,
+    Refusal,
     Roster,
     SearchSpec,
     Snapshot,
@@ -52,6 +53,6 @@ __all__ = [
     "SCHEMA_VERSION", "Ack", "Certificate", "CodecError", "Command", "Custody", "CustodyAction",
     "Detection", "DroneState", "DropCounter", "DropReason", "Dropped", "FieldSpec", "Fsm",
     "Globals", "Inbox", "Keys", "Kind", "Limits", "Message", "Partial", "PhiBlock", "PhiPatch", "Quant",
-    "Roster", "SearchSpec", "SenderOrder", "Snapshot", "StationFollow", "Tile", "Tiling", "Validator", "Verb",
+    "Refusal", "Roster", "SearchSpec", "SenderOrder", "Snapshot", "StationFollow", "Tile", "Tiling", "Validator", "Verb",
     "decode_phi", "encode", "encode_phi", "encode_phi_stack", "search_spec",
 ]

@@ -23,7 +23,8 @@ from ..params import SearchParams
 # 5: a holder's claim names the heir it has called (an older drone would never come)
 # 6: tiles and snapshots in Zstandard, not zlib (an older reader would drop every one)
 # 7: globals give the airborne and searching drones as bits over the roster (Roster), not names
-SCHEMA_VERSION = 7
+# 8: states say why their companion refuses the station's globals (Refusal), if it does
+SCHEMA_VERSION = 8
 
 # Every counter on the wire fits SQLite's INTEGER and numpy's int64: a larger one is refused
 # at decoding (as malformed), before any code can choke on it.
@@ -76,7 +77,7 @@ Bits = Annotated[bytes, msgspec.Meta(max_length=MAX_DRONES // 8)]
 
 class Message(msgspec.Struct, frozen=True, kw_only=True):
     v: int = SCHEMA_VERSION
-    field: str  # Field.fingerprint() of the sender's field
+    field: Name  # Field.fingerprint() of the sender's field
     t: float  # wall-clock time the message describes (s since the UNIX epoch)
 
 
@@ -87,6 +88,16 @@ class Envelope(msgspec.Struct, frozen=True):
 
 
 # --- companion → all: drone/<id>/state
+
+
+class Refusal(StrEnum):
+    """Why a companion refuses its station's globals (``DroneState.refused``): the station is
+    there, and the drone holds as with none. Words of the receiver's, never the sender's text."""
+
+    CLOCK = "clock"  # stale or from the future for this drone's clock
+    DRONES = "drones"  # the deployments list other drones (the roster)
+    FIELD = "field"  # another field or tiling
+    SEARCH = "search"  # other search parameters
 
 
 class Fsm(StrEnum):
@@ -174,6 +185,9 @@ class DroneState(Message, frozen=True, kw_only=True):
     cmd: tuple[float, float] = (0.0, 0.0)
     # messages this companion dropped since it started, per DropReason value
     drops: Annotated[dict[Name, Count], msgspec.Meta(max_length=32)] = {}
+    # why its companion refuses the station's globals, while it does: the station accepts the
+    # states of a drone that refuses its globals, and only this tells its operator
+    refused: Refusal | None = None
 
 
 def searching(state: DroneState) -> bool:
@@ -261,7 +275,7 @@ class FieldSpec(msgspec.Struct, frozen=True, kw_only=True):
     lat: float  # geodetic origin of the local frame
     lon: float
     alt: float
-    hash: str
+    hash: Name  # Field.fingerprint()
 
 
 class Globals(Message, frozen=True, kw_only=True):

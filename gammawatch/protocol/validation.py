@@ -47,6 +47,7 @@ from .messages import (
     Partial,
     PhiBlock,
     Quant,
+    Refusal,
     Roster,
     Rota,
     SearchSpec,
@@ -92,6 +93,9 @@ class Dropped:
     detail: str = ""
     sender: str | None = None  # the id in the key, where the key names one
     age: float | None = None  # receipt time − t of a STALE or FUTURE message: the clock offset seen
+    # what of the deployment the message is another's in (its field, drones or search), where a
+    # check found it so: in the receiver's words, where the detail may quote the sender
+    refusal: Refusal | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -270,7 +274,7 @@ class Validator:
         except (msgspec.DecodeError, msgspec.ValidationError) as exc:
             return Dropped(DropReason.MALFORMED, str(exc))
         if message.field != self.field_hash:
-            return Dropped(DropReason.FIELD, f"field {message.field!r}, expected {self.field_hash!r}")
+            return Dropped(DropReason.FIELD, f"field {message.field!r}, expected {self.field_hash!r}", refusal=Refusal.FIELD)
         if not _finite(message):
             return Dropped(DropReason.NON_FINITE)
         f, slack = self.field, self.limits.outside_slack
@@ -295,7 +299,7 @@ class Validator:
 
     def _same_search(self, other: SearchSpec) -> Dropped | None:
         differ = self.limits.search.differences(other)
-        return Dropped(DropReason.MISMATCH, f"search parameters differ: {'; '.join(differ)}") if differ else None
+        return Dropped(DropReason.MISMATCH, f"search parameters differ: {'; '.join(differ)}", refusal=Refusal.SEARCH) if differ else None
 
     def _plausible_state(self, m: DroneState) -> Dropped | None:
         lim, speed = self.limits, math.hypot(*m.vel)
@@ -318,9 +322,11 @@ class Validator:
     def _plausible_globals(self, g: Globals) -> Dropped | None:
         lim, area, roster = self.limits, self.field.area, self.limits.roster
         if g.field_spec.hash != self.field_hash or g.tile_cells != self.tiling.cells:
-            return Dropped(DropReason.MISMATCH, f"field {g.field_spec.hash} in tiles of {g.tile_cells} cells")
+            return Dropped(DropReason.MISMATCH, f"field {g.field_spec.hash} in tiles of {g.tile_cells} cells", refusal=Refusal.FIELD)
         if g.roster != roster.digest:
-            return Dropped(DropReason.MISMATCH, f"roster {g.roster!r}, expected {roster.digest!r}: other drones listed")
+            return Dropped(
+                DropReason.MISMATCH, f"roster {g.roster!r}, expected {roster.digest!r}: other drones listed", refusal=Refusal.DRONES,
+            )
         airborne, searching = int.from_bytes(g.airborne, "little"), int.from_bytes(g.searching, "little")
         n = airborne.bit_count()
         why = (

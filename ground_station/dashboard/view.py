@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from gammawatch.config import Deployment
-from gammawatch.protocol import Ack, Command, Custody, CustodyAction, Detection, DroneState, DropCounter, DropReason, Fsm, Globals, PhiPatch
+from gammawatch.protocol import Ack, Command, Custody, CustodyAction, Detection, DroneState, DropCounter, Fsm, Globals, PhiPatch, Refusal
 from gammawatch.protocol.codec import deflate_phi
 from gammawatch.protocol.messages import Quant, Roster, Rota
 
@@ -30,10 +30,16 @@ SERIES_STEP = 0.2  # s between J samples: more than a chart of minutes shows
 # s between two notes of rows the station's record keeps losing: a full disk loses every tick's
 RECORD_NOTE_EVERY = 10.0
 DETECTION_QUIET = 10.0  # s: a drone that keeps seeing the same object is said once per this
-# s: a drone whose mismatch drops keep rising is said once per this. It refuses the station's
-# messages as another deployment's and holds on its pad or goes home as with no station; its own
-# reason says so, but only its log shows that reason
-MISMATCH_QUIET = 10.0
+# s: a drone refusing the station's globals (DroneState.refused) is said when that changes, at
+# most once per this: a clock at the limit of the age a message may have refuses some globals
+# and takes others, and would flip it at their rate
+REFUSED_QUIET = 10.0
+_REFUSED = {
+    Refusal.CLOCK: "its clock is off the station's (time sync)",
+    Refusal.DRONES: "its deployment lists other drones than the station's",
+    Refusal.FIELD: "its deployment has another field or tiling",
+    Refusal.SEARCH: "its deployment has other search parameters",
+}
 HEADING_SPEED = 0.02  # m/s: slower, the velocity's direction is noise and the last heading stays
 
 # what a change into each FSM state is, for the log
@@ -70,7 +76,7 @@ class MissionView:
         self._rota: Rota | None = None
         self._custody: dict[str, Custody] = {}
         self._seen: dict[tuple[str, str], float] = {}  # (drone, object) → last detection said
-        self._mismatch_said: dict[str, float] = {}  # drone → when its rising mismatch drops were last said
+        self._refused_said: dict[str, tuple[Refusal | None, float]] = {}  # drone → what of its refusal was said, when
         self._blocks: dict[tuple[int, int, int, int], _Block] = {}  # window → its newest block
         self._block_version = 0
         self._events: deque[Event] = deque(maxlen=EVENTS_KEPT)
@@ -108,14 +114,12 @@ class MissionView:
                 was = before[0].fsm
                 kind = _FSM_EVENT.get(m.fsm) or ("landed" if was is Fsm.LANDING else "airborne" if m.fsm is Fsm.AIRBORNE else "fsm")
                 self._event(kind, f"{m.id} {was.value} → {m.fsm.value} (E = {m.E:.0f})", m.t)
-            mismatch = m.drops.get(DropReason.MISMATCH.value, 0)
-            if mismatch > (0 if before is None else before[0].drops.get(DropReason.MISMATCH.value, 0)) and (
-                m.t - self._mismatch_said.get(m.id, -math.inf) >= MISMATCH_QUIET
-            ):
-                self._mismatch_said[m.id] = m.t
+            said, when = self._refused_said.get(m.id, (None, -math.inf))
+            if m.refused is not said and m.t - when >= REFUSED_QUIET:
+                self._refused_said[m.id] = (m.refused, m.t)
                 self._event(
-                    "mismatch", f"{m.id} refuses the station's messages as another deployment's ({mismatch} so far): "
-                    "do its deployment's drones, field and search match the station's?", m.t,
+                    "globals_refused", f"{m.id} refuses the station's globals and holds as with no station: {_REFUSED[m.refused]}"
+                    if m.refused is not None else f"{m.id} takes the station's globals again", m.t,
                 )
 
     def on_globals(self, g: Globals) -> None:

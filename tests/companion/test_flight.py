@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from gammawatch.companion.link import BATTERY_HZ
-from gammawatch.protocol import Ack, Certificate, Command, DroneState, Fsm, Verb, encode, search_spec
+from gammawatch.protocol import Ack, Certificate, Command, DroneState, Fsm, Refusal, Verb, encode, search_spec
 from gammawatch.protocol.session import companion_session
 from gammawatch.sitl.vehicles.ardupilot import CopterMode
 
@@ -262,10 +262,22 @@ async def test_a_companion_of_another_deployment_than_the_stations_stays_on_its_
     async with world_factory(station_lists=("d9",)) as world:
         c = world.companions["d1"]
         await world.until(lambda: "another deployment" in c.state.reason, 20, "the deployments' difference named as the cause")
-        assert "other drones listed" in c.state.reason
-        await asyncio.sleep(2.0)
-        assert world.fsm() is Fsm.CHARGING and not world.server.vehicles[0].armed  # charged, and not taking off
-        assert c.inbox.counter.per_reason().get("mismatch", 0) > 0
+        assert c.state.reason.endswith(
+            "the station's globals are refused: they describe another deployment: its drones are not this deployment's"
+        )
+        session = companion_session(world.cfg.zenoh)  # the station is up: its globals are refused
+        states: list[DroneState] = []
+        sub = session.declare_subscriber(
+            c.keys.states, lambda s: states.append(msgspec.msgpack.decode(s.payload.to_bytes(), type=DroneState)),
+        )
+        try:
+            await asyncio.sleep(2.0)
+            assert world.fsm() is Fsm.CHARGING and not world.server.vehicles[0].armed  # charged, and not taking off
+            assert c.inbox.counter.per_reason().get("mismatch", 0) > 0
+            assert states and states[-1].refused is Refusal.DRONES  # and its states tell the station
+        finally:
+            sub.undeclare()
+            session.close()
 
 
 async def test_the_autopilots_own_fence_failsafes_and_setpoint_timeout_are_set_at_start(world_factory) -> None:

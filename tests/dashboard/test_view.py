@@ -23,6 +23,7 @@ from gammawatch.protocol import (
     DropReason,
     Fsm,
     Quant,
+    Refusal,
     Tiling,
     Verb,
     decode_phi,
@@ -120,17 +121,20 @@ def test_the_stations_refusals_come_from_its_record(tmp_path) -> None:
     ]
 
 
-def test_a_drone_refusing_the_stations_messages_as_another_deployments_is_said_every_10_s_at_most() -> None:
-    # its own reason says why it holds on its pad, but only its log shows it: the page says it
+def test_a_drone_refusing_the_stations_globals_is_said_when_that_changes_every_10_s_at_most() -> None:
+    # the station takes its states and it looks healthy from here: its states say it refuses
     cfg = Deployment()
     view, t = MissionView(cfg, DropCounter()), 1000.0
-    for seq, (dt, mismatch) in enumerate(((0.0, 0), (0.05, 2), (0.1, 7), (5.0, 9), (10.05, 9), (10.1, 12)), 1):
-        view.on_state(drone_state(cfg, seq=seq, t=t + dt, fsm=Fsm.CHARGING, drops={"mismatch": mismatch, "stale": seq}))
-    said = [e for e in view.frame(0, 0)["events"] if e["kind"] == "mismatch"]
-    assert [(e["t"], e["text"].startswith("d1 refuses the station's messages as another deployment's")) for e in said] == [
-        (t + 0.05, True), (t + 10.1, True),
+    refused = (None, Refusal.DRONES, Refusal.DRONES, None, Refusal.CLOCK, Refusal.CLOCK, None, None)
+    for seq, (dt, why) in enumerate(zip((0.0, 0.05, 0.1, 5.0, 10.0, 10.1, 20.05, 20.1), refused, strict=True), 1):
+        view.on_state(drone_state(cfg, seq=seq, t=t + dt, fsm=Fsm.CHARGING, refused=why, drops={"mismatch": seq}))
+    said = [(e["t"], e["text"]) for e in view.frame(0, 0)["events"] if e["kind"] == "globals_refused"]
+    assert said == [
+        (t + 0.05, "d1 refuses the station's globals and holds as with no station: its deployment lists other drones than the station's"),
+        # back at 5.0 s, then off by its clock at 10.0 s: within 10 s of the last said, and then said as it is
+        (t + 10.1, "d1 refuses the station's globals and holds as with no station: its clock is off the station's (time sync)"),
+        (t + 20.1, "d1 takes the station's globals again"),
     ]
-    assert "(2 so far)" in said[0]["text"] and "(12 so far)" in said[1]["text"]
 
 
 def test_the_searching_drones_reach_the_page_as_names() -> None:

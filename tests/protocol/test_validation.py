@@ -235,6 +235,31 @@ def test_implausible_globals_are_dropped(change, reason):
     assert isinstance(result, Dropped) and result.reason is reason, result
 
 
+def test_a_refusal_for_another_deployment_is_named_in_the_receivers_words() -> None:
+    # the detail may quote the sender: a forger could vary it every message, or make it 64 kB
+    from gammawatch.ground_station.publisher import field_spec
+    from gammawatch.protocol import Refusal, search_spec
+
+    v = validator()
+    cases = [
+        (dict(roster=Roster(["d1", "d2", "d9"]).digest), DropReason.MISMATCH, Refusal.DRONES),
+        (dict(tile_cells=TILING.cells + 1), DropReason.MISMATCH, Refusal.FIELD),
+        (dict(field="0" * 16), DropReason.FIELD, Refusal.FIELD),
+        (dict(search=msgspec.structs.replace(search_spec(CFG.search.params()), b=-3.0)), DropReason.MISMATCH, Refusal.SEARCH),
+        (dict(epoch=4), None, None),  # another station's epoch is for the station's follower to judge: not a refusal here
+    ]
+    for change, reason, refusal in cases:
+        result = v.check(Kind.GLOBALS, KEYS.globals, encode(_globals(**change)))
+        if reason is None:
+            assert not isinstance(result, Dropped), result
+        else:
+            assert isinstance(result, Dropped) and (result.reason, result.refusal) == (reason, refusal), result
+    # and the field's hash is a name: no room for a long text
+    long = msgspec.structs.replace(field_spec(CFG), hash="0" * 65)
+    result = v.check(Kind.GLOBALS, KEYS.globals, encode(_globals(field_spec=long)))
+    assert isinstance(result, Dropped) and result.reason is DropReason.MALFORMED
+
+
 def test_globals_with_other_search_parameters_name_the_parameter_and_both_values():
     import msgspec
 
