@@ -11,6 +11,7 @@ demo (the paper's experiment: its 3.3 m × 2.6 m field, three drones, Table 1), 
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 from pathlib import Path
@@ -708,10 +709,11 @@ class Deployment(msgspec.Struct, **_STRUCT):
     def __post_init__(self) -> None:
         require_chunk("mission", self.mission)
         ids = [d.id for d in self.drones]
-        if len(set(ids)) != len(ids):
-            raise ConfigError(f"drones: ids must be unique, got {ids}")
         if len(ids) > MAX_DRONES:  # the globals' bits would not fit, and every receiver would refuse them
             raise ConfigError(f"drones: at most {MAX_DRONES} in one deployment, got {len(ids)}")
+        if len(set(ids)) != len(ids):
+            twice = sorted(i for i, k in collections.Counter(ids).items() if k > 1)
+            raise ConfigError(f"drones: ids must be unique, got {twice} more than once")
         access = self.zenoh.access
         if access is not None and (access.mission != self.mission or set(access.drones) != set(ids)):
             # the station's access rules name the mission and its drones: rules of another
