@@ -79,12 +79,21 @@ LAST_LINE_LANDINGS = 1.5
 LAST_LINE_LOW, LAST_LINE_CRITICAL = 0.12, 0.06
 # the pose-triggered step's watchdog fires this many periods of control_rate after the last step
 WATCHDOG_PERIODS = 1.5
-# what of another deployment a station's globals describe, as a reason says it (Refusal)
-_OTHER = {
-    Refusal.DRONES: "its drones are not this deployment's",
-    Refusal.FIELD: "its field or tiling is not this deployment's",
-    Refusal.SEARCH: "its search parameters are not this deployment's",
+# s a companion keeps saying one cause of its station's globals refused before it says another
+REFUSAL_HOLD_S = 10.0
+# why the station's globals are refused, as Algorithm 1's reason says it: in these words only,
+# never a number or text of the sender's, so that a forger cannot have it change every tick
+_REFUSED = {
+    Refusal.CLOCK: "this clock is off the station's by more than a message may be (time sync)",
+    Refusal.DRONES: "they describe another deployment: its drones are not this deployment's",
+    Refusal.FIELD: "they describe another deployment: its field or tiling is not this deployment's",
+    Refusal.SEARCH: "they describe another deployment: its search parameters are not this deployment's",
 }
+
+
+def _bounded(offset: float) -> float:
+    """A clock offset within a few hours, as a log line gives it: a forged t must not write 300 digits."""
+    return max(-1e4, min(1e4, offset))
 
 
 class Watcher(Protocol):
@@ -165,11 +174,11 @@ class Companion:
         self._busy: asyncio.Task | None = None  # a one-shot command in flight (take-off can take long)
         self._queued: Action | None = None  # asked for while another ran: runs next (the latest wins)
         self._failed: tuple[Action, str] | None = None  # refused since the last tick: for Algorithm 1
-        self._say = Throttle(10.0)  # per kind of warning: "skew", "mismatch"
-        # (why, the clock offset seen if that is why, monotonic time seen) of the latest globals
-        # refused for this clock (stale or future) or as another deployment's: the station is
-        # there, and Algorithm 1 names the cause where it would say "no ground station"
-        self._refused: tuple[Refusal, float | None, float] | None = None
+        self._say = Throttle(10.0)  # per kind of warning: "skew", "mismatch <message kind>"
+        # (why, monotonic time since that is said, of the latest) of the globals refused for this
+        # clock (stale or future) or as another deployment's: the station is there, and Algorithm 1
+        # names the cause where it would say "no ground station"
+        self._refused: tuple[Refusal, float, float] | None = None
         self._tile_subs: dict[tuple[int, int], zenoh.Subscriber] = {}
         self.watcher = watcher
         self.intake: Intake | None = None  # the link's, once it is open
@@ -228,18 +237,13 @@ class Companion:
             altitude_m=c.altitude,
         )
 
-    def globals_refused(self, now: float) -> tuple[Refusal, str] | None:
-        """Why the station's globals are refused, while they are (else None): as the state says it,
-        and as Algorithm 1 gives it for a reason, in this companion's words only."""
-        refused = self._refused
-        if refused is None or now - refused[2] > self.cfg.companion.ground_timeout or now - self.globals_heard < now - refused[2]:
-            return None  # none refused lately, or globals accepted since
-        refusal, age = refused[0], refused[1]
-        if refusal is not Refusal.CLOCK or age is None:
-            return refusal, f"they describe another deployment: {_OTHER[refusal]}"
-        # to the tenth of a second, so that a reason logged once is not logged again every tick,
-        # and within a few hours, so that a forged t cannot write a reason of 300 digits
-        return refusal, f"this clock is {max(-1e4, min(1e4, age)):+.1f} s off the station's (time sync)"
+    def globals_refused(self, now: float) -> Refusal | None:
+        """Why the station's globals are refused, while they are and none has been taken for
+        ``ground_timeout`` (else None): then the drone holds as with no station."""
+        refused, timeout = self._refused, self.cfg.companion.ground_timeout
+        if refused is None or now - refused[2] > timeout or now - self.globals_heard <= timeout:
+            return None  # none refused lately, or the station is heard
+        return refused[0]
 
     def rota_calls(self, now: float) -> tuple[bool, bool] | None:
         """(called up, called home) by a rota heard within ground_timeout; None: Algorithm 1 alone."""
@@ -283,13 +287,19 @@ class Companion:
     def on_drop(self, kind: Kind, dropped: Dropped) -> None:
         """Say what would otherwise be silent: the station's globals refused for our clock, or as another deployment's."""
         if kind is Kind.GLOBALS and (refusal := Refusal.CLOCK if dropped.age is not None else dropped.refusal) is not None:
-            self._refused = (refusal, dropped.age, time.monotonic())
+            now, held = time.monotonic(), self._refused
+            # a cause said is kept REFUSAL_HOLD_S while refusals go on: a forger alternating causes
+            # would otherwise have the reason, and so the log, change every tick
+            if held is not None and now - held[2] <= self.cfg.companion.ground_timeout and now - held[1] < REFUSAL_HOLD_S:
+                self._refused = (held[0], held[1], now)
+            else:
+                self._refused = (refusal, now, now)
         if kind is Kind.GLOBALS and dropped.age is not None and self._say("skew"):
             _log.warning(
                 "%s: the ground station's globals refused as %s: this clock is %+.3f s off the station's",
-                self.me.id, dropped.reason.value, dropped.age,
+                self.me.id, dropped.reason.value, _bounded(dropped.age),
             )
-        elif (dropped.reason is DropReason.MISMATCH or dropped.refusal is not None) and self._say("mismatch"):
+        elif (dropped.reason is DropReason.MISMATCH or dropped.refusal is not None) and self._say(f"mismatch {kind.value}"):
             _log.warning("%s: %s refused: %.200s", self.me.id, kind.value, dropped.detail)  # the detail may quote a sender
 
     # --- the loop
@@ -366,7 +376,7 @@ class Companion:
             pad_clear=self.state.fsm is not Fsm.CHARGING or self.pad_clear(p, now),  # asked only there
             tiles_age=now - self.tiles_ok, failed=failed, busy=self._busy is not None, rota=self.rota_calls(now),
             takeoff_commanded=link.quirks.takeoff_commanded, commanded_landing=self.commanded_landing(link),
-            orders=self.orders, refused=None if (refused := self.globals_refused(now)) is None else refused[1],
+            orders=self.orders, refused=None if (refused := self.globals_refused(now)) is None else _REFUSED[refused],
             speed=float(np.hypot(*v.vel[:2])) if np.all(np.isfinite(v.vel[:2])) else math.inf,
             landing=link.landing(), landing_reserve=max(0.0, K_chg - self.cfg.controller.K_chg) * self.cfg.rota.turnaround_s / 2.0,
         )
@@ -564,7 +574,7 @@ class Companion:
             xi=step.xi if step else 0.0, a2=step.a2 if step else 0.0, au=self.au,
             search=search_spec(self.search, self.globals.gamma if self.globals else None),
             tau=self.responder.value.tau, drops=self.drops(),
-            refused=None if (refused := self.globals_refused(time.monotonic())) is None else refused[0],
+            refused=self.globals_refused(time.monotonic()),
             # the QP's u, the setpoint less the correction: the motion its reported stopping point makes
             cmd=(float(asked[0]), float(asked[1])) if (asked := self.asked()) is not None else (0.0, 0.0),
         )

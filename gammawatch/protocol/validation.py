@@ -302,6 +302,10 @@ class Validator:
         return Dropped(DropReason.MISMATCH, f"search parameters differ: {'; '.join(differ)}", refusal=Refusal.SEARCH) if differ else None
 
     def _plausible_state(self, m: DroneState) -> Dropped | None:
+        # the search first: the bounds below are this receiver's search's, and a sender of
+        # another deployment is to be named as such, not as implausible
+        if (other := self._same_search(m.search)) is not None:
+            return other
         lim, speed = self.limits, math.hypot(*m.vel)
         why = (
             f"speed {speed:.3g} m/s > {lim.max_speed:g}" if speed > lim.max_speed
@@ -317,7 +321,7 @@ class Validator:
             else f"tau {m.tau:.3g} s outside [0, {lim.max_tau:g}]" if not 0.0 <= m.tau <= lim.max_tau
             else None
         )
-        return Dropped(DropReason.IMPLAUSIBLE, why) if why is not None else self._same_search(m.search)
+        return Dropped(DropReason.IMPLAUSIBLE, why) if why is not None else None
 
     def _plausible_globals(self, g: Globals) -> Dropped | None:
         lim, area, roster = self.limits, self.field.area, self.limits.roster
@@ -327,6 +331,8 @@ class Validator:
             return Dropped(
                 DropReason.MISMATCH, f"roster {g.roster!r}, expected {roster.digest!r}: other drones listed", refusal=Refusal.DRONES,
             )
+        if (other := self._same_search(g.search)) is not None:  # before the bounds, which are this search's
+            return other
         airborne, searching = int.from_bytes(g.airborne, "little"), int.from_bytes(g.searching, "little")
         n = airborne.bit_count()
         why = (
@@ -349,7 +355,7 @@ class Validator:
             if not lim.drones.issuperset(g.silent) or len(set(g.silent)) != len(g.silent)
             else None
         )
-        return Dropped(DropReason.IMPLAUSIBLE, why) if why is not None else self._same_search(g.search)
+        return Dropped(DropReason.IMPLAUSIBLE, why) if why is not None else None
 
     def _plausible_partial(self, m: Partial) -> Dropped | None:
         """A band of Q holds at most |Q| and its J lies within the field's bound, as the globals'."""

@@ -278,7 +278,7 @@ def _drone(m: DroneState, heading: float | None, stale: bool) -> dict[str, Any]:
             "lambda": _r(c.slack_lambda), "mu": _r(c.slack_mu), "nu": _r(c.slack_nu),
             "solver": c.solver, "ok": c.solver_ok,
         },
-        "drops": sum(m.drops.values()),
+        "drops": sum(m.drops.values()), "refused": None if m.refused is None else m.refused.value,
     }
 
 

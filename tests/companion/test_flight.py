@@ -250,7 +250,7 @@ async def test_operator_commands_are_carried_out_and_acknowledged(world_factory)
 async def test_a_companion_whose_clock_is_5_s_off_stays_on_its_pad_and_says_why(world_factory) -> None:
     async with world_factory(clock_offset=5.0) as world:
         c = world.companions["d1"]
-        await world.until(lambda: "clock is +5.0 s off" in c.state.reason, 20, "the clock named as the cause")
+        await world.until(lambda: "this clock is off the station's" in c.state.reason, 20, "the clock named as the cause")
         await asyncio.sleep(2.0)
         assert world.fsm() is Fsm.CHARGING and not world.server.vehicles[0].armed  # charged, and not taking off
         assert c.inbox.counter.per_reason().get("stale", 0) > 0  # the station's globals, refused for this clock

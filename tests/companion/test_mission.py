@@ -487,11 +487,13 @@ def test_a_drone_a_pilot_flies_is_never_taken_back_by_a_command(verb: Verb) -> N
 def test_globals_refused_are_named_as_the_cause_and_keep_the_drone_on_its_pad() -> None:
     # the station is there and its globals are refused (this clock, or another deployment's):
     # the cause is said, not "no ground station", and the failsafes are those of no station
-    refused = replace(GROUND, ground_age=math.inf, refused="this clock is +5.0 s off the station's (time sync)")
+    refused = replace(GROUND, ground_age=math.inf, refused="this clock is off the station's by more than a message may be (time sync)")
     state, commands = run(State(fsm=Fsm.CHARGING), refused, replace(refused, t=1))
     assert state.fsm is Fsm.CHARGING and commands == [None, None]
-    assert state.reason.endswith("the station's globals are refused: this clock is +5.0 s off the station's (time sync)")
-    other = replace(AIR, ground_age=3.0, refused="they describe another deployment: roster 'a', expected 'b': other drones listed")
+    assert state.reason.endswith(
+        "the station's globals are refused: this clock is off the station's by more than a message may be (time sync)"
+    )
+    other = replace(AIR, ground_age=3.0, refused="they describe another deployment: its drones are not this deployment's")
     state, _ = run(State(fsm=Fsm.AIRBORNE), other)
     assert state.fsm is Fsm.HOLDING and "another deployment" in state.reason  # and the failsafe's path home, as ever
     state, _ = run(State(fsm=Fsm.AIRBORNE), replace(AIR, ground_age=3.0))

@@ -135,6 +135,8 @@ def test_a_drone_refusing_the_stations_globals_is_said_when_that_changes_every_1
         (t + 10.1, "d1 refuses the station's globals and holds as with no station: its clock is off the station's (time sync)"),
         (t + 20.1, "d1 takes the station's globals again"),
     ]
+    view.on_state(drone_state(cfg, seq=99, t=t + 21.0, fsm=Fsm.CHARGING, refused=Refusal.SEARCH))
+    assert view.frame(0, 0)["drones"][0]["refused"] == "search"  # the page's row says it while it lasts
 
 
 def test_the_searching_drones_reach_the_page_as_names() -> None:

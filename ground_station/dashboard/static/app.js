@@ -327,13 +327,17 @@ function setBar(bar, v, slack) {
 const byName = new Intl.Collator(undefined, { numeric: true }).compare;  // d2 before d10
 
 const BARS = ["h_J_share", "h_avd", "h_chg", "h_sur"], SLACKS = ["lambda", "mu", "nu"];
+const REFUSED = { clock: "its clock", drones: "other drones listed", field: "another field", search: "another search" };
 
 function makeRow(id) {
   const tr = document.createElement("tr");
   tr.dataset.drone = id;
   const td = () => tr.appendChild(document.createElement("td"));
   td().textContent = id;
-  const fsm = td().appendChild(Object.assign(document.createElement("span"), { className: "fsm" }));
+  const state = td();
+  const fsm = state.appendChild(Object.assign(document.createElement("span"), { className: "fsm" }));
+  // why its companion refuses the station's globals, while it does (it holds as with no station)
+  const refused = state.appendChild(Object.assign(document.createElement("span"), { className: "refused" }));
   const delta = td();
   const gauge = td().appendChild(Object.assign(document.createElement("div"), { className: "gauge" }));
   const fill = gauge.appendChild(Object.assign(document.createElement("div"), { className: "fill" }));
@@ -352,7 +356,7 @@ function makeRow(id) {
     b.dataset.verb = verb;
     b.dataset.drone = id;
   }
-  const row = { tr, fsm, delta, fill, num, bars, slacks, solver };
+  const row = { tr, fsm, refused, delta, fill, num, bars, slacks, solver };
   const body = $("#drones tbody"), after = [...rows.keys()].sort(byName).find((k) => byName(k, id) > 0);
   body.insertBefore(tr, after ? rows.get(after).tr : null);
   rows.set(id, row);
@@ -368,6 +372,7 @@ function drawTable(f) {
       r.fsm.className = `fsm fsm-${d.fsm}`;
     }
     r.tr.classList.toggle("stale", d.stale);
+    setText(r.refused, d.refused ? `refuses the station's globals: ${REFUSED[d.refused] || d.refused}` : "");
     setText(r.delta, d.delta ? "surveil" : "search");
     const width = `${Math.max(0, Math.min(100, 100 * d.E / hello.E_max)).toFixed(1)}%`;
     if (r.fill.style.width !== width) r.fill.style.width = width;
