@@ -91,11 +91,6 @@ _REFUSED = {
 }
 
 
-def _bounded(offset: float) -> float:
-    """A clock offset within a few hours, as a log line gives it: a forged t must not write 300 digits."""
-    return max(-1e4, min(1e4, offset))
-
-
 class Watcher(Protocol):
     """Object detection and custody: tells the loop which object, if any, this drone surveils."""
 
@@ -297,7 +292,7 @@ class Companion:
         if kind is Kind.GLOBALS and dropped.age is not None and self._say("skew"):
             _log.warning(
                 "%s: the ground station's globals refused as %s: this clock is %+.3f s off the station's",
-                self.me.id, dropped.reason.value, _bounded(dropped.age),
+                self.me.id, dropped.reason.value, dropped.age,
             )
         elif (dropped.reason is DropReason.MISMATCH or dropped.refusal is not None) and self._say(f"mismatch {kind.value}"):
             _log.warning("%s: %s refused: %.200s", self.me.id, kind.value, dropped.detail)  # the detail may quote a sender

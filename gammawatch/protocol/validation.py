@@ -61,6 +61,7 @@ _log = logging.getLogger(__name__)
 
 # Clocks of the ground station and the companions are NTP-synchronised to well within this.
 MAX_CLOCK_SKEW = 0.5  # s
+OFFSET_SHOWN = 1e4  # s: a clock offset reported beyond this is reported as this
 MAX_SHARDS = 64  # ground-station shards of one field (ground_station.shard)
 _SMALL_MESSAGE = 4096  # bytes: states, detections, custody, commands are a few hundred
 _GLOBALS_BYTES = 65536  # room for the silent drones' names and the drops of a large team
@@ -282,10 +283,13 @@ class Validator:
             if not (f.x_min - slack <= x <= f.x_max + slack and f.y_min - slack <= y <= f.y_max + slack):
                 return Dropped(DropReason.OUTSIDE, f"position {(x, y)}")
         age = self._clock() - message.t
+        # as reported (logs, reasons, the globals' skew), within ±OFFSET_SHOWN: t is the sender's
+        # number, and a forged one must not write 300 digits wherever the offset is said
+        shown = max(-OFFSET_SHOWN, min(OFFSET_SHOWN, age))
         if age > self.max_age and not history:
-            return Dropped(DropReason.STALE, f"{age:.3f} s old", age=age)
+            return Dropped(DropReason.STALE, f"{shown:.3f} s old", age=shown)
         if age < -MAX_CLOCK_SKEW:
-            return Dropped(DropReason.FUTURE, f"{-age:.3f} s ahead", age=age)
+            return Dropped(DropReason.FUTURE, f"{-shown:.3f} s ahead", age=shown)
         if not spec.sender(message, args):
             return Dropped(DropReason.SENDER, f"key {key}")
         if not self.drones.issuperset(spec.drones(message)):

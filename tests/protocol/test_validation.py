@@ -277,6 +277,13 @@ def test_a_stale_or_future_state_reports_its_sender_and_the_offset():
         result = validator().check(Kind.STATE, TILING.state_key(KEYS, "d2", state.pos), encode(state))
         assert isinstance(result, Dropped) and result.sender == "d2"
         assert result.age is not None and abs(result.age + shift) < 0.5
+    # a forged t far off is reported as 10⁴ s: it would write 300 digits into every log line,
+    # reason and the globals' skew that says the offset
+    for t, reason in ((-1e308, DropReason.STALE), (1e308, DropReason.FUTURE)):
+        state = drone_state(CFG, id="d2", t=t)
+        result = validator().check(Kind.STATE, TILING.state_key(KEYS, "d2", state.pos), encode(state))
+        assert isinstance(result, Dropped) and result.reason is reason and result.age == math.copysign(1e4, -t)
+        assert len(result.detail) < 20, result.detail
 
 
 def test_a_handler_refusal_is_counted_and_handed_to_on_drop():
