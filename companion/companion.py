@@ -81,14 +81,6 @@ LAST_LINE_LOW, LAST_LINE_CRITICAL = 0.12, 0.06
 WATCHDOG_PERIODS = 1.5
 # s a companion keeps saying one cause of its station's globals refused before it says another
 REFUSAL_HOLD_S = 10.0
-# why the station's globals are refused, as Algorithm 1's reason says it: in these words only,
-# never a number or text of the sender's, so that a forger cannot have it change every tick
-_REFUSED = {
-    Refusal.CLOCK: "this clock is off the station's by more than a message may be (time sync)",
-    Refusal.DRONES: "they describe another deployment: its drones are not this deployment's",
-    Refusal.FIELD: "they describe another deployment: its field or tiling is not this deployment's",
-    Refusal.SEARCH: "they describe another deployment: its search parameters are not this deployment's",
-}
 
 
 class Watcher(Protocol):
@@ -371,7 +363,7 @@ class Companion:
             pad_clear=self.state.fsm is not Fsm.CHARGING or self.pad_clear(p, now),  # asked only there
             tiles_age=now - self.tiles_ok, failed=failed, busy=self._busy is not None, rota=self.rota_calls(now),
             takeoff_commanded=link.quirks.takeoff_commanded, commanded_landing=self.commanded_landing(link),
-            orders=self.orders, refused=None if (refused := self.globals_refused(now)) is None else _REFUSED[refused],
+            orders=self.orders, refused=self.globals_refused(now),
             speed=float(np.hypot(*v.vel[:2])) if np.all(np.isfinite(v.vel[:2])) else math.inf,
             landing=link.landing(), landing_reserve=max(0.0, K_chg - self.cfg.controller.K_chg) * self.cfg.rota.turnaround_s / 2.0,
         )

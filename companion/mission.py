@@ -28,7 +28,7 @@ import math
 from dataclasses import dataclass, replace
 
 from gammawatch.config import Deployment
-from gammawatch.protocol import Fsm, Verb
+from gammawatch.protocol import Fsm, Refusal, Verb
 
 
 class Action(enum.Enum):
@@ -128,7 +128,7 @@ class Seen:
     # why the ground station's globals are being refused, when they are: for this clock (stale or
     # future) or as another deployment's (its roster, field or search differ). The station is
     # there, and this, not its absence, is the fault to name
-    refused: str | None = None
+    refused: Refusal | None = None
     # E a landing drains beyond what the config's K_chg says (the measured drain's excess over a
     # landing's time), kept above E_min: a pack draining faster than the deployment says still
     # lands with the reserve the autopilot's failsafe is set below (the fault tests: a pack at
@@ -332,7 +332,7 @@ def _no_station(seen: Seen, since: bool = False) -> str:
     Built only when a transition says it, not every control tick."""
     if seen.refused is None:
         return f"no ground station for {seen.ground_age:.1f} s" if since else "no ground station"
-    return f"the station's globals are refused: {seen.refused}"
+    return f"the station's globals are refused: {seen.refused.why}"
 
 
 def _refused(state: State, command: Action, why: str, t: float, rules: Rules) -> tuple[State, Action | None]:

@@ -99,6 +99,20 @@ class Refusal(StrEnum):
     FIELD = "field"  # another field or tiling
     SEARCH = "search"  # other search parameters
 
+    @property
+    def why(self) -> str:
+        """What it means, as the drone's reason, its log and the operator's page say it: in these
+        words only, never a number or text of the sender's, which a forger could vary every message."""
+        return _REFUSAL_WHY[self]
+
+
+_REFUSAL_WHY = {
+    Refusal.CLOCK: "the drone's clock is off the station's by more than a message may be (time sync)",
+    Refusal.DRONES: "the two deployments list other drones",
+    Refusal.FIELD: "the two deployments have another field or tiling",
+    Refusal.SEARCH: "the two deployments have other search parameters",
+}
+
 
 class Fsm(StrEnum):
     """Algorithm 1's states of a drone; only ``AIRBORNE`` drones cover ground and count in n."""

@@ -34,12 +34,6 @@ DETECTION_QUIET = 10.0  # s: a drone that keeps seeing the same object is said o
 # most once per this: a clock at the limit of the age a message may have refuses some globals
 # and takes others, and would flip it at their rate
 REFUSED_QUIET = 10.0
-_REFUSED = {
-    Refusal.CLOCK: "its clock is off the station's (time sync)",
-    Refusal.DRONES: "its deployment lists other drones than the station's",
-    Refusal.FIELD: "its deployment has another field or tiling",
-    Refusal.SEARCH: "its deployment has other search parameters",
-}
 HEADING_SPEED = 0.02  # m/s: slower, the velocity's direction is noise and the last heading stays
 
 # what a change into each FSM state is, for the log
@@ -118,7 +112,7 @@ class MissionView:
             if m.refused is not said and m.t - when >= REFUSED_QUIET:
                 self._refused_said[m.id] = (m.refused, m.t)
                 self._event(
-                    "globals_refused", f"{m.id} refuses the station's globals and holds as with no station: {_REFUSED[m.refused]}"
+                    "globals_refused", f"{m.id} refuses the station's globals and holds as with no station: {m.refused.why}"
                     if m.refused is not None else f"{m.id} takes the station's globals again", m.t,
                 )
 
@@ -278,7 +272,7 @@ def _drone(m: DroneState, heading: float | None, stale: bool) -> dict[str, Any]:
             "lambda": _r(c.slack_lambda), "mu": _r(c.slack_mu), "nu": _r(c.slack_nu),
             "solver": c.solver, "ok": c.solver_ok,
         },
-        "drops": sum(m.drops.values()), "refused": None if m.refused is None else m.refused.value,
+        "drops": sum(m.drops.values()), "refused": None if m.refused is None else m.refused.why,
     }
 
 

@@ -250,7 +250,7 @@ async def test_operator_commands_are_carried_out_and_acknowledged(world_factory)
 async def test_a_companion_whose_clock_is_5_s_off_stays_on_its_pad_and_says_why(world_factory) -> None:
     async with world_factory(clock_offset=5.0) as world:
         c = world.companions["d1"]
-        await world.until(lambda: "this clock is off the station's" in c.state.reason, 20, "the clock named as the cause")
+        await world.until(lambda: "the drone's clock is off the station's" in c.state.reason, 20, "the clock named as the cause")
         await asyncio.sleep(2.0)
         assert world.fsm() is Fsm.CHARGING and not world.server.vehicles[0].armed  # charged, and not taking off
         assert c.inbox.counter.per_reason().get("stale", 0) > 0  # the station's globals, refused for this clock
@@ -261,10 +261,8 @@ async def test_a_companion_of_another_deployment_than_the_stations_stays_on_its_
     # name other drones, so the companion refuses them (mismatch), as it would no station at all
     async with world_factory(station_lists=("d9",)) as world:
         c = world.companions["d1"]
-        await world.until(lambda: "another deployment" in c.state.reason, 20, "the deployments' difference named as the cause")
-        assert c.state.reason.endswith(
-            "the station's globals are refused: they describe another deployment: its drones are not this deployment's"
-        )
+        await world.until(lambda: "deployments" in c.state.reason, 20, "the deployments' difference named as the cause")
+        assert c.state.reason.endswith("the station's globals are refused: the two deployments list other drones")
         session = companion_session(world.cfg.zenoh)  # the station is up: its globals are refused
         states: list[DroneState] = []
         sub = session.declare_subscriber(

@@ -9,7 +9,7 @@ import pytest
 
 from gammawatch.companion.mission import Action, Orders, Rules, Seen, State, advance, obey
 from gammawatch.config import Deployment
-from gammawatch.protocol import Fsm, Verb
+from gammawatch.protocol import Fsm, Refusal, Verb
 
 RULES = Rules.of(Deployment())  # E_min 1500, E_max 4000, d_chg 0.3, altitude 1.2, ground 1 s, hold 5 s
 GROUND = Seen(t=0.0, link_ok=True, on_ground=True, armed=False, commanded=False, alt=0.0, E=4000, pad_distance=0.0, ground_age=0.1)
@@ -487,14 +487,14 @@ def test_a_drone_a_pilot_flies_is_never_taken_back_by_a_command(verb: Verb) -> N
 def test_globals_refused_are_named_as_the_cause_and_keep_the_drone_on_its_pad() -> None:
     # the station is there and its globals are refused (this clock, or another deployment's):
     # the cause is said, not "no ground station", and the failsafes are those of no station
-    refused = replace(GROUND, ground_age=math.inf, refused="this clock is off the station's by more than a message may be (time sync)")
+    refused = replace(GROUND, ground_age=math.inf, refused=Refusal.CLOCK)
     state, commands = run(State(fsm=Fsm.CHARGING), refused, replace(refused, t=1))
     assert state.fsm is Fsm.CHARGING and commands == [None, None]
     assert state.reason.endswith(
-        "the station's globals are refused: this clock is off the station's by more than a message may be (time sync)"
+        "the station's globals are refused: the drone's clock is off the station's by more than a message may be (time sync)"
     )
-    other = replace(AIR, ground_age=3.0, refused="they describe another deployment: its drones are not this deployment's")
+    other = replace(AIR, ground_age=3.0, refused=Refusal.DRONES)
     state, _ = run(State(fsm=Fsm.AIRBORNE), other)
-    assert state.fsm is Fsm.HOLDING and "another deployment" in state.reason  # and the failsafe's path home, as ever
+    assert state.fsm is Fsm.HOLDING and "the two deployments list other drones" in state.reason  # and the failsafe's path home, as ever
     state, _ = run(State(fsm=Fsm.AIRBORNE), replace(AIR, ground_age=3.0))
     assert state.fsm is Fsm.HOLDING and "no ground station for 3.0 s" in state.reason

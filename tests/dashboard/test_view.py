@@ -130,13 +130,14 @@ def test_a_drone_refusing_the_stations_globals_is_said_when_that_changes_every_1
         view.on_state(drone_state(cfg, seq=seq, t=t + dt, fsm=Fsm.CHARGING, refused=why, drops={"mismatch": seq}))
     said = [(e["t"], e["text"]) for e in view.frame(0, 0)["events"] if e["kind"] == "globals_refused"]
     assert said == [
-        (t + 0.05, "d1 refuses the station's globals and holds as with no station: its deployment lists other drones than the station's"),
+        (t + 0.05, "d1 refuses the station's globals and holds as with no station: the two deployments list other drones"),
         # back at 5.0 s, then off by its clock at 10.0 s: within 10 s of the last said, and then said as it is
-        (t + 10.1, "d1 refuses the station's globals and holds as with no station: its clock is off the station's (time sync)"),
+        (t + 10.1, "d1 refuses the station's globals and holds as with no station: the drone's clock is off the station's by more "
+                   "than a message may be (time sync)"),
         (t + 20.1, "d1 takes the station's globals again"),
     ]
     view.on_state(drone_state(cfg, seq=99, t=t + 21.0, fsm=Fsm.CHARGING, refused=Refusal.SEARCH))
-    assert view.frame(0, 0)["drones"][0]["refused"] == "search"  # the page's row says it while it lasts
+    assert view.frame(0, 0)["drones"][0]["refused"] == "the two deployments have other search parameters"  # the row says it
 
 
 def test_the_searching_drones_reach_the_page_as_names() -> None:

@@ -57,7 +57,7 @@ def test_a_companion_whose_clock_is_5_s_off_stays_on_its_pad_and_says_why(drone_
     check(not truth.in_air[:, k].any(), "d1 took off with its clock 5 s off")
     log = m.log("companion-d1")
     check(f"this clock is +{CLOCK_OFF_S:.1f}" in log, "d1's log never names its clock's offset")  # the warning's +5.00x
-    check("this clock is off the station's by more than a message may be" in log, "d1's reason never names its clock")
+    check("the drone's clock is off the station's by more than a message may be" in log, "d1's reason never names its clock")
     check("not taking off" in log, "d1's log never says it does not take off")
     check(drone_faults.notes["alive"]["companion-d1"], "d1's companion exited")
     skew = m.record("SELECT text FROM event WHERE kind = 'clock_skew'")

@@ -327,7 +327,6 @@ function setBar(bar, v, slack) {
 const byName = new Intl.Collator(undefined, { numeric: true }).compare;  // d2 before d10
 
 const BARS = ["h_J_share", "h_avd", "h_chg", "h_sur"], SLACKS = ["lambda", "mu", "nu"];
-const REFUSED = { clock: "its clock", drones: "other drones listed", field: "another field", search: "another search" };
 
 function makeRow(id) {
   const tr = document.createElement("tr");
@@ -372,7 +371,7 @@ function drawTable(f) {
       r.fsm.className = `fsm fsm-${d.fsm}`;
     }
     r.tr.classList.toggle("stale", d.stale);
-    setText(r.refused, d.refused ? `refuses the station's globals: ${REFUSED[d.refused] || d.refused}` : "");
+    setText(r.refused, d.refused ? `refuses the station's globals: ${d.refused}` : "");
     setText(r.delta, d.delta ? "surveil" : "search");
     const width = `${Math.max(0, Math.min(100, 100 * d.E / hello.E_max)).toFixed(1)}%`;
     if (r.fill.style.width !== width) r.fill.style.width = width;
