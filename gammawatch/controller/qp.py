@@ -233,16 +233,23 @@ class CbfQp:
         if params.eps_lambda == 0.0:
             # A hard task row: pin the unused slack so the problem stays strictly convex.
             self._x_l[_LAMBDA] = self._x_u[_LAMBDA] = 0.0
-        self._solver = piqp.DenseSolver()
-        self._solver.settings.verbose = False
+        self._solver = self._piqp(equilibrated=True)
+        self._unequilibrated = self._piqp(equilibrated=False)
+
+    def _piqp(self, equilibrated: bool) -> piqp.DenseSolver:
+        solver = piqp.DenseSolver()
+        solver.settings.verbose = False
         # A drone far from its pad on a low battery needs an energy slack in the thousands;
         # PIQP's default primal-infeasibility tolerance (1e-4) then calls a feasible problem
         # infeasible. Feasibility of eq. 17 is structural (docs/design.md §4), so demand proof.
-        self._solver.settings.eps_primal_inf = 1e-12
-        self._solver.setup(
+        solver.settings.eps_primal_inf = 1e-12
+        if not equilibrated:
+            solver.settings.preconditioner_iter = 0  # no Ruiz scaling: see solve_matrices
+        solver.setup(
             2.0 * np.eye(_NVAR), np.zeros(_NVAR), None, None,
             self._G, self._h_l, self._h_u, self._x_l, self._x_u,
         )
+        return solver
 
     def matrices(self, task: TaskRow, inputs: QpInputs) -> tuple[np.ndarray, np.ndarray]:
         """``(G, h_u)`` of this step, in PIQP's form ``G x ≤ h_u``."""
@@ -377,9 +384,19 @@ class CbfQp:
         # sum non-finite: one cheap test for all
         if not math.isfinite(float(scale.sum() + h_u.sum() + c.sum())):
             return _brake("non_finite_input")
-        self._solver.update(c=c, G=np.asfortranarray(G / scale[:, None]), h_u=h_u)
-        status = self._solver.solve()
-        result = self._solver.result
+        G_u = np.asfortranarray(G / scale[:, None])
+        self._solver.update(c=c, G=G_u, h_u=h_u)
+        status, result = self._solver.solve(), self._solver.result
+        if status == piqp.PIQP_MAX_ITER_REACHED:
+            # PIQP's equilibration scales the energy slack's column (ε_ν over a row in battery
+            # units: ~1.5e-5 here) up by orders of magnitude; with that slack at 10⁴ (the energy
+            # row pulling a drone home) it can stall on a feasible problem (a CI demo: one failed
+            # solve, braking, in some 25 missions). Unscaled, the same problem often converges in
+            # a few dozen iterations (docs/design.md §4); tried only when the first stalls.
+            self._unequilibrated.update(c=c, G=G_u, h_u=h_u)
+            retried = self._unequilibrated.solve()
+            if retried == piqp.PIQP_SOLVED:
+                status, result = retried, self._unequilibrated.result
         if status != piqp.PIQP_SOLVED:
             return _brake(status.name.removeprefix("PIQP_").lower(), int(result.info.iter))
         x, info = result.x, result.info

@@ -263,6 +263,34 @@ def test_a_solve_that_fails_with_the_nominal_velocity_is_tried_with_the_papers_o
     assert sol.ok and sol.status == "solved"
 
 
+def test_a_step_that_stalls_piqp_equilibrated_is_solved_unequilibrated() -> None:
+    """A searcher's step from a CI demo's companion (a second-order vehicle, K_chg 100/s): the
+    energy row pulls it home with a slack of about −2.8·10⁴, and PIQP with its Ruiz scaling
+    stopped at max_iter (250). The rows and inputs are the recorded ones."""
+    g = np.array([-71.92953955936098, -662.1528466590725])  # (K/k)(p − p̂)ᵀ/‖p − p̂‖, eq. 17e
+    K = QpParams().k_chg * float(np.hypot(*g))
+    p = np.array([-1.32, -1.05])
+    task = TaskRow(np.array([0.029587725408365736, 0.0024584467182741324]), -0.0030021572375596058)
+    inputs = QpInputs(
+        p=p, pad=p - g / np.hypot(*g), h_chg=-438.23099443009215 + K, K_chg=K,
+        fence=np.array([0.32979747434312146, 2.848801199814131, 0.2518292170497637, 2.2267694571074887]),
+        fence_stop=np.array([0.41766394779803606, 2.6762979999887606, 0.19711229788407422, 2.1968496499027226]),
+        u_max=0.2257872059659924 / np.cos(np.pi / 8), u_nom=np.array([0.29896973719607545, 0.024841421877774852]),
+    )
+    qp = CbfQp(QpParams())
+    G, h = qp.matrices(task, inputs)
+    sol = qp.solve_matrices(G, h, u_nom=inputs.u_nom)
+    assert sol.ok, sol.status
+    x = np.r_[sol.u, sol.slack_lambda, sol.slack_mu, sol.slack_nu]
+    assert np.all(G @ x <= h + 1e-7 * (1 + np.abs(h)))
+    # quadprog on the same rows (μ has none and is 0): min ‖u − u_nom‖² + λ² + ν²
+    keep = [0, 1, 2, 4]
+    c = np.r_[2 * inputs.u_nom, 0.0, 0.0]
+    ref = quadprog.solve_qp(2 * np.eye(4), c, -G[:, keep].T, -h)[0]
+    np.testing.assert_allclose(sol.u, ref[:2], atol=1e-6)
+    assert sol.slack_nu == pytest.approx(ref[3], rel=1e-6)
+
+
 def test_a_way_back_that_the_velocity_errors_margin_leaves_no_room_for_is_flown_without_the_margin() -> None:
     """PX4 SITL: a drone 7 cm outside the fence rows' shrunk set, a neighbour 0.6 m inward. The
     fence asks 0.07 m/s back; the pair's row, tightened by 2‖Δp‖δ, lets it close at nothing. Hard,
