@@ -386,17 +386,9 @@ class CbfQp:
             return _brake("non_finite_input")
         G_u = np.asfortranarray(G / scale[:, None])
         self._solver.update(c=c, G=G_u, h_u=h_u)
-        status, result = self._solver.solve(), self._solver.result
+        status, result = self._solver.solve(), self._solver.result  # live: the next solve overwrites it
         if status == piqp.PIQP_MAX_ITER_REACHED:
-            # PIQP's equilibration scales the energy slack's column (ε_ν over a row in battery
-            # units: ~1.5e-5 here) up by orders of magnitude; with that slack at 10⁴ (the energy
-            # row pulling a drone home) it can stall on a feasible problem (a CI demo: one failed
-            # solve, braking, in some 25 missions). Unscaled, the same problem often converges in
-            # a few dozen iterations (docs/design.md §4); tried only when the first stalls.
-            self._unequilibrated.update(c=c, G=G_u, h_u=h_u)
-            retried = self._unequilibrated.solve()
-            if retried == piqp.PIQP_SOLVED:
-                status, result = retried, self._unequilibrated.result
+            return self._retried(G_u, h_u, c, int(result.info.iter))
         if status != piqp.PIQP_SOLVED:
             return _brake(status.name.removeprefix("PIQP_").lower(), int(result.info.iter))
         x, info = result.x, result.info
@@ -406,6 +398,51 @@ class CbfQp:
             u=np.array(x[_U]), slack_lambda=float(x[_LAMBDA]), slack_mu=float(x[_MU]),
             slack_nu=float(x[_NU]), status="solved", ok=True, iterations=int(info.iter),
         )
+
+    def _retried(self, G_u: np.ndarray, h_u: np.ndarray, c: np.ndarray, stalled_after: int) -> QpSolution:
+        """A stalled solve (``max_iter_reached``) solved again without PIQP's equilibration.
+
+        That scales the energy slack's column (ε_ν over a row in battery units: ~1.5e-5) up by
+        orders of magnitude; with ν near −3·10⁴ (the energy row pulling a drone home) PIQP can
+        stall on a feasible problem (a CI demo braked one step: one mission in 24 here). Unscaled
+        it converges in a few dozen iterations, but within a duality gap relative to an objective
+        of ~10⁹: u to 1e-6, a slack not (λ −0.22 where its optimum is 0). So the slacks are made
+        the least their rows allow for that u, and the hard rows are checked before it flies
+        (docs/design.md §4).
+        """
+        self._unequilibrated.update(c=c, G=G_u, h_u=h_u)
+        if self._unequilibrated.solve() != piqp.PIQP_SOLVED:
+            return _brake("max_iter_reached", stalled_after)
+        result = self._unequilibrated.result
+        x = _least_slacks(G_u, h_u, np.array(result.x[_U]))
+        if x is None:
+            return _brake("max_iter_reached", stalled_after)
+        return QpSolution(
+            u=x[_U], slack_lambda=float(x[_LAMBDA]), slack_mu=float(x[_MU]), slack_nu=float(x[_NU]),
+            status="solved_unequilibrated", ok=True, iterations=stalled_after + int(result.info.iter),
+        )
+
+
+def _least_slacks(G: np.ndarray, h: np.ndarray, u: np.ndarray) -> np.ndarray | None:
+    """``x`` with this ``u`` and each slack the least its rows allow, or None when ``u`` breaks a
+    hard row (by more than 1e-7 of rows scaled to unit max-norm) or is not finite.
+
+    Each slack has rows of its own (λ the task row, μ the pairs', ν the energy row) with a weight
+    ε ≥ 0 (``QpParams``): ``ε s ≤ h − G_u u`` holds for every ``s`` up to the least of those
+    bounds, and minimising ``s²`` takes it there or to 0.
+    """
+    free = h - G[:, _U] @ u
+    weights = G[:, _LAMBDA:]
+    hard = ~(weights > 0.0).any(axis=1)
+    if not (np.isfinite(free).all() and (free[hard] >= -1e-7).all()):
+        return None
+    x = np.zeros(_NVAR)
+    x[_U] = u
+    for j in range(weights.shape[1]):
+        rows = weights[:, j] > 0.0
+        if rows.any():
+            x[_LAMBDA + j] = min(0.0, float((free[rows] / weights[rows, j]).min()))
+    return x
 
 
 def _tightened(bh: np.ndarray | float, by: np.ndarray | float) -> np.ndarray:

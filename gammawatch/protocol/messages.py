@@ -142,7 +142,7 @@ class Certificate(msgspec.Struct, frozen=True, kw_only=True):
     slack_lambda: float = 0.0
     slack_mu: float = 0.0
     slack_nu: float = 0.0
-    solver: str = "solved"  # PIQP's status, "solved" when it succeeded
+    solver: Name = "solved"  # the QP's status (gammawatch.controller.qp), "solved" when it succeeded
     solver_ok: bool = True
 
 

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
+import piqp
 import pytest
 import quadprog
 from scipy.optimize import nnls
 
 from gammawatch.certificate import fence_distances, h_avd, h_chg
 from gammawatch.controller import CbfQp, QpInputs, QpParams, TaskRow
+from gammawatch.controller.qp import _least_slacks
 from gammawatch.controller.tasks import surveillance_row
 from gammawatch.field import Field
 
@@ -280,15 +282,36 @@ def test_a_step_that_stalls_piqp_equilibrated_is_solved_unequilibrated() -> None
     qp = CbfQp(QpParams())
     G, h = qp.matrices(task, inputs)
     sol = qp.solve_matrices(G, h, u_nom=inputs.u_nom)
-    assert sol.ok, sol.status
+    if qp._solver.result.info.status != piqp.PIQP_MAX_ITER_REACHED:
+        pytest.skip(f"this PIQP ({piqp.__version__}) no longer stalls on the recorded step: the retry is not exercised")
+    assert sol.ok and sol.status == "solved_unequilibrated", sol.status
     x = np.r_[sol.u, sol.slack_lambda, sol.slack_mu, sol.slack_nu]
     assert np.all(G @ x <= h + 1e-7 * (1 + np.abs(h)))
     # quadprog on the same rows (μ has none and is 0): min ‖u − u_nom‖² + λ² + ν²
     keep = [0, 1, 2, 4]
-    c = np.r_[2 * inputs.u_nom, 0.0, 0.0]
-    ref = quadprog.solve_qp(2 * np.eye(4), c, -G[:, keep].T, -h)[0]
+    ref = quadprog.solve_qp(2 * np.eye(4), np.r_[2 * inputs.u_nom, 0.0, 0.0], -G[:, keep].T, -h)[0]
     np.testing.assert_allclose(sol.u, ref[:2], atol=1e-6)
+    # the slacks are the least their rows allow for that u: PIQP's own λ was −0.22, its optimum 0
+    assert sol.slack_lambda == pytest.approx(ref[2], abs=1e-6)
     assert sol.slack_nu == pytest.approx(ref[3], rel=1e-6)
+
+
+def test_a_stalled_solve_is_retried_and_a_retried_answer_is_checked_before_it_flies() -> None:
+    qp = CbfQp(QpParams())
+    qp._solver.settings.max_iter = 1  # the equilibrated solver stalls on anything
+    task, inputs = random_problem(np.random.default_rng(3), qp.params)
+    sol = qp.solve(task, inputs)
+    assert sol.ok and sol.status == "solved_unequilibrated", sol.status
+    G, h = qp.matrices(task, inputs)
+    ref = CbfQp(QpParams()).solve(task, inputs)
+    np.testing.assert_allclose(sol.u, ref.u, atol=1e-5)
+    # the check: the slacks follow u, and a u that breaks a hard row (the speed limit) is refused
+    scale = np.abs(G).max(axis=1)
+    scale[scale == 0.0] = 1.0
+    x = _least_slacks(G / scale[:, None], h / scale, sol.u)
+    assert x is not None and np.all(G @ x <= h + 1e-7 * (1 + np.abs(h)))
+    assert _least_slacks(G / scale[:, None], h / scale, np.array([1.0, 0.0])) is None
+    assert _least_slacks(G / scale[:, None], h / scale, np.array([np.nan, 0.0])) is None
 
 
 def test_a_way_back_that_the_velocity_errors_margin_leaves_no_room_for_is_flown_without_the_margin() -> None:

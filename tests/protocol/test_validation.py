@@ -124,6 +124,15 @@ def test_a_state_with_any_float_not_finite_is_dropped_as_such(bad):
         assert isinstance(dropped, Dropped) and dropped.reason is DropReason.NON_FINITE, path
 
 
+def test_a_state_whose_solver_status_is_longer_than_a_name_is_dropped_as_malformed():
+    # the status reaches the page's drone row: a sender cannot put a page of text there
+    for solver, dropped in (("solved_unequilibrated", False), ("x" * 64, False), ("x" * 65, True)):
+        state = drone_state(CFG, cert=Certificate(h_J_share=0.5, solver=solver, solver_ok=False))
+        result = validator().check(Kind.STATE, ORIGIN_D1, encode(state))
+        assert isinstance(result, Dropped) == dropped, (solver, result)
+        assert not dropped or result.reason is DropReason.MALFORMED
+
+
 def test_a_key_of_another_kind_or_mission_is_dropped():
     payload = encode(drone_state(CFG))
     assert validator().check(Kind.STATE, "pss/other/drone/d1/state", payload).reason is DropReason.KEY
