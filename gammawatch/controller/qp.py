@@ -404,7 +404,7 @@ class CbfQp:
 
         That scales the energy slack's column (ε_ν over a row in battery units: ~1.5e-5) up by
         orders of magnitude; with ν near −3·10⁴ (the energy row pulling a drone home) PIQP can
-        stall on a feasible problem (a CI demo braked one step: one mission in 24 here). Unscaled
+        stall on a feasible problem (a CI demo braked one step; one mission in 39 here). Unscaled
         it converges in a few dozen iterations, but within a duality gap relative to an objective
         of ~10⁹: u to 1e-6, a slack not (λ −0.22 where its optimum is 0). So the slacks are made
         the least their rows allow for that u, and the hard rows are checked before it flies
