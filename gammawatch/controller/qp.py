@@ -391,13 +391,9 @@ class CbfQp:
             return self._retried(G_u, h_u, c, int(result.info.iter))
         if status != piqp.PIQP_SOLVED:
             return _brake(status.name.removeprefix("PIQP_").lower(), int(result.info.iter))
-        x, info = result.x, result.info
-        if not np.isfinite(x).all():  # a solver that reports success with NaN never flies
-            return _brake("non_finite_solution", int(info.iter))
-        return QpSolution(
-            u=np.array(x[_U]), slack_lambda=float(x[_LAMBDA]), slack_mu=float(x[_MU]),
-            slack_nu=float(x[_NU]), status="solved", ok=True, iterations=int(info.iter),
-        )
+        if not np.isfinite(result.x).all():  # a solver that reports success with NaN never flies
+            return _brake("non_finite_solution", int(result.info.iter))
+        return _solved(result.x, "solved", int(result.info.iter))
 
     def _retried(self, G_u: np.ndarray, h_u: np.ndarray, c: np.ndarray, stalled_after: int) -> QpSolution:
         """A stalled solve (``max_iter_reached``) solved again without PIQP's equilibration.
@@ -411,16 +407,19 @@ class CbfQp:
         (docs/design.md §4).
         """
         self._unequilibrated.update(c=c, G=G_u, h_u=h_u)
-        if self._unequilibrated.solve() != piqp.PIQP_SOLVED:
+        solved, result = self._unequilibrated.solve() == piqp.PIQP_SOLVED, self._unequilibrated.result
+        x = _least_slacks(G_u, h_u, result.x[_U]) if solved else None
+        if x is None:  # its answer breaks a hard row, or it stalled too: the first's failure stands
             return _brake("max_iter_reached", stalled_after)
-        result = self._unequilibrated.result
-        x = _least_slacks(G_u, h_u, np.array(result.x[_U]))
-        if x is None:
-            return _brake("max_iter_reached", stalled_after)
-        return QpSolution(
-            u=x[_U], slack_lambda=float(x[_LAMBDA]), slack_mu=float(x[_MU]), slack_nu=float(x[_NU]),
-            status="solved_unequilibrated", ok=True, iterations=stalled_after + int(result.info.iter),
-        )
+        return _solved(x, "solved_unequilibrated", stalled_after + int(result.info.iter))
+
+
+def _solved(x: np.ndarray, status: str, iterations: int) -> QpSolution:
+    """The solution ``x = (u, λ, μ, ν)``, copied out of the solver's live result."""
+    return QpSolution(
+        u=np.array(x[_U]), slack_lambda=float(x[_LAMBDA]), slack_mu=float(x[_MU]),
+        slack_nu=float(x[_NU]), status=status, ok=True, iterations=iterations,
+    )
 
 
 def _least_slacks(G: np.ndarray, h: np.ndarray, u: np.ndarray) -> np.ndarray | None:
