@@ -145,7 +145,7 @@ class Companion:
         self.responder = ResponseEstimator(
             r.tau, u_max=u_max if u_max is not None else cfg.ground.max_speed, tau_min=r.tau_min, tau_max=r.tau_max,
             prior_weight_s=r.prior_weight_s, memory_s=r.memory_s, max_overshoot=r.max_overshoot,
-            period=1.0 / cfg.companion.control_rate,
+            period=1.0 / cfg.companion.control_rate, prior_overshoot=r.overshoot,
         )
         self.velocity_error = VelocityError(r.velocity_error_window_s, r.max_velocity_error, r.velocity_error_hold_s)
         self._flown: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, setpoint sent, v measured then)

@@ -485,6 +485,10 @@ class ResponseSection(msgspec.Struct, **_STRUCT):
     prior_weight_s: Annotated[float, msgspec.Meta(gt=0.0, le=3600.0)] = 2.0
     memory_s: Seconds = 30.0  # evidence older than this fades (e^-1)
     max_overshoot: Share = 0.5  # the overshoot estimate never exceeds this share of u_max
+    # the overshoot assumed until the vehicle's own steps are read (the speed a reversal at u_max
+    # adds, as a share of it): a loop known to overshoot is told less from its first turn, which
+    # would otherwise fly up to 22 % over u_max before a step had shown it (docs/design.md §6)
+    overshoot: Share = 0.0
     # the velocity estimate's error δ, from the reported velocity against the position's motion
     # over this window (VelocityError), the largest seen in the last hold of flight, and its
     # ceiling: the hard rows tighten by ‖∇h‖ δ (docs/design.md §6 says why 0.1 suffices)
@@ -503,6 +507,10 @@ class ResponseSection(msgspec.Struct, **_STRUCT):
         if not self.tau_min <= self.tau <= self.tau_max:
             raise ConfigError(
                 f"companion.response: tau ({self.tau:g}) must lie in [tau_min, tau_max] = [{self.tau_min:g}, {self.tau_max:g}]"
+            )
+        if self.overshoot > self.max_overshoot:
+            raise ConfigError(
+                f"companion.response.overshoot ({self.overshoot:g}) must not exceed max_overshoot ({self.max_overshoot:g})"
             )
         if self.max_bias_correction > self.max_velocity_error:
             # a jump of the position estimate (an EKF reset) reads as a bias, and is flown for a

@@ -68,27 +68,33 @@ class ResponseEstimator:
     its start and now. Data fade with ``memory_s``; the prior (``prior_weight_s`` seconds of a
     0.1 m/s error) does not, so a vehicle that hovers keeps its last estimate and a new one
     starts at the prior. τ stays within ``[tau_min, tau_max]``; a delay between command and
-    effect reads as a longer τ, which is the safe side for a stopping point.
+    effect reads as a longer τ, which is the safe side for a stopping point. The overshoot starts
+    at ``prior_overshoot`` (what the deployment knows of its vehicle; 0 by default) and is then
+    what the vehicle's steps show.
     """
 
     def __init__(
         self, prior_tau: float, *, u_max: float, tau_min: float = 0.05, tau_max: float = 1.5,
         prior_weight_s: float = 2.0, memory_s: float = 30.0, max_overshoot: float = 0.5, period: float = 0.05,
+        prior_overshoot: float = 0.0,
     ) -> None:
         if not (0 < tau_min <= prior_tau <= tau_max and math.isfinite(tau_max)):
             raise ConfigError(f"response: need 0 < tau_min ≤ tau ≤ tau_max, got {tau_min}, {prior_tau}, {tau_max}")
         if not (u_max > 0 and period > 0 and memory_s > 0 and prior_weight_s > 0 and 0 <= max_overshoot <= 1):
             raise ConfigError("response: u_max, period, memory_s and prior_weight_s must be positive, max_overshoot in [0, 1]")
+        if not 0 <= prior_overshoot <= max_overshoot:
+            raise ConfigError(f"response: need 0 ≤ prior overshoot ≤ max_overshoot, got {prior_overshoot}, {max_overshoot}")
         self.u_max, self.tau_min, self.tau_max = u_max, tau_min, tau_max
         self.memory_s, self.max_overshoot = memory_s, max_overshoot
         self.period = period  # the nominal control period: β of the fit is per period
         samples = prior_weight_s / period
         self._prior = (samples * _E0_SQ, samples * _E0_SQ * self._beta(prior_tau))  # (Σ eᵀe, Σ eᵀΔv)
         self._see = self._sez = 0.0
-        self._overshoot = 0.0
+        # held until the vehicle's own steps are read, and then fading as they are, as a learned one
+        self._overshoot = prior_overshoot
         self._commands: deque[tuple[float, float, float]] = deque()  # (t, ‖u‖, ‖u − v‖) of the last 5τ
         self._t = 0.0
-        self.value = Response(prior_tau)
+        self.value = Response(prior_tau, prior_overshoot)
 
     def _beta(self, tau: float) -> float:
         return 1.0 - math.exp(-self.period / tau)

@@ -37,6 +37,7 @@ from .mission_figures import certificate_text, custody_text, drops_text, figures
 from .ports import free_port
 from .processes import die_with_parent
 from .vehicles import px4
+from .vehicles.dynamics import DynamicsConfig
 from .vehicles.layout import Layout
 
 # mAh of the simulated pack (gammawatch.sitl.swarm.MISSION_PARAMS["BATT_CAPACITY"])
@@ -218,6 +219,13 @@ def run(args: argparse.Namespace) -> int:
             r = msgspec.structs.replace(cfg.companion.response, max_bias_correction=px4.BIAS_CORRECTION)
             cfg = msgspec.structs.replace(cfg, companion=msgspec.structs.replace(cfg.companion, response=r))
             print(f"  drifting estimates: companion.response.max_bias_correction = {px4.BIAS_CORRECTION:g} (docs/design.md §6)", flush=True)
+        if args.autopilot == "builtin" and args.response == "second" and base is None:
+            # the built-in defaults, told what the simulated loop overshoots: a reversal at u_max
+            # adds twice a step's share (docs/design.md §6), assumed until the companions read it
+            r = cfg.companion.response
+            r = msgspec.structs.replace(r, overshoot=min(r.max_overshoot, 2.0 * DynamicsConfig(response="second").step_overshoot))
+            cfg = msgspec.structs.replace(cfg, companion=msgspec.structs.replace(cfg.companion, response=r))
+            print(f"  overshooting vehicles: companion.response.overshoot = {r.overshoot:.3g} (docs/design.md §6)", flush=True)
         cfg = with_level(cfg, args.gamma)
         if args.autopilot == "px4":  # PX4 SITL sends to ports of its own
             cfg = msgspec.structs.replace(cfg, drones=tuple(

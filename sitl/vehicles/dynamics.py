@@ -54,6 +54,14 @@ class DynamicsConfig:
         if not 0.0 < self.damping <= 2.0:
             raise ConfigError(f"dynamics.damping must be in (0, 2], got {self.damping!r}")
 
+    @property
+    def step_overshoot(self) -> float:
+        """How far past a step the velocity goes, as a share of the step: ``e^(−πζ/√(1−ζ²))`` for
+        an underdamped second order, 0 for a first order or a damped one."""
+        if self.response == "first" or self.damping >= 1.0:
+            return 0.0
+        return math.exp(-math.pi * self.damping / math.sqrt(1.0 - self.damping**2))
+
 
 _SMOOTH_S = 1.0  # s: the bias's smoothing, so that it wanders below 1 Hz as SIH's does
 

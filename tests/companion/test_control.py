@@ -207,3 +207,23 @@ def test_a_companion_flies_against_the_bias_it_measures_and_reports_what_its_pos
     assert off.autopilot_speed_limit() == base.controller.u_max
     with pytest.raises(ConfigError, match="must not exceed max_velocity_error"):
         ResponseSection(max_bias_correction=0.2)
+
+
+def test_a_companion_told_its_vehicle_overshoots_limits_its_speed_from_the_first_step(tmp_path: Path) -> None:
+    """``companion.response.overshoot``: before any step is read the QP's speed limit is
+    u_max / (1 + overshoot), as it is once the vehicle's own steps show that much (§6)."""
+    base = demo_deployment(3, tmp_path, 4.0)
+    response = msgspec.structs.replace(base.companion.response, overshoot=0.3)
+    cfg = msgspec.structs.replace(base, companion=msgspec.structs.replace(base.companion, response=response))
+    told, unknown = Companion(cfg, "d1"), Companion(base, "d1")
+    assert told.responder.value.overshoot == 0.3 and unknown.responder.value.overshoot == 0.0
+    from gammawatch.companion.mission import State
+
+    p = np.array(cfg.drones[0].pad) + np.array([1.0, 1.0])  # 1.4 m from its pad: home at full speed
+    for c in (told, unknown):
+        c.state = State(fsm=Fsm.RETURNING)  # its QP runs without φ: only the way home and the rows
+        c.velocity(p, np.zeros(2), 3000.0, cfg.controller.K_chg, time.monotonic(), None)
+    speeds = {id(c): float(np.linalg.norm(c.last_step.solution.u)) for c in (told, unknown)}
+    assert speeds[id(told)] <= cfg.controller.u_max / 1.3 + 1e-9 < speeds[id(unknown)], speeds
+    with pytest.raises(ConfigError, match="must not exceed max_overshoot"):
+        ResponseSection(overshoot=0.6, max_overshoot=0.5)

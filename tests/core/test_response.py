@@ -87,6 +87,36 @@ def test_the_overshoot_learned_on_a_start_still_holds_a_reversal_after_a_minute_
     assert max(speeds[round(62 / PERIOD):]) <= u_max * 1.1, max(speeds[round(62 / PERIOD):])
 
 
+@pytest.mark.parametrize("prior", [0.0, 2.0 * DynamicsConfig(response="second").step_overshoot])
+def test_a_vehicle_declared_to_overshoot_is_told_less_from_its_first_reversal(prior: float) -> None:
+    """A smooth start (a 3 s ramp: no step shows the overshoot), then a reversal. Unknown, the
+    overshoot is read only off the reversal itself, which flies 27 % over u_max; declared as the
+    loop's (``companion.response.overshoot``: a reversal adds twice a step's 16 %), the vehicle is
+    told less from the start and the reversal stays at u_max."""
+    u_max = 0.3
+    est = ResponseEstimator(0.3, u_max=u_max, period=PERIOD, prior_overshoot=prior)
+    d = Dynamics(DynamicsConfig(response="second", damping=0.5), (0.0, 0.0, 1.0), 0.0)
+    speeds = []
+    for k in range(int(10 / PERIOD)):
+        t = k * PERIOD
+        u = np.array([1.0 if t < 6.0 else -1.0, 0.0]) * min(1.0, t / 3.0) * u_max / (1.0 + est.value.overshoot)
+        v_before = d.velocity[:2].copy()
+        for _ in range(round(PERIOD / TICK)):
+            d.step(TICK, np.r_[u, 0.0], None)
+        est.update(PERIOD, u, v_before, d.velocity[:2].copy())
+        speeds.append(float(np.hypot(*d.velocity[:2])))
+    reversal = max(speeds[round(6.0 / PERIOD):])
+    if prior == 0.0:
+        assert reversal > u_max * 1.2, reversal  # what the prior is for
+    else:
+        assert reversal <= u_max * 1.02, reversal
+
+
+def test_a_prior_overshoot_beyond_its_ceiling_is_refused() -> None:
+    with pytest.raises(ConfigError, match="overshoot"):
+        ResponseEstimator(0.3, u_max=0.3, max_overshoot=0.3, prior_overshoot=0.4)
+
+
 def test_a_vehicle_pushed_about_while_told_to_stay_shows_no_overshoot() -> None:
     """Told to hover (u = 0) while a gust or a take-off drift carries it at 0.1 m/s: nothing it was
     told explains that speed, so it reads as no overshoot, not as a loop that overshoots 100 %."""
