@@ -108,8 +108,11 @@ def test_three_drones_each_charge_once_and_stay_safe(tmp_path: Path) -> None:
 
 def test_a_vehicle_that_overshoots_stays_inside_apart_and_near_its_speed(tmp_path: Path) -> None:
     """The built-in vehicles with a second-order, underdamped response (PX4-like): the margins
-    follow the response each companion identifies, not the one they were first measured on."""
-    figures, _ = run_demo(tmp_path, "--response", "second")
+    follow the response each companion identifies, not the one they were first measured on,
+    starting from the overshoot the demo declares for its simulated loop (docs/design.md §6)."""
+    figures, done = run_demo(tmp_path, "--response", "second")
+    assert load(tmp_path / "work" / "demo.toml").companion.response.overshoot == pytest.approx(0.326, abs=1e-3)
+    assert "companion.response.overshoot" in done.stdout
     check_mission(figures, tmp_path / "work")
     # its lag reads as at least the true mean lag (0.3 s): the stopping point never lags the vehicle
     assert all(tau >= 0.3 for tau in figures["tau_s"].values()), figures["tau_s"]
