@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import msgspec
+import numpy as np
 
 from .camera import CameraConfig, read_calibration
 from .controller import QpParams
@@ -744,6 +745,19 @@ class Deployment(msgspec.Struct, **_STRUCT):
                     f"geofence rows keep its drone in (controller.fence_margin + companion.response.max_velocity_error / "
                     f"controller.beta_fence): it could not fly over its pad to land; move the pad in or lower those"
                 )
+        reach = self.controller.d_avd + self.controller.avoid_margin
+        spacing = reach + self.controller.d_chg
+        if (pair := _crowded_pads(np.array([d.pad for d in self.drones], dtype=float).reshape(-1, 2), spacing)) is not None:
+            # a returning drone's pad is kept clear by d_avd + avoid_margin (docs/design.md §4), and
+            # a drone lands anywhere within d_chg of its own: nearer pads hold a drone off its pad
+            # until its battery is spent, and let one climb beside its neighbour (0.38 m off, in a
+            # demo with pads 0.625 m apart: sitl's layout keeps them this far apart since)
+            a, b = (self.drones[k] for k in pair)
+            raise ConfigError(
+                f"drones.pad of {a.id} {a.pad} and of {b.id} {b.pad} are {math.dist(a.pad, b.pad):.3g} m apart, less than "
+                f"controller.d_avd + controller.avoid_margin + controller.d_chg ({spacing:g} m): a drone would be held off "
+                "its pad by the other's, or land on the drone there; move them apart"
+            )
         simulated = any(d.camera == "sim" for d in self.drones)  # without a sim camera [sim] means nothing
         for o in self.sim.objects if simulated else ():
             if not grid.contains((o.x, o.y)):
@@ -761,7 +775,6 @@ class Deployment(msgspec.Struct, **_STRUCT):
                 f"× (1 + companion.response.max_overshoot) + companion.response.max_bias_correction = {fastest:.3g}): "
                 "its states would be refused"
             )
-        reach = self.controller.d_avd + self.controller.avoid_margin
         if self.surveillance.relief_distance is not None and self.surveillance.relief_distance <= reach:
             raise ConfigError(
                 f"surveillance.relief_distance ({self.surveillance.relief_distance:g} m) must exceed controller.d_avd + "
@@ -833,3 +846,24 @@ def load(path: str | Path) -> Deployment:
         raise ConfigError(f"cannot read the config {path}: {exc.strerror}") from None
     return loads(text, str(path))
 
+
+def _crowded_pads(pads: np.ndarray, reach: float) -> tuple[int, int] | None:
+    """The indices of two pads less than ``reach`` apart, or None.
+
+    Sorted along the axis they spread over most, each pad is compared with the k-th after it for
+    k = 1, 2, … while some pair is still within ``reach`` along that axis alone: sorted, no later
+    k brings a pair nearer on it. A few passes for a spread-out deployment (8192 pads: 2–20 ms).
+    """
+    axis = int(np.argmax(np.ptp(pads, axis=0))) if len(pads) else 0
+    order = np.argsort(pads[:, axis], kind="stable")
+    xy = pads[order]
+    for k in range(1, len(xy)):
+        gap = xy[k:] - xy[:-k]
+        near_on_axis = gap[:, axis] < reach
+        if not near_on_axis.any():
+            return None
+        crowded = np.flatnonzero(near_on_axis & ((gap * gap).sum(axis=1) < reach * reach - 1e-12))
+        if len(crowded):
+            i = int(crowded[0])
+            return int(order[i]), int(order[i + k])
+    return None

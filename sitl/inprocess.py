@@ -84,15 +84,18 @@ async def flying_world(
         ekf_settle_s=0.5,
         params=tuple(MISSION_PARAMS.items()),
     )
-    def unflown(ids: tuple[str, ...]) -> tuple[DroneSection, ...]:
-        return tuple(DroneSection(id=k, pad=(0.0, 0.0), mavlink="udpin://127.0.0.1:9") for k in ids)
-
-    cfg = msgspec.structs.replace(flying, drones=flying.drones + unflown(listed))
+    # pads across the field's middle, a metre apart (the demo's lie along its edges): pads must
+    # lie d_avd + avoid_margin apart (gammawatch.config) even for drones that never fly
+    unflown = tuple(
+        DroneSection(id=k, pad=(float(j) - 0.5 * (len(listed) + len(station_lists) - 1), 0.0), mavlink="udpin://127.0.0.1:9")
+        for j, k in enumerate(listed + station_lists)
+    )
+    cfg = msgspec.structs.replace(flying, drones=flying.drones + unflown[: len(listed)])
     links = ServerConfig(links=tuple(d.mavlink for d in flying.drones))
     server = VehicleServer(Layout.from_deployment(flying), vehicle, links)
     ground_stop = asyncio.Event()
     with server:
-        station = msgspec.structs.replace(cfg, drones=cfg.drones + unflown(station_lists))
+        station = msgspec.structs.replace(cfg, drones=cfg.drones + unflown[len(listed) :])
         ground_task = asyncio.create_task(GroundStation(station).run(ground_stop))
         wall = (lambda: time.time() + clock_offset) if clock_offset else time.time
         companions = {d.id: Companion(cfg, d.id, wall=wall) for d in flying.drones}

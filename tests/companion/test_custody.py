@@ -34,7 +34,7 @@ def deployment() -> Deployment:
     return Deployment(
         mission=f"custody{free_port()}",
         drones=tuple(
-            DroneSection(id=f"d{k}", pad=(-1.0 + k * 0.5, -1.0), mavlink=f"udpin://127.0.0.1:{14540 + k}", camera="sim")
+            DroneSection(id=f"d{k}", pad=(-0.5 + (k - 1) * 0.9, -1.0), mavlink=f"udpin://127.0.0.1:{14540 + k}", camera="sim")
             for k in (1, 2, 3)
         ),
         zenoh=ZenohSection(listen=(f"tcp/127.0.0.1:{free_port()}",)),

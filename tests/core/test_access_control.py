@@ -144,10 +144,10 @@ def test_access_names_are_checked(change: dict, message: str) -> None:
 def test_the_access_rules_must_name_the_deployments_mission_and_drones(tmp_path: Path) -> None:
     from gammawatch.config import Deployment, DroneSection
 
-    drones = tuple(DroneSection(id=d, pad=(0.0, 0.0), mavlink="udpin://127.0.0.1:14540") for d in ("d1", "d2"))
+    drones = tuple(DroneSection(id=d, pad=(x, 0.0), mavlink="udpin://127.0.0.1:14540") for d, x in (("d1", -1.0), ("d2", 0.0)))
     zenoh_ = ZenohSection(listen=("tls/127.0.0.1:7447",), tls=_pem(tmp_path), access=ACCESS)
     assert Deployment(mission="m", drones=drones, zenoh=zenoh_).zenoh.access == ACCESS
     with pytest.raises(ConfigError, match=r"run `ground_station keys` again"):
         Deployment(mission="other", drones=drones, zenoh=zenoh_)  # every drone would be shut out
     with pytest.raises(ConfigError, match=r"'d3'"):
-        Deployment(mission="m", drones=(*drones, DroneSection(id="d3", pad=(0.5, 0.0), mavlink="udpin://127.0.0.1:14542")), zenoh=zenoh_)
+        Deployment(mission="m", drones=(*drones, DroneSection(id="d3", pad=(1.0, 0.0), mavlink="udpin://127.0.0.1:14542")), zenoh=zenoh_)

@@ -86,8 +86,10 @@ def test_the_service_refuses_a_bad_config_naming_the_key(tmp_path):
 def test_a_deployment_of_more_drones_than_the_globals_can_name_is_refused() -> None:
     # the globals name the covering drones as a bit each, 1 kB at most: with more, every
     # receiver would refuse them as malformed and the team would hold as if no station ran
-    drone = "[[drones]]\nid = 'd{k}'\npad = [0.0, 0.0]\nmavlink = 'udpin://127.0.0.1:{port}'\n"
-    text = lambda n: "".join(drone.format(k=k, port=20000 + k) for k in range(n))
+    # a field of 100 m × 100 m, the pads on a 1 m grid (they must lie d_avd + avoid_margin apart)
+    field = "[field]\nx_min = 0.0\nx_max = 100.0\ny_min = 0.0\ny_max = 100.0\nres = 0.5\n"
+    drone = "[[drones]]\nid = 'd{k}'\npad = [{x}.5, {y}.5]\nmavlink = 'udpin://127.0.0.1:{port}'\n"
+    text = lambda n: field + "".join(drone.format(k=k, x=k % 100, y=k // 100, port=20000 + k) for k in range(n))
     assert len(loads(text(MAX_DRONES)).drones) == MAX_DRONES
     with pytest.raises(ConfigError, match=f"at most {MAX_DRONES} in one deployment, got {MAX_DRONES + 1}"):
         loads(text(MAX_DRONES + 1))
@@ -102,9 +104,25 @@ def test_a_pad_must_lie_where_the_fence_rows_let_its_drone_fly() -> None:
     assert loads("[controller]\nfence_error_margin = false\n" + pad.format(x=1.55)).drones[0].pad == (1.55, 0.0)  # 0.05 m
 
 
+@pytest.mark.parametrize(("second", "apart"), [((0.0, 0.0), "0 m"), ((0.89, 0.0), "0.89 m"), ((0.6, -0.6), "0.849 m")])
+def test_pads_nearer_than_a_landing_beside_a_kept_clear_pad_are_refused(second: tuple[float, float], apart: str) -> None:
+    """A returning drone's pad is kept clear by d_avd + avoid_margin and a drone lands within d_chg
+    of its own: pads nearer than 0.9 m, one copied and left unchanged included, would hold a drone
+    off its own pad or land it on another."""
+    drone = "[[drones]]\nid = '{id}'\npad = [{x}, {y}]\nmavlink = 'udpin://127.0.0.1:{port}'\n"
+    text = lambda b: drone.format(id="d1", x=0.0, y=0.0, port=1) + drone.format(id="d2", x=b[0], y=b[1], port=2)
+    with pytest.raises(ConfigError, match=rf"pad of d1 \(0\.0, 0\.0\) and of d2 .* are {apart} apart, less than .*\(0\.9 m\)"):
+        loads(text(second))
+    assert len(loads(text((0.9, 0.0))).drones) == 2  # 0.9 m is apart
+    assert len(loads("[controller]\navoid_margin = 0.0\n" + text((0.8, 0.0))).drones) == 2
+
+
 def test_the_relief_distance_follows_the_avoidance_reach_unless_given():
     assert loads("").relief_distance() == pytest.approx(0.8)  # the paper's d_avd 0.5 + 0.1 + 0.2
-    assert loads("[controller]\nd_avd = 3.0").relief_distance() == pytest.approx(3.3)  # a real site's
+    site = "[field]\nx_min = -20.0\nx_max = 20.0\ny_min = -20.0\ny_max = 20.0\nres = 0.1\n" + "".join(
+        f"[[drones]]\nid = 'd{k}'\npad = [{10.0 * k}, 0.0]\nmavlink = 'udpin://127.0.0.1:{k + 1}'\n" for k in (-1, 1)
+    )
+    assert loads("[controller]\nd_avd = 3.0\n" + site).relief_distance() == pytest.approx(3.3)  # a real site's
     assert loads("[surveillance]\nrelief_distance = 0.7").relief_distance() == 0.7
 
 
