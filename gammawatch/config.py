@@ -488,7 +488,8 @@ class ResponseSection(msgspec.Struct, **_STRUCT):
     max_overshoot: Share = 0.5  # the overshoot estimate never exceeds this share of u_max
     # the overshoot assumed until the vehicle's own steps are read (the speed a reversal at u_max
     # adds, as a share of it): a loop known to overshoot is told less from its first turn, which
-    # would otherwise fly up to 22 % over u_max before a step had shown it (docs/design.md §6)
+    # would otherwise fly over u_max before a step had shown it (a demo's turn 22 %, a reversal
+    # after a smooth start 27 %: docs/design.md §6)
     overshoot: Share = 0.0
     # the velocity estimate's error δ, from the reported velocity against the position's motion
     # over this window (VelocityError), the largest seen in the last hold of flight, and its
@@ -745,18 +746,14 @@ class Deployment(msgspec.Struct, **_STRUCT):
                     f"geofence rows keep its drone in (controller.fence_margin + companion.response.max_velocity_error / "
                     f"controller.beta_fence): it could not fly over its pad to land; move the pad in or lower those"
                 )
-        reach = self.controller.d_avd + self.controller.avoid_margin
-        spacing = reach + self.controller.d_chg
+        spacing = self.pad_spacing()
         if (pair := _crowded_pads(np.array([d.pad for d in self.drones], dtype=float).reshape(-1, 2), spacing)) is not None:
-            # a returning drone's pad is kept clear by d_avd + avoid_margin (docs/design.md §4), and
-            # a drone lands anywhere within d_chg of its own: nearer pads hold a drone off its pad
-            # until its battery is spent, and let one climb beside its neighbour (0.38 m off, in a
-            # demo with pads 0.625 m apart: sitl's layout keeps them this far apart since)
             a, b = (self.drones[k] for k in pair)
+            listed = "" if self.drones != DEFAULT_DRONES else " (the default drones: list the deployment's own [[drones]])"
             raise ConfigError(
-                f"drones.pad of {a.id} {a.pad} and of {b.id} {b.pad} are {math.dist(a.pad, b.pad):.3g} m apart, less than "
-                f"controller.d_avd + controller.avoid_margin + controller.d_chg ({spacing:g} m): a drone would be held off "
-                "its pad by the other's, or land on the drone there; move them apart"
+                f"drones.pad of {a.id} {a.pad} and of {b.id} {b.pad}{listed} are {math.dist(a.pad, b.pad):.4g} m apart, less "
+                f"than controller.d_avd + controller.avoid_margin + controller.d_chg ({spacing:.4g} m): a drone would be "
+                "held off its pad by the other's, or land on the drone there; move them apart"
             )
         simulated = any(d.camera == "sim" for d in self.drones)  # without a sim camera [sim] means nothing
         for o in self.sim.objects if simulated else ():
@@ -775,6 +772,7 @@ class Deployment(msgspec.Struct, **_STRUCT):
                 f"× (1 + companion.response.max_overshoot) + companion.response.max_bias_correction = {fastest:.3g}): "
                 "its states would be refused"
             )
+        reach = self.controller.d_avd + self.controller.avoid_margin
         if self.surveillance.relief_distance is not None and self.surveillance.relief_distance <= reach:
             raise ConfigError(
                 f"surveillance.relief_distance ({self.surveillance.relief_distance:g} m) must exceed controller.d_avd + "
@@ -797,6 +795,14 @@ class Deployment(msgspec.Struct, **_STRUCT):
         (docs/design.md §6)."""
         c = self.controller
         return c.fence_margin + (self.companion.response.max_velocity_error / c.beta_fence if c.fence_error_margin else 0.0)
+
+    def pad_spacing(self) -> float:
+        """The least distance between two pads: a returning drone's pad is kept clear by d_avd +
+        avoid_margin (docs/design.md §4) and a drone lands anywhere within d_chg of its own. Nearer
+        pads hold a drone off its pad until its battery is spent, and let one climb beside its
+        neighbour (0.38 m off, in a demo with pads 0.625 m apart)."""
+        c = self.controller
+        return c.d_avd + c.avoid_margin + c.d_chg
 
     def relief_distance(self) -> float:
         """``surveillance.relief_distance``, or the avoidance reach plus ``RELIEF_BEYOND``."""
@@ -847,23 +853,48 @@ def load(path: str | Path) -> Deployment:
     return loads(text, str(path))
 
 
-def _crowded_pads(pads: np.ndarray, reach: float) -> tuple[int, int] | None:
-    """The indices of two pads less than ``reach`` apart, or None.
+def _crowded_pads(pads: np.ndarray, spacing: float) -> tuple[int, int] | None:
+    """The indices ``(i, j)``, ``i < j``, of two pads less than ``spacing`` apart, or None: the
+    nearest such pair, or, where a cell is crowded (below), the nearest among its first five.
 
-    Sorted along the axis they spread over most, each pad is compared with the k-th after it for
-    k = 1, 2, … while some pair is still within ``reach`` along that axis alone: sorted, no later
-    k brings a pair nearer on it. A few passes for a spread-out deployment (8192 pads: 2–20 ms).
+    In square cells of side ``spacing`` a pair that near lies in one cell or in two that touch,
+    and a cell holds at most four pads that far apart (five would put two in one quarter of it,
+    at most spacing/√2 apart). So a cell of five or more is crowded among its first five pads,
+    and otherwise each pad is compared with at most 36 others: linear in the pads, whatever
+    their layout.
     """
-    axis = int(np.argmax(np.ptp(pads, axis=0))) if len(pads) else 0
-    order = np.argsort(pads[:, axis], kind="stable")
-    xy = pads[order]
-    for k in range(1, len(xy)):
-        gap = xy[k:] - xy[:-k]
-        near_on_axis = gap[:, axis] < reach
-        if not near_on_axis.any():
+    n = len(pads)
+    if n < 2:
+        return None
+    cell = np.floor((pads - pads.min(axis=0)) / spacing).astype(np.int64)
+    width = int(cell[:, 1].max()) + 3  # one column of cells per key step, with a cell of room either side
+    key = cell[:, 0] * width + cell[:, 1] + 1
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    starts = np.searchsorted(sorted_key, sorted_key, side="left")
+    if int((np.arange(n) - starts).max()) >= 4:  # a fifth pad in one cell: crowded among its first five
+        first = order[starts[int(np.argmax(np.arange(n) - starts >= 4))] :][:5]
+        pairs = np.array([(a, b) if a < b else (b, a) for k, a in enumerate(first) for b in first[k + 1 :]], dtype=np.intp)
+    else:
+        # every pad against those in its own cell and the eight around: a cell's pads are at most
+        # four consecutive entries of the sorted keys
+        i, j = [], []
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                lo = np.searchsorted(sorted_key, sorted_key + dx * width + dy, side="left")
+                for m in range(4):
+                    at = lo + m
+                    ok = at < n
+                    ok[ok] &= sorted_key[at[ok]] == sorted_key[ok] + dx * width + dy
+                    i.append(order[ok])
+                    j.append(order[at[ok]])
+        a, b = np.concatenate(i), np.concatenate(j)
+        pairs = np.stack((a, b), axis=1)[a < b]
+        if not len(pairs):
             return None
-        crowded = np.flatnonzero(near_on_axis & ((gap * gap).sum(axis=1) < reach * reach - 1e-12))
-        if len(crowded):
-            i = int(crowded[0])
-            return int(order[i]), int(order[i + k])
-    return None
+    gap = pads[pairs[:, 0]] - pads[pairs[:, 1]]
+    d2 = (gap * gap).sum(axis=1)
+    nearest = int(np.lexsort((pairs[:, 1], pairs[:, 0], d2))[0])  # the nearest pair; of equals, the lowest indices
+    if not d2[nearest] < spacing * spacing - 1e-12:
+        return None
+    return int(pairs[nearest, 0]), int(pairs[nearest, 1])

@@ -85,7 +85,7 @@ async def flying_world(
         params=tuple(MISSION_PARAMS.items()),
     )
     # pads across the field's middle, a metre apart (the demo's lie along its edges): pads must
-    # lie d_avd + avoid_margin apart (gammawatch.config) even for drones that never fly
+    # lie Deployment.pad_spacing() apart (0.9 m) even for drones that never fly
     unflown = tuple(
         DroneSection(id=k, pad=(float(j) - 0.5 * (len(listed) + len(station_lists) - 1), 0.0), mavlink="udpin://127.0.0.1:9")
         for j, k in enumerate(listed + station_lists)

@@ -32,7 +32,6 @@ from gammawatch.config import Deployment, dumps, load
 from gammawatch.errors import ConfigError
 
 from . import demo
-from .vehicles.layout import PAD_SPACING
 
 PAD_MARGIN = 0.4  # m: Layout.along_edge's pads inside the field's edges
 WARM_UP_S = 300.0  # s: imports, caches and Zenoh's buffers settle; growth is fitted after it
@@ -48,13 +47,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def wide_enough(base: Deployment, drones: int) -> Deployment:
     """``base`` with its field widened east and west, if need be, to hold ``drones`` pads along its
-    southern and northern edges (Layout.along_edge): the paper's 3.3 m floor holds six."""
+    southern and northern edges, ``base.pad_spacing()`` apart (Layout.along_edge): the paper's
+    3.3 m floor holds six at the defaults' 0.9 m."""
     f = base.field
     per_edge = math.ceil(drones / 2)
-    half = (2 * PAD_MARGIN + PAD_SPACING * (per_edge - 1)) / 2
+    half = (2 * PAD_MARGIN + base.pad_spacing() * (per_edge - 1)) / 2
     half = math.ceil(half / f.res - 1e-9) * f.res  # a whole number of cells
     centre = (f.x_min + f.x_max) / 2
-    if drones <= 6 or f.x_max - f.x_min >= 2 * half:
+    if f.x_max - f.x_min >= 2 * half:
         return base
     return msgspec.structs.replace(base, field=msgspec.structs.replace(f, x_min=centre - half, x_max=centre + half))
 
@@ -200,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
     if widened is not base:
         f = widened.field
         print(f"  the field widened to {f.x_max - f.x_min:.2f} m × {f.y_max - f.y_min:.2f} m for {args.drones} pads "
-              f"{PAD_SPACING:g} m apart", flush=True)
+              f"{base.pad_spacing():g} m apart", flush=True)
         args.config = args.workdir / "soak-base.toml"
         args.config.write_text(dumps(widened))
     sampler = Sampler(args.sample_every, time.monotonic() + args.duration, progress_every=max(60.0, args.status_every))

@@ -86,7 +86,7 @@ def test_the_service_refuses_a_bad_config_naming_the_key(tmp_path):
 def test_a_deployment_of_more_drones_than_the_globals_can_name_is_refused() -> None:
     # the globals name the covering drones as a bit each, 1 kB at most: with more, every
     # receiver would refuse them as malformed and the team would hold as if no station ran
-    # a field of 100 m × 100 m, the pads on a 1 m grid (they must lie d_avd + avoid_margin apart)
+    # a field of 100 m × 100 m, the pads on a 1 m grid (they must lie Deployment.pad_spacing() apart)
     field = "[field]\nx_min = 0.0\nx_max = 100.0\ny_min = 0.0\ny_max = 100.0\nres = 0.5\n"
     drone = "[[drones]]\nid = 'd{k}'\npad = [{x}.5, {y}.5]\nmavlink = 'udpin://127.0.0.1:{port}'\n"
     text = lambda n: field + "".join(drone.format(k=k, x=k % 100, y=k // 100, port=20000 + k) for k in range(n))
@@ -104,7 +104,7 @@ def test_a_pad_must_lie_where_the_fence_rows_let_its_drone_fly() -> None:
     assert loads("[controller]\nfence_error_margin = false\n" + pad.format(x=1.55)).drones[0].pad == (1.55, 0.0)  # 0.05 m
 
 
-@pytest.mark.parametrize(("second", "apart"), [((0.0, 0.0), "0 m"), ((0.89, 0.0), "0.89 m"), ((0.6, -0.6), "0.849 m")])
+@pytest.mark.parametrize(("second", "apart"), [((0.0, 0.0), "0 m"), ((0.89, 0.0), "0.89 m"), ((0.6, -0.6), "0.8485 m")])
 def test_pads_nearer_than_a_landing_beside_a_kept_clear_pad_are_refused(second: tuple[float, float], apart: str) -> None:
     """A returning drone's pad is kept clear by d_avd + avoid_margin and a drone lands within d_chg
     of its own: pads nearer than 0.9 m, one copied and left unchanged included, would hold a drone
@@ -115,6 +115,30 @@ def test_pads_nearer_than_a_landing_beside_a_kept_clear_pad_are_refused(second: 
         loads(text(second))
     assert len(loads(text((0.9, 0.0))).drones) == 2  # 0.9 m is apart
     assert len(loads("[controller]\navoid_margin = 0.0\n" + text((0.8, 0.0))).drones) == 2
+
+
+def test_crowded_pads_are_found_wherever_they_lie_among_many() -> None:
+    """The pair need not be neighbours in any sort order; five in one cell of side 0.9 m, one of
+    8192 pads on a grid moved near another, and the default drones under a wider spacing all are
+    refused, naming the pads the deployment has."""
+    def deployment(pads: list[tuple[float, float]], side: float = 20.0, extra: str = "") -> str:
+        field = f"[field]\nx_min = 0.0\nx_max = {side}\ny_min = 0.0\ny_max = {side}\nres = 0.5\n"
+        return extra + field + "".join(
+            f"[[drones]]\nid = 'd{k}'\npad = [{x}, {y}]\nmavlink = 'udpin://127.0.0.1:{20000 + k}'\n" for k, (x, y) in enumerate(pads)
+        )
+
+    # (2, 2) and (2.6, 2) lie two apart sorted by x or by y, with (2.5, 7) between them
+    with pytest.raises(ConfigError, match=r"pad of d0 \(2\.0, 2\.0\) and of d2 \(2\.6, 2\.0\) are 0\.6 m apart"):
+        loads(deployment([(2.0, 2.0), (2.5, 7.0), (2.6, 2.0), (12.0, 2.0)]))
+    # five in one cell: the nearest of them
+    with pytest.raises(ConfigError, match=r"of d0 \(5\.0, 5\.0\) and of d4 \(5\.1, 5\.1\) are 0\.1414 m apart"):
+        loads(deployment([(5.0, 5.0), (5.2, 5.0), (5.0, 5.2), (5.2, 5.2), (5.1, 5.1)]))
+    grid = [(x + 0.5, y + 0.5) for y in range(82) for x in range(100)][:8192]
+    grid[5000] = (grid[4321][0] + 0.3, grid[4321][1] + 0.4)  # 0.5 m from d4321, in the middle of the crowd
+    with pytest.raises(ConfigError, match=r"pad of d4321 .* and of d5000 .* are 0\.5 m apart"):
+        loads(deployment(grid, side=100.0))
+    with pytest.raises(ConfigError, match=r"\(the default drones: list the deployment's own \[\[drones\]\]\) are 1 m apart"):
+        loads("[controller]\nd_avd = 0.7\n")
 
 
 def test_the_relief_distance_follows_the_avoidance_reach_unless_given():

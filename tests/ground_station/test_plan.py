@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -54,3 +56,16 @@ def test_the_command_prints_a_table_writes_json_and_refuses_bad_input(deployment
     for bad, why in ((["--objects", "-1"], "--objects"), (["--gamma", "0.5"], "--gamma"), (["--objects", "4"], "sim.objects")):
         refused = subprocess.run([*command, *bad], capture_output=True, text=True, timeout=60, check=False)
         assert refused.returncode == 2 and why in refused.stderr, refused.stderr
+
+
+def test_a_fleet_is_laid_at_the_deployments_own_pad_spacing(tmp_path: Path) -> None:
+    """A site with a wider d_avd lays its pads that much further apart, for the demo and the
+    plan alike: laid at the defaults' 0.9 m, three pads in a row 1.25 m apart would be refused."""
+    from gammawatch.config import loads
+    from gammawatch.ground_station.plan import with_fleet
+
+    wide = loads("[controller]\nd_avd = 1.0\n[[drones]]\nid = 'd1'\npad = [-1.0, 0.0]\nmavlink = 'udpin://127.0.0.1:14540'\n")
+    assert wide.pad_spacing() == pytest.approx(1.4)
+    for cfg in (demo_deployment(3, tmp_path, 4.0, wide), with_fleet(wide, 3)):
+        pads = [d.pad for d in cfg.drones]
+        assert len(pads) == 3 and min(math.dist(a, b) for a, b in itertools.combinations(pads, 2)) >= 1.4 - 1e-9, pads
