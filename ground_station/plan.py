@@ -145,7 +145,7 @@ def with_fleet(cfg: Deployment, n: int) -> Deployment:
     """``cfg`` with ``n`` drones (ids d1 … dn) on pads laid as the demo lays them (``Layout.along_edge``)."""
     from gammawatch.sitl.vehicles.layout import Layout
 
-    layout = Layout.along_edge(n, field=cfg.field.grid(), spacing=cfg.pad_spacing())
+    layout = Layout.along_edge_of(cfg, n)
     drones = tuple(
         DroneSection(id=f"d{k + 1}", pad=(pad.x, pad.y), mavlink=f"udpin://127.0.0.1:{14540 + k}")
         for k, pad in enumerate(layout.pads)

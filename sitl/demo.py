@@ -65,7 +65,7 @@ def demo_deployment(drones: int, workdir: Path, speed: float, base: Deployment |
     times the paper's, so that a charging cycle fits in a short run.
     """
     base = base or Deployment()
-    layout = Layout.along_edge(drones, field=base.field.grid(), spacing=base.pad_spacing())
+    layout = Layout.along_edge_of(base, drones)
     ctrl = msgspec.structs.replace(base.controller, K_chg=base.controller.K_chg * speed)
     return msgspec.structs.replace(
         base,

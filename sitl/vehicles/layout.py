@@ -12,15 +12,12 @@ from dataclasses import dataclass
 import pymap3d
 
 from gammawatch.config import Deployment, Origin
-from gammawatch.controller import QpParams
 from gammawatch.errors import ConfigError
 from gammawatch.field import Field
 
 DEFAULT_FIELD = Field(x_min=-2.0, x_max=2.0, y_min=-2.0, y_max=2.0, res=0.05)
-_QP = QpParams()
-# m between pads: a drone landed at the edge of its pad (d_chg) still d_avd + avoid_margin
-# from any point of the next pad (the controller's defaults)
-PAD_SPACING = _QP.d_avd + _QP.avoid_margin + _QP.d_chg
+# m between pads at the controller's defaults (Deployment.pad_spacing says why)
+PAD_SPACING = Deployment().pad_spacing()
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,10 +65,8 @@ class Layout:
         """``drones`` pads evenly spaced along the field's southern edge, ``margin`` inside it;
         when they would come closer than ``spacing``, half of them along the northern edge.
 
-        ``spacing``: a drone lands anywhere within d_chg of its pad, and one landing or taking
-        off there is avoided at d_avd + avoid_margin: closer pads let a drone climb beside a
-        neighbour (0.38 m off, in a five-drone demo with pads 0.625 m apart) and wall drones
-        going home off their own pads.
+        ``spacing``: at least the deployment's ``pad_spacing()``, below which its config refuses
+        the pads (``along_edge_of`` lays them at it).
         """
         if drones < 1:
             raise ConfigError(f"the number of drones must be >= 1, got {drones}")
@@ -93,6 +88,12 @@ class Layout:
             )
         pads = row(south, field.y_min + margin) + (row(drones - south, field.y_max - margin) if drones > south else [])
         return cls(pads=tuple(pads), field=field, origin=origin, altitude=altitude)
+
+    @classmethod
+    def along_edge_of(cls, deployment: Deployment, drones: int) -> Layout:
+        """``drones`` pads along the edges of ``deployment``'s field, at its own pad spacing: the
+        demo's and ``ground_station plan``'s fleets."""
+        return cls.along_edge(drones, field=deployment.field.grid(), spacing=deployment.pad_spacing())
 
     @classmethod
     def from_deployment(cls, deployment: Deployment) -> Layout:
