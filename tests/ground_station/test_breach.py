@@ -4,10 +4,11 @@ breach by the station, avoided by the others, and brought back by its own fence 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import sqlite3
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator
 
 import msgspec
 import numpy as np
@@ -158,12 +159,14 @@ def test_the_station_counts_records_and_shows_a_breach_and_keeps_the_drone(tmp_p
 
 
 OUT = 0.3  # m past the side
-# the gust leaves it this far west of its neighbour (and about 0.8 m south: within 2R = 1.2 m of it)
-WEST_OF = 0.4
-NEIGHBOUR_SOUTH = 0.6  # m: d1 pushed out below it is then within hypot(0.4, 0.9) = 0.98 m of it, inside 2R = 1.2
+# the gust leaves it this far west (or east) of its neighbour, and 0.6-0.8 m south: within
+# hypot(0.5, 0.8) = 0.94 m of it, inside the 2R - 0.1 = 1.1 m the avoidance samples ask for
+ASIDE = 0.5
+# the neighbour between these two distances from the south side: on its way back in, d1 crosses
+# the side at least hypot(ASIDE, 0.3) = 0.58 m from it, beyond d_avd (0.5 m)
+NEIGHBOUR_SOUTH = (0.3, 0.5)
 GUST_SPEED = 1.5  # m/s: under ground.max_speed, so that every state on the way is believed
 MIN_SAMPLES = 5  # of d1 outside, and of its neighbour within range and avoiding it: none would pass vacuously
-ATTEMPTS = 3  # pushes, until one leaves d1 out within 2R of its neighbour
 BACK_WITHIN = 6.0  # s: 0.3 m at the fence rows' 0.15 m/s is 2 s, then the vehicle's lag and the loop's
 
 
@@ -171,19 +174,40 @@ def _truth(world, k: int) -> np.ndarray:
     return np.array(world.server.vehicles[k].dynamics.position[:2])
 
 
-async def _gust(world, k: int, target: Callable[[], np.ndarray]) -> np.ndarray:
-    """Carry vehicle ``k`` to ``target()`` (it may move) at ``GUST_SPEED``, its companion's commands
+async def _gust(world, k: int, target: np.ndarray) -> np.ndarray:
+    """Carry vehicle ``k`` to ``target`` at ``GUST_SPEED``, its companion's commands
     notwithstanding; to within 1 cm of it. Returns where the gust left it: the vehicle flies on
     (back, at its companion's command) the moment the gust stops, by a loaded machine's
     scheduling 1 cm before the next read."""
     last = time.monotonic()
-    while (gap := np.linalg.norm(d := target() - (at := _truth(world, k)))) > 0.01:
+    while (gap := np.linalg.norm(d := target - (at := _truth(world, k)))) > 0.01:
         await asyncio.sleep(0.02)
         now = time.monotonic()
         step = min(1.0, GUST_SPEED * (now - last) / gap)  # however late the loop wakes, never faster
         world.server.push(k, tuple(step * d))
         last = now
     return at
+
+
+@contextlib.asynccontextmanager
+async def _held(world, k: int) -> AsyncIterator[np.ndarray]:
+    """A wind that holds vehicle ``k`` where it is (its companion flies on, against it) for as long
+    as the block runs; yields where. A neighbour left free searches on and flies off: a loaded CI
+    run's gust took 1.97 s and three pushes in a row found it out of range. Held, it is a
+    neighbour that does none of the avoiding, which leaves all of it to the drone outside Q."""
+    anchor = _truth(world, k)
+
+    async def hold() -> None:
+        while True:
+            world.server.push(k, tuple(anchor - _truth(world, k)))
+            await asyncio.sleep(0.02)
+
+    task = asyncio.create_task(hold())
+    try:
+        yield anchor
+    finally:
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
 
 
 @pytest.mark.slow
@@ -196,15 +220,11 @@ async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(t
     flown (about 0.3 s here, docs/design.md §10), which is that rule working, not this one.
     Measured on an idle machine: back inside 2.6 s after the gust, the pair 0.82 m apart at
     the closest (d_avd 0.5 m), one breach of 2.8 s and 0.30 m in the record.
-
-    Its neighbour searches on meanwhile: a loaded run's gust took 1.8 s, d2 flew north out of
-    range, and none of d1's time outside was within 2R of it. Then d1 is pushed out again, up to
-    ``ATTEMPTS`` times; each push is a breach of its own in the record.
     """
     async with flying_world(tmp_path, drones=3) as world:
         cfg, f = world.cfg, world.cfg.field.grid()
         ids = [d.id for d in cfg.drones]
-        pushed, neighbour = 0, 1  # d1, from its pad at the south-west, towards d2 in the middle
+        pushed, neighbour = 0, 1  # d1, out past the south side beside d2
         me, others = ids[pushed], [d for d in ids if d != ids[pushed]]
         cs = world.companions
 
@@ -215,41 +235,32 @@ async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(t
                 for d in ids
             )
 
-        closest, attempts, flown = math.inf, 0, []
-        while attempts < ATTEMPTS:
-            attempts += 1
-            await world.until(searching, 60, "every drone searching")
-            # pushed out WEST_OF it, d1 lands within 2R of its neighbour only while that one is near
-            # the south side, and stays near it while it does not head north
-            await world.until(
-                lambda: searching() and _truth(world, neighbour)[1] <= f.y_min + NEIGHBOUR_SOUTH
-                and world.server.vehicles[neighbour].dynamics.velocity[1] <= 0.0,
-                90, f"d2 searching within {NEIGHBOUR_SOUTH} m of the south side",
-            )
-            samples, nearest, flown_back, gust, window = await _excursion(world, pushed, neighbour)
-            flown.append(window)
-            closest = min(closest, nearest)
-            avoiding = [s[others[0], "avoids"] for s in samples if (others[0], "avoids") in s]
-            apart = [s[others[0], "apart"] for s in samples if (others[0], "apart") in s]
-            print(
-                f"push {attempts}: back in {flown_back:.2f} s after the gust ({gust:.2f} s), closest pair {nearest:.3f} m; "
-                f"{len(samples)} samples outside, {len(apart)} within 2R of {others[0]} ({min(apart, default=math.nan):.2f}–"
-                f"{max(apart, default=math.nan):.2f} m)"
-            )
-            assert flown_back <= BACK_WITHIN
-            # a sample every 0.05 s and a loaded loop's latency: 8 in a CI run whose drone flew back in 2 s
-            assert len(samples) >= MIN_SAMPLES
-            for d in others:  # every neighbour within range kept it while it was out
-                assert all(s[d] for s in samples if d in s), (d, [s[d] for s in samples if d in s])
-            assert all(s["station"] for s in samples[2:])  # the station's globals name it (a tick or two late)
-            assert all(s["solved"] for s in samples)
-            assert all(avoiding), avoiding
-            if sum(others[0] in s for s in samples) >= MIN_SAMPLES and len(avoiding) >= MIN_SAMPLES:
-                break  # its neighbour was within range throughout, and the two avoided each other
-        assert len(avoiding) >= MIN_SAMPLES, f"in none of {attempts} pushes was d1 out within 2R of {others[0]}"
+        def beside_the_south_side() -> bool:
+            return NEIGHBOUR_SOUTH[0] <= _truth(world, neighbour)[1] - f.y_min <= NEIGHBOUR_SOUTH[1]
+
+        await world.until(lambda: searching() and beside_the_south_side(), 120, f"d2 searching {NEIGHBOUR_SOUTH} m from the south side")
+        async with _held(world, neighbour) as there:
+            aside = -ASIDE if there[0] - ASIDE > f.x_min else ASIDE  # west of it, unless that is out of Q too
+            target = np.array([there[0] + aside, f.y_min - OUT])
+            samples, closest, flown_back, gust, window = await _excursion(world, pushed, target)
+        avoiding = [s[others[0], "avoids"] for s in samples if (others[0], "avoids") in s]
+        apart = [s[others[0], "apart"] for s in samples if (others[0], "apart") in s]
+        print(
+            f"back in {flown_back:.2f} s after the gust ({gust:.2f} s), closest pair {closest:.3f} m; "
+            f"{len(samples)} samples outside, {len(apart)} within 2R of {others[0]} ({min(apart, default=math.nan):.2f}–"
+            f"{max(apart, default=math.nan):.2f} m)"
+        )
+        assert flown_back <= BACK_WITHIN
+        # a sample every 0.05 s and a loaded loop's latency: 8 in a CI run whose drone flew back in 2 s
+        assert len(samples) >= MIN_SAMPLES
+        for d in others:  # every neighbour within range kept it while it was out
+            assert all(s[d] for s in samples if d in s), (d, [s[d] for s in samples if d in s])
+        assert all(s["station"] for s in samples[2:])  # the station's globals name it (a tick or two late)
+        assert all(s["solved"] for s in samples)
+        assert len(avoiding) >= MIN_SAMPLES and all(avoiding), avoiding
         assert closest >= cfg.controller.d_avd
 
-    # the record: one breach a push, as far out as it was pushed, as long as it was out; its QP never failed
+    # the record: one breach, as far out as it was pushed, as long as it was out; its QP never failed
     db = sqlite3.connect(cfg.ground.record_path)
     db.row_factory = sqlite3.Row
     rows = db.execute("SELECT * FROM breach ORDER BY rowid").fetchall()
@@ -258,38 +269,33 @@ async def test_a_drone_pushed_out_of_Q_is_still_avoided_counted_and_flies_back(t
         for r in db.execute("SELECT payload FROM drone_state WHERE drone = ? ORDER BY rowid", (me,))
     ]
     db.close()
-    assert [(r["drone"], r["kind"], r["count"]) for r in rows] == [
-        (me, kind, k) for k in range(1, attempts + 1) for kind in ("out", "in")
-    ]
-    ends = [r for r in rows if r["kind"] == "in"]
-    assert all(OUT - 0.05 <= r["outside_m"] <= OUT + 0.02 for r in ends)  # the states' fix: MAVLink's 1e-7° (1 cm)
+    assert [(r["drone"], r["kind"], r["count"]) for r in rows] == [(me, "out", 1), (me, "in", 1)]
+    end = rows[1]
+    assert OUT - 0.05 <= end["outside_m"] <= OUT + 0.02  # the states' fix: MAVLink's 1e-7° (1 cm)
     # flown back by its own rows, every state: during a gust the vehicle is shoved at 1.5 m/s, and
     # a loaded run's QP found no velocity for 0.3 s while it was shoved within 0.52 m of a kept-clear point
-    back = [s for s in states if distance_outside(f, s.pos) > 0.0 and any(t0 <= s.t <= t1 for t0, t1 in flown)]
+    back = [s for s in states if distance_outside(f, s.pos) > 0.0 and window[0] <= s.t <= window[1]]
     assert back and all(s.cert.solver_ok for s in back), [s.cert.solver for s in back if not s.cert.solver_ok]
     figures = figures_from_record(cfg, 0.0)
-    assert figures["breaches"] == attempts and figures["breaches_per_drone"] == {me: attempts}
-    assert figures["max_outside_m"] == pytest.approx(max(r["outside_m"] for r in ends), abs=1e-4)
+    assert figures["breaches"] == 1 and figures["breaches_per_drone"] == {me: 1}
+    assert figures["max_outside_m"] == pytest.approx(end["outside_m"], abs=1e-4)
     print(
-        f"breaches: {[round(r['seconds'], 2) for r in ends]} s, at most {max(r['outside_m'] for r in ends):.3f} m out; "
+        f"breach: {end['seconds']:.2f} s, at most {end['outside_m']:.3f} m out; "
         f"figures: {figures['time_outside_field_s']} s outside"
     )
 
 
 async def _excursion(
-    world, pushed: int, neighbour: int,
+    world, pushed: int, target: np.ndarray,
 ) -> tuple[list[dict], float, float, float, tuple[float, float]]:
-    """One gust of vehicle ``pushed`` to OUT past the south side, WEST_OF vehicle ``neighbour``, and
-    what is sampled until it is back inside: the samples taken while it is out, the closest pair,
-    the seconds it took back after the gust, the gust's own seconds, and (wall time, the states'
-    clock) when the gust ended and it was back."""
+    """One gust of vehicle ``pushed`` to ``target`` outside Q, and what is sampled until it is back
+    inside: the samples taken while it is out, the closest pair, the seconds it took back after
+    the gust, the gust's own seconds, and (wall time, the states' clock) when the gust ended and
+    it was back."""
     cfg, f = world.cfg, world.cfg.field.grid()
     ids = [d.id for d in cfg.drones]
     me, others = ids[pushed], [d for d in ids if d != ids[pushed]]
     cs = world.companions
-
-    def target() -> np.ndarray:  # 0.3 m past the south side (the pads are 0.4 m inside it)
-        return np.array([_truth(world, neighbour)[0] - WEST_OF, f.y_min - OUT])
 
     pushed_at = time.monotonic()
     left_at = await _gust(world, pushed, target)
