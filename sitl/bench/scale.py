@@ -14,9 +14,13 @@ in this process, as the shard processes would run it on machines of their own:
 
 The record, the dashboard and Zenoh's own cost are left out: they are shard 0's alone, or the
 network's. A shard's tick must stay under the 50 ms of the 20 Hz rate; the slowest shard
-bounds the tick. Last, the bytes one companion receives per second: its local tiles at the
+bounds the tick. Last, the bytes one companion away from Q's edges receives per second (near
+an edge there is less to hear): the local tiles of the drone nearest the field's centre at the
 control rate, the states of the drones in the regions it hears (``companion.hearing``, averaged
-over the team) at 20 Hz and the globals.
+over the drones whose hearing lies inside Q) at 20 Hz and the globals. On a fixed square kilometre, more drones are denser:
+twenty times the drones within 2R of each, whose states the paper's rows need. So the smallest
+fleet flies once more at the largest's density, on a field that much smaller, and the bytes'
+growth is given at that density too: what the fleet's size alone costs a companion.
 """
 
 from __future__ import annotations
@@ -86,14 +90,18 @@ def _globals_bytes(case: Case, limits: Limits, t: float) -> int:
 
 
 def _heard_bytes(tiling: Tiling, p: np.ndarray, sizes: list[int], hearing: float) -> float:
-    """The state bytes of one tick a companion receives, averaged over the team: each drone
-    hears the others in the regions within ``hearing`` of itself (``companion.hearing``)."""
+    """The state bytes of one tick a companion receives, averaged over the drones whose hearing
+    lies inside Q: each hears the others in the regions within ``hearing`` of itself
+    (``companion.hearing``). Over no such drone (a field narrower than the hearing), none."""
     in_region: dict[tuple[int, int], list[int]] = {}
     for i, q in enumerate(p):
         in_region.setdefault(tiling.region_of(q), []).append(i)
+    f = tiling.field
+    inside = np.all((p >= (f.x_min + hearing, f.y_min + hearing)) & (p <= (f.x_max - hearing, f.y_max - hearing)), axis=1)
     return float(np.mean([
-        sum(sizes[j] for r in tiling.near(q, hearing) for j in in_region.get(r, ()) if j != i) for i, q in enumerate(p)
-    ]))
+        sum(sizes[j] for r in tiling.near(q, hearing) for j in in_region.get(r, ()) if j != i)
+        for i, q in enumerate(p) if inside[i]
+    ] or [0.0]))
 
 
 class ShardLoad:
@@ -137,12 +145,13 @@ class ShardLoad:
         return 1e3 * (perf_counter() - start)
 
 
-def measure(drones: int, shards: int, steps: int, warmup: int) -> dict:
-    case = Case(SIDE, RES, drones)
+def measure(drones: int, shards: int, steps: int, warmup: int, side: float = SIDE) -> dict:
+    case = Case(side, RES, drones)
     tiling, keys = Tiling(case.field, TILE_CELLS), Keys("scale")
     limits = Limits.of(case.search, case.field.area, drones=[f"d{i}" for i in range(drones)], max_speed=2.0 * case.search.R, E_max=4000.0)
     loads = [ShardLoad(case, Shard(k, shards), tiling, limits, keys) for k in range(shards)]
     team = Team(case, seed=7)
+    centre = np.array([0.5 * side, 0.5 * side])
     times: list[list[float]] = [[] for _ in loads]
     companion, heard = [], []
     hearing = 2.0 * case.search.R + 0.5 * case.search.R  # companion.hearing: 2R and a margin of travel
@@ -155,8 +164,9 @@ def measure(drones: int, shards: int, steps: int, warmup: int) -> dict:
             if k >= warmup:
                 out.append(ms)
         if k >= warmup:
+            middle = p[int(np.argmin(np.linalg.norm(p - centre, axis=1)))]
             mine = [m for load in loads for m in tile_messages(
-                load.integ, tiling, [tile for tile in tiling.near(p[0], loads[0].radius) if load.region.owns(tile)],
+                load.integ, tiling, [tile for tile in tiling.near(middle, loads[0].radius) if load.region.owns(tile)],
                 1, Quant.U16, load.region)]
             companion.append(sum(len(encode(m)) for m in mine))
             heard.append(_heard_bytes(tiling, p, [len(payload) for _, payload in states], hearing))
@@ -164,13 +174,20 @@ def measure(drones: int, shards: int, steps: int, warmup: int) -> dict:
     bytes_s = float(np.mean(companion)) * (LOCAL_RATE + FULL_MAP_RATE) + state_bytes_s + _globals_bytes(case, limits, t) / DT
     per_shard = [{"median_tick_ms": float(np.median(x)), "p99_tick_ms": float(np.percentile(x, 99))} for x in times]
     return {
-        "drones": drones, "shards": shards,
+        "drones": drones, "shards": shards, "side_m": side,
         "median_tick_ms": max(s["median_tick_ms"] for s in per_shard),
         "p99_tick_ms": max(s["p99_tick_ms"] for s in per_shard),
         "per_shard": per_shard,
         "bytes_per_companion_s": bytes_s,
         "state_bytes_per_companion_s": state_bytes_s,
     }
+
+
+def density_side(drones: int, like: int) -> float:
+    """The side (m) of a field on which ``drones`` fly as densely as ``like`` on ``SIDE`` × ``SIDE``,
+    rounded up to whole tiles: a field must be a whole number of them."""
+    tile = TILE_CELLS * RES
+    return tile * math.ceil(SIDE * math.sqrt(drones / like) / tile)
 
 
 def _count(low: int, high: int) -> Callable[[str], int]:
@@ -220,6 +237,15 @@ def run(args: argparse.Namespace) -> int:
         by = {r["drones"]: r["bytes_per_companion_s"] for r in runs if r["shards"] == args.shards[0]}
         figures["bytes_growth_50_to_1000" if sizes[0] == 50 and sizes[-1] == 1000 else "bytes_growth"] = by[sizes[-1]] / by[sizes[0]]
         print(f"\nbytes per companion grow {by[sizes[-1]] / by[sizes[0]]:.1f}× from {sizes[0]} to {sizes[-1]} drones (target ≤ 1.2×)")
+        side = density_side(sizes[0], sizes[-1])
+        dense = measure(sizes[0], args.shards[0], args.steps, warmup=5, side=side)
+        growth = by[sizes[-1]] / dense["bytes_per_companion_s"]
+        figures |= {"at_constant_density": dense, "bytes_growth_at_constant_density": growth}
+        print(
+            f"at the density of {sizes[-1]} drones on {SIDE**2 / 1e6:g} km² ({sizes[0]} drones on {side:g} m × {side:g} m): "
+            f"{dense['bytes_per_companion_s'] / 1e3:,.0f} kB/s a companion, of it states "
+            f"{dense['state_bytes_per_companion_s'] / 1e3:,.0f}; the {sizes[-1]} drones' bytes are {growth:.2f}× that"
+        )
     if args.json:
         write_json(args.json, figures)
     return 0
