@@ -98,10 +98,11 @@ def _heard_bytes(tiling: Tiling, p: np.ndarray, sizes: list[int], hearing: float
         in_region.setdefault(tiling.region_of(q), []).append(i)
     f = tiling.field
     inside = np.all((p >= (f.x_min + hearing, f.y_min + hearing)) & (p <= (f.x_max - hearing, f.y_max - hearing)), axis=1)
-    return float(np.mean([
+    heard = [
         sum(sizes[j] for r in tiling.near(q, hearing) for j in in_region.get(r, ()) if j != i)
         for i, q in enumerate(p) if inside[i]
-    ] or [0.0]))
+    ]
+    return float(np.mean(heard)) if heard else 0.0
 
 
 class ShardLoad:
