@@ -33,7 +33,14 @@ Index = Annotated[int, msgspec.Meta(ge=0, le=2**31 - 1)]  # cells and tiles of a
 Name = Annotated[str, msgspec.Meta(max_length=64)]  # ids, operators, reasons
 
 
-MAX_DRONES = 8192  # a roster's bits fit 1 kB
+# a roster's bits fit 1 kB; the globals' and the rota's lists of drones are bounded by it too:
+# every drone of a deployment may be silent, skewed or outside at once (a site's access point
+# down), and a bound below the deployment's size made the station's own globals malformed
+MAX_DRONES = 8192
+# the reasons a drops count may name: a companion's are its inbox's (DropReason), its autopilot
+# telemetry's and its detector's, 31 today. A state naming more would be malformed at every
+# receiver, and its drone gone from their avoidance: a new reason must not be what does that
+MAX_DROP_KEYS = 64
 
 
 class Roster:
@@ -198,7 +205,7 @@ class DroneState(Message, frozen=True, kw_only=True):
     # its stopping point moves (gammawatch.response), which the others' avoidance counts
     cmd: tuple[float, float] = (0.0, 0.0)
     # messages this companion dropped since it started, per DropReason value
-    drops: Annotated[dict[Name, Count], msgspec.Meta(max_length=32)] = {}
+    drops: Annotated[dict[Name, Count], msgspec.Meta(max_length=MAX_DROP_KEYS)] = {}
     # why its companion refuses the station's globals, while it does: the station accepts the
     # states of a drone that refuses its globals, and only this tells its operator
     refused: Refusal | None = None
@@ -306,11 +313,11 @@ class Globals(Message, frozen=True, kw_only=True):
     search: SearchSpec
     tile_cells: Index
     paused: bool
-    drops: Annotated[dict[Name, Count], msgspec.Meta(max_length=32)] = {}  # the station's, per reason
+    drops: Annotated[dict[Name, Count], msgspec.Meta(max_length=MAX_DROP_KEYS)] = {}  # the station's, per reason
     record_errors: Count = 0  # record writes that failed since the station started (rows lost)
     # drones whose states the station refuses as stale or future: receipt − t (s), the offset
     # of their clock behind the station's (negative: ahead)
-    skew: Annotated[dict[Name, float], msgspec.Meta(max_length=1024)] = {}
+    skew: Annotated[dict[Name, float], msgspec.Meta(max_length=MAX_DRONES)] = {}
     # Σ ξ_j over the covering team plus Σ (∂J/∂p_j)ᵀu_j over those of it not searching, and
     # Σ ‖∂J/∂p_j‖² over the searching drones: what they share (controller.team_share)
     sum_xi: float | None = None
@@ -321,19 +328,19 @@ class Globals(Message, frozen=True, kw_only=True):
     over_subscribed: bool = False  # γ above J_ub: more than the searching team can hold
     # drones whose latest state (heard within ground.drone_timeout) lies outside Q, and how far
     # (m): believed up to field.outside_slack, counted as breaches (ground_station.breaches)
-    outside: Annotated[dict[Name, float], msgspec.Meta(max_length=1024)] = {}
+    outside: Annotated[dict[Name, float], msgspec.Meta(max_length=MAX_DRONES)] = {}
     # drones last heard in the air and silent for ground.drone_timeout since: every companion asks
     # the station after each (companion.hearing), so that its way home stays an obstacle to all,
     # not only to those that heard it fall silent (docs/design.md §9)
-    silent: Annotated[list[Name], msgspec.Meta(max_length=1024)] = []
+    silent: Annotated[list[Name], msgspec.Meta(max_length=MAX_DRONES)] = []
 
 
 class Rota(Message, frozen=True, kw_only=True):
     """The charging rota (ground_station.rota): who takes off now, who goes home early."""
 
     epoch: Count  # of the station that made it: believed only from the station a companion follows
-    take_off: Annotated[list[Name], msgspec.Meta(max_length=1024)] = []
-    go_home: Annotated[list[Name], msgspec.Meta(max_length=1024)] = []
+    take_off: Annotated[list[Name], msgspec.Meta(max_length=MAX_DRONES)] = []
+    go_home: Annotated[list[Name], msgspec.Meta(max_length=MAX_DRONES)] = []
 
 
 # --- a ground-station shard → the elected one (shard 0): shard/<k>/partial

@@ -64,7 +64,7 @@ MAX_CLOCK_SKEW = 0.5  # s
 OFFSET_SHOWN = 1e4  # s: a clock offset reported beyond this is reported as this
 MAX_SHARDS = 64  # ground-station shards of one field (ground_station.shard)
 _SMALL_MESSAGE = 4096  # bytes: states, detections, custody, commands are a few hundred
-_GLOBALS_BYTES = 65536  # room for the silent drones' names and the drops of a large team
+_GLOBALS_BYTES = 65536  # the globals' and the rota's fields but their lists of drones (below)
 _BLOCK_OVERHEAD = 512  # bytes of a tile's header fields
 _CODEC_WORST = 1.01  # Zstandard grows incompressible data by 0.4 % at most (plus its header)
 
@@ -154,6 +154,14 @@ class _Spec:
     drones: Callable[[Any], Iterable[str]] = lambda m: ()  # the drone ids it speaks for
 
 
+def _named_bytes(drones: Iterable[str]) -> int:
+    """The most an honest globals or rota message of these drones weighs: its own fields, and
+    every drone named in each of its lists (globals: silent, and with a float in skew and in
+    outside; the rota's two lists name fewer). A msgpack string is its UTF-8 bytes and at most 2
+    bytes of header; a float 9 bytes."""
+    return _GLOBALS_BYTES + sum(3 * (len(d.encode()) + 2) + 2 * 9 for d in drones)
+
+
 def _no_positions(_: Any) -> tuple[()]:
     return ()
 
@@ -217,6 +225,7 @@ class Validator:
         self.field_hash = self.field.fingerprint()
         self.max_age = max_age
         self._clock = clock
+        named = _named_bytes(limits.drones)
         self._specs: dict[Kind, _Spec] = {
             Kind.STATE: _Spec(
                 DroneState, _SMALL_MESSAGE, lambda m, a: m.id == a[0] and tiling.holds((int(a[1]), int(a[2])), m.pos),
@@ -234,8 +243,8 @@ class Validator:
                 _no_positions, lambda m: () if m.drone is None else (m.drone,),
             ),
             Kind.ACK: _Spec(Ack, _SMALL_MESSAGE, lambda m, a: m.drone == a[0], _no_positions, lambda m: (m.drone,)),
-            Kind.GLOBALS: _Spec(Globals, _GLOBALS_BYTES, lambda m, a: True, _no_positions),
-            Kind.ROTA: _Spec(Rota, _GLOBALS_BYTES, lambda m, a: True, _no_positions, lambda m: (*m.take_off, *m.go_home)),
+            Kind.GLOBALS: _Spec(Globals, named, lambda m, a: True, _no_positions),
+            Kind.ROTA: _Spec(Rota, named, lambda m, a: True, _no_positions, lambda m: (*m.take_off, *m.go_home)),
             Kind.TILE: _Spec(Tile, _block_bytes(tiling.cells**2), _same_tile, _no_positions),
             Kind.SNAPSHOT: _Spec(Snapshot, _block_bytes(self.field.nx * self.field.ny), lambda m, a: True, _no_positions),
             Kind.PARTIAL: _Spec(Partial, _SMALL_MESSAGE, lambda m, a: m.shard == int(a[0]), _no_positions),

@@ -209,6 +209,37 @@ def _globals(**change):
     return Globals(**(fields | change))
 
 
+def test_globals_and_a_rota_naming_every_drone_of_the_largest_deployment_pass():
+    """Every drone of a deployment may be silent, skewed and outside at once (a site's access
+    point down, its time server down): the station's globals then name each, and every receiver
+    must still take them. The lists were bounded at 1024 names, so 1025 silent drones made the
+    station's own globals malformed everywhere, and every companion held, then went home, for
+    want of a station. The bytes allowed grow with the deployment's names, and bound them still."""
+    from gammawatch.protocol import Globals
+    from gammawatch.protocol.messages import MAX_DRONES, Rota
+    from gammawatch.protocol.validation import Limits, _named_bytes
+
+    ids = [f"drone-{k:058d}" for k in range(MAX_DRONES)]  # the longest names a deployment may give
+    lim = Limits.of(
+        CFG.search.params(), FIELD.area, drones=ids, max_speed=CFG.ground.max_speed, E_max=CFG.limits().E_max,
+        outside_slack=CFG.field.outside_slack,
+    )
+    big = Validator(KEYS, TILING, lim, max_age=1.0)
+    g = _globals(
+        roster=lim.roster.digest, airborne=lim.roster.bits(ids[:1]), searching=lim.roster.bits(ids[:1]),
+        silent=ids[1:], skew=dict.fromkeys(ids, -0.7), outside=dict.fromkeys(ids, CFG.field.outside_slack),
+    )
+    assert isinstance(big.check(Kind.GLOBALS, KEYS.globals, encode(g)), Globals)
+    rota = Rota(field=FIELD.fingerprint(), t=time.time(), epoch=3, take_off=ids[: MAX_DRONES // 2], go_home=ids[MAX_DRONES // 2 :])
+    assert isinstance(big.check(Kind.ROTA, KEYS.rota, encode(rota)), Rota)
+    # a bound still: the same bytes are too many for the three drones of the defaults
+    refused = validator().check(Kind.GLOBALS, KEYS.globals, encode(g))
+    assert isinstance(refused, Dropped) and refused.reason is DropReason.SIZE
+    assert len(encode(g)) <= _named_bytes(ids)
+    too_many = big.check(Kind.GLOBALS, KEYS.globals, b"\x00" * (_named_bytes(ids) + 1))
+    assert isinstance(too_many, Dropped) and too_many.reason is DropReason.SIZE
+
+
 def test_good_globals_pass():
     from gammawatch.protocol import Globals
 
