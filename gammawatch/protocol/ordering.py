@@ -12,7 +12,10 @@ has heard. So the order of messages is the receiver's:
 * ``StationFollow``: the ground station a companion follows. Globals and tiles of another epoch
   are refused as ``MISMATCH`` while the followed epoch is still heard; once it has been silent
   for ``switch_after``, the newest epoch heard is followed (a restarted station, picked up
-  within a few seconds).
+  within a few seconds). Whoever is heard first does not keep it: an epoch heard more than
+  twice as often as the followed one over the last ``switch_after`` is followed instead, so
+  that globals forged at 1 Hz and heard before the station's own (a companion starting, a link
+  back) hold it no longer than that, where the station's own at 20 Hz had been refused for good.
 
 Every rule is on the receiver's monotonic clock; a rule that refuses says why in ``Dropped``.
 Without authentication this raises the bar and no more: a sender that copies a listed drone's
@@ -21,11 +24,15 @@ next seq and a plausible position is believed (docs/design.md §10, "What holds 
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
+from collections import Counter, deque
 from dataclasses import dataclass
 
 from .validation import Dropped, DropReason
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,23 +83,48 @@ class SenderOrder:
 class StationFollow:
     """The epoch of the ground station a companion follows, and when it was last heard."""
 
+    # globals received in the last switch_after that are counted; beyond, the oldest go first (a
+    # flood's, at 20 Hz the station's own are 40 of them)
+    MAX_COUNTED = 4096
+
     def __init__(self, switch_after: float) -> None:
         self.switch_after = switch_after
         self._lock = threading.Lock()
         self.epoch: int | None = None
         self.heard = -math.inf  # monotonic time of the followed epoch's latest globals
+        self._recent: deque[tuple[float, int]] = deque()  # (recv, epoch) of the last switch_after
+        self._count: Counter[int] = Counter()  # of _recent, per epoch
 
     def globals(self, epoch: int, recv: float) -> Dropped | None:
         """None if these globals are the followed station's (or of a station to follow now).
 
         Within an epoch the latest received wins: the validator's age limit already refuses
-        replays, and a sender's ``t`` must not hold back the station's next globals.
+        replays, and a sender's ``t`` must not hold back the station's next globals. Another
+        epoch is followed once the followed one has been silent for ``switch_after``, or when it
+        was heard more than twice as often as the followed one over that time: a station and a
+        rival heard alike keep the one followed, with no flapping between the two.
         """
         with self._lock:
+            self._counted(epoch, recv)
             if epoch != self.epoch and recv - self.heard < self.switch_after:
-                return Dropped(DropReason.MISMATCH, f"epoch {epoch} while epoch {self.epoch} is heard")
-            self.epoch, self.heard = epoch, recv  # the same station, or the followed one is gone
+                followed = 0 if self.epoch is None else self._count[self.epoch]
+                if self._count[epoch] <= 2 * followed:
+                    return Dropped(DropReason.MISMATCH, f"epoch {epoch} while epoch {self.epoch} is heard")
+                _log.warning(
+                    "epoch %d heard %d times in %g s, epoch %s followed until now %d times: following %d",
+                    epoch, self._count[epoch], self.switch_after, self.epoch, followed, epoch,
+                )
+            self.epoch, self.heard = epoch, recv  # the same station, or the followed one is gone or drowned
             return None
+
+    def _counted(self, epoch: int, recv: float) -> None:
+        self._recent.append((recv, epoch))
+        self._count[epoch] += 1
+        while self._recent and (recv - self._recent[0][0] > self.switch_after or len(self._recent) > self.MAX_COUNTED):
+            _, old = self._recent.popleft()
+            self._count[old] -= 1
+            if not self._count[old]:
+                del self._count[old]
 
     def follows(self, epoch: int, what: str) -> Dropped | None:
         """None if ``what`` (a tile, the rota) is of the followed station's epoch."""
