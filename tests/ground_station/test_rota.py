@@ -28,6 +28,10 @@ def test_an_early_take_off_is_called_only_while_the_team_is_below_what_it_sustai
     empty = _team(d1=(Fsm.CHARGING, 3100), d2=(Fsm.CHARGING, 3500), d3=(Fsm.CHARGING, 2000))
     assert rota.calls(0.0, empty).take_off == ["d2"]
     assert rota.calls(1.0, empty).take_off == ["d2"]  # the call stands (a lost message loses nothing)
+    # and stands when d1 has charged past d2 meanwhile: the call is d2's, nobody else is called
+    # (on the same team any planner that forgot its calls would call d2 again: a test audit's)
+    overtaken = _team(d1=(Fsm.CHARGING, 3600), d2=(Fsm.CHARGING, 3550), d3=(Fsm.CHARGING, 2000))
+    assert rota.calls(1.5, overtaken).take_off == ["d2"]
     climbing = _team(d1=(Fsm.CHARGING, 3100), d2=(Fsm.TAKING_OFF, 3500), d3=(Fsm.CHARGING, 2000))
     assert rota.calls(2.0, climbing).take_off == []  # one up: nothing to fill
     surveilling = [drone_state(CFG, id="d1", fsm=Fsm.AIRBORNE, E=3000, delta=1),

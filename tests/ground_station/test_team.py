@@ -76,10 +76,37 @@ def test_in_force_after_a_second_of_held_rows_from_inside_the_safe_set() -> None
 
 def test_it_does_not_come_into_force_below_gamma() -> None:
     watch = CertificateWatch(hold_s=1.0)
+    forces = []
     for t, J in ((0.0, -3.0), (1.5, -3.0), (2.0, -2.5), (2.5, -1.9), (3.0, -2.1)):
         watch.state(_state("d1"), recv=t)
-        force = watch.update(t, ["d1"], J=J, gamma=-2.0)
-    assert force  # entered at J = −1.9 ≥ γ; a later dip to −2.1 while in force is a violation, kept
+        forces.append(watch.update(t, ["d1"], J=J, gamma=-2.0))
+    # rows held from 1 s on, but J below γ until 2.5 s: only then in force; a later dip to −2.1
+    # while in force is a violation, kept (the last assertion alone passed with no γ test at all)
+    assert forces == [False, False, False, True, True]
+
+
+def test_a_failed_solve_breaks_the_certificate() -> None:
+    """A row counts as held only with the solver fine: a QP that failed flew no certified velocity."""
+    watch = CertificateWatch(hold_s=1.0)
+    for t in (0.0, 0.5, 1.0, 1.5):
+        watch.state(_state("d1", share=-0.005), recv=t)
+    assert watch.update(1.5, ["d1"], J=-1.0, gamma=-2.0)
+    failed = drone_state(CFG, id="d1", cert=Certificate(h_J_share=-0.005, solver_ok=False))
+    watch.state(failed, recv=1.6)
+    assert not watch.update(1.6, ["d1"], J=-1.0, gamma=-2.0)
+
+
+def test_a_drone_that_rejoins_the_search_waits_hold_s_again() -> None:
+    watch = CertificateWatch(hold_s=1.0)
+    for t in (0.0, 0.5, 1.0, 1.5):
+        watch.state(_state("d1", share=-0.005), recv=t)
+    assert watch.update(1.5, ["d1"], J=-1.0, gamma=-2.0)
+    watch.state(_state("d1", delta=1), recv=1.6)  # surveils: it leaves the search
+    watch.state(_state("d1", share=-0.005), recv=1.7)  # and searches again
+    assert not watch.update(1.8, ["d1"], J=-1.0, gamma=-2.0)
+    for t in (2.2, 2.7):
+        watch.state(_state("d1", share=-0.005), recv=t)
+    assert watch.update(2.7, ["d1"], J=-1.0, gamma=-2.0)  # a second after it rejoined
 
 
 def test_it_comes_into_force_only_above_the_certified_margin() -> None:
