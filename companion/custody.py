@@ -11,7 +11,12 @@ messages are in:
   inherits the rank) or releases: a hand-over of an object nobody holds is refused;
 * a holder's claim may name an ``heir``, another drone it has called to take over: the heir
   flies to the object and the holder hands over once it is near; the call stands while the
-  holder's claims name it.
+  holder's claims name it;
+* one drone holds one object: a drone's claim on a new object while it holds another is refused
+  (it holds nothing when it claims); a hand-over may give a holder a second, which it passes on,
+  but never more than ``max_holds`` (two: a called heir is called by one holder only, docs/design.md
+  §8). So a drone's holds, lapsed ones included, are at most ``max_holds`` whatever claims on new
+  ids arrive, and a message costs what its sender's and holder's holds cost, not what came before.
 
 A message that breaks these rules is answered with the ``Dropped`` reason to count; one that
 merely lost a race is no fault and changes nothing.
@@ -35,11 +40,38 @@ class Hold:
 
 
 class Ledger:
-    def __init__(self, me: str, timeout: float, max_jump: float) -> None:
+    def __init__(self, me: str, timeout: float, max_jump: float, *, max_holds: int = 2) -> None:
         """``max_jump`` (m): how far a hand-over, or a holder's heartbeat, may place the object from
-        where it was last known."""
-        self.me, self.timeout, self.max_jump = me, timeout, max_jump
+        where it was last known; ``max_holds``: the most objects one drone may hold, hand-overs
+        included (its own and the one it is handed: a heir is called by one holder at a time)."""
+        if max_holds < 1:
+            raise ValueError(f"max_holds must be at least 1, not {max_holds}")
+        self.me, self.timeout, self.max_jump, self.max_holds = me, timeout, max_jump, max_holds
         self._holds: dict[str, Hold] = {}
+        self._of: dict[str, dict[str, None]] = {}  # holder → the objects it holds (lapsed or not), in order
+
+    def _put(self, obj: str, hold: Hold) -> None:
+        old = self._holds.get(obj)
+        if old is not None and old.holder != hold.holder:
+            self._unlist(old.holder, obj)
+        self._holds[obj] = hold
+        self._of.setdefault(hold.holder, {})[obj] = None
+
+    def _unlist(self, holder: str, obj: str) -> None:
+        objs = self._of.get(holder)
+        if objs is not None:
+            objs.pop(obj, None)
+            if not objs:
+                del self._of[holder]
+
+    def _live_of(self, drone: str, now: float) -> list[str]:
+        """The objects ``drone`` holds; its lapsed holds are forgotten (the only pruning there is:
+        every hold is listed under its holder, and each holder's list is kept short below)."""
+        objs = list(self._of.get(drone, ()))
+        for obj in objs:
+            if self.live(obj, now) is None:
+                self.forget(obj)
+        return [o for o in objs if o in self._holds]
 
     def live(self, obj: str, now: float) -> Hold | None:
         """The hold on ``obj``; this drone's own never lapses (it knows it is alive)."""
@@ -57,11 +89,11 @@ class Ledger:
 
     def held_by(self, drone: str, now: float) -> list[str]:
         """The objects ``drone`` holds, earliest claim first."""
-        mine = [(h.since, o) for o in list(self._holds) if (h := self.live(o, now)) is not None and h.holder == drone]
+        mine = [(h.since, o) for o in list(self._of.get(drone, ())) if (h := self.live(o, now)) is not None]
         return [o for _, o in sorted(mine)]
 
     def holders(self, now: float) -> set[str]:
-        return {h.holder for o in list(self._holds) if (h := self.live(o, now)) is not None}
+        return {d for d, objs in list(self._of.items()) if any(self.live(o, now) is not None for o in list(objs))}
 
     def calling(self, drone: str, now: float) -> tuple[str, Hold] | None:
         """The object another drone has called ``drone`` to take over (the earliest claim), if any."""
@@ -70,7 +102,7 @@ class Ledger:
 
     def take(self, obj: str, holder: str, since: float, pos: tuple[float, float], now: float) -> Hold:
         """Record this drone's own decision: its claim, or its hand-over to ``holder``."""
-        self._holds[obj] = Hold(holder, since, pos, now)
+        self._put(obj, Hold(holder, since, pos, now))
         return self._holds[obj]
 
     def call(self, obj: str, heir: str | None) -> None:
@@ -82,7 +114,9 @@ class Ledger:
             self._holds[obj] = replace(self._holds[obj], pos=pos)
 
     def forget(self, obj: str) -> None:
-        self._holds.pop(obj, None)
+        hold = self._holds.pop(obj, None)
+        if hold is not None:
+            self._unlist(hold.holder, obj)
 
     def detected(self, m: Detection) -> None:
         """The holder's camera says where its object is now: a hand-over will send the next one there."""
@@ -92,8 +126,6 @@ class Ledger:
 
     def receive(self, m: Custody, now: float) -> Dropped | None:
         """Apply another drone's custody message; the reason to drop it if it breaks the rules."""
-        # lapsed holds go: claims on ever new object ids cannot grow the ledger without bound
-        self._holds = {o: h for o in list(self._holds) if (h := self.live(o, now)) is not None}
         since = m.t if m.since is None else m.since
         if since > m.t:
             return Dropped(DropReason.MALFORMED, f"claimed at {since}, after its message")
@@ -109,7 +141,15 @@ class Ledger:
                 # would send its called heir anywhere in Q (a review's forged heartbeats)
                 return Dropped(DropReason.IMPLAUSIBLE, f"{m.object} moved {jump:.2f} m in one heartbeat")
             if current is None or (since, m.sender) <= (current.since, current.holder):
-                self._holds[m.object] = Hold(m.sender, since, m.pos, now, m.heir)
+                # one drone, one object: a drone claims only while it holds nothing, so a claim on
+                # a second is a flood of new ids (each naming a real drone where it is) or came
+                # before the release or hand-over of the first. That one was lost or overtaken,
+                # and the holder stops heartbeating the first, so its hold lapses within
+                # ``timeout``, and the next heartbeat of the second (the same claim) is believed:
+                # a holder is refused one hold_timeout at most.
+                if not heartbeat and (other := [o for o in self._live_of(m.sender, now) if o != m.object]):
+                    return Dropped(DropReason.IMPLAUSIBLE, f"{m.sender} claims {m.object} while it holds {other[0]}")
+                self._put(m.object, Hold(m.sender, since, m.pos, now, m.heir))
             return None
         if m.holder is not None and m.action is CustodyAction.RELEASE:
             return Dropped(DropReason.MALFORMED, "a release names a holder")
@@ -126,6 +166,10 @@ class Ledger:
             return Dropped(DropReason.IMPLAUSIBLE, f"{m.object} handed over {jump:.2f} m from where it was")
         if m.holder is None:
             self.forget(m.object)
-        else:
-            self._holds[m.object] = Hold(m.holder, since, m.pos, now)
+            return None
+        if m.holder != m.sender and len(self._live_of(m.holder, now)) >= self.max_holds:
+            # a holder handed a second passes it on; more is a sender claiming new ids and handing
+            # each over, which would pile holds on the heir (an heir is called by one holder only)
+            return Dropped(DropReason.IMPLAUSIBLE, f"{m.holder} is handed {m.object} on top of {self.max_holds} objects")
+        self._put(m.object, Hold(m.holder, since, m.pos, now))
         return None

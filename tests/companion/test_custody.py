@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import time
+import types
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
@@ -19,7 +20,7 @@ import pytest
 from gammawatch.companion.custody import Hold, Ledger
 from gammawatch.companion.surveillance import Surveillance
 from gammawatch.config import Deployment, DroneSection, SimObject, SimSection, ZenohSection
-from gammawatch.protocol import Certificate, Custody, CustodyAction, Detection, DroneState, DropReason, Fsm, Keys, encode, search_spec
+from gammawatch.protocol import Certificate, Custody, CustodyAction, Detection, DroneState, DropReason, Fsm, Keys, Kind, encode, search_spec
 from gammawatch.protocol.session import companion_session, ground_session
 from gammawatch.sitl.ports import free_port
 from helpers.states import drone_state, state_key
@@ -512,3 +513,114 @@ def test_a_called_heir_waits_beyond_the_object_from_its_holders_pad_and_inside_t
     assert inset == pytest.approx(0.05 + 0.1 + 0.1)
     assert np.allclose(corner, (f.x_max - inset, f.y_max - inset))
     assert np.allclose(w._waiting_point(hold((-0.5, -1.0))), (-0.5, -1.0))  # over the pad: no side is better
+
+
+def _sample(key: str, payload: bytes) -> types.SimpleNamespace:
+    """A Zenoh sample as the Inbox's callback reads it."""
+    return types.SimpleNamespace(key_expr=key, payload=types.SimpleNamespace(to_bytes=lambda: payload))
+
+
+def test_a_flood_of_claims_on_new_objects_naming_one_holder_leaves_it_one_and_is_counted() -> None:
+    """Red team (exp3b): claims on ever new ids, each naming d2 at d2's real position (so each
+    passes the claim range), were all believed: the ledger grew with the flood, each claim costing
+    more than the last (52 µs at none, 1760 µs at 8000 holds), stalling the control loop."""
+    cfg = deployment()
+    w = Surveillance(cfg, "d3")
+    try:
+        keys, fp, d2 = Keys(cfg.mission), cfg.field.grid().fingerprint(), (-0.8, 0.5)
+        seq = 0
+
+        def heard() -> None:  # d1 and d2 put their states as they fly (the flood lasts, if slowly)
+            nonlocal seq
+            seq += 1
+            for drone, pos in (("d1", MARKER), ("d2", d2)):
+                assert w.on_state(drone_state(cfg, time.time, id=drone, pos=pos, seq=seq)) is None
+
+        heard()
+        on_custody = w.inbox.callback(Kind.CUSTODY, w.on_custody)
+
+        def put(obj: str, sender: str, holder: str | None, pos: tuple[float, float], since: float,
+                action: CustodyAction = CustodyAction.CLAIM) -> float:
+            payload = encode(Custody(
+                field=fp, t=time.time(), object=obj, sender=sender, holder=holder, action=action, pos=pos, since=since,
+            ))
+            start = time.perf_counter()
+            on_custody(_sample(keys.custody(obj), payload))
+            return time.perf_counter() - start
+
+        counter = w.inbox.counter
+        before, accepted = counter[DropReason.IMPLAUSIBLE], counter.accepted
+        cost = [put("aruco-100", "d1", "d1", MARKER, time.time())]  # a valid claim on an empty ledger
+        put("aruco-100", "d1", None, MARKER, w.ledger.live("aruco-100", time.monotonic()).since, CustodyAction.RELEASE)
+        flood = 5000
+        for k in range(flood):
+            if k % 100 == 0:
+                heard()
+            put(f"flood-{k}", "d2", "d2", d2, time.time())
+        now = time.monotonic()
+        assert w.ledger.held_by("d2", now) == ["flood-0"]  # one drone, one object
+        assert len(w.ledger.holders(now)) <= len(cfg.drones)
+        assert counter[DropReason.IMPLAUSIBLE] - before == flood - 1
+        assert counter.accepted - accepted == 3  # d1's claim and release, d2's first claim
+        heard()
+        cost.append(put("aruco-101", "d1", "d1", MARKER, time.time()))  # a valid claim after the flood
+        print(f"\nper valid claim: {1e6 * cost[0]:.0f} µs on an empty ledger, {1e6 * cost[1]:.0f} µs after the flood")
+        put("aruco-101", "d1", None, MARKER, w.ledger.live("aruco-101", time.monotonic()).since, CustodyAction.RELEASE)
+        # custody still works: d1 claims an object and hands it to d2, which passes its second on to us
+        since = time.time()
+        put(OBJECT, "d1", "d1", MARKER, since)
+        assert w.ledger.live(OBJECT, time.monotonic()).holder == "d1"
+        put(OBJECT, "d1", "d2", MARKER, since, CustodyAction.HANDOVER)
+        assert sorted(w.ledger.held_by("d2", time.monotonic())) == sorted(["flood-0", OBJECT])
+        put(OBJECT, "d2", "d3", MARKER, since, CustodyAction.HANDOVER)
+        assert w.ledger.held_by("d3", time.monotonic()) == [OBJECT] and w.ledger.own(OBJECT).since == since
+        assert counter[DropReason.IMPLAUSIBLE] - before == flood - 1  # nothing genuine was refused
+    finally:
+        w.close()
+
+
+def _claim_of(obj: str, sender: str, since: float, action: CustodyAction = CustodyAction.CLAIM, holder: str | None = "") -> Custody:
+    return msgspec.structs.replace(_claim(sender, since, action, holder), object=obj)
+
+
+def test_a_holder_s_claim_on_a_second_object_is_refused_until_its_first_hold_is_gone() -> None:
+    ledger = Ledger("d9", timeout=2.0, max_jump=1.0)
+    assert ledger.receive(_claim_of("aruco-1", "d1", 10.0), now=0.0) is None
+    # d1 released aruco-1 and claims aruco-2, but the release was lost: refused while aruco-1's hold lives
+    for now in (0.5, 1.0, 1.5):
+        verdict = ledger.receive(_claim_of("aruco-2", "d1", 10.5), now=now)
+        assert verdict is not None and verdict.reason is DropReason.IMPLAUSIBLE
+        assert ledger.held_by("d1", now) == ["aruco-1"]
+    # aruco-1 lapsed (not heard since 0.0): the next heartbeat of aruco-2 is believed
+    assert ledger.receive(_claim_of("aruco-2", "d1", 10.5), now=2.1) is None
+    assert ledger.held_by("d1", 2.1) == ["aruco-2"]
+    # released, then another: believed at once; a heartbeat and a lost race are no fault
+    assert ledger.receive(_claim_of("aruco-2", "d1", 10.5, CustodyAction.RELEASE, None), now=2.2) is None
+    assert ledger.receive(_claim_of("aruco-3", "d1", 12.0), now=2.3) is None
+    assert ledger.receive(_claim_of("aruco-3", "d1", 12.0), now=2.8) is None
+    assert ledger.receive(_claim_of("aruco-4", "d2", 11.0), now=2.8) is None
+    assert ledger.receive(_claim_of("aruco-4", "d1", 13.0), now=2.9) is None  # lost to d2's
+    assert ledger.held_by("d1", 2.9) == ["aruco-3"] and ledger.held_by("d2", 2.9) == ["aruco-4"]
+    # handed over, then another claim: believed (the hand-over moved the hold)
+    assert ledger.receive(_claim_of("aruco-3", "d1", 12.0, CustodyAction.HANDOVER, "d3"), now=3.0) is None
+    assert ledger.receive(_claim_of("aruco-5", "d1", 14.0), now=3.1) is None
+    assert ledger.held_by("d1", 3.1) == ["aruco-5"] and ledger.held_by("d3", 3.1) == ["aruco-3"]
+
+
+def test_a_second_object_handed_over_is_taken_but_claims_and_hand_overs_cannot_pile_up_holds() -> None:
+    ledger = Ledger("d9", timeout=2.0, max_jump=1.0, max_holds=3)
+    # two holders hand over to the same searcher at once: it holds both (and passes the second on)
+    for k, giver in enumerate(("d1", "d2")):
+        assert ledger.receive(_claim_of(f"aruco-{k}", giver, 10.0 + k), now=0.0) is None
+        assert ledger.receive(_claim_of(f"aruco-{k}", giver, 10.0 + k, CustodyAction.HANDOVER, "d3"), now=0.1) is None
+    assert ledger.held_by("d3", 0.1) == ["aruco-0", "aruco-1"]
+    # a sender that claims ever new objects and hands each to d3 at once
+    refused = []
+    for k in range(2, 500):
+        for m in (_claim_of(f"flood-{k}", "d1", 20.0 + k), _claim_of(f"flood-{k}", "d1", 20.0 + k, CustodyAction.HANDOVER, "d3")):
+            verdict = ledger.receive(m, now=0.2)
+            refused.append(None if verdict is None else verdict.reason)
+    assert len(ledger.held_by("d3", 0.2)) == 3 and ledger.held_by("d1", 0.2) == ["flood-3"]
+    assert refused[:4] == [None, None, None, DropReason.IMPLAUSIBLE]  # d3 is handed a third, not a fourth
+    assert refused[4:] == [DropReason.IMPLAUSIBLE, DropReason.SENDER] * (len(refused[4:]) // 2)
+    assert len(ledger._holds) <= 4 + 1  # d3's three, d1's one, and d2's lapsed nothing
