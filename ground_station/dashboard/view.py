@@ -5,6 +5,12 @@ nothing dropped is ever shown; it keeps each drone's latest state, the globals, 
 custody of each object, the newest coded bytes of every φ block (forwarded to the browser as
 they came) and the events an operator wants to see: take-offs and landings (read from each
 drone's FSM changes), failsafes, detections, hand-overs, drops, commands and acks.
+
+What is latest is the receiver's to say, as a companion says it (gammawatch.protocol.ordering):
+the station's globals, tiles and rota are those of the epoch followed (``StationFollow``: a
+huge ``epoch`` does not win, another is followed only when a companion would switch to it,
+within ``ground.restart_after``), and within it the globals and rota last received win; a
+drone's states are its stream's (``SenderOrder``), so a ``t`` stamped ahead does not hide the next.
 ``frame`` is what one WebSocket push carries, from what a client has already seen.
 """
 
@@ -23,6 +29,7 @@ from gammawatch.config import Deployment
 from gammawatch.protocol import Ack, Command, Custody, CustodyAction, Detection, DroneState, DropCounter, Fsm, Globals, PhiPatch, Refusal
 from gammawatch.protocol.codec import deflate_phi
 from gammawatch.protocol.messages import Quant, Roster, Rota
+from gammawatch.protocol.ordering import SenderOrder, StationFollow
 
 EVENTS_KEPT = 500  # the log a late-opened page starts from
 SERIES_KEPT = 3000  # J samples: ten minutes at the 5 Hz the series is sampled at
@@ -58,8 +65,17 @@ def _r(x: float | None, digits: int = 4) -> float | None:
 class MissionView:
     """Thread-safe: callbacks write under the lock, ``frame`` reads a consistent copy."""
 
-    def __init__(self, cfg: Deployment, dashboard_drops: DropCounter, *, clock: Callable[[], float] = time.time) -> None:
-        self.cfg, self.clock, self.drops = cfg, clock, dashboard_drops
+    def __init__(
+        self, cfg: Deployment, dashboard_drops: DropCounter, *, clock: Callable[[], float] = time.time,
+        monotonic: Callable[[], float] = time.monotonic,
+    ) -> None:
+        """``clock``: the wall clock (receipts, staleness, events); ``monotonic``: the clock the
+        messages are ordered on, as a companion's (gammawatch.protocol.ordering)."""
+        self.cfg, self.clock, self.monotonic, self.drops = cfg, clock, monotonic, dashboard_drops
+        ground = cfg.ground
+        # the station followed, as a companion follows it; each drone's stream, as the station hears it
+        self.station = StationFollow(ground.restart_after)
+        self.order = SenderOrder(rate=cfg.companion.control_rate, max_speed=ground.max_speed, restart_after=ground.restart_after)
         self.roster = cfg.limits().roster
         grid = cfg.field.grid()
         self._cells = grid.nx * grid.ny
@@ -68,7 +84,7 @@ class MissionView:
         self._headings: dict[str, float] = {}
         self._globals: Globals | None = None
         self._rota: Rota | None = None
-        self._custody: dict[str, Custody] = {}
+        self._custody: dict[str, tuple[Custody, float]] = {}  # object → (latest custody, monotonic receipt)
         self._seen: dict[tuple[str, str], float] = {}  # (drone, object) → last detection said
         self._refused_said: dict[str, tuple[Refusal | None, float]] = {}  # drone → what of its refusal was said, when
         self._blocks: dict[tuple[int, int, int, int], _Block] = {}  # window → its newest block
@@ -96,7 +112,11 @@ class MissionView:
     def on_state(self, m: DroneState) -> None:
         with self._lock:
             before = self._states.get(m.id)
-            if before is not None and before[0].t >= m.t:
+            # the next of its stream is shown; one its stream refuses (a replay, a jump, a restart
+            # within restart_after) only if newer by its t than the one shown, and the stream's
+            # next replaces it all the same: a t stamped ahead hides nothing
+            believed = self.order.check(m.id, m.seq, m.t, m.pos, self.monotonic()) is None
+            if not believed and before is not None and before[0].t >= m.t:
                 return  # one delayed behind a newer: the newer stays
             self._states[m.id] = (m, self.clock())
             if math.hypot(*m.vel) >= HEADING_SPEED:
@@ -118,10 +138,16 @@ class MissionView:
 
     def on_globals(self, g: Globals) -> None:
         with self._lock:
+            if self.station.globals(g.epoch, self.monotonic()) is not None:
+                return  # another station's while the followed one is heard
             before = self._globals
-            if before is not None and (before.epoch, before.t) >= (g.epoch, g.t):
-                return
-            self._globals = g
+            if before is None or before.epoch != g.epoch:
+                # a station followed anew: what another epoch left (its tiles, its rota) goes, as a
+                # companion's map starts afresh; the pages have drawn it and draw the new on top
+                self._blocks = {k: b for k, b in self._blocks.items() if b.patch.message.epoch == g.epoch}
+                if self._rota is not None and self._rota.epoch != g.epoch:
+                    self._rota = None
+            self._globals = g  # the followed station's latest received: its t does not hold the next back
             self.version += 1
             if before is None or before.epoch != g.epoch:
                 self._event("station", f"ground station epoch {g.epoch}: γ = {g.gamma:g}", g.t)
@@ -150,17 +176,23 @@ class MissionView:
 
     def on_rota(self, r: Rota) -> None:
         with self._lock:
-            if self._rota is not None and self._rota.t >= r.t:
+            # as a companion takes it: the followed station's latest received, none before its globals
+            if self.station.epoch is None or self.station.follows(r.epoch, "rota") is not None:
                 return
             self._rota = r
             self.version += 1
 
     def on_custody(self, c: Custody) -> None:
+        recv = self.monotonic()
         with self._lock:
-            before = self._custody.get(c.object)
-            if before is not None and before.t > c.t:
+            held = self._custody.get(c.object)
+            # older by its t than the one shown: delayed, and dropped; but only while the one shown
+            # is recent here, so that one stamped ahead holds the object's later word back no
+            # longer than restart_after (a companion's ledger goes by its own rules and clock)
+            if held is not None and held[0].t > c.t and recv - held[1] < self.cfg.ground.restart_after:
                 return
-            self._custody[c.object] = c
+            before = None if held is None else held[0]
+            self._custody[c.object] = (c, recv)
             self.version += 1
             if before is not None and before.holder == c.holder:
                 if c.heir is not None and c.heir != before.heir:  # the holder's claim calls an heir
@@ -194,12 +226,16 @@ class MissionView:
         m = p.message
         key = (m.ix0, m.iy0, m.nx, m.ny)
         with self._lock:
-            old = self._blocks.get(key)
-            if old is not None and (old.patch.message.epoch, old.patch.message.t) > (m.epoch, m.t):
+            # the followed station's only, as a companion takes tiles (before its first globals,
+            # any: those of another epoch go when it is followed); within an epoch, by its t
+            if self.station.epoch is not None and self.station.follows(m.epoch, "block") is not None:
                 return
-            if m.nx * m.ny == self._cells:  # the whole map: the tiles it is newer than go
+            old = self._blocks.get(key)
+            if old is not None and old.patch.message.epoch == m.epoch and old.patch.message.t > m.t:
+                return
+            if m.nx * m.ny == self._cells:  # the whole map: the tiles it is newer than go, and other epochs'
                 self._blocks = {
-                    k: b for k, b in self._blocks.items() if (b.patch.message.epoch, b.patch.message.t) > (m.epoch, m.t)
+                    k: b for k, b in self._blocks.items() if b.patch.message.epoch == m.epoch and b.patch.message.t > m.t
                 }
             self._block_version += 1
             self._blocks[key] = _Block(self._block_version, p)
@@ -243,7 +279,7 @@ class MissionView:
         with self._lock:
             states = [(m, recv, self._headings.get(m.id)) for m, recv in self._states.values()]
             g, rota = self._globals, self._rota
-            custody = list(self._custody.values())
+            custody = [c for c, _ in self._custody.values()]
             blocks = sorted((b for b in self._blocks.values() if b.version > blocks_seen), key=lambda b: b.version)
             events = [e for e in self._events if e.id > events_seen]
             version, block_version, last_event = self.version, self._block_version, self._next_event - 1
