@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from gammawatch.certificate import sweep_bound
 from gammawatch.config import Deployment
@@ -82,7 +83,13 @@ WARN_EVERY = 10.0  # s: a warning that would repeat at the message rate is said 
 SKEW_SHOWN = 5.0  # s: a drone stays in Globals.skew this long after its last state refused for skew
 COUNTS_EVERY = 5.0  # s: the station's counts (drops, lost rows) go into the record this often, if they changed
 PARTIAL_TICKS = 3  # a shard's partial counts this many ticks of its own time: then its band counts at its least
-STATE_QUERIES_PER_TICK = 16  # queries for the latest states answered per tick (each is one reply per drone it matches)
+# queries for the latest states: those held for the next tick (beyond, the oldest go: their askers
+# time out and ask again; a full FIFO would block Zenoh's thread, every client's routing with it),
+# those answered per tick, and the replies a tick sends beyond its first query's: a flood waits its turn
+STATE_QUERIES_HELD = 1024
+STATE_QUERIES_PER_TICK = 256
+STATE_REPLIES_PER_TICK = 512
+SNAPSHOT_QUERIES_HELD = 16  # each is answered with the whole map: a late joiner's
 
 
 class GroundStation:
@@ -123,7 +130,7 @@ class GroundStation:
         self.last_J_ub = self.record.last_J_ub()
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[DroneState, float]] = {}
-        self._latest_put: dict[str, tuple[str, bytes]] = {}  # drone → the key and payload of its latest state, as put
+        self._latest_put: dict[str, tuple[tuple[int, int], str, bytes]] = {}  # drone → its latest state's region, key and payload, as put
         self.watch = CertificateWatch(margin=cfg.controller.certify_margin)  # whether the team certificate is in force
         self.breaches = Breaches(self.field)  # drones outside Q, from the states accepted
         self.rota = RotaPlanner.of(cfg) if cfg.rota.enabled else None
@@ -205,7 +212,8 @@ class GroundStation:
         recv, payload = self.clock(), encode(m)
         with self._lock:
             self._latest[m.id] = (m, recv)
-            self._latest_put[m.id] = (self.tiling.state_key(self.keys, m.id, m.pos), payload)
+            region = self.tiling.region_of(m.pos)
+            self._latest_put[m.id] = (region, self.keys.state(m.id, region), payload)
         self.watch.state(m, recv)
         self.record.state(m, payload, recv)
         # the breaches are the elected shard's to count and say, as the record is
@@ -514,9 +522,11 @@ class GroundStation:
             heard.append((self.keys.globals, Kind.GLOBALS, self.on_globals))
         subscribers = [session.declare_subscriber(key, self.inbox.callback(kind, handler)) for key, kind, handler in heard]
         # a shard holds a band, not the map a snapshot reply promises: late joiners fill from tiles
-        queries = session.declare_queryable(self.keys.snapshot) if shard.n == 1 else None
+        queries = session.declare_queryable(self.keys.snapshot, zenoh.handlers.RingChannel(SNAPSHOT_QUERIES_HELD)) if shard.n == 1 else None
         # the elected shard hears every drone: it answers for the latest state of each (docs/design.md §9)
-        state_queries = session.declare_queryable(self.keys.states) if shard.elected else None
+        state_queries = (
+            session.declare_queryable(self.keys.states, zenoh.handlers.RingChannel(STATE_QUERIES_HELD)) if shard.elected else None
+        )
         publisher = Publisher(session, self.keys, self.tiling, self.quant, self.region if shard.n > 1 else None)
         limiter = AsyncRateLimiter(g.integration_rate, "ground integration")
         now = time.monotonic()
@@ -592,18 +602,36 @@ class GroundStation:
         return [self.keys.states_in_row(ty) for ty in self.region.heard_rows(radius)]
 
     def _answer_states(self, queries) -> None:
-        """Reply to each pending query for drone states with the latest state of every drone
-        whose latest key it matches: a companion that begins to hear a region learns who was
-        last heard there, a drone fallen silent included (Zenoh keeps nothing put before a
-        subscriber existed), and where a neighbour gone quiet was last heard."""
-        for _ in range(STATE_QUERIES_PER_TICK):  # a flood of queries waits its turn, it does not stretch the tick
+        """Reply to pending queries for drone states with the latest state of the drone, or of
+        every drone in the region, they ask after: a companion that begins to hear a region
+        learns who was last heard there, a drone fallen silent included (Zenoh keeps nothing put
+        before a subscriber existed), and where a neighbour gone quiet was last heard.
+
+        Only a companion's two questions are answered (``Keys.state_query``): a query for every
+        drone's states at once would be a thousand replies for one. A tick answers at most
+        ``STATE_QUERIES_PER_TICK`` queries and sends at most ``STATE_REPLIES_PER_TICK`` replies
+        beyond its first query's, each query looked up, not matched against every drone."""
+        replies, answered = 0, 0
+        by_region: dict[tuple[int, int], list[tuple[tuple[int, int], str, bytes]]] | None = None
+        latest: dict[str, tuple[tuple[int, int], str, bytes]] = {}
+        while answered < STATE_QUERIES_PER_TICK and replies < STATE_REPLIES_PER_TICK:
             if (query := queries.try_recv()) is None:
                 return
-            with self._lock:
-                latest = list(self._latest_put.values())
-            for key, payload in latest:
-                if query.key_expr.intersects(key):
-                    query.reply(key, payload)
+            answered += 1
+            if (asked := self.keys.state_query(str(query.key_expr))) is None:
+                continue  # unanswered: its asker times out
+            if by_region is None:  # once a tick, if anything is asked
+                with self._lock:
+                    latest = dict(self._latest_put)
+                by_region = {}
+                for put in latest.values():
+                    by_region.setdefault(put[0], []).append(put)
+            drone, region = asked
+            one = None if drone is None else latest.get(drone)
+            found = by_region.get(region, []) if region is not None else [one] if one is not None else []
+            for _, key, payload in found:
+                query.reply(key, payload)
+            replies += len(found)
 
     def _answer(self, queries) -> None:
         """Reply to every pending ``phi/snapshot`` query with the map as it is now."""

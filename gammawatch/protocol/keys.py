@@ -129,6 +129,19 @@ class Keys:
     def commands(self) -> str:
         return f"{self.prefix}cmd/*"
 
+    def state_query(self, expr: str) -> tuple[str, None] | tuple[None, tuple[int, int]] | None:
+        """What a query for states asks, when it is one a companion asks (``companion.hearing``):
+        ``(drone, None)`` for ``drone_states(drone)``, ``(None, region)`` for ``states_in(region)``;
+        None for any other expression (every drone's states at once, a row, ``**``)."""
+        if not expr.startswith(self.prefix):
+            return None
+        match expr[len(self.prefix) :].split("/"):
+            case ["drone", drone, "state", "*", "*"] if valid_chunk(drone):
+                return drone, None
+            case ["drone", "*", "state", tx, ty] if _INDEX.fullmatch(tx) and _INDEX.fullmatch(ty):
+                return None, (int(tx), int(ty))
+        return None
+
     def parse(self, key: str) -> tuple[Kind, tuple[str, ...]] | None:
         """``(kind, args)`` of a concrete key of this mission, or None when it is none of ours."""
         if not key.startswith(self.prefix):
