@@ -187,7 +187,7 @@ class DroneState(Message, frozen=True, kw_only=True):
     vel: tuple[float, float]
     E: float  # battery energy, in the units of E_min / E_max
     fsm: Fsm
-    delta: int  # Δ_i: 0 searching, 1 surveilling
+    delta: Annotated[int, msgspec.Meta(ge=0, le=1)]  # Δ_i: 0 searching, 1 surveilling; nothing else is one
     cert: Certificate
     loop_period: float  # measured period of the control loop (s)
     # this drone's terms of ḣ_J + k h_J, which the ground station sums over the airborne team

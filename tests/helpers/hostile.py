@@ -47,6 +47,7 @@ def batch(cfg) -> list[tuple[str, bytes, DropReason]]:
         # integers beyond int63 (SQLite's INTEGER): refused before any code sees them
         (d1, encode(drone_state(cfg, seq=2**64 - 1)), DropReason.MALFORMED),
         (d1, encode(drone_state(cfg, seq=-1)), DropReason.MALFORMED),
+        (d1, encode(drone_state(cfg, delta=2)), DropReason.MALFORMED),  # Δ_i is 0 (searching) or 1 (surveilling)
         # values no vehicle or field produces
         (d1, encode(drone_state(cfg, vel=(40.0, 0.0))), DropReason.IMPLAUSIBLE),
         (d1, encode(drone_state(cfg, xi=1e300)), DropReason.IMPLAUSIBLE),
