@@ -83,9 +83,11 @@ WARN_EVERY = 10.0  # s: a warning that would repeat at the message rate is said 
 SKEW_SHOWN = 5.0  # s: a drone stays in Globals.skew this long after its last state refused for skew
 COUNTS_EVERY = 5.0  # s: the station's counts (drops, lost rows) go into the record this often, if they changed
 PARTIAL_TICKS = 3  # a shard's partial counts this many ticks of its own time: then its band counts at its least
-# queries for the latest states: those held for the next tick (beyond, the oldest go: their askers
-# time out and ask again; a full FIFO would block Zenoh's thread, every client's routing with it),
-# those answered per tick, and the replies a tick sends beyond its first query's: a flood waits its turn
+# queries for the latest states: those held for the next tick (beyond, the oldest go and their
+# askers time out: a companion asks after a silent drone again every ASK_EVERY, after a region's
+# drones once, as it begins to hear it, where the globals' silent list covers the fallen; a full
+# FIFO would block Zenoh's thread, every client's routing with it), those answered per tick, and
+# the replies after which a tick answers no further query: a flood waits its turn
 STATE_QUERIES_HELD = 1024
 STATE_QUERIES_PER_TICK = 256
 STATE_REPLIES_PER_TICK = 512
@@ -110,7 +112,7 @@ class GroundStation:
         self._missing: set[int] = set()  # elected: the shards whose band counts at its least
         self._starts: dict[int, float] = {}  # elected: when each shard said its φ started
         # the elected shard's epoch, from its globals, that this shard's tiles carry (as a companion follows it)
-        self.station = StationFollow(cfg.ground.restart_after)
+        self.station = StationFollow(cfg.ground.restart_after, cfg.ground.integration_rate)
         self.limits = cfg.limits()
         self.inbox = Inbox(
             Validator(self.keys, self.tiling, self.limits, max_age=cfg.ground.max_age, clock=clock),
@@ -609,8 +611,8 @@ class GroundStation:
 
         Only a companion's two questions are answered (``Keys.state_query``): a query for every
         drone's states at once would be a thousand replies for one. A tick answers at most
-        ``STATE_QUERIES_PER_TICK`` queries and sends at most ``STATE_REPLIES_PER_TICK`` replies
-        beyond its first query's, each query looked up, not matched against every drone."""
+        ``STATE_QUERIES_PER_TICK`` queries, and none after ``STATE_REPLIES_PER_TICK`` replies (the
+        last may add a region's drones), each query looked up, not matched against every drone."""
         replies, answered = 0, 0
         by_region: dict[tuple[int, int], list[tuple[tuple[int, int], str, bytes]]] | None = None
         latest: dict[str, tuple[tuple[int, int], str, bytes]] = {}
@@ -630,7 +632,8 @@ class GroundStation:
             one = None if drone is None else latest.get(drone)
             found = by_region.get(region, []) if region is not None else [one] if one is not None else []
             for _, key, payload in found:
-                query.reply(key, payload)
+                if query.key_expr.intersects(key):  # what Zenoh would refuse is never sent
+                    query.reply(key, payload)
             replies += len(found)
 
     def _answer(self, queries) -> None:

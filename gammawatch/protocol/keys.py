@@ -138,7 +138,11 @@ class Keys:
         match expr[len(self.prefix) :].split("/"):
             case ["drone", drone, "state", "*", "*"] if valid_chunk(drone):
                 return drone, None
-            case ["drone", "*", "state", tx, ty] if _INDEX.fullmatch(tx) and _INDEX.fullmatch(ty):
+            # as states_in writes it: "03" names region 3 too, but a reply on ".../3/4" does not
+            # match the query's ".../03/4", and Zenoh refuses it (a review's poisoned query)
+            case ["drone", "*", "state", tx, ty] if _INDEX.fullmatch(tx) and _INDEX.fullmatch(ty) and (
+                tx == str(int(tx)) and ty == str(int(ty))
+            ):
                 return None, (int(tx), int(ty))
         return None
 

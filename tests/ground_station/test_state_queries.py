@@ -57,6 +57,9 @@ def test_state_queries_are_looked_up_bounded_per_tick_and_wide_ones_go_unanswere
         replies = Replies()
         region = gs.tiling.region_of(places["d1"])
         asked = [
+            # a region's index written with a leading zero: a reply on the region's own key would
+            # not match it, Zenoh would refuse it, and the tick's other queries would wait (a review's)
+            ("padded", f"{keys.prefix}drone/*/state/0{region[0]}/{region[1]}"),
             ("d2's", keys.drone_states("d2")), ("d1's region", keys.states_in(region)),
             ("everyone's", keys.states), ("a row", keys.states_in_row(region[1])), ("nobody's", keys.drone_states("d9")),
         ]
@@ -69,11 +72,12 @@ def test_state_queries_are_looked_up_bounded_per_tick_and_wide_ones_go_unanswere
         assert replies.of("d1's region") == [gs.tiling.state_key(keys, "d1", places["d1"])]
         # every drone's states at once, or a row's, is no question a companion asks: unanswered
         assert replies.of("everyone's") == [] and replies.of("a row") == [] and replies.of("nobody's") == []
+        assert replies.of("padded") == []
 
         # a flood of questions: a tick answers STATE_QUERIES_PER_TICK, the rest wait their turn
         flood = Replies()
         for k in range(STATE_QUERIES_PER_TICK + 40):
-            asker.get(keys.drone_states("d3"), flood.to(f"q{k}"), timeout=5.0)
+            asker.get(keys.drone_states("d3"), flood.to(f"q{k}"), timeout=10.0)
         time.sleep(0.5)
         gs._answer_states(queryable)
         time.sleep(0.5)
@@ -87,8 +91,8 @@ def test_state_queries_are_looked_up_bounded_per_tick_and_wide_ones_go_unanswere
         burst = Replies()
         n = STATE_QUERIES_HELD + 200
         for k in range(n):
-            asker.get(keys.drone_states("d3"), burst.to(f"q{k}"), timeout=3.0)
-        time.sleep(1.0)
+            asker.get(keys.drone_states("d3"), burst.to(f"q{k}"), timeout=10.0)
+        time.sleep(2.0)  # all of them in the station's ring (loopback: well under a second)
         for _ in range(n // STATE_QUERIES_PER_TICK + 2):
             gs._answer_states(queryable)
         time.sleep(0.5)
