@@ -122,7 +122,7 @@ class Companion:
             on_drop=self.on_drop,
         )
         self.local = LocalPhi(self.tiling, self.search.rates)
-        self.station = StationFollow(cfg.ground.restart_after)
+        self.station = StationFollow(cfg.ground.restart_after, cfg.ground.integration_rate)
         order = SenderOrder(
             rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after,
         )

@@ -12,10 +12,12 @@ has heard. So the order of messages is the receiver's:
 * ``StationFollow``: the ground station a companion follows. Globals and tiles of another epoch
   are refused as ``MISMATCH`` while the followed epoch is still heard; once it has been silent
   for ``switch_after``, the newest epoch heard is followed (a restarted station, picked up
-  within a few seconds). Whoever is heard first does not keep it: an epoch heard more than
-  twice as often as the followed one over the last ``switch_after`` is followed instead, so
-  that globals forged at 1 Hz and heard before the station's own (a companion starting, a link
-  back) hold it no longer than that, where the station's own at 20 Hz had been refused for good.
+  within a few seconds). Whoever is heard first does not keep it for good: while the followed
+  epoch is heard at less than half the station's rate, an epoch heard more than twice as often
+  over the last ``switch_after`` is followed instead, so that globals forged at 1 Hz and heard
+  before the station's own (a companion starting, a link back) hold it for a second, where the
+  station's own at 20 Hz had been refused for good; a station heard at half its rate or more is
+  never taken over, whatever floods its key.
 
 Every rule is on the receiver's monotonic clock; a rule that refuses says why in ``Dropped``.
 Without authentication this raises the bar and no more: a sender that copies a listed drone's
@@ -27,7 +29,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from collections import Counter, deque
+from collections import deque
 from dataclasses import dataclass
 
 from .validation import Dropped, DropReason
@@ -83,48 +85,58 @@ class SenderOrder:
 class StationFollow:
     """The epoch of the ground station a companion follows, and when it was last heard."""
 
-    # globals received in the last switch_after that are counted; beyond, the oldest go first (a
-    # flood's, at 20 Hz the station's own are 40 of them)
-    MAX_COUNTED = 4096
+    MAX_RIVALS = 16  # epochs besides the followed one counted at once: the least recently heard goes first
 
-    def __init__(self, switch_after: float) -> None:
-        self.switch_after = switch_after
+    def __init__(self, switch_after: float, rate: float) -> None:
+        """``rate`` (Hz): how often the station puts its globals (``ground.integration_rate``)."""
+        self.switch_after, self.rate = switch_after, rate
         self._lock = threading.Lock()
         self.epoch: int | None = None
         self.heard = -math.inf  # monotonic time of the followed epoch's latest globals
-        self._recent: deque[tuple[float, int]] = deque()  # (recv, epoch) of the last switch_after
-        self._count: Counter[int] = Counter()  # of _recent, per epoch
+        # per epoch heard (the followed one and at most MAX_RIVALS others): its receipts of the
+        # last switch_after, at most four times what the station puts in that time
+        self._receipts: dict[int, deque[float]] = {}
+        self._kept = math.ceil(4.0 * rate * switch_after) + 4
 
     def globals(self, epoch: int, recv: float) -> Dropped | None:
         """None if these globals are the followed station's (or of a station to follow now).
 
         Within an epoch the latest received wins: the validator's age limit already refuses
         replays, and a sender's ``t`` must not hold back the station's next globals. Another
-        epoch is followed once the followed one has been silent for ``switch_after``, or when it
-        was heard more than twice as often as the followed one over that time: a station and a
-        rival heard alike keep the one followed, with no flapping between the two.
+        epoch is followed once the followed one has been silent for ``switch_after``; or while
+        the followed one is heard at less than half the station's rate (its globals forged, or
+        a station all but gone) and this one more than twice as often: a forger heard first at
+        1 Hz (a companion starting, a link back) kept a companion for good. A station heard at
+        half its rate or more is never taken over, whatever else is put.
         """
         with self._lock:
-            self._counted(epoch, recv)
+            count = self._count(epoch, recv, add=True)
             if epoch != self.epoch and recv - self.heard < self.switch_after:
-                followed = 0 if self.epoch is None else self._count[self.epoch]
-                if self._count[epoch] <= 2 * followed:
+                followed = 0 if self.epoch is None else self._count(self.epoch, recv)
+                if followed >= 0.5 * self.rate * self.switch_after or count <= 2 * followed:
                     return Dropped(DropReason.MISMATCH, f"epoch {epoch} while epoch {self.epoch} is heard")
                 _log.warning(
                     "epoch %d heard %d times in %g s, epoch %s followed until now %d times: following %d",
-                    epoch, self._count[epoch], self.switch_after, self.epoch, followed, epoch,
+                    epoch, count, self.switch_after, self.epoch, followed, epoch,
                 )
-            self.epoch, self.heard = epoch, recv  # the same station, or the followed one is gone or drowned
+            self.epoch, self.heard = epoch, recv  # the same station, or the followed one is gone or forged
             return None
 
-    def _counted(self, epoch: int, recv: float) -> None:
-        self._recent.append((recv, epoch))
-        self._count[epoch] += 1
-        while self._recent and (recv - self._recent[0][0] > self.switch_after or len(self._recent) > self.MAX_COUNTED):
-            _, old = self._recent.popleft()
-            self._count[old] -= 1
-            if not self._count[old]:
-                del self._count[old]
+    def _count(self, epoch: int, recv: float, add: bool = False) -> int:
+        """``epoch``'s receipts in the last ``switch_after``, this one (``add``) included."""
+        receipts = self._receipts.get(epoch)
+        if receipts is None:
+            if not add:
+                return 0
+            rivals = [e for e in self._receipts if e != self.epoch]
+            if len(rivals) >= self.MAX_RIVALS:  # a flood of ever new epochs: the stalest rival goes
+                del self._receipts[min(rivals, key=lambda e: self._receipts[e][-1] if self._receipts[e] else -math.inf)]
+            receipts = self._receipts[epoch] = deque(maxlen=self._kept)
+        if add:
+            receipts.append(recv)
+        while receipts and recv - receipts[0] > self.switch_after:
+            receipts.popleft()
+        return len(receipts)
 
     def follows(self, epoch: int, what: str) -> Dropped | None:
         """None if ``what`` (a tile, the rota) is of the followed station's epoch."""

@@ -74,7 +74,7 @@ class MissionView:
         self.cfg, self.clock, self.monotonic, self.drops = cfg, clock, monotonic, dashboard_drops
         ground = cfg.ground
         # the station followed, as a companion follows it; each drone's stream, as the station hears it
-        self.station = StationFollow(ground.restart_after)
+        self.station = StationFollow(ground.restart_after, ground.integration_rate)
         self.order = SenderOrder(rate=cfg.companion.control_rate, max_speed=ground.max_speed, restart_after=ground.restart_after)
         self.roster = cfg.limits().roster
         grid = cfg.field.grid()

@@ -67,7 +67,7 @@ def test_senders_are_ordered_each_on_its_own() -> None:
 
 
 def test_globals_of_another_epoch_are_refused_while_the_station_is_heard() -> None:
-    s = StationFollow(switch_after=2.0)
+    s = StationFollow(switch_after=2.0, rate=20.0)
     assert s.globals(7, recv=0.0) is None and s.epoch == 7
     for k in range(1, 40):
         forged = s.globals(10**12, recv=k * 0.05 + 0.01)
@@ -77,7 +77,7 @@ def test_globals_of_another_epoch_are_refused_while_the_station_is_heard() -> No
 
 
 def test_a_restarted_station_is_followed_within_a_few_seconds() -> None:
-    s = StationFollow(switch_after=2.0)
+    s = StationFollow(switch_after=2.0, rate=20.0)
     assert s.globals(7, recv=0.0) is None
     assert s.globals(8, recv=1.0) is not None  # the old one may still be talking
     assert s.globals(8, recv=2.1) is None and s.epoch == 8
@@ -89,7 +89,7 @@ def test_the_station_heard_first_does_not_keep_a_companion_from_the_one_heard_mo
     starting, or its link back after restart_after): the first heard was followed for as long as
     it was heard, and the station's at 20 Hz refused for good (the red team's). Now the epoch
     heard more than twice as often over switch_after is followed, within about a second here."""
-    s = StationFollow(switch_after=2.0)
+    s = StationFollow(switch_after=2.0, rate=20.0)
     assert s.globals(77, recv=0.0) is None and s.epoch == 77  # the forger's, heard first
     switched = None
     for k in range(1, 81):  # 4 s of the station at 20 Hz, the forger on at 1 Hz
@@ -105,14 +105,35 @@ def test_the_station_heard_first_does_not_keep_a_companion_from_the_one_heard_mo
 
 
 def test_a_rival_heard_as_often_as_the_station_is_not_followed_and_a_flood_is_bounded() -> None:
-    s = StationFollow(switch_after=2.0)
+    s = StationFollow(switch_after=2.0, rate=20.0)
     assert s.globals(7, recv=0.0) is None
     for k in range(1, 200):  # a rival at the station's own rate, interleaved: the station is kept
         assert s.globals(8, recv=k * 0.05 + 0.01) is not None
         assert s.globals(7, recv=k * 0.05) is None
     # a flood of ever new epochs: each heard once, none followed, and what is counted stays bounded
-    for k in range(10 * StationFollow.MAX_COUNTED):
-        assert s.globals(1000 + k, recv=10.0 + k * 1e-5) is not None
+    for k in range(10_000):
+        assert s.globals(1000 + k, recv=10.0 + k * 1e-4) is not None
         if k % 50 == 0:
-            assert s.globals(7, recv=10.0 + k * 1e-5) is None
-    assert s.epoch == 7 and len(s._recent) <= StationFollow.MAX_COUNTED and len(s._count) <= StationFollow.MAX_COUNTED
+            assert s.globals(7, recv=10.0 + k * 1e-4) is None
+    assert s.epoch == 7 and len(s._receipts) <= StationFollow.MAX_RIVALS + 1
+
+
+def test_a_station_heard_at_its_rate_is_not_taken_over_by_a_flood() -> None:
+    """A forged epoch put at 45 Hz over the station's 20 Hz: more than twice as often, yet the
+    station heard at half its rate or more keeps its companions (a review found the first rule
+    switched to the flood in 1.8 s, and with it a shard's band of tiles and the dashboard)."""
+    s = StationFollow(switch_after=2.0, rate=20.0)
+    assert s.globals(5, recv=0.0) is None
+    for k in range(1, 9 * 45):  # 9 s of the flood
+        s.globals(99, recv=k / 45.0)
+        if k % 2 == 0:  # the station every 44 ms or so
+            assert s.globals(5, recv=k / 45.0 + 1e-3) is None
+    assert s.epoch == 5
+    # and a station all but gone (at a quarter of its rate) gives way to one heard steadily
+    s = StationFollow(switch_after=2.0, rate=20.0)
+    assert s.globals(5, recv=0.0) is None
+    for k in range(1, 80):
+        if k % 8 == 0:
+            s.globals(5, recv=k * 0.05 + 1e-3)
+        s.globals(6, recv=k * 0.05)
+    assert s.epoch == 6
