@@ -37,6 +37,9 @@ class Hold:
     pos: tuple[float, float]  # last known position of the object
     heard: float  # monotonic time of the holder's latest word
     heir: str | None = None  # the drone the holder has called to take over
+    # handed over and not yet heartbeaten by its new holder, which may not know of it yet: its
+    # claim on another object, made before it heard, is no flood (below)
+    handed: bool = False
 
 
 class Ledger:
@@ -96,13 +99,21 @@ class Ledger:
         return {d for d, objs in list(self._of.items()) if any(self.live(o, now) is not None for o in list(objs))}
 
     def calling(self, drone: str, now: float) -> tuple[str, Hold] | None:
-        """The object another drone has called ``drone`` to take over (the earliest claim), if any."""
-        calls = [(h.since, o, h) for o in list(self._holds) if (h := self.live(o, now)) is not None and h.heir == drone]
+        """The object another drone has called ``drone`` to take over (the earliest claim), if any.
+
+        Lapsed holds it meets are forgotten: it runs for each candidate heir every tick a holder
+        is leaving, and forged claims may have left one or two behind for every drone listed."""
+        calls = []
+        for o in list(self._holds):
+            if (h := self.live(o, now)) is None:
+                self.forget(o)
+            elif h.heir == drone:
+                calls.append((h.since, o, h))
         return min(calls, key=lambda c: c[:2])[1:] if calls else None
 
     def take(self, obj: str, holder: str, since: float, pos: tuple[float, float], now: float) -> Hold:
         """Record this drone's own decision: its claim, or its hand-over to ``holder``."""
-        self._put(obj, Hold(holder, since, pos, now))
+        self._put(obj, Hold(holder, since, pos, now, handed=holder != self.me))
         return self._holds[obj]
 
     def call(self, obj: str, heir: str | None) -> None:
@@ -146,9 +157,12 @@ class Ledger:
                 # before the release or hand-over of the first. That one was lost or overtaken,
                 # and the holder stops heartbeating the first, so its hold lapses within
                 # ``timeout``, and the next heartbeat of the second (the same claim) is believed:
-                # a holder is refused one hold_timeout at most.
-                if not heartbeat and (other := [o for o in self._live_of(m.sender, now) if o != m.object]):
-                    return Dropped(DropReason.IMPLAUSIBLE, f"{m.sender} claims {m.object} while it holds {other[0]}")
+                # a holder is refused one hold_timeout at most. An object handed to it that it has
+                # not heartbeaten does not count: it may have claimed before it heard of that
+                # hand-over, and refusing would leave the claimed object with nobody (a review's race)
+                held = [o for o in self._live_of(m.sender, now) if o != m.object and not self._holds[o].handed]
+                if not heartbeat and held:
+                    return Dropped(DropReason.IMPLAUSIBLE, f"{m.sender} claims {m.object} while it holds {held[0]}")
                 self._put(m.object, Hold(m.sender, since, m.pos, now, m.heir))
             return None
         if m.holder is not None and m.action is CustodyAction.RELEASE:
@@ -171,5 +185,5 @@ class Ledger:
             # a holder handed a second passes it on; more is a sender claiming new ids and handing
             # each over, which would pile holds on the heir (an heir is called by one holder only)
             return Dropped(DropReason.IMPLAUSIBLE, f"{m.holder} is handed {m.object} on top of {self.max_holds} objects")
-        self._put(m.object, Hold(m.holder, since, m.pos, now))
+        self._put(m.object, Hold(m.holder, since, m.pos, now, handed=True))
         return None

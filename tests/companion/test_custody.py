@@ -607,6 +607,24 @@ def test_a_holder_s_claim_on_a_second_object_is_refused_until_its_first_hold_is_
     assert ledger.held_by("d1", 3.1) == ["aruco-5"] and ledger.held_by("d3", 3.1) == ["aruco-3"]
 
 
+def test_a_claim_made_before_its_sender_heard_of_a_hand_over_to_it_is_believed() -> None:
+    """d1 hands aruco-1 to d2 while d2, not yet told, claims aruco-2; this ledger hears the
+    hand-over first. Refusing the claim left aruco-2 with nobody: d2 passed it on to d3, and that
+    hand-over was refused as d2 holding nothing (a review's race). An object handed over and not
+    yet heartbeaten by its new holder does not bar that holder's claims; a claimed one does."""
+    ledger = Ledger("d9", timeout=2.0, max_jump=1.0)
+    assert ledger.receive(_claim_of("aruco-1", "d1", 10.0), now=0.0) is None
+    assert ledger.receive(_claim_of("aruco-1", "d1", 10.0, CustodyAction.HANDOVER, "d2"), now=0.1) is None
+    assert ledger.receive(_claim_of("aruco-2", "d2", 11.0), now=0.15) is None
+    assert ledger.held_by("d2", 0.15) == ["aruco-1", "aruco-2"]
+    assert ledger.receive(_claim_of("aruco-2", "d2", 11.0, CustodyAction.HANDOVER, "d3"), now=0.2) is None
+    assert ledger.held_by("d3", 0.2) == ["aruco-2"] and ledger.held_by("d2", 0.2) == ["aruco-1"]
+    # once d2 heartbeats aruco-1 it holds it by its own word: a claim on another is refused again
+    assert ledger.receive(_claim_of("aruco-1", "d2", 10.0), now=0.5) is None
+    verdict = ledger.receive(_claim_of("aruco-3", "d2", 12.0), now=0.6)
+    assert verdict is not None and verdict.reason is DropReason.IMPLAUSIBLE
+
+
 def test_a_second_object_handed_over_is_taken_but_claims_and_hand_overs_cannot_pile_up_holds() -> None:
     ledger = Ledger("d9", timeout=2.0, max_jump=1.0, max_holds=3)
     # two holders hand over to the same searcher at once: it holds both (and passes the second on)
