@@ -44,8 +44,6 @@ from gammawatch.protocol import (
     Kind,
     PhiPatch,
     Refusal,
-    SenderOrder,
-    StationFollow,
     Tiling,
     Validator,
     Verb,
@@ -122,10 +120,8 @@ class Companion:
             on_drop=self.on_drop,
         )
         self.local = LocalPhi(self.tiling, self.search.rates)
-        self.station = StationFollow(cfg.ground.restart_after, cfg.ground.integration_rate)
-        order = SenderOrder(
-            rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after,
-        )
+        self.station = cfg.station_follow()
+        order = cfg.sender_order()
         self.pad = np.array(self.me.pad, dtype=float)
         self.pads = {d.id: np.array(d.pad, dtype=float) for d in cfg.drones}
         self.neighbours = Neighbours(

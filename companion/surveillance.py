@@ -49,7 +49,6 @@ from gammawatch.protocol import (
     Inbox,
     Keys,
     Kind,
-    SenderOrder,
     Tiling,
     Validator,
     encode,
@@ -78,9 +77,7 @@ class Surveillance:
         self.inbox = Inbox(Validator(
             self.keys, Tiling(self.field, cfg.ground.tile_cells), cfg.limits(), max_age=cfg.ground.max_age, clock=wall,
         ))
-        self.order = SenderOrder(
-            rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after,
-        )
+        self.order = cfg.sender_order()
         self.timing = t = cfg.surveillance  # thresholds and timings, documented in the config
         self.relief_distance = cfg.relief_distance()
         # a called heir waits a quarter of the way from the avoidance reach to relief_distance,

@@ -27,6 +27,7 @@ from .field import Field
 from .params import Rates, SearchParams
 from .protocol.keys import require_chunk
 from .protocol.messages import MAX_DRONES
+from .protocol.ordering import SenderOrder, StationFollow
 from .protocol.validation import Limits
 
 if TYPE_CHECKING:
@@ -808,6 +809,16 @@ class Deployment(msgspec.Struct, **_STRUCT):
         """``surveillance.relief_distance``, or the avoidance reach plus ``RELIEF_BEYOND``."""
         given = self.surveillance.relief_distance
         return self.controller.d_avd + self.controller.avoid_margin + RELIEF_BEYOND if given is None else given
+
+    def sender_order(self) -> SenderOrder:
+        """Each drone's stream as a receiver of this deployment orders it (``SenderOrder``)."""
+        return SenderOrder(
+            rate=self.companion.control_rate, max_speed=self.ground.max_speed, restart_after=self.ground.restart_after,
+        )
+
+    def station_follow(self) -> StationFollow:
+        """The ground station a receiver of this deployment follows (``StationFollow``)."""
+        return StationFollow(self.ground.restart_after, self.ground.integration_rate)
 
     def limits(self) -> Limits:
         """What a message from this deployment's drones and ground station can say (``Validator``)."""

@@ -55,8 +55,6 @@ from gammawatch.protocol import (
     Kind,
     Partial,
     Quant,
-    SenderOrder,
-    StationFollow,
     Tiling,
     Validator,
     Verb,
@@ -112,15 +110,13 @@ class GroundStation:
         self._missing: set[int] = set()  # elected: the shards whose band counts at its least
         self._starts: dict[int, float] = {}  # elected: when each shard said its φ started
         # the elected shard's epoch, from its globals, that this shard's tiles carry (as a companion follows it)
-        self.station = StationFollow(cfg.ground.restart_after, cfg.ground.integration_rate)
+        self.station = cfg.station_follow()
         self.limits = cfg.limits()
         self.inbox = Inbox(
             Validator(self.keys, self.tiling, self.limits, max_age=cfg.ground.max_age, clock=clock),
             on_drop=self.on_drop,
         )
-        self.order = SenderOrder(
-            rate=cfg.companion.control_rate, max_speed=cfg.ground.max_speed, restart_after=cfg.ground.restart_after,
-        )
+        self.order = cfg.sender_order()
         self.quant = Quant(cfg.ground.tile_quant)
         # a shard other than 0 records its own band's ticks and what it heard, beside shard 0's record
         self.record = MissionRecord(shard.record(Path(cfg.ground.record_path)))

@@ -29,7 +29,6 @@ from gammawatch.config import Deployment
 from gammawatch.protocol import Ack, Command, Custody, CustodyAction, Detection, DroneState, DropCounter, Fsm, Globals, PhiPatch, Refusal
 from gammawatch.protocol.codec import deflate_phi
 from gammawatch.protocol.messages import Quant, Roster, Rota
-from gammawatch.protocol.ordering import SenderOrder, StationFollow
 
 EVENTS_KEPT = 500  # the log a late-opened page starts from
 SERIES_KEPT = 3000  # J samples: ten minutes at the 5 Hz the series is sampled at
@@ -72,10 +71,8 @@ class MissionView:
         """``clock``: the wall clock (receipts, staleness, events); ``monotonic``: the clock the
         messages are ordered on, as a companion's (gammawatch.protocol.ordering)."""
         self.cfg, self.clock, self.monotonic, self.drops = cfg, clock, monotonic, dashboard_drops
-        ground = cfg.ground
         # the station followed, as a companion follows it; each drone's stream, as the station hears it
-        self.station = StationFollow(ground.restart_after, ground.integration_rate)
-        self.order = SenderOrder(rate=cfg.companion.control_rate, max_speed=ground.max_speed, restart_after=ground.restart_after)
+        self.station, self.order = cfg.station_follow(), cfg.sender_order()
         self.roster = cfg.limits().roster
         grid = cfg.field.grid()
         self._cells = grid.nx * grid.ny
