@@ -68,8 +68,8 @@ class Ledger:
                 del self._of[holder]
 
     def _live_of(self, drone: str, now: float) -> list[str]:
-        """The objects ``drone`` holds; its lapsed holds are forgotten (the only pruning there is:
-        every hold is listed under its holder, and each holder's list is kept short below)."""
+        """The objects ``drone`` holds; its lapsed holds are forgotten (as ``calling`` forgets those
+        it meets: every hold is listed under its holder, and each holder's list is kept short)."""
         objs = list(self._of.get(drone, ()))
         for obj in objs:
             if self.live(obj, now) is None:

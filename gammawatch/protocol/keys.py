@@ -15,6 +15,7 @@ from ..errors import ConfigError
 ROOT = "pss"
 _CHUNK = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _INDEX = re.compile(r"[0-9]{1,10}")  # a tile's index on a key: tiles of a grid fit int32
+_CANONICAL_INDEX = re.compile(r"0|[1-9][0-9]{0,9}")  # as f"{int}" writes it: no leading zero
 
 
 def valid_chunk(text: str) -> bool:
@@ -140,9 +141,7 @@ class Keys:
                 return drone, None
             # as states_in writes it: "03" names region 3 too, but a reply on ".../3/4" does not
             # match the query's ".../03/4", and Zenoh refuses it (a review's poisoned query)
-            case ["drone", "*", "state", tx, ty] if _INDEX.fullmatch(tx) and _INDEX.fullmatch(ty) and (
-                tx == str(int(tx)) and ty == str(int(ty))
-            ):
+            case ["drone", "*", "state", tx, ty] if _CANONICAL_INDEX.fullmatch(tx) and _CANONICAL_INDEX.fullmatch(ty):
                 return None, (int(tx), int(ty))
         return None
 

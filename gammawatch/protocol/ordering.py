@@ -92,9 +92,9 @@ class StationFollow:
         self.switch_after, self.rate = switch_after, rate
         self._lock = threading.Lock()
         self.epoch: int | None = None
-        self.heard = -math.inf  # monotonic time of the followed epoch's latest globals
         # per epoch heard (the followed one and at most MAX_RIVALS others): its receipts of the
-        # last switch_after, at most four times what the station puts in that time
+        # last switch_after, at most four times what the station puts in that time; the followed
+        # one with none is silent, and the next epoch heard is followed
         self._receipts: dict[int, deque[float]] = {}
         self._kept = math.ceil(4.0 * rate * switch_after) + 4
 
@@ -111,19 +111,19 @@ class StationFollow:
         """
         with self._lock:
             count = self._count(epoch, recv, add=True)
-            if epoch != self.epoch and recv - self.heard < self.switch_after:
-                followed = 0 if self.epoch is None else self._count(self.epoch, recv)
+            followed = 0 if self.epoch is None or epoch == self.epoch else self._count(self.epoch, recv)
+            if followed:  # another epoch, while the followed one is heard
                 if followed >= 0.5 * self.rate * self.switch_after or count <= 2 * followed:
                     return Dropped(DropReason.MISMATCH, f"epoch {epoch} while epoch {self.epoch} is heard")
                 _log.warning(
                     "epoch %d heard %d times in %g s, epoch %s followed until now %d times: following %d",
                     epoch, count, self.switch_after, self.epoch, followed, epoch,
                 )
-            self.epoch, self.heard = epoch, recv  # the same station, or the followed one is gone or forged
+            self.epoch = epoch  # the same station, or the followed one is gone or forged
             return None
 
     def _count(self, epoch: int, recv: float, add: bool = False) -> int:
-        """``epoch``'s receipts in the last ``switch_after``, this one (``add``) included."""
+        """``epoch``'s receipts less than ``switch_after`` old, this one (``add``) included."""
         receipts = self._receipts.get(epoch)
         if receipts is None:
             if not add:
@@ -134,7 +134,7 @@ class StationFollow:
             receipts = self._receipts[epoch] = deque(maxlen=self._kept)
         if add:
             receipts.append(recv)
-        while receipts and recv - receipts[0] > self.switch_after:
+        while receipts and recv - receipts[0] >= self.switch_after:
             receipts.popleft()
         return len(receipts)
 
